@@ -1,0 +1,1 @@
+"""Plants for RL-KS: Gymnasium environments."""
