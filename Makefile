@@ -4,6 +4,12 @@ PYTHON ?= python3.11
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# The rlks_msgs interface package (msgs_schemas/) is built with cmake into the venv; rebuilt
+# when an interface file changes or the venv was (re)installed.
+MSGS_STAMP := $(VENV)/.rlks_msgs.built
+MSGS_SRC := $(wildcard msgs_schemas/msg/*.msg msgs_schemas/srv/*.srv) msgs_schemas/msg \
+	msgs_schemas/srv msgs_schemas/CMakeLists.txt msgs_schemas/package.xml \
+	msgs_schemas/build_interfaces.py
 
 .PHONY: run test lint bench clean
 
@@ -13,10 +19,14 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
 	@touch $(STAMP)
 
-run: $(STAMP)
+$(MSGS_STAMP): $(STAMP) $(MSGS_SRC)
+	$(PY) msgs_schemas/build_interfaces.py
+	@touch $(MSGS_STAMP)
+
+run: $(STAMP) $(MSGS_STAMP)
 	$(VENV)/bin/rlks run
 
-test: $(STAMP)
+test: $(STAMP) $(MSGS_STAMP)
 	$(PY) -m pytest -q
 
 lint: $(STAMP)

@@ -1,0 +1,39 @@
+# Features of one gait cycle of the simulated (or real) knee prosthesis, published once per
+# cycle by the gait-sim node. Every phase-indexed array has 4 entries in the fixed order
+# STF, STE, SWF, SWE (stance flexion, stance extension, swing flexion, swing extension);
+# the constants below give the indices.
+
+uint8 STF=0
+uint8 STE=1
+uint8 SWF=2
+uint8 SWE=3
+uint8 NUM_PHASES=4
+
+# header.stamp: time at the end of the cycle (plant clock); header.frame_id: unused.
+std_msgs/Header header
+
+# Gait-cycle counter, starting at 0 and increasing by 1 per cycle (dimensionless).
+uint32 cycle
+
+# Knee angle at the extremum of each phase (rad); sign convention of the plant.
+float64[4] peak_angle
+
+# Duration of each phase (s).
+float64[4] duration
+
+# Measured minus target peak angle, per phase (rad).
+float64[4] peak_angle_error
+
+# Measured minus target phase duration, per phase (s).
+float64[4] duration_error
+
+# True when the walker fell (or a failure bound was crossed) during this cycle; the feature
+# arrays then describe the cycle up to the failure.
+bool fell
+
+# Why the cycle failed, empty when fell is false (free text, e.g. "fall", "peak_angle_error STF").
+string failure_reason
+
+# Normalised body weight of the subject the plant simulates (dimensionless, the paper's model
+# units: 0.08 to 0.12, source subject 0.10); NaN when unknown.
+float64 body_weight

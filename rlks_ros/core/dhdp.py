@@ -1,0 +1,332 @@
+"""Actor-critic RL-KS: direct heuristic dynamic programming (dHDP, Si & Wang 2001) in torch.
+
+The critic Q_hat(x, u) has one hidden layer of "sigmoid" units and a linear output; the actor
+pi(x) has one hidden layer and a tanh output (paper Section VI-B). The hidden activation is the
+bipolar sigmoid (1 - e^-v) / (1 + e^-v) that Si & Wang use: with no bias units it gives
+Q_hat(0, 0) = 0 and pi(0) = 0, as Assumption 1 asks.
+
+One online iteration at time k, after u_k was applied and (R_k, x_{k+1}) observed:
+1. u'_{k+1} = pi_i(x_{k+1});  R'_k from the shaper (eqs. 9-10), R'_k = R_k without one.
+2. Critic: e_c = R'_k + gamma Q_hat_i(x_{k+1}, u'_{k+1}) - Q_hat_{i+1}(x_k, u_k)  (eq. 75), the
+   bootstrap held fixed, gradient steps on E_c = e_c^2 / 2 (eq. 76) for up to N_c internal cycles
+   until E_c < T_c. A terminal x_{k+1} has no bootstrap.
+3. Actor: gradient steps on E_a = Q_hat(x_{k+1}, pi(x_{k+1}))^2 / 2 (eq. 77) for up to N_a
+   cycles until E_a < T_a, i.e. the actor drives the cost-to-go toward 0 (U_c = 0).
+4. u_{k+1} = pi_{i+1}(x_{k+1}).
+Gradients are derived by hand (as in Si & Wang) and checked against autograd in the tests.
+Learning rates start at l_c, l_a, drop by `lr_decay` every `lr_decay_every` steps to a floor, and
+restart with every trial; a layer whose largest |weight| exceeds `weight_limit` is rescaled.
+
+The class holds B independent agents (weights batched along a leading axis): the prosthesis
+tuner runs one agent per gait phase, experiments may run independent seeds side by side.
+The same class is the naive learner (no shaper), RL-KS (a `KnowledgeShaper`), the potential-
+shaping baseline (a `PotentialShaper`), and the pretrained baseline (weights loaded from a
+source run).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from . import _dhdp_kernels as K
+from .io import load_npz, save_npz
+from .shaping import Shaper
+
+__all__ = ["DHDPConfig", "DHDP"]
+
+Tensor = torch.Tensor
+
+
+@dataclass(frozen=True)
+class DHDPConfig:
+    """dHDP settings; defaults are Si & Wang's cart-pole values (reference-facts note)."""
+
+    state_dim: int = 4
+    """Dimension n of the state x."""
+    action_dim: int = 1
+    """Dimension m of the action u (each component in (-1, 1))."""
+    critic_hidden: int = 6
+    """Hidden units of the critic (input n + m, output 1)."""
+    actor_hidden: int = 6
+    """Hidden units of the actor (input n, output m)."""
+    gamma: float = 0.9
+    """Discount factor gamma of eq. 75."""
+    lr_critic: float = 0.3
+    """Initial critic learning rate l_c (restarts every trial)."""
+    lr_actor: float = 0.3
+    """Initial actor learning rate l_a (restarts every trial)."""
+    lr_decay: float = 0.05
+    """Amount subtracted from both learning rates every `lr_decay_every` steps of a trial."""
+    lr_decay_every: int = 5
+    """Steps between learning-rate decrements."""
+    lr_floor: float = 0.005
+    """Lowest learning rate."""
+    critic_cycles: int = 50
+    """N_c: most critic gradient steps per time step."""
+    actor_cycles: int = 100
+    """N_a: most actor gradient steps per time step."""
+    critic_tol: float = 0.05
+    """T_c: critic cycles stop once E_c = e_c^2 / 2 falls below it."""
+    actor_tol: float = 0.005
+    """T_a: actor cycles stop once E_a = Q_hat^2 / 2 falls below it."""
+    init_range: float = 0.1
+    """Initial weights are drawn from U(-init_range, init_range)."""
+    weight_limit: float = 1.5
+    """A layer whose largest |weight| exceeds this is divided by that largest |weight|."""
+    state_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    """Network inputs are x / state_scale (the physical units of the state stay outside)."""
+    alpha_index: Literal["trial", "step"] = "trial"
+    """What the iteration index i of alpha_i counts: trials (default) or time steps."""
+
+    def __post_init__(self) -> None:
+        if len(self.state_scale) != self.state_dim:
+            raise ValueError(f"state_scale has {len(self.state_scale)} entries, expected "
+                             f"state_dim = {self.state_dim}")
+        if any(not (s > 0 and np.isfinite(s)) for s in self.state_scale):
+            raise ValueError(f"state_scale = {self.state_scale!r}: every entry must be > 0")
+        if not 0.0 < self.gamma < 1.0:
+            raise ValueError(f"gamma = {self.gamma!r} is not allowed: it must lie in (0, 1)")
+        if self.alpha_index not in ("trial", "step"):
+            raise ValueError(f"alpha_index = {self.alpha_index!r}: choose 'trial' or 'step'")
+        for name in ("critic_hidden", "actor_hidden", "state_dim", "action_dim", "lr_decay_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 1")
+
+
+_PARAMS = ("Wc1", "Wc2", "Wa1", "Wa2")
+
+
+def bipolar_sigmoid(v: Tensor) -> Tensor:
+    """(1 - e^-v) / (1 + e^-v) = tanh(v / 2); its derivative is (1 - f^2) / 2."""
+    return torch.tanh(0.5 * v)
+
+
+class _TorchCritic(torch.nn.Module):
+    """Q_hat(x, u) = Wc2 f(Wc1 [x; u]) on normalised x, as a torch module."""
+
+    def __init__(self, w1: Tensor, w2: Tensor, state_dim: int) -> None:
+        super().__init__()
+        self.w1 = torch.nn.Parameter(w1, requires_grad=True)
+        self.w2 = torch.nn.Parameter(w2, requires_grad=True)
+        self.state_dim = state_dim
+
+    def forward(self, x: Tensor, u: Tensor) -> Tensor:
+        z = torch.cat([x, u], dim=-1)
+        return (bipolar_sigmoid(z @ self.w1.T) @ self.w2.T)[..., 0]
+
+
+class _TorchActor(torch.nn.Module):
+    """pi(x) = tanh(Wa2 f(Wa1 x)) on normalised x, as a torch module."""
+
+    def __init__(self, w1: Tensor, w2: Tensor) -> None:
+        super().__init__()
+        self.w1 = torch.nn.Parameter(w1, requires_grad=True)
+        self.w2 = torch.nn.Parameter(w2, requires_grad=True)
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.tanh(bipolar_sigmoid(x @ self.w1.T) @ self.w2.T)
+
+
+@dataclass
+class StepInfo:
+    """Diagnostics of the last `DHDP.step` (one entry per agent)."""
+
+    q: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    critic_error: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    shaped_cost: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    shaping: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    critic_cycles: int = 0
+    actor_cycles: int = 0
+    alpha: float = 0.0
+
+
+class DHDP:
+    """B independent dHDP agents; see the module docstring for one iteration."""
+
+    def __init__(self, config: DHDPConfig, n_agents: int = 1, seed: int | None = None,
+                 generator: torch.Generator | None = None, shaper: Shaper | None = None) -> None:
+        if n_agents < 1:
+            raise ValueError(f"n_agents = {n_agents!r} must be >= 1")
+        self.config = config
+        self.B = n_agents
+        self.shaper = shaper
+        self._dtype = torch.float64
+        gen = generator if generator is not None else torch.Generator().manual_seed(
+            0 if seed is None else int(seed))
+        n, m, hc, ha = config.state_dim, config.action_dim, config.critic_hidden, config.actor_hidden
+        r = config.init_range
+
+        def init(*shape: int) -> Tensor:
+            return (torch.rand(n_agents, *shape, generator=gen, dtype=self._dtype) * 2 - 1) * r
+
+        self.Wc1 = init(hc, n + m)
+        self.Wc2 = init(1, hc)
+        self.Wa1 = init(ha, n)
+        self.Wa2 = init(m, ha)
+        self._views()
+        self._scale = np.asarray(config.state_scale, dtype=np.float64)
+        self.trial_steps = np.zeros(n_agents, dtype=np.int64)
+        self.trials = np.zeros(n_agents, dtype=np.int64)
+        self.steps = np.zeros(n_agents, dtype=np.int64)
+        self.info = StepInfo()
+
+    # ------------------------------------------------------------------ networks
+    def _views(self) -> None:
+        """numpy views of the torch parameters, shared memory, for the compiled kernels."""
+        self._np = {k: getattr(self, k).numpy() for k in _PARAMS}
+
+    def act(self, x: np.ndarray) -> np.ndarray:
+        """Greedy actions pi(x): x (B, n) -> (B, m), or x (B, K, n) -> (B, K, m)."""
+        x = np.asarray(x, dtype=np.float64)
+        squeeze = x.ndim == 2
+        xs = x[:, None, :] if squeeze else x
+        W = self._np
+        u = np.stack([K.act_batch(W["Wa1"][b], W["Wa2"][b], np.ascontiguousarray(xs[b]), self._scale)
+                      for b in range(self.B)])
+        return u[:, 0, :] if squeeze else u
+
+    def q_value(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Q_hat(x, u): (B, n), (B, m) -> (B,), or (B, K, .) -> (B, K)."""
+        x = np.asarray(x, dtype=np.float64)
+        u = np.asarray(u, dtype=np.float64)
+        squeeze = x.ndim == 2
+        xs = x[:, None, :] if squeeze else x
+        us = u[:, None, :] if squeeze else u
+        W = self._np
+        q = np.stack([K.q_batch(W["Wc1"][b], W["Wc2"][b], np.ascontiguousarray(xs[b]),
+                                np.ascontiguousarray(us[b]), self._scale) for b in range(self.B)])
+        return q[:, 0] if squeeze else q
+
+    def policy(self, x: np.ndarray) -> np.ndarray:
+        """The current policy pi_i for knowledge rollouts: rows r of x belong to agent r % B."""
+        x = np.asarray(x, dtype=np.float64)
+        if self.B == 1:
+            return K.act_batch(self._np["Wa1"][0], self._np["Wa2"][0], np.ascontiguousarray(x),
+                               self._scale)
+        k = x.shape[0] // self.B
+        if k * self.B != x.shape[0]:
+            raise ValueError(f"policy got {x.shape[0]} states for {self.B} agents")
+        u = self.act(x.reshape(k, self.B, -1).transpose(1, 0, 2))  # (B, k, m)
+        return u.transpose(1, 0, 2).reshape(k * self.B, -1)
+
+    def critic_module(self, agent: int = 0) -> torch.nn.Module:
+        """Agent `agent`'s critic as a torch module sharing this agent's weights (no copy)."""
+        return _TorchCritic(self.Wc1[agent], self.Wc2[agent], self.config.state_dim)
+
+    def actor_module(self, agent: int = 0) -> torch.nn.Module:
+        """Agent `agent`'s actor as a torch module sharing this agent's weights (no copy)."""
+        return _TorchActor(self.Wa1[agent], self.Wa2[agent])
+
+    # ------------------------------------------------------------------ learning
+    def _lr(self, base: float) -> np.ndarray:
+        c = self.config
+        return np.maximum(base - c.lr_decay * (self.trial_steps // c.lr_decay_every), c.lr_floor)
+
+    def iteration(self) -> np.ndarray:
+        """Index i of alpha_i per agent (trials or steps, per `alpha_index`)."""
+        return self.trials if self.config.alpha_index == "trial" else self.steps
+
+    def start(self, x0: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """Begin a new trial (for the agents in `mask`): restart their learning rates.
+
+        Returns the first actions pi(x0) for all agents.
+        """
+        mask = np.ones(self.B, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self.trial_steps[mask] = 0
+        return self.act(x0)
+
+    def end_trial(self, mask: np.ndarray | None = None) -> None:
+        """Count a finished trial (it advances alpha_i when alpha_index = 'trial')."""
+        mask = np.ones(self.B, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+        self.trials[mask] += 1
+
+    def step(self, x: np.ndarray, u: np.ndarray, cost: np.ndarray, x_next: np.ndarray,
+             terminal: np.ndarray, learn: bool = True) -> np.ndarray:
+        """One online dHDP iteration (module docstring); returns u_{k+1} for every agent.
+
+        x, x_next (B, n); u (B, m); cost, terminal (B,). At a terminal x_{k+1} the returned
+        action is meaningless (the caller resets the plant).
+        """
+        c = self.config
+        B = self.B
+        x = np.asarray(x, dtype=np.float64).reshape(B, c.state_dim)
+        x_next = np.asarray(x_next, dtype=np.float64).reshape(B, c.state_dim)
+        u = np.asarray(u, dtype=np.float64).reshape(B, c.action_dim)
+        cost = np.asarray(cost, dtype=np.float64).reshape(B)
+        terminal = np.asarray(terminal, dtype=bool).reshape(B)
+        if not (np.isfinite(x).all() and np.isfinite(x_next).all() and np.isfinite(u).all()
+                and np.isfinite(cost).all()):
+            raise ValueError("dHDP step got non-finite x, u, cost or x_next")
+        W = self._np
+        xn = x / self._scale
+        xn1 = x_next / self._scale
+        u_pre = self.act(x_next)
+        shaped, r_f = cost, np.zeros(B)
+        alpha = 0.0
+        if self.shaper is not None:
+            i = int(self.iteration().min())
+            alpha = float(self.shaper.alpha(i))
+            if self.shaper.active(i):
+                shaped, r_f = self.shaper(cost, x, u, x_next, u_pre, terminal, i, self.policy)
+        shaped = np.asarray(shaped, dtype=np.float64)
+        lr_c, lr_a = self._lr(c.lr_critic), self._lr(c.lr_actor)
+        q_next = np.empty(B)
+        e = np.zeros(B)
+        u_next = u_pre.copy()
+        cc = ac = 0
+        h = np.empty(c.critic_hidden)
+        for b in range(B):
+            Wc1, Wc2, Wa1, Wa2 = W["Wc1"][b], W["Wc2"][b], W["Wa1"][b], W["Wa2"][b]
+            q_next[b] = K.critic_forward(Wc1, Wc2, xn1[b], u_pre[b], h)
+            target = shaped[b] + (0.0 if terminal[b] else c.gamma * q_next[b])
+            if not learn:
+                continue
+            e[b], used = K.critic_cycles(Wc1, Wc2, xn[b], u[b], target, lr_c[b], c.critic_cycles,
+                                         c.critic_tol, c.weight_limit)
+            cc = max(cc, used)
+            if terminal[b]:
+                continue
+            used = K.actor_cycles(Wa1, Wa2, Wc1, Wc2, xn1[b], lr_a[b], c.actor_cycles,
+                                  c.actor_tol, c.weight_limit)
+            ac = max(ac, used)
+            if used:
+                u_next[b] = K.act_batch(Wa1, Wa2, x_next[b:b + 1], self._scale)[0]
+        self.trial_steps += 1
+        self.steps += 1
+        self.info = StepInfo(q=q_next, critic_error=e, shaped_cost=shaped, shaping=r_f,
+                             critic_cycles=cc, actor_cycles=ac, alpha=alpha)
+        return u_next
+
+    # ------------------------------------------------------------------ weights
+    def state_dict(self) -> dict[str, np.ndarray]:
+        return {k: getattr(self, k).numpy().copy() for k in _PARAMS}
+
+    def load_state_dict(self, state: dict[str, np.ndarray], agents: np.ndarray | None = None) -> None:
+        """Copy weights in (the pretrained baseline); `agents` selects rows when shapes differ."""
+        for k in _PARAMS:
+            w = np.asarray(state[k], dtype=np.float64)
+            if agents is not None:
+                w = w[agents]
+            cur = getattr(self, k)
+            if tuple(w.shape) != tuple(cur.shape):
+                raise ValueError(f"weights {k} have shape {w.shape}, expected {tuple(cur.shape)}")
+            setattr(self, k, torch.from_numpy(w.copy()))
+        self._views()
+
+    def save(self, path: str | Path) -> Path:
+        return save_npz(path, "agent/dhdp", {"config": asdict(self.config), "n_agents": self.B},
+                        self.state_dict())
+
+    @classmethod
+    def load(cls, path: str | Path, shaper: Shaper | None = None) -> DHDP:
+        header, arrays = load_npz(path, expect_kind="agent/dhdp")
+        cfg: dict[str, Any] = dict(header["config"])
+        cfg["state_scale"] = tuple(cfg["state_scale"])
+        agent = cls(DHDPConfig(**cfg), int(header["n_agents"]), shaper=shaper)
+        agent.load_state_dict(arrays)
+        return agent

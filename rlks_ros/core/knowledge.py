@@ -1,0 +1,372 @@
+"""Knowledge sources Q' taken from a source task (paper Section IV-B, eqs. 17-23).
+
+Every source returns the *unweighted* knowledge value; the weight alpha_i of the current
+iteration is applied where the shaped cost is formed (`shaping.shaped_cost`), so that
+Q'_i = alpha_i * value(...). All values are costs (lower is better), like the critic's.
+
+Direct (tabular) sources, one Q-table over the source's states and actions:
+- `QTableKnowledge.from_table`   eq. 17, a Q-table learned on the source.
+- `monte_carlo_table`            eq. 18, N-step Monte-Carlo returns under a policy mu.
+- `q_learning_table`             eqs. 19-20, Q-learning on the source for j_max episodes.
+Indirect (model) sources, from a learned source model F_s (eqs. 21-22, `dynamics.py`):
+- `ModelRolloutKnowledge`        eq. 23, N-step return of F_s rolled out under the current pi_i.
+- `SquaredNextStateKnowledge`    Q'(x, u) = ||F_s(x, u)||^2, the prosthesis experiment's choice.
+
+Each source saves to and loads from one pickle-free file (`save`, `load_knowledge`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .dynamics import DynamicsModel, dynamics_from_arrays
+from .io import load_npz, save_npz
+
+__all__ = [
+    "Policy",
+    "StageCost",
+    "FailureCost",
+    "QuadraticCost",
+    "KnowledgeSource",
+    "QTableKnowledge",
+    "ModelRolloutKnowledge",
+    "SquaredNextStateKnowledge",
+    "monte_carlo_table",
+    "q_learning_table",
+    "load_knowledge",
+    "stage_cost_from_dict",
+]
+
+Policy = Callable[[np.ndarray], np.ndarray]
+"""A batch policy: states (B, n) -> actions (B, m)."""
+
+
+# --------------------------------------------------------------------------- stage costs
+class StageCost(ABC):
+    """The source task's stage cost R_s(x_k, u_k), with the transition's terminal flag.
+
+    It sees x_{k+1} too because a failure cost is charged on the transition that fails.
+    """
+
+    @abstractmethod
+    def __call__(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Batch -> (cost (B,), terminal (B,) bool)."""
+
+    @abstractmethod
+    def to_dict(self) -> dict[str, Any]: ...
+
+
+@dataclass(frozen=True)
+class FailureCost(StageCost):
+    """Cost 1 on the transition whose next state leaves the box |x_i| <= bounds_i, else 0.
+
+    The cart-pole's cost (Si & Wang's r = -1 on failure); the failed state is terminal.
+    """
+
+    bounds: tuple[float, ...]
+
+    def __call__(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        fail = np.any(np.abs(x_next) > np.asarray(self.bounds), axis=1)
+        return fail.astype(np.float64), fail
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "failure", "bounds": list(self.bounds)}
+
+
+@dataclass(frozen=True)
+class QuadraticCost(StageCost):
+    """R(x, u) = sum_i w_x,i x_i^2 + sum_j w_u,j u_j^2; never terminal."""
+
+    state_weight: tuple[float, ...]
+    action_weight: tuple[float, ...]
+
+    def __call__(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        c = (x**2) @ np.asarray(self.state_weight) + (u**2) @ np.asarray(self.action_weight)
+        return c, np.zeros(x.shape[0], dtype=bool)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"type": "quadratic", "state_weight": list(self.state_weight),
+                "action_weight": list(self.action_weight)}
+
+
+def stage_cost_from_dict(d: dict[str, Any]) -> StageCost:
+    kind = d.get("type")
+    if kind == "failure":
+        return FailureCost(tuple(float(b) for b in d["bounds"]))
+    if kind == "quadratic":
+        return QuadraticCost(tuple(map(float, d["state_weight"])), tuple(map(float, d["action_weight"])))
+    raise ValueError(f"stage cost type = {kind!r} is not allowed: choose 'failure' or 'quadratic'")
+
+
+# --------------------------------------------------------------------------- sources
+class KnowledgeSource(ABC):
+    """Knowledge Q' from a source task; `value` is the unweighted Q'(x, u)."""
+
+    kind: str = "abstract"
+    needs_policy: bool = False
+    """True when Q' depends on the learner's current policy pi_i (eq. 23)."""
+
+    meta: dict[str, Any]
+
+    @abstractmethod
+    def value(self, x: np.ndarray, u: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        """Unweighted Q'(x, u) for a batch; `policy` is pi_i when `needs_policy`."""
+
+    @abstractmethod
+    def state_value(self, x: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        """A state potential V'(x) from the same knowledge (used by potential-based shaping)."""
+
+    @abstractmethod
+    def _arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]: ...
+
+    def save(self, path: str | Path) -> Path:
+        settings, arrays = self._arrays()
+        return save_npz(path, f"knowledge/{self.kind}", {"settings": settings, "meta": self.meta}, arrays)
+
+    def fingerprint(self) -> str:
+        """A short content hash: the knowledge version a server reports."""
+        settings, arrays = self._arrays()
+        h = hashlib.sha256(json.dumps({"kind": self.kind, "settings": settings}, sort_keys=True).encode())
+        for k in sorted(arrays):
+            h.update(k.encode())
+            h.update(np.ascontiguousarray(arrays[k]).tobytes())
+        return h.hexdigest()[:12]
+
+
+class QTableKnowledge(KnowledgeSource):
+    """A source Q-table used directly: Q'(x, u) = Q_s(x, u)  (eq. 17; eq. 20 after Q-learning).
+
+    `state_map` maps target state indices to source state indices when the tasks' state
+    spaces differ (an inter-task mapping, e.g. a larger grid onto the source grid).
+    """
+
+    kind = "qtable"
+
+    def __init__(self, table: np.ndarray, state_map: np.ndarray | None = None,
+                 meta: dict[str, Any] | None = None) -> None:
+        table = np.asarray(table, dtype=np.float64)
+        if table.ndim != 2:
+            raise ValueError(f"Q-table has shape {table.shape}: expected (n_states, n_actions)")
+        if not np.all(np.isfinite(table)):
+            raise ValueError("Q-table contains non-finite values")
+        if state_map is not None:
+            state_map = np.asarray(state_map, dtype=np.int64)
+            if state_map.ndim != 1 or state_map.min() < 0 or state_map.max() >= table.shape[0]:
+                raise ValueError(f"state_map must be 1-D with indices in [0, {table.shape[0]})")
+        self.table = table
+        self.state_map = state_map
+        self.meta = dict(meta or {})
+
+    @classmethod
+    def from_table(cls, table: np.ndarray, **kwargs: Any) -> QTableKnowledge:
+        """eq. 17: the Q-table of the source task, transferred as is."""
+        return cls(table, **kwargs)
+
+    def with_state_map(self, state_map: np.ndarray) -> QTableKnowledge:
+        return QTableKnowledge(self.table, state_map, self.meta)
+
+    def _src(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.int64)
+        return self.state_map[x] if self.state_map is not None else x
+
+    def value(self, x: np.ndarray, u: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        return self.table[self._src(x), np.asarray(u, dtype=np.int64)]
+
+    def state_value(self, x: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        return self.table[self._src(x)].min(axis=-1)
+
+    def _arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        arrays = {"table": self.table}
+        if self.state_map is not None:
+            arrays["state_map"] = self.state_map
+        return {}, arrays
+
+
+def monte_carlo_table(
+    sample: Callable[[int, int, np.random.Generator], tuple[int, float, bool]],
+    n_states: int,
+    n_actions: int,
+    mu: Callable[[int, np.random.Generator], int],
+    horizon: int,
+    gamma: float,
+    rollouts: int,
+    rng: np.random.Generator,
+    meta: dict[str, Any] | None = None,
+) -> QTableKnowledge:
+    """eq. 18: Q'(x, u) = R_s(x, u) + sum_{j=1}^{N-1} gamma^j R_s(x_j, mu(x_j)), averaged.
+
+    `sample(s, a, rng) -> (s_next, cost, terminal)` simulates the source task from any state;
+    `mu(s, rng)` is the exploratory or pretrained policy; the average over `rollouts` Monte-Carlo
+    trajectories of N = `horizon` steps estimates the expectation. Terminal states end a rollout.
+    """
+    if horizon < 1 or rollouts < 1:
+        raise ValueError(f"horizon = {horizon} and rollouts = {rollouts} must both be >= 1")
+    table = np.zeros((n_states, n_actions))
+    for s0 in range(n_states):
+        for a0 in range(n_actions):
+            total = 0.0
+            for _ in range(rollouts):
+                s, a, disc, ret = s0, a0, 1.0, 0.0
+                for _j in range(horizon):
+                    s, c, term = sample(s, a, rng)
+                    ret += disc * c
+                    if term:
+                        break
+                    disc *= gamma
+                    a = mu(s, rng)
+                total += ret
+            table[s0, a0] = total / rollouts
+    info = {"source": "monte_carlo", "horizon": horizon, "rollouts": rollouts, "gamma": gamma}
+    return QTableKnowledge(table, meta={**info, **(meta or {})})
+
+
+def q_learning_table(learn_episode: Callable[[np.ndarray], None], n_states: int, n_actions: int,
+                     episodes: int, meta: dict[str, Any] | None = None) -> QTableKnowledge:
+    """eqs. 19-20: Q-learning on the source task for j_max = `episodes` episodes.
+
+    `learn_episode(Q)` runs one episode of plain Q-learning (eq. 19) on the source and updates
+    Q in place; `tabular.QLearningAgent.run_episode` is the project's implementation.
+    """
+    table = np.zeros((n_states, n_actions))
+    for _ in range(episodes):
+        learn_episode(table)
+    return QTableKnowledge(table, meta={"source": "q_learning", "episodes": episodes, **(meta or {})})
+
+
+class ModelRolloutKnowledge(KnowledgeSource):
+    """eq. 23: the N-step source cost of a rollout of F_s under the current policy pi_i.
+
+    From (x_0, u_0) = (x, u): x_{j+1} = F_s(x_j, u_j), u_j = pi_i(x_j) for j >= 1, and
+    Q'(x, u) = sum_{j=0}^{N-1} gamma^j R_s(x_j, u_j), stopped at a terminal (failed) state.
+    """
+
+    kind = "model_rollout"
+    needs_policy = True
+
+    def __init__(self, model: DynamicsModel, cost: StageCost, gamma: float, horizon: int,
+                 meta: dict[str, Any] | None = None) -> None:
+        if not 0.0 < gamma < 1.0:
+            raise ValueError(f"gamma = {gamma!r} is not allowed: it must lie in (0, 1)")
+        if horizon < 1:
+            raise ValueError(f"horizon N = {horizon!r} is not allowed: it must be >= 1")
+        self.model = model
+        self.cost = cost
+        self.gamma = gamma
+        self.horizon = horizon
+        self.meta = dict(meta or {})
+
+    def value(self, x: np.ndarray, u: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        if policy is None:
+            raise ValueError("model-rollout knowledge (eq. 23) needs the current policy pi_i")
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        u = np.asarray(u, dtype=np.float64).reshape(x.shape[0], -1)
+        total = np.zeros(x.shape[0])
+        alive = np.ones(x.shape[0], dtype=bool)
+        disc = 1.0
+        predict = getattr(self.model, "predict_unchecked", self.model.predict)
+        for j in range(self.horizon):
+            x_next = predict(x, u)
+            c, term = self.cost(x, u, x_next)
+            total += disc * np.where(alive, c, 0.0)
+            alive &= ~term
+            if j == self.horizon - 1 or not alive.any():
+                break
+            disc *= self.gamma
+            x = x_next
+            u = np.asarray(policy(x), dtype=np.float64).reshape(x.shape[0], -1)
+        return total
+
+    def state_value(self, x: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        if policy is None:
+            raise ValueError("model-rollout knowledge (eq. 23) needs the current policy pi_i")
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        return self.value(x, policy(x), policy)
+
+    def _arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        mmeta, marrays = self.model.to_arrays()
+        settings = {"gamma": self.gamma, "horizon": self.horizon, "cost": self.cost.to_dict(),
+                    "model_kind": self.model.kind, "model": mmeta}
+        return settings, {f"model.{k}": v for k, v in marrays.items()}
+
+
+class SquaredNextStateKnowledge(KnowledgeSource):
+    """Q'(x, u) = ||F_s(x, u)||^2: the squared predicted next state (the prosthesis experiment).
+
+    With the state an error vector, this is the source model's prediction of how large the
+    error will be after applying u: low for adjustments that worked on the source subject.
+    """
+
+    kind = "squared_next_state"
+
+    def __init__(self, model: DynamicsModel, action_low: float = -1.0, action_high: float = 1.0,
+                 meta: dict[str, Any] | None = None) -> None:
+        self.model = model
+        self.action_low = float(action_low)
+        self.action_high = float(action_high)
+        self.meta = dict(meta or {})
+
+    def value(self, x: np.ndarray, u: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        x_hat = self.model.predict(x, u)
+        return np.sum(x_hat**2, axis=1)
+
+    def state_value(self, x: np.ndarray, policy: Policy | None = None, iters: int = 200) -> np.ndarray:
+        """V'(x) = min over the action box of ||F_s(x, u)||^2 (projected gradient on u).
+
+        Exact for a linear F_s (a convex problem) up to the iteration budget; a local minimum
+        for an MLP. The gradient is taken by finite differences so any model works.
+        """
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        m = self.model.action_dim
+        u = np.zeros((x.shape[0], m))
+        eps, step = 1e-5, 0.1
+        for _ in range(iters):
+            base = self.value(x, u)
+            grad = np.empty_like(u)
+            for j in range(m):
+                du = np.zeros(m)
+                du[j] = eps
+                grad[:, j] = (self.value(x, u + du) - base) / eps
+            u = np.clip(u - step * grad, self.action_low, self.action_high)
+        return self.value(x, u)
+
+    def _arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        mmeta, marrays = self.model.to_arrays()
+        settings = {"model_kind": self.model.kind, "model": mmeta,
+                    "action_low": self.action_low, "action_high": self.action_high}
+        return settings, {f"model.{k}": v for k, v in marrays.items()}
+
+
+@dataclass
+class _Loaded:
+    settings: dict[str, Any]
+    meta: dict[str, Any]
+    arrays: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def model(self) -> DynamicsModel:
+        marr = {k[len("model."):]: v for k, v in self.arrays.items() if k.startswith("model.")}
+        return dynamics_from_arrays(self.settings["model_kind"], self.settings["model"], marr)
+
+
+def load_knowledge(path: str | Path) -> KnowledgeSource:
+    """Load any knowledge source written by `KnowledgeSource.save`."""
+    header, arrays = load_npz(path)
+    kind = str(header.get("kind", ""))
+    ld = _Loaded(header.get("settings", {}), header.get("meta", {}), arrays)
+    if kind == "knowledge/qtable":
+        return QTableKnowledge(arrays["table"], arrays.get("state_map"), ld.meta)
+    if kind == "knowledge/model_rollout":
+        s = ld.settings
+        return ModelRolloutKnowledge(ld.model(), stage_cost_from_dict(s["cost"]), float(s["gamma"]),
+                                     int(s["horizon"]), ld.meta)
+    if kind == "knowledge/squared_next_state":
+        s = ld.settings
+        return SquaredNextStateKnowledge(ld.model(), s["action_low"], s["action_high"], ld.meta)
+    raise ValueError(f"{str(path)!r} holds {kind!r}: not a knowledge source this version can read")

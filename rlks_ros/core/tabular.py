@@ -1,0 +1,191 @@
+"""Tabular RL-KS: Q-learning on the knowledge-shaped cost (paper eq. 16, Section VI-A).
+
+Two forms of the same update:
+- `shaped_value_iteration`: the exact iteration Q_{i+1} = R'_i + gamma E[min_u' Q_i(x', u')]
+  (eq. 16; eq. 8 when there is no knowledge) on a known finite MDP. Used to check the paper's
+  theorems and to compute the similarity D of Definition 2 exactly.
+- `TabularAgent`: the sampled form, epsilon-greedy Q-learning with learning rate a on R',
+  Q(x,u) <- Q(x,u) + a [R'(x,u) + gamma min_u' Q(x',u') - Q(x,u)]. Without a shaper (R_f = 0) it
+  is plain Q-learning (eq. 19), which is also how the source Q-table of eqs. 19-20 is learned.
+
+Costs, not rewards: environments that report rewards are used with cost = -reward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+
+from .shaping import AlphaSchedule, KnowledgeLike, Shaper, shaping_term
+
+__all__ = ["TabularMDP", "TabularConfig", "TabularAgent", "shaped_value_iteration", "greedy_policy"]
+
+
+@dataclass(frozen=True)
+class TabularMDP:
+    """A finite MDP in cost form: P[x, u, x'] transition probabilities, C[x, u] expected cost.
+
+    Terminal states are absorbing with no future cost (their rows of Q stay 0).
+    """
+
+    P: np.ndarray
+    C: np.ndarray
+    terminal: np.ndarray
+
+    def __post_init__(self) -> None:
+        s, a, s2 = self.P.shape
+        if s != s2 or self.C.shape != (s, a) or self.terminal.shape != (s,):
+            raise ValueError(f"inconsistent MDP shapes P {self.P.shape}, C {self.C.shape}, "
+                             f"terminal {self.terminal.shape}")
+        if not np.allclose(self.P.sum(axis=2), 1.0):
+            raise ValueError("each P[x, u, :] must sum to 1")
+
+    @property
+    def n_states(self) -> int:
+        return self.P.shape[0]
+
+    @property
+    def n_actions(self) -> int:
+        return self.P.shape[1]
+
+
+def greedy_policy(Q: np.ndarray) -> np.ndarray:
+    """pi_i(x) = argmin_u Q_i(x, u)  (eq. 14); ties go to the lowest action index."""
+    return np.argmin(Q, axis=1)
+
+
+def shaped_value_iteration(
+    mdp: TabularMDP,
+    gamma: float,
+    iterations: int,
+    knowledge: np.ndarray | None = None,
+    schedule: AlphaSchedule | None = None,
+    Q0: np.ndarray | None = None,
+) -> np.ndarray:
+    """Exact RL-KS iteration (eq. 16), returning the stack Q_0, Q_1, ..., Q_iterations.
+
+    R'_i(x, u) = C(x, u) + alpha_i [Q'(x, u) - gamma sum_x' P(x'|x,u) Q'(x', pi_i(x'))] with
+    pi_i greedy in Q_i (eqs. 9, 10, 14). `knowledge` is the unweighted Q' table over the
+    MDP's states and actions. With no knowledge this is eq. 8.
+    """
+    S, A = mdp.n_states, mdp.n_actions
+    live = (~mdp.terminal).astype(np.float64)
+    Q = np.zeros((S, A)) if Q0 is None else np.array(Q0, dtype=np.float64)
+    out = np.empty((iterations + 1, S, A))
+    out[0] = Q
+    for i in range(iterations):
+        v = Q.min(axis=1) * live
+        R = mdp.C.copy()
+        if knowledge is not None and schedule is not None:
+            pi = greedy_policy(Q)
+            q_next = knowledge[np.arange(S), pi] * live
+            R = R + shaping_term(schedule(i), knowledge, mdp.P @ q_next, gamma)
+        Q = R + gamma * (mdp.P @ v)
+        Q[mdp.terminal] = 0.0
+        out[i + 1] = Q
+    return out
+
+
+@dataclass(frozen=True)
+class TabularConfig:
+    """Settings of tabular Q-learning / RL-KS (defaults: the paper's windy gridworld)."""
+
+    lr: float = 0.1
+    """Learning rate a."""
+    gamma: float = 0.9
+    """Discount factor."""
+    epsilon: float = 0.1
+    """Exploration probability of the epsilon-greedy behaviour policy."""
+    alpha_index: Literal["episode", "step"] = "episode"
+    """What the iteration index i of alpha_i counts: episodes (default) or updates."""
+
+    def __post_init__(self) -> None:
+        for name in ("lr", "gamma"):
+            v = getattr(self, name)
+            if not 0.0 < v <= 1.0:
+                raise ValueError(f"TabularConfig.{name} = {v!r} is not allowed: it must lie in (0, 1]")
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(f"TabularConfig.epsilon = {self.epsilon!r} is not allowed: "
+                             "it must lie in [0, 1]")
+        if self.alpha_index not in ("episode", "step"):
+            raise ValueError(f"alpha_index = {self.alpha_index!r}: choose 'episode' or 'step'")
+
+
+class TabularAgent:
+    """epsilon-greedy Q-learning on R' (eq. 16); plain Q-learning (eq. 19) without a shaper.
+
+    `q_init` starts the table from a given array (the Q-value initialisation baseline).
+    """
+
+    def __init__(self, n_states: int, n_actions: int, config: TabularConfig,
+                 rng: np.random.Generator, shaper: Shaper | None = None,
+                 q_init: np.ndarray | None = None) -> None:
+        self.config = config
+        self.rng = rng
+        self.shaper = shaper
+        self.Q = np.zeros((n_states, n_actions)) if q_init is None else np.array(q_init, dtype=float)
+        if self.Q.shape != (n_states, n_actions):
+            raise ValueError(f"q_init has shape {self.Q.shape}, expected {(n_states, n_actions)}")
+        self.episode = 0
+        self.steps = 0
+
+    @property
+    def iteration(self) -> int:
+        """The index i of alpha_i."""
+        return self.episode if self.config.alpha_index == "episode" else self.steps
+
+    def greedy(self, s: int) -> int:
+        """argmin_u Q(s, u) with ties broken at random (all-zero rows are common early on)."""
+        row = self.Q[s]
+        best = np.flatnonzero(row == row.min())
+        return int(best[0]) if best.size == 1 else int(self.rng.choice(best))
+
+    def act(self, s: int) -> int:
+        if self.rng.random() < self.config.epsilon:
+            return int(self.rng.integers(self.Q.shape[1]))
+        return self.greedy(s)
+
+    def shaped(self, s: int, a: int, cost: float, s_next: int, terminal: bool) -> float:
+        """R' for one transition; u_{k+1} = pi_i(x_{k+1}) is the greedy action (eq. 14)."""
+        if self.shaper is None or not self.shaper.active(self.iteration):
+            return cost
+        a_next = int(np.argmin(self.Q[s_next]))
+        out, _ = self.shaper(np.array([cost]), np.array([s]), np.array([a]), np.array([s_next]),
+                             np.array([a_next]), np.array([terminal]), self.iteration)
+        return float(out[0])
+
+    def update(self, s: int, a: int, cost: float, s_next: int, terminal: bool) -> float:
+        """One sampled update of eq. 16; returns the TD error."""
+        r = self.shaped(s, a, cost, s_next, terminal)
+        target = r if terminal else r + self.config.gamma * self.Q[s_next].min()
+        td = target - self.Q[s, a]
+        self.Q[s, a] += self.config.lr * td
+        self.steps += 1
+        return float(td)
+
+    def run_episode(self, env: gym.Env, seed: int | None = None, learn: bool = True) -> dict[str, Any]:
+        """One episode on a Gymnasium env with discrete observations; cost = -reward."""
+        s, _ = env.reset(seed=seed)
+        total, n = 0.0, 0
+        while True:
+            a = self.act(int(s))
+            s_next, reward, terminated, truncated, _ = env.step(a)
+            total += float(reward)
+            n += 1
+            if learn:
+                self.update(int(s), a, -float(reward), int(s_next), bool(terminated))
+            s = s_next
+            if terminated or truncated:
+                break
+        self.episode += 1
+        return {"return": total, "steps": n, "reached": bool(terminated)}
+
+
+def knowledge_q_table(knowledge: KnowledgeLike, n_states: int, n_actions: int) -> np.ndarray:
+    """Tabulate a tabular knowledge source over all (state, action) pairs."""
+    s = np.repeat(np.arange(n_states), n_actions)
+    a = np.tile(np.arange(n_actions), n_states)
+    return np.asarray(knowledge.value(s, a)).reshape(n_states, n_actions)

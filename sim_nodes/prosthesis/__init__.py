@@ -1,0 +1,26 @@
+"""PyBullet knee-prosthesis gait simulator and the impedance-tuning environment.
+
+- `walker.ProsthesisWalker`: planar human-prosthesis walker; `run_cycle(impedance)`.
+- `controller`: the finite-state impedance controller's phase machine.
+- `features.FeatureSpec`: targets, tolerances, failure bounds.
+- `prescribed.load_prescribed`: the calibrated prescribed impedance (data/*.json).
+- `env.ProsthesisTuningEnv`: Gymnasium `sim_nodes/ProsthesisTuning-v0`.
+- `sensitivity.sensitivity_report`, `sensitivity.benchmark_speed`.
+"""
+
+from sim_nodes.prosthesis.features import FeatureSpec
+from sim_nodes.prosthesis.phases import PHASE_NAMES, Phase, validate_impedance
+from sim_nodes.prosthesis.prescribed import load_prescribed, prescribed_impedance
+from sim_nodes.prosthesis.walker import GaitCycleResult, ProsthesisWalker, WalkerConfig
+
+__all__ = [
+    "PHASE_NAMES",
+    "FeatureSpec",
+    "GaitCycleResult",
+    "Phase",
+    "ProsthesisWalker",
+    "WalkerConfig",
+    "load_prescribed",
+    "prescribed_impedance",
+    "validate_impedance",
+]

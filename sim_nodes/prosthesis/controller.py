@@ -1,0 +1,112 @@
+"""Finite-state impedance controller (FS-IC) of the prosthetic knee (paper Sec. VII-C).
+
+Phase switching rules (theta = knee flexion, omega its rate, load = filtered vertical
+ground reaction on the prosthetic foot as a fraction of body weight):
+
+- SWE/SWF -> STF (heel strike): load above `load_on` for `load_hold_s`, after at least
+  `min_swing_s` of swing, with the knee extended below `strike_max_rad` (a contact of a
+  flexed leg is a toe scuff, not a heel strike). A strike from SWF skips SWE (reported as
+  a missing phase).
+- STF -> STE: the knee stops flexing (omega < -`omega_switch`) after `min_time_s[STF]`.
+- STE -> SWF: the knee flexes `reflex_rad` beyond its STE minimum (pre-swing) or the foot
+  unloads (load below `load_off`), after `min_time_s[STE]`.
+- SWF -> SWE: the knee stops flexing (omega < -`omega_switch`) with the foot unloaded
+  (load below `load_off` held for `load_hold_s`), after `min_time_s[SWF]`.
+
+Why the hysteresis (two load thresholds, hold time) and minimum phase times: the contact
+force of a rigid-contact solver flickers, and a switch on a single sample makes the phase
+machine chatter (seen in the first prototype).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim_nodes.prosthesis.phases import Phase
+
+
+@dataclass(frozen=True)
+class PhaseMachineConfig:
+    """Switching thresholds of the phase machine."""
+
+    load_on: float = 0.15
+    """Heel-strike threshold on the prosthetic foot load, fraction of body weight."""
+    load_off: float = 0.05
+    """Unloaded (toe-off) threshold, fraction of body weight."""
+    load_hold_s: float = 0.01
+    """Time the load must stay past a threshold before it counts, s."""
+    load_filter_s: float = 0.005
+    """Time constant of the first-order low-pass filter on the load signal, s."""
+    omega_switch: float = 0.1
+    """Knee velocity that counts as 'stopped flexing', rad/s."""
+    reflex_rad: float = float(np.deg2rad(3.0))
+    """Knee flexion beyond the STE minimum that starts pre-swing (STE -> SWF), rad."""
+    min_time_s: tuple[float, float, float, float] = field(default=(0.04, 0.05, 0.08, 0.04))
+    """Minimum time in each phase (STF, STE, SWF, SWE) before it may end, s."""
+    min_swing_s: float = 0.3
+    """Minimum time from the end of stance (STE -> SWF) to the next heel strike, s."""
+    strike_max_rad: float = float(np.deg2rad(30.0))
+    """Largest knee flexion at which a foot contact counts as a heel strike, rad."""
+    torque_limit_nm: float = 250.0
+    """Prosthetic knee torque limit (actuator saturation), N m."""
+
+
+def impedance_torque(k: float, b: float, theta_e: float, theta: float, omega: float) -> float:
+    """Knee extension torque T = K (theta - theta_e) + B omega, N m (paper Sec. VII-C)."""
+    return k * (theta - theta_e) + b * omega
+
+
+class PhaseMachine:
+    """Stateful phase switching; `update` is called once per simulation step."""
+
+    def __init__(self, config: PhaseMachineConfig, dt: float) -> None:
+        self.config = config
+        self.dt = dt
+        self._alpha = dt / (config.load_filter_s + dt)
+        self.reset(Phase.SWE)
+
+    def reset(self, phase: Phase) -> None:
+        self.phase = phase
+        self.time_in_phase = 0.0
+        self.time_since_stance = 1.0
+        self.load = 0.0
+        self._on_time = 0.0
+        self._off_time = 0.0
+        self._ste_min = np.inf
+
+    def update(self, theta: float, omega: float, raw_load: float) -> tuple[Phase, bool]:
+        """Advance by one step; return (phase, heel_strike) for the coming step."""
+        c = self.config
+        self.load += self._alpha * (raw_load - self.load)
+        self._on_time = self._on_time + self.dt if self.load > c.load_on else 0.0
+        self._off_time = self._off_time + self.dt if self.load < c.load_off else 0.0
+        self.time_in_phase += self.dt
+        self.time_since_stance += self.dt
+        loaded = self._on_time >= c.load_hold_s
+        unloaded = self._off_time >= c.load_hold_s
+        ph = self.phase
+        ready = self.time_in_phase >= c.min_time_s[ph]
+        new = ph
+        strike = False
+        if ph in (Phase.SWF, Phase.SWE):
+            if loaded and self.time_since_stance >= c.min_swing_s and theta < c.strike_max_rad and (
+                ph == Phase.SWE and ready or ph == Phase.SWF
+            ):
+                new, strike = Phase.STF, True
+            elif ph == Phase.SWF and ready and unloaded and omega < -c.omega_switch:
+                new = Phase.SWE
+        elif ph == Phase.STF:
+            if ready and omega < -c.omega_switch:
+                new = Phase.STE
+        else:  # STE
+            self._ste_min = min(self._ste_min, theta)
+            if ready and (theta > self._ste_min + c.reflex_rad or unloaded):
+                new = Phase.SWF
+                self.time_since_stance = 0.0
+        if new != ph:
+            self.phase = new
+            self.time_in_phase = 0.0
+            self._ste_min = np.inf
+        return self.phase, strike

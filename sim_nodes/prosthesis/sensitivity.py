@@ -1,0 +1,166 @@
+"""Is the plant worth tuning? Feature sensitivity, body-weight transfer and speed.
+
+`sensitivity_report` sweeps each phase's K, B and theta_e over +-`frac` of the prescribed
+value (others fixed) and records that phase's peak and duration (mean of steady cycles
+after a reset), whether every point walked regularly (no failure flag, one phase cycle
+per gait cycle), whether the response is smooth (no adjacent step larger than
+`jump_factor` times the mean step and 2 tolerances) and whether it moves by more than
+the tolerance. It also evaluates the prescribed set and the mass-scaled set (K, B times
+body_weight / 0.10) at other body weights. `benchmark_speed` measures cycles per second.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from sim_nodes.prosthesis.features import FeatureSpec
+from sim_nodes.prosthesis.phases import FEATURE_COLUMNS, IMPEDANCE_COLUMNS, PHASE_NAMES
+from sim_nodes.prosthesis.prescribed import prescribed_impedance
+from sim_nodes.prosthesis.walker import ProsthesisWalker, WalkerConfig
+
+
+def _features(walker: ProsthesisWalker, imp, n_cycles: int):
+    walker.reset(imp)
+    res = walker.run_cycles(imp, n_cycles)
+    failed = [r.reason for r in res if r.failed]
+    return np.mean([r.features for r in res], axis=0), failed
+
+
+def sensitivity_report(
+    body_weight: float = 0.10,
+    frac: float = 0.2,
+    n_points: int = 5,
+    n_cycles: int = 3,
+    impedance: ArrayLike | None = None,
+    body_weights: tuple[float, ...] = (0.08, 0.09, 0.11, 0.12),
+    phases: tuple[int, ...] = (0, 1, 2, 3),
+    jump_factor: float = 3.0,
+    config: WalkerConfig | None = None,
+) -> dict[str, Any]:
+    """Sensitivity of each phase's features to its own parameters (JSON-ready dict)."""
+    if n_points < 3 or n_points % 2 == 0:
+        raise ValueError(f"n_points = {n_points!r} must be odd and >= 3")
+    spec = FeatureSpec()
+    tol = spec.tolerances[0]
+    base = np.asarray(impedance if impedance is not None else prescribed_impedance(), float)
+    walker = ProsthesisWalker(body_weight, config)
+    scales = np.linspace(-frac, frac, n_points)
+    try:
+        f0, fail0 = _features(walker, base, n_cycles)
+        report: dict[str, Any] = {
+            "body_weight": body_weight, "frac": frac, "scales": scales.tolist(),
+            "tolerance": {"peak_rad": float(tol[0]), "duration_s": float(tol[1])},
+            "base_features": f0.tolist(), "base_failures": fail0,
+            "target_features": spec.targets.tolist(), "phases": {},
+        }
+        all_ok = True
+        for ph in phases:
+            name = PHASE_NAMES[ph]
+            entry: dict[str, Any] = {"params": {}}
+            moved = np.zeros(2, dtype=bool)
+            for j, pname in enumerate(IMPEDANCE_COLUMNS):
+                vals = np.zeros((n_points, 2))
+                failures: list[str] = []
+                for k, s in enumerate(scales):
+                    imp = base.copy()
+                    imp[ph, j] *= 1.0 + s
+                    f, fl = (f0, fail0) if s == 0 else _features(walker, imp, n_cycles)
+                    vals[k] = f[ph]
+                    failures += fl
+                steps = np.abs(np.diff(vals, axis=0))
+                span = np.abs(vals[-1] - vals[0])
+                smooth = [
+                    bool(np.all(steps[:, c] <= max(jump_factor * steps[:, c].mean(), 2 * tol[c])))
+                    for c in range(2)
+                ]
+                d = np.diff(vals, axis=0)
+                monotone = [bool(np.all(d[:, c] >= -tol[c] / 2) or np.all(d[:, c] <= tol[c] / 2))
+                            for c in range(2)]
+                responds = [bool(np.ptp(vals[:, c]) > tol[c]) for c in range(2)]
+                moved |= np.array(responds)
+                entry["params"][pname] = {
+                    "values": (base[ph, j] * (1 + scales)).tolist(),
+                    FEATURE_COLUMNS[0]: vals[:, 0].tolist(),
+                    FEATURE_COLUMNS[1]: vals[:, 1].tolist(),
+                    "change_minus": (vals[0] - f0[ph]).tolist(),
+                    "change_plus": (vals[-1] - f0[ph]).tolist(),
+                    "span": span.tolist(),
+                    "smooth": smooth, "monotone": monotone, "responds": responds,
+                    "regular": not failures, "failures": failures,
+                }
+                all_ok &= all(smooth) and not failures
+            entry["peak_responds"] = bool(moved[0])
+            entry["duration_responds"] = bool(moved[1])
+            all_ok &= bool(moved.all())
+            report["phases"][name] = entry
+        report["all_requirements_met"] = bool(all_ok)
+        report["body_weight_transfer"] = _transfer(walker, base, body_weight, body_weights,
+                                                   n_cycles, spec)
+    finally:
+        walker.close()
+    return report
+
+
+def _transfer(walker, base, bw0, body_weights, n_cycles, spec) -> dict[str, Any]:
+    """Errors of the source impedance and of the mass-scaled impedance at each body weight.
+
+    All human masses and human-side gains scale with body weight, so a set meeting the
+    target at bw0 meets it at bw exactly when K and B are scaled by bw / bw0."""
+    out = {}
+    tol = spec.tolerances
+    for bw in body_weights:
+        walker.set_body_weight(bw)
+        f_src, fl_src = _features(walker, base, n_cycles)
+        scaled = base.copy()
+        scaled[:, :2] *= bw / bw0
+        f_sc, fl_sc = _features(walker, scaled, n_cycles)
+        e_src, e_sc = f_src - spec.targets, f_sc - spec.targets
+        out[f"{bw:.2f}"] = {
+            "source_impedance_errors": e_src.tolist(),
+            "source_in_tolerance": bool(np.all(np.abs(e_src) < tol)) and not fl_src,
+            "scaled_impedance": scaled.tolist(),
+            "scaled_impedance_errors": e_sc.tolist(),
+            "scaled_in_tolerance": bool(np.all(np.abs(e_sc) < tol)) and not fl_sc,
+        }
+    walker.set_body_weight(bw0)
+    return out
+
+
+def benchmark_speed(
+    n_cycles: int = 40, body_weight: float = 0.10, impedance: ArrayLike | None = None,
+    config: WalkerConfig | None = None,
+) -> dict[str, Any]:
+    """Gait cycles per second of simulation in DIRECT mode on this core."""
+    imp = np.asarray(impedance if impedance is not None else prescribed_impedance(), float)
+    walker = ProsthesisWalker(body_weight, config)
+    try:
+        t0 = time.perf_counter()
+        walker.reset(imp)
+        t_reset = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = walker.run_cycles(imp, n_cycles)
+        elapsed = time.perf_counter() - t0
+    finally:
+        walker.close()
+    sim_time = float(sum(r.duration_s for r in res))
+    return {
+        "n_cycles": n_cycles,
+        "cycles_per_second": n_cycles / elapsed,
+        "real_time_factor": sim_time / elapsed,
+        "seconds_per_cycle": elapsed / n_cycles,
+        "reset_seconds": t_reset,
+        "failed_cycles": sum(r.failed for r in res),
+        "dt": walker.config.dt,
+        "solver_iterations": walker.config.solver_iterations,
+    }
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(benchmark_speed(), indent=2))
+    print(json.dumps(sensitivity_report(), indent=1))

@@ -1,0 +1,125 @@
+"""The Gymnasium tuning environment sim_nodes/ProsthesisTuning-v0."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import sim_nodes  # noqa: F401  (registers the environments)
+from sim_nodes.prosthesis.env import (
+    ProsthesisTuningEnv,
+    errors_to_observation,
+    observation_to_errors,
+)
+from sim_nodes.prosthesis.features import FeatureSpec
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = ProsthesisTuningEnv(max_cycles=5)
+    yield e
+    e.close()
+
+
+def test_check_env():
+    e = gym.make("sim_nodes/ProsthesisTuning-v0", max_cycles=3)
+    check_env(e.unwrapped, skip_render_check=True)
+    e.close()
+
+
+def test_reset_is_seeded(env):
+    o1, i1 = env.reset(seed=3)
+    o2, i2 = env.reset(seed=3)
+    o3, i3 = env.reset(seed=4)
+    assert np.array_equal(o1, o2) and np.array_equal(i1["impedance"], i2["impedance"])
+    assert not np.array_equal(i1["impedance"], i3["impedance"])
+    rel = i1["impedance"] / env.prescribed - 1.0
+    assert np.all(np.abs(rel) <= 0.1 + 1e-12)
+
+
+def test_exact_start_and_given_start(env):
+    _, info = env.reset(seed=0, options={"exact": True})
+    assert np.array_equal(info["impedance"], env.prescribed)
+    assert info["in_tolerance"].all()
+    start = env.prescribed * 1.1
+    _, info = env.reset(seed=0, options={"initial_impedance": start})
+    assert np.allclose(info["impedance"], start)
+
+
+def test_step_info_and_reward(env):
+    env.reset(seed=0, options={"exact": True})
+    u = np.full((4, 3), 0.5, dtype=np.float32)
+    obs, reward, term, trunc, info = env.step(u)
+    assert obs.shape == (4, 2) and obs.dtype == np.float32
+    expected = env.prescribed + 0.5 * 0.05 * np.abs(env.prescribed)
+    assert np.allclose(info["impedance"], expected)
+    assert reward == pytest.approx(-info["phase_costs"].sum())
+    assert info["in_tolerance"].shape == (4,) and info["errors"].shape == (4, 2)
+    assert not term and not trunc
+
+
+def test_impedance_clipped_to_safe_bounds(env):
+    env.reset(seed=0, options={"initial_impedance": env.upper})
+    _, _, _, _, info = env.step(np.ones((4, 3), dtype=np.float32))
+    assert info["clipped"].all()
+    assert np.allclose(info["impedance"], env.upper)
+    _, _, _, _, info = env.step(np.full((4, 3), 5.0))
+    assert info["action_clipped"].all()
+
+
+def test_failure_restarts_trial():
+    e = ProsthesisTuningEnv(max_cycles=10)
+    try:
+        start = e.prescribed.copy()
+        e.reset(seed=0, options={"initial_impedance": start})
+        u = np.zeros((4, 3), dtype=np.float32)
+        u[2, 2] = -1.0  # lower SWF theta_e by 5 % a step until the swing peak fails
+        failures = 0
+        for _ in range(10):
+            _, _, term, trunc, info = e.step(u)
+            assert np.all(np.isfinite(info["errors"]))
+            if info["failure"]:
+                failures += 1
+                assert info["trial"] == 2
+                assert np.allclose(e._impedance, start)
+                break
+        assert failures == 1
+    finally:
+        e.close()
+
+
+def test_success_after_seven_good_cycles():
+    e = ProsthesisTuningEnv(max_cycles=20)
+    try:
+        e.reset(seed=0, options={"exact": True})
+        zero = np.zeros((4, 3), dtype=np.float32)
+        terms = [e.step(zero)[2] for _ in range(7)]
+        assert terms == [False] * 6 + [True]
+    finally:
+        e.close()
+
+
+def test_truncation(env):
+    env.reset(seed=0, options={"exact": True})
+    zero = np.zeros((4, 3), dtype=np.float32)
+    for _ in range(4):
+        env.step(zero)
+    *_, term, trunc, _ = env.step(zero)
+    assert trunc or term
+
+
+def test_observation_error_round_trip():
+    spec = FeatureSpec()
+    err = np.array([[0.1, 0.05], [-0.05, -0.1], [0.0, 0.01], [0.02, 0.0]])
+    assert np.allclose(observation_to_errors(errors_to_observation(err, spec), spec), err,
+                       atol=1e-6)
+    assert np.all(np.abs(errors_to_observation(err * 100, spec)) <= 1.0)
+
+
+def test_bad_kwargs_rejected():
+    with pytest.raises(ValueError, match="body_weight"):
+        ProsthesisTuningEnv(body_weight=1.0)
+    with pytest.raises(ValueError, match="init_noise"):
+        ProsthesisTuningEnv(init_noise=-0.1)
