@@ -1,2 +1,151 @@
-def main() -> None:
-    raise SystemExit("not yet")
+"""`rlks`: experiments, benchmarks and the tuning session from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _floats(s: str) -> list[float]:
+    try:
+        return [float(v) for v in s.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a comma-separated list of numbers") from None
+
+
+def _positive(s: str) -> int:
+    v = int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{s!r} must be an integer >= 1")
+    return v
+
+
+def _common(p: argparse.ArgumentParser, default_out: str) -> None:
+    from rlks_ros.experiments.common import default_workers
+
+    p.add_argument("--runs", type=_positive, default=10, help="runs per method and target (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="experiment seed; run r uses a seed derived from (seed, r)")
+    p.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
+    p.add_argument("--jobs", type=_positive, default=default_workers(), help="worker processes (default: cores)")
+    p.add_argument("--methods", default=None, help="comma-separated subset of the methods")
+    p.add_argument("--alphas", type=_floats, default=[0.5, 0.8], help="alpha_0 values of rlks (default 0.5,0.8)")
+    p.add_argument("--quick", action="store_true", help="a small, fast version (smoke test)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="rlks", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    sub.add_parser("run", help="the main job on its embedded default")
+
+    exp = sub.add_parser("experiment", help="reproduce a paper experiment")
+    esub = exp.add_subparsers(dest="experiment", required=True)
+    g = esub.add_parser("gridworld", help="windy gridworld, Fig. 2")
+    _common(g, "out/gridworld")
+    g.add_argument("--targets", default="wind,size", help="task changes: wind,size (default both)")
+    g.add_argument("--episodes", type=_positive, default=None, help="episodes per run (default 200)")
+    g.add_argument("--oracle", action="store_true", help="also run with the target's own Q* as knowledge")
+    c = esub.add_parser("cartpole", help="cart-pole with a changed pole length, Figs. 4-5")
+    _common(c, "out/cartpole")
+    c.add_argument("--targets", type=_floats, default=None, help="half pole lengths (m), default 0.3,...,0.7")
+    c.add_argument("--max-trials", type=_positive, default=None, help="trials per run (default 1000)")
+    c.add_argument("--success-steps", type=_positive, default=None, help="steps of a successful trial (6000)")
+    c.add_argument("--alpha-index", choices=["trial", "step"], default=None,
+                   help="what i of alpha_i counts (default trial)")
+    c.add_argument("--no-trajectories", action="store_true", help="skip the Fig. 5 runs")
+
+    pl = sub.add_parser("plot", help="redraw the figures of a results.json")
+    pl.add_argument("results", type=Path)
+    pl.add_argument("--out", type=Path, default=None)
+
+    b = sub.add_parser("bench", help="benchmarks (results written to files)")
+    bsub = b.add_subparsers(dest="bench", required=True)
+    bc = bsub.add_parser("cartpole", help="RL-KS / naive samples per target, success, wall and step times")
+    bc.add_argument("--runs", type=_positive, default=10)
+    bc.add_argument("--seed", type=int, default=0)
+    bc.add_argument("--targets", type=_floats, default=[0.3, 0.4, 0.5, 0.6, 0.7])
+    bc.add_argument("--jobs", type=_positive, default=None)
+    bc.add_argument("--out", type=Path, default=Path("out/bench"))
+    bc.add_argument("--quick", action="store_true")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return _dispatch(args)
+    except ValueError as e:
+        print(f"rlks: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _dispatch(args: argparse.Namespace) -> int:
+    from rlks_ros.experiments.common import parse_methods
+
+    if args.command == "run":
+        from rlks_ros.experiments.demo import cartpole_demo
+
+        cartpole_demo()
+        return 0
+    if args.command == "experiment" and args.experiment == "gridworld":
+        from rlks_ros.experiments import gridworld as gw
+        from rlks_ros.experiments.runner import run_gridworld
+
+        cfg = gw.GridworldConfig()
+        if args.quick:
+            cfg = replace(cfg, episodes=60, n_tasks=3, source_episodes=300)
+        if args.episodes:
+            cfg = replace(cfg, episodes=args.episodes)
+        changes = [c.strip() for c in args.targets.split(",") if c.strip()]
+        bad = [c for c in changes if c not in gw.TASK_CHANGES]
+        if bad:
+            raise ValueError(f"--targets = {args.targets!r}: {bad} not allowed; choose from {gw.TASK_CHANGES}")
+        methods = parse_methods(args.methods, ("naive", "rlks", "pbrs", "qinit"))
+        run_gridworld(3 if args.quick and args.runs == 10 else args.runs, args.seed, changes, args.out,
+                      args.jobs, methods, args.alphas, cfg, oracle=args.oracle)
+        return 0
+    if args.command == "experiment" and args.experiment == "cartpole":
+        from rlks_ros.experiments import cartpole as cp
+        from rlks_ros.experiments.common import METHODS
+        from rlks_ros.experiments.runner import quick_cartpole, run_cartpole
+
+        cfg = cp.CartPoleConfig()
+        if args.quick:
+            cfg = quick_cartpole(cfg)
+        if args.max_trials:
+            cfg = replace(cfg, max_trials=args.max_trials)
+        if args.success_steps:
+            cfg = replace(cfg, success_steps=args.success_steps)
+        if args.alpha_index:
+            cfg = replace(cfg, dhdp=replace(cfg.dhdp, alpha_index=args.alpha_index))
+        targets = args.targets or ([0.4, 0.6] if args.quick else list(cp.TARGETS))
+        for t in targets:
+            if not 0.05 <= t <= 5.0:
+                raise ValueError(f"--targets: half pole length {t!r} m is not allowed: use 0.05 .. 5.0 m")
+        runs = 2 if args.quick and args.runs == 10 else args.runs
+        run_cartpole(runs, args.seed, targets, args.out, args.jobs, parse_methods(args.methods, METHODS),
+                     args.alphas, cfg, trajectories=not args.no_trajectories,
+                     trajectory_steps=1000 if args.quick else 5000)
+        return 0
+    if args.command == "plot":
+        from rlks_ros.experiments.common import console, load_results
+        from rlks_ros.experiments.plots import draw_all
+
+        out = args.out or (args.results if args.results.is_dir() else args.results.parent)
+        for p in draw_all(load_results(args.results), out):
+            console.print(f"plot: {p}")
+        return 0
+    if args.command == "bench" and args.bench == "cartpole":
+        from rlks_ros.experiments.bench import bench_cartpole
+
+        bench_cartpole(args.runs, args.seed, args.targets, args.out, args.jobs, args.quick)
+        return 0
+    raise ValueError(f"unknown command {args.command!r}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

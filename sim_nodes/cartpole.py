@@ -110,7 +110,8 @@ class ContinuousCartPoleEnv(gym.Env[np.ndarray, np.ndarray]):
         self.init_angle_range = float(init_angle_range)
         self.render_mode = render_mode
         self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float64)
-        high = np.array([2 * FAILURE_BOUNDS[0] + 1.0, np.inf, 2 * FAILURE_BOUNDS[2] + 1.0, np.inf])
+        # generous finite bounds: a trial ends long before a state could leave them
+        high = np.array([2 * FAILURE_BOUNDS[0] + 1.0, 50.0, 2 * FAILURE_BOUNDS[2] + 1.0, 50.0])
         self.observation_space = spaces.Box(-high, high, dtype=np.float64)
         self._state = (0.0, 0.0, 0.0, 0.0)
         self._t = 0

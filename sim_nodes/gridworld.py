@@ -7,8 +7,11 @@ direction after its own move (the wind of the cell it starts the step in), clipp
 Reward -0.1 per step, +10 on reaching the goal (terminal); episodes last at most 30 steps.
 
 The base task (the paper's Fig. 1a, whose exact start, goal and wind directions are not given
-in the text, so these are this project's choice): 5 x 6 grid, start (2, 0), goal (2, 5), the
-nine windy cells rows 1-3 x columns 2-4 (the paper's (2, 3)..(4, 5)) all blowing north.
+in the text, so these are this project's choice, after Sutton & Barto's windy gridworld): 5 x 6
+grid, start (3, 0), goal (3, 4) (the paper's (4, 1) and (4, 5)), the nine windy cells rows 1-3 x
+columns 2-4 (the paper's (2, 3)..(4, 5)) all blowing north, so the wind pushes the agent away
+from a goal that lies in a windy column. The 7 x 8 task's goals (the paper's (5, 5)..(6, 6))
+then lie just beyond the base goal, as a "changed size and goal" suggests.
 """
 
 from __future__ import annotations
@@ -45,8 +48,8 @@ class GridworldTask:
 
     rows: int = 5
     cols: int = 6
-    start: tuple[int, int] = (2, 0)
-    goal: tuple[int, int] = (2, 5)
+    start: tuple[int, int] = (3, 0)
+    goal: tuple[int, int] = (3, 4)
     wind: tuple[tuple[tuple[int, int], str], ...] = field(
         default_factory=lambda: tuple((cell, "N") for cell in BASE_WINDY_CELLS))
     max_steps: int = 30

@@ -302,6 +302,33 @@ class DHDP:
                              critic_cycles=cc, actor_cycles=ac, alpha=alpha)
         return u_next
 
+    def fit_critic(self, x: np.ndarray, u: np.ndarray, targets: np.ndarray, epochs: int = 500,
+                   lr: float = 0.05, agent: int = 0) -> float:
+        """Supervised fit of one agent's critic to given values (Q-value initialisation).
+
+        Full-batch Adam on the mean squared error through the torch critic module, which shares
+        the agent's weights; returns the final mean squared error.
+        """
+        x = np.asarray(x, dtype=np.float64)
+        targets = torch.as_tensor(np.asarray(targets, dtype=np.float64).reshape(-1))
+        xn = torch.from_numpy(x / self._scale)
+        ut = torch.as_tensor(np.asarray(u, dtype=np.float64).reshape(x.shape[0], -1))
+        critic = self.critic_module(agent)
+        opt = torch.optim.Adam(critic.parameters(), lr=lr)
+        loss = torch.zeros(())
+        for _ in range(epochs):
+            opt.zero_grad()
+            loss = torch.mean((critic(xn, ut) - targets) ** 2)
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            for k in ("Wc1", "Wc2"):
+                w = self._np[k][agent]
+                big = np.max(np.abs(w))
+                if big > self.config.weight_limit:
+                    w /= big
+        return float(loss.detach())
+
     # ------------------------------------------------------------------ weights
     def state_dict(self) -> dict[str, np.ndarray]:
         return {k: getattr(self, k).numpy().copy() for k in _PARAMS}

@@ -74,7 +74,7 @@ class FailureCost(StageCost):
     bounds: tuple[float, ...]
 
     def __call__(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        fail = np.any(np.abs(x_next) > np.asarray(self.bounds), axis=1)
+        fail = (np.abs(x_next) > self.bounds).any(axis=1)
         return fail.astype(np.float64), fail
 
     def to_dict(self) -> dict[str, Any]:
@@ -269,17 +269,19 @@ class ModelRolloutKnowledge(KnowledgeSource):
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
         u = np.asarray(u, dtype=np.float64).reshape(x.shape[0], -1)
         total = np.zeros(x.shape[0])
-        alive = np.ones(x.shape[0], dtype=bool)
+        alive = np.ones(x.shape[0], dtype=bool)  # rollouts not yet failed
         disc = 1.0
         predict = getattr(self.model, "predict_unchecked", self.model.predict)
         for j in range(self.horizon):
             x_next = predict(x, u)
             c, term = self.cost(x, u, x_next)
-            total += disc * np.where(alive, c, 0.0)
+            total += disc * (c * alive)
             alive &= ~term
             if j == self.horizon - 1 or not alive.any():
                 break
             disc *= self.gamma
+            # rows keep their place (a batched policy may map rows to agents); failed rows are
+            # carried along and masked out
             x = x_next
             u = np.asarray(policy(x), dtype=np.float64).reshape(x.shape[0], -1)
         return total

@@ -266,34 +266,42 @@ class KnowledgeShaper:
 
 
 class PotentialShaper:
-    """Potential-based shaping (Ng et al. 1999) with the state potential V'(x) of the knowledge.
+    """Potential-based shaping (Ng et al. 1999) with the state potential Phi_i = w_i V'(x).
 
-    For policy-dependent knowledge (eq. 23) V'(x) = Q'(x, pi_i(x)) is evaluated with the
-    current policy, a dynamic potential (Devlin & Kudenko 2012), which keeps the invariance
-    guarantee because the same potential function is used for both states of a transition.
+    V'(x) is the knowledge's state value (`state_value`: min_u Q_s for a table, Q'(x, pi_i(x))
+    for a model rollout). The weight w_i follows a schedule (default: constant 1, Ng's form); a
+    decaying schedule gives the same knowledge and the same decay as RL-KS, so the two differ
+    only in the form of the shaping term. A potential that changes with i or with pi_i is a
+    dynamic potential (Devlin & Kudenko 2012); invariance holds because both states of a
+    transition are evaluated with the same potential.
     """
 
     name = "pbrs"
 
-    def __init__(self, knowledge: KnowledgeLike, gamma: float, weight: float = 1.0) -> None:
+    def __init__(self, knowledge: KnowledgeLike, gamma: float,
+                 schedule: AlphaSchedule | None = None, skip_below: float = 0.0) -> None:
         if not 0.0 < gamma < 1.0:
             raise ValueError(f"gamma = {gamma!r} is not allowed: it must lie in (0, 1)")
         self.knowledge = knowledge
         self.gamma = gamma
-        self.weight = weight
+        self.schedule = schedule
+        self.skip_below = skip_below
 
     def alpha(self, i: int) -> float:
-        return self.weight
+        return 1.0 if self.schedule is None else self.schedule(i)
 
     def active(self, i: int) -> bool:
-        return self.weight != 0.0
+        w = self.alpha(i)
+        return w > 0.0 and w >= self.skip_below
 
     def __call__(self, cost: np.ndarray, x: np.ndarray, u: np.ndarray, x_next: np.ndarray,
                  u_next: np.ndarray, terminal: np.ndarray, i: int,
                  policy: object | None = None) -> tuple[np.ndarray, np.ndarray]:
+        w = self.alpha(i)
+        if w <= 0.0 or w < self.skip_below:
+            return cost, np.zeros_like(np.asarray(cost, dtype=float))
         n = np.shape(cost)[0]
-        phi = self.weight * self.knowledge.state_value(np.concatenate([np.asarray(x),
-                                                                       np.asarray(x_next)]), policy)
+        phi = w * self.knowledge.state_value(np.concatenate([np.asarray(x), np.asarray(x_next)]), policy)
         shaped = potential_shaped_cost(cost, phi[:n], phi[n:], self.gamma, terminal)
         return shaped, np.asarray(shaped - cost, dtype=float)
 

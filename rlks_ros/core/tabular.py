@@ -149,13 +149,20 @@ class TabularAgent:
         return self.greedy(s)
 
     def shaped(self, s: int, a: int, cost: float, s_next: int, terminal: bool) -> float:
-        """R' for one transition; u_{k+1} = pi_i(x_{k+1}) is the greedy action (eq. 14)."""
+        """R' for one transition, with u_{k+1} = pi_i(x_{k+1}) greedy in the current Q (eq. 14).
+
+        When several actions tie for the minimum (an untrained row), pi_i picks among them at
+        random, as `greedy` does; R' is linear in Q'(x_{k+1}, u_{k+1}), so its expectation over
+        that choice is R' with the mean of Q' over the tied actions, which is what is used.
+        """
         if self.shaper is None or not self.shaper.active(self.iteration):
             return cost
-        a_next = int(np.argmin(self.Q[s_next]))
-        out, _ = self.shaper(np.array([cost]), np.array([s]), np.array([a]), np.array([s_next]),
-                             np.array([a_next]), np.array([terminal]), self.iteration)
-        return float(out[0])
+        row = self.Q[s_next]
+        best = np.flatnonzero(row == row.min())
+        n = best.size
+        _, r_f = self.shaper(np.full(n, cost), np.full(n, s), np.full(n, a), np.full(n, s_next),
+                             best, np.full(n, terminal), self.iteration)
+        return cost + float(np.mean(r_f))
 
     def update(self, s: int, a: int, cost: float, s_next: int, terminal: bool) -> float:
         """One sampled update of eq. 16; returns the TD error."""

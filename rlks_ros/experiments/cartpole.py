@@ -1,0 +1,265 @@
+"""Cart-pole with a changed pole length (paper Section VII-B, Figs. 4 and 5).
+
+Source task: half pole length 0.5 m. Targets: 0.3 .. 0.7 m. Per run and method:
+- naive:       dHDP from scratch on the target (Si & Wang settings, gamma 0.9, critic 5-6-1,
+               actor 4-6-1, weights U(-0.1, 0.1)).
+- pretrained:  the same dHDP first trained for `source_samples` plant steps on the source.
+- rlks:        dHDP on R' (eqs. 9-10) with Q' from eq. 23: a linear F_s fitted by least squares
+               on `source_samples` source transitions under uniformly random actions (the
+               exploratory policy of Section IV-B), rolled out N = 100 steps under the current
+               actor with the source's failure cost; alpha_i = alpha_0^(i+1).
+- pbrs:        potential-based shaping with Phi_i = alpha_i V'(x), V'(x) = Q'(x, pi_i(x)) from the
+               same F_s, the same schedule (alpha_0 = `pbrs_alpha0`).
+- qinit:       the critic is first fitted to Q' on the source samples' states with random
+               actions (Q-value initialisation), then naive dHDP.
+A run is at most `max_trials` trials; it succeeds when a trial lasts `success_steps` steps.
+Samples = plant steps over all trials including the successful one; `samples_before` leaves
+that last trial out (a zero-shot success costs 6000 samples and 0 before).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from rlks_ros.core.dhdp import DHDP, DHDPConfig
+from rlks_ros.core.dynamics import LinearDynamics
+from rlks_ros.core.knowledge import FailureCost, ModelRolloutKnowledge
+from rlks_ros.core.shaping import KnowledgeShaper, PotentialShaper, PowerSchedule
+from rlks_ros.core.transfer import n_step_return
+from sim_nodes.cartpole import FAILURE_BOUNDS, STATE_SCALE, ContinuousCartPoleEnv
+
+__all__ = ["CartPoleConfig", "run_one", "source_knowledge", "collect_source_samples", "build_jobs"]
+
+TARGETS = (0.3, 0.4, 0.5, 0.6, 0.7)
+
+
+@dataclass(frozen=True)
+class CartPoleConfig:
+    """Settings of the cart-pole transfer experiment (defaults: the paper's)."""
+
+    source_length: float = 0.5
+    """Half pole length of the source task (m)."""
+    max_trials: int = 1000
+    """Trials per run before it counts as failed."""
+    success_steps: int = 6000
+    """A trial this long (120 s at 0.02 s) is a success."""
+    source_samples: int = 200
+    """Source transitions for F_s, and source steps of the pretrained baseline."""
+    horizon: int = 100
+    """N of the model rollout (eq. 23)."""
+    pbrs_alpha0: float = 0.8
+    """alpha_0 of the potential-shaping baseline's schedule."""
+    knowledge_skip_below: float = 1e-3
+    """alpha_i below which Q' is not evaluated: |R_f| <= alpha_i (1 + gamma) < 0.2 % of the failure cost."""
+    qinit_epochs: int = 300
+    """Adam steps of the critic fit for the Q-value initialisation baseline."""
+    probe_trials: int = 30
+    """Critic values on fixed probe pairs are recorded after each of the first trials (for D)."""
+    trace_steps: int = 0
+    """Record (theta, x, u) for this many training steps (Fig. 5); 0 = none."""
+    initial_angle: float | None = None
+    """Every trial starts at this pole angle (rad), the rest 0 (Fig. 5); None = U(-5.7, 5.7) deg."""
+    dhdp: DHDPConfig = field(default_factory=lambda: DHDPConfig(state_scale=STATE_SCALE))
+    """The actor-critic."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> CartPoleConfig:
+        d = dict(d)
+        dh = dict(d.pop("dhdp"))
+        dh["state_scale"] = tuple(dh["state_scale"])
+        return cls(dhdp=DHDPConfig(**dh), **d)
+
+
+def collect_source_samples(length: float, n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """n transitions (x, u, x') of the source plant under uniformly random actions."""
+    env = ContinuousCartPoleEnv(length)
+    env.reset(seed=int(rng.integers(2**31)))
+    X, U, Xn = [], [], []
+    x, _ = env.reset()
+    while len(X) < n:
+        u = rng.uniform(-1.0, 1.0, size=1)
+        xn, _, term, trunc, _ = env.step(u)
+        X.append(x)
+        U.append(u)
+        Xn.append(xn)
+        x = env.reset()[0] if (term or trunc) else xn
+    return np.array(X), np.array(U), np.array(Xn)
+
+
+def source_knowledge(cfg: CartPoleConfig, rng: np.random.Generator) -> tuple[ModelRolloutKnowledge, dict]:
+    """F_s by least squares (eqs. 21-22) and the rollout knowledge of eq. 23."""
+    X, U, Xn = collect_source_samples(cfg.source_length, cfg.source_samples, rng)
+    model = LinearDynamics.fit(X, U, Xn)
+    info = {"source_length": cfg.source_length, "samples": cfg.source_samples,
+            "fit_mse": model.loss(X, U, Xn)}
+    kn = ModelRolloutKnowledge(model, FailureCost(FAILURE_BOUNDS), cfg.dhdp.gamma, cfg.horizon, meta=info)
+    return kn, {"X": X, "U": U, **info}
+
+
+class _Trace:
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.rows: list[list[float]] = []
+        self.trial_starts: list[int] = []
+
+    def add(self, x: np.ndarray, u: float) -> None:
+        if len(self.rows) < self.n:
+            self.rows.append([float(x[0]), float(x[2]), float(u)])
+
+
+def _train(agent: DHDP, env: ContinuousCartPoleEnv, cfg: CartPoleConfig, max_trials: int,
+           max_samples: int | None, rng_seed: int, trace: _Trace | None = None,
+           probes: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
+    """Run trials until a success, `max_trials`, or `max_samples` steps."""
+    options = None if cfg.initial_angle is None else {"initial_angle": cfg.initial_angle}
+    env.reset(seed=rng_seed)
+    lengths: list[int] = []
+    costs: list[float] = []
+    shaped: list[float] = []
+    probe_q: list[list[float]] = []
+    samples = 0
+    success = False
+    for _trial in range(max_trials):
+        x, _ = env.reset(options=options)
+        if trace is not None and len(trace.rows) < trace.n:
+            trace.trial_starts.append(len(trace.rows))
+        u = agent.start(x[None])
+        n = 0
+        while True:
+            x_next, reward, term, trunc, _ = env.step(u[0])
+            n += 1
+            samples += 1
+            u_next = agent.step(x[None], u, np.array([-reward]), x_next[None], np.array([term]))
+            if len(costs) < cfg.horizon:
+                costs.append(-reward)
+                shaped.append(float(agent.info.shaped_cost[0]))
+            if trace is not None:
+                trace.add(x, float(u[0, 0]))
+            x, u = x_next, u_next
+            if term or trunc or (max_samples is not None and samples >= max_samples):
+                break
+        agent.end_trial()
+        lengths.append(n)
+        if probes is not None and len(probe_q) < cfg.probe_trials:
+            probe_q.append([float(v) for v in agent.q_value(probes[0][None], probes[1][None])[0]])
+        if trunc:
+            success = True
+            break
+        if max_samples is not None and samples >= max_samples:
+            break
+    return {"success": success, "lengths": lengths, "samples": samples, "costs": costs,
+            "shaped": shaped, "probe_q": probe_q}
+
+
+def probe_pairs() -> tuple[np.ndarray, np.ndarray]:
+    """16 fixed (x, u) pairs spread over the state box: where D (Definition 2) is evaluated."""
+    rng = np.random.default_rng(12345)
+    x = rng.uniform(-0.8, 0.8, size=(16, 4)) * np.asarray(STATE_SCALE)
+    return x, rng.uniform(-1, 1, size=(16, 1))
+
+
+def run_one(method: str, alpha0: float | None, target: float, run: int, seed: int,
+            config: dict[str, Any]) -> dict[str, Any]:
+    """One run of one method on one target; returns its results record."""
+    cfg = CartPoleConfig.from_dict(config)
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    agent_seed = int(rng.integers(2**31))
+    env_seed = int(rng.integers(2**31))
+    src_rng = np.random.default_rng(int(rng.integers(2**31)))
+    knowledge, src = (None, {})
+    if method in ("rlks", "pbrs", "qinit"):
+        knowledge, src = source_knowledge(cfg, src_rng)
+    shaper = None
+    if method == "rlks":
+        if alpha0 is None:
+            raise ValueError("method 'rlks' needs alpha0")
+        shaper = KnowledgeShaper(knowledge, PowerSchedule(alpha0), cfg.dhdp.gamma, cfg.knowledge_skip_below)
+    elif method == "pbrs":
+        alpha0 = cfg.pbrs_alpha0
+        shaper = PotentialShaper(knowledge, cfg.dhdp.gamma, PowerSchedule(alpha0), cfg.knowledge_skip_below)
+    agent = DHDP(cfg.dhdp, seed=agent_seed, shaper=shaper)
+    extra: dict[str, Any] = {}
+    if method == "pretrained":
+        src_env = ContinuousCartPoleEnv(cfg.source_length, cfg.success_steps)
+        pre = _train(agent, src_env, replace(cfg, initial_angle=None), cfg.max_trials,
+                     cfg.source_samples, int(src_rng.integers(2**31)))
+        extra["source_trials"] = len(pre["lengths"])
+        agent.trials[:] = 0
+        agent.steps[:] = 0
+    elif method == "qinit":
+        X, U = src["X"], src_rng.uniform(-1, 1, size=src["U"].shape)
+        q = knowledge.value(X, U, agent.policy)
+        extra["qinit_mse"] = agent.fit_critic(X, U, q, epochs=cfg.qinit_epochs)
+    env = ContinuousCartPoleEnv(target, cfg.success_steps)
+    trace = _Trace(cfg.trace_steps) if cfg.trace_steps else None
+    t_learn = time.perf_counter()
+    out = _train(agent, env, cfg, cfg.max_trials, None, env_seed, trace, probe_pairs())
+    learn_s = time.perf_counter() - t_learn
+    g = cfg.dhdp.gamma
+    rec: dict[str, Any] = {
+        "experiment": "cartpole", "method": method,
+        "alpha0": alpha0 if method in ("rlks", "pbrs") else None,
+        "target": float(target), "run": run, "seed": seed, "success": out["success"],
+        "samples": out["samples"],
+        "samples_before": out["samples"] - (out["lengths"][-1] if out["success"] else 0),
+        "episodes": len(out["lengths"]),
+        "source_samples": cfg.source_samples if method != "naive" else 0,
+        "trial_lengths": out["lengths"],
+        "n_step_cost": n_step_return(out["costs"], g, cfg.horizon),
+        "n_step_shaped_cost": n_step_return(out["shaped"], g, cfg.horizon),
+        "probe_q": out["probe_q"],
+        "wall_time": time.perf_counter() - t0,
+        "step_time_us": 1e6 * learn_s / max(out["samples"], 1),
+        **({"source_fit_mse": src["fit_mse"]} if src else {}), **extra,
+    }
+    if trace is not None:
+        rec["trace"] = {"theta_x_u": trace.rows, "trial_starts": trace.trial_starts}
+    return rec
+
+
+def build_jobs(methods: list[str], alphas: list[float], targets: list[float], runs: int, seed: int,
+               cfg: CartPoleConfig) -> list[dict[str, Any]]:
+    """One job per (method, alpha0, target, run); the run seed is shared across methods."""
+    from .common import run_seed
+
+    jobs = []
+    conf = cfg.to_dict()
+    for target in targets:
+        for run in range(runs):
+            s = run_seed(seed, run)
+            for method in methods:
+                for a in (alphas if method == "rlks" else [None]):
+                    jobs.append({"method": method, "alpha0": a, "target": target, "run": run,
+                                 "seed": s, "config": conf})
+    # long jobs first keeps both workers busy to the end
+    jobs.sort(key=lambda j: -j["target"])
+    return jobs
+
+
+
+def trajectory_jobs(methods: list[str], alphas: list[float], seed: int, cfg: CartPoleConfig,
+                    length: float = 0.6, steps: int = 5000) -> list[dict[str, Any]]:
+    """Fig. 5: one run per method at l = 0.6 m, every trial from 5 deg, traces recorded."""
+    from .common import run_seed
+
+    conf = replace(cfg, trace_steps=steps, initial_angle=float(np.radians(5.0))).to_dict()
+    jobs = []
+    for method in methods:
+        for a in (alphas if method == "rlks" else [None]):
+            jobs.append({"method": method, "alpha0": a, "target": length, "run": 0,
+                         "seed": run_seed(seed, 0), "config": conf})
+    return jobs
+
+
+def run_trajectory_job(**job: Any) -> dict[str, Any]:
+    rec = run_one(**job)
+    rec["experiment"] = "cartpole_trajectories"
+    return rec

@@ -1,0 +1,190 @@
+"""Shared machinery of the experiments: run seeds, parallel runs with a progress bar,
+long-form results.json records, and the printed summary table.
+
+A record is one run: ``experiment, method, alpha0, target, run, seed, success, samples,
+episodes`` plus whatever the figure needs (curves, trajectories). Plots and tables are made
+from results.json, never from in-memory state, so a figure can be redrawn from a file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections import defaultdict
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci, rate_ci
+
+__all__ = [
+    "METHODS",
+    "run_seed",
+    "method_label",
+    "run_jobs",
+    "save_results",
+    "load_results",
+    "summary_rows",
+    "print_summary",
+    "parse_methods",
+]
+
+console = Console(stderr=True)
+
+METHODS = ("naive", "pretrained", "rlks", "pbrs", "qinit")
+"""Method names used in every output."""
+
+
+def run_seed(seed: int, run: int) -> int:
+    """The seed of run `run` of an experiment started with `seed`.
+
+    The same (seed, run) is used by every method and target, so runs with the same index share
+    their initial weights and initial states (paired comparisons).
+    """
+    return int(np.random.SeedSequence([seed, run]).generate_state(1)[0])
+
+
+def method_label(method: str, alpha0: float | None) -> str:
+    return f"{method}(a0={alpha0:g})" if method == "rlks" and alpha0 is not None else method
+
+
+def parse_methods(spec: str | None, allowed: Sequence[str]) -> list[str]:
+    if spec is None:
+        return list(allowed)
+    out = [m.strip() for m in spec.split(",") if m.strip()]
+    bad = [m for m in out if m not in allowed]
+    if bad:
+        raise ValueError(f"--methods = {spec!r}: {bad} not allowed; choose from {list(allowed)}")
+    return out
+
+
+def _init_worker() -> None:
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def run_jobs(fn: Callable[..., dict[str, Any]], jobs: Sequence[dict[str, Any]], workers: int,
+             description: str) -> list[dict[str, Any]]:
+    """Run fn(**job) for every job, in `workers` processes, with a progress bar; keeps job order."""
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=False) as progress:
+        task = progress.add_task(description, total=len(jobs))
+        if workers <= 1:
+            _init_worker()
+            for i, job in enumerate(jobs):
+                results[i] = fn(**job)
+                progress.advance(task)
+        else:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                                     initializer=_init_worker) as pool:
+                futures = {pool.submit(fn, **job): i for i, job in enumerate(jobs)}
+                for fut in as_completed(futures):
+                    results[futures[fut]] = fut.result()
+                    progress.advance(task)
+    return [r for r in results if r is not None]
+
+
+def default_workers() -> int:
+    return max(1, min(os.cpu_count() or 1, 8))
+
+
+def save_results(records: list[dict[str, Any]], out_dir: str | Path, meta: dict[str, Any] | None = None,
+                 name: str = "results.json") -> Path:
+    """Write the records (a JSON list, one object per run) and a sidecar with the settings."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / name
+    path.write_text(json.dumps(records, indent=None, separators=(",", ":")) + "\n")
+    if meta is not None:
+        (out / (path.stem + ".meta.json")).write_text(json.dumps(meta, indent=2, default=str) + "\n")
+    return path
+
+
+def load_results(path: str | Path) -> list[dict[str, Any]]:
+    p = Path(path)
+    if p.is_dir():
+        p = p / "results.json"
+    data = json.loads(p.read_text())
+    if not isinstance(data, list):
+        raise ValueError(f"{str(p)!r} is not a results file: expected a JSON list of run records")
+    return data
+
+
+def _group(records: Iterable[dict[str, Any]], experiment: str | None) -> dict[tuple, list[dict]]:
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in records:
+        if experiment is None or r.get("experiment") == experiment:
+            groups[(r["target"], r["method"], r.get("alpha0"))].append(r)
+    return groups
+
+
+def summary_rows(records: Sequence[dict[str, Any]], experiment: str | None = None,
+                 value: str = "samples", baseline: str = "naive") -> list[dict[str, Any]]:
+    """One row per (target, method, alpha0): success rate, mean `value` over successful runs with
+    a 95 % bootstrap interval, median, and the paired geometric-mean ratio to `baseline`."""
+    groups = _group(records, experiment)
+    rows = []
+    for (target, method, alpha0), recs in sorted(groups.items(), key=lambda kv: (
+            kv[0][0], METHODS.index(kv[0][1]) if kv[0][1] in METHODS else 99, kv[0][2] or 0)):
+        ok = [r for r in recs if r["success"]]
+        vals = [float(r[value]) for r in ok]
+        mean, lo, hi = bootstrap_ci(vals)
+        rate, rlo, rhi = rate_ci(len(ok), len(recs))
+        row = {"target": target, "method": method, "alpha0": alpha0, "runs": len(recs),
+               "successes": len(ok), "success_rate": rate, "success_ci": [rlo, rhi],
+               f"{value}_mean": mean, f"{value}_ci": [lo, hi],
+               f"{value}_median": float(np.median(vals)) if vals else float("nan")}
+        base = groups.get((target, baseline, None))
+        if base is not None and method != baseline:
+            by_run = {r["run"]: r for r in base}
+            a = [float(r[value]) if r["success"] else np.nan for r in recs]
+            b = [float(by_run[r["run"]][value]) if r["run"] in by_run and by_run[r["run"]]["success"]
+                 else np.nan for r in recs]
+            row["ratio_to_" + baseline] = list(paired_ratio_ci(a, b))
+        rows.append(row)
+    return rows
+
+
+def _fmt(x: float, digits: int = 0) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:,.{digits}f}"
+
+
+def print_summary(rows: Sequence[dict[str, Any]], title: str, value: str = "samples",
+                  console_: Console | None = None) -> Table:
+    """Print the summary rows as a table (mean with 95 % bootstrap interval, success rate)."""
+    table = Table(title=title)
+    for col in ("target", "method", "success", f"mean {value} [95% CI]", "median", "ratio to naive"):
+        table.add_column(col, justify="right" if col != "method" else "left")
+    for r in rows:
+        lo, hi = r[f"{value}_ci"]
+        ratio = r.get("ratio_to_naive")
+        table.add_row(
+            f"{r['target']:g}" if isinstance(r["target"], float) else str(r["target"]),
+            method_label(r["method"], r["alpha0"]),
+            f"{r['successes']}/{r['runs']}",
+            f"{_fmt(r[f'{value}_mean'])} [{_fmt(lo)}, {_fmt(hi)}]",
+            _fmt(r[f"{value}_median"]),
+            "-" if ratio is None or not np.isfinite(ratio[0]) else f"{ratio[0]:.2f} [{ratio[1]:.2f}, {ratio[2]:.2f}]",
+        )
+    (console_ or Console()).print(table)
+    return table
+
+
+class Timer:
+    """Wall-clock timer for the records' metadata."""
+
+    def __init__(self) -> None:
+        self.start = time.perf_counter()
+
+    def seconds(self) -> float:
+        return time.perf_counter() - self.start

@@ -1,0 +1,241 @@
+"""Windy gridworld transfer (paper Section VII-A, Fig. 2).
+
+For each task change ("wind": changed wind; "size": 7 x 8 grid with a new goal) ten source and ten
+target tasks are drawn. Each source's knowledge is a Q-table learned by Q-learning on it (eqs.
+19-20, `source_episodes` episodes). The similarity D (Definition 2) of every (source, target)
+pair is computed exactly by value iteration on the target with and without the knowledge, and
+the most similar pair (smallest max D over iterations, states and actions; ties broken by the
+smallest mean |D|) is used; whether it meets D < tau is recorded. Then, per run, on that target:
+- naive:  epsilon-greedy Q-learning from Q = 0 (the paper's tabular baseline),
+- rlks:   Q-learning on R' (eq. 16) with Q' = the source table (eq. 20), alpha_i = alpha_0^(i+1),
+          i counting episodes,
+- pbrs:   potential-based shaping with Phi_i = alpha_i min_u Q'(x, u), the same schedule,
+- qinit:  Q-learning started from Q_0 = Q' (in the tabular case the same as a pretrained learner).
+The grid-size change maps target cells to source cells by relative position.
+A run succeeds when the mean return of 10 consecutive episodes reaches `success_fraction` of
+the target's optimal return; samples / episodes count steps / episodes up to that point.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from rlks_ros.core.knowledge import QTableKnowledge, q_learning_table
+from rlks_ros.core.shaping import KnowledgeShaper, PotentialShaper, PowerSchedule
+from rlks_ros.core.tabular import TabularAgent, TabularConfig, TabularMDP, shaped_value_iteration
+from rlks_ros.core.transfer import exact_benefit, exact_similarity, time_to_threshold
+from sim_nodes.gridworld import (
+    GridworldTask,
+    WindyGridworldEnv,
+    changed_size_goal_task,
+    changed_wind_task,
+    proportional_state_map,
+)
+
+__all__ = ["GridworldConfig", "select_pair", "run_one", "TASK_CHANGES", "build_jobs"]
+
+TASK_CHANGES = ("wind", "size")
+
+
+@dataclass(frozen=True)
+class GridworldConfig:
+    """Settings of the gridworld experiment (defaults: the paper's where it gives them)."""
+
+    episodes: int = 200
+    """Episodes per run on the target."""
+    n_tasks: int = 10
+    """Source tasks and target tasks drawn per task change."""
+    source_episodes: int = 2000
+    """j_max of the source Q-learning (eqs. 19-20)."""
+    tau: float = 10.0
+    """Similarity threshold of Definition 2."""
+    lr: float = 0.1
+    """Learning rate a."""
+    gamma: float = 0.9
+    """Discount factor."""
+    epsilon: float = 0.1
+    """Exploration of the epsilon-greedy policy."""
+    horizon: int = 20
+    """N of the benefit C (Definition 3) computed exactly at iteration 0."""
+    dp_iterations: int = 100
+    """Value-iteration sweeps for D (Definition 2)."""
+    pbrs_alpha0: float = 0.8
+    """alpha_0 of the potential-shaping baseline's schedule."""
+    success_fraction: float = 0.9
+    """A run succeeds when 10 consecutive episodes average this share of the optimal return."""
+    window: int = 10
+    """Episodes averaged for the success test and the plotted curve."""
+
+    def tabular(self) -> TabularConfig:
+        return TabularConfig(lr=self.lr, gamma=self.gamma, epsilon=self.epsilon, alpha_index="episode")
+
+
+def _draw(change: str, rng: np.random.Generator, n: int) -> tuple[list[GridworldTask], list[GridworldTask]]:
+    """Sources are changed-wind variants of the base task; targets follow the task change."""
+    sources = [changed_wind_task(rng) for _ in range(n)]
+    if change == "wind":
+        targets = [changed_wind_task(rng) for _ in range(n)]
+    elif change == "size":
+        targets = [changed_size_goal_task(rng) for _ in range(n)]
+    else:
+        raise ValueError(f"task change = {change!r} is not allowed: choose one of {TASK_CHANGES}")
+    return sources, targets
+
+
+def learn_source(task: GridworldTask, cfg: GridworldConfig, seed: int) -> QTableKnowledge:
+    """eqs. 19-20: Q-learning on the source for j_max episodes."""
+    env = WindyGridworldEnv(task)
+    agent = TabularAgent(task.n_states, 4, cfg.tabular(), np.random.default_rng(seed))
+    env.reset(seed=seed)
+
+    def episode(Q: np.ndarray) -> None:
+        agent.Q = Q
+        agent.run_episode(env)
+
+    return q_learning_table(episode, task.n_states, 4, cfg.source_episodes,
+                            meta={"task": task.describe()})
+
+
+def mapped(kn: QTableKnowledge, source: GridworldTask, target: GridworldTask) -> QTableKnowledge:
+    if (source.rows, source.cols) == (target.rows, target.cols):
+        return kn
+    return kn.with_state_map(proportional_state_map(target, source))
+
+
+def target_mdp(task: GridworldTask) -> TabularMDP:
+    return TabularMDP(*task.model())
+
+
+def knowledge_table(kn: QTableKnowledge, n_states: int) -> np.ndarray:
+    s = np.repeat(np.arange(n_states), 4)
+    return kn.value(s, np.tile(np.arange(4), n_states)).reshape(n_states, 4)
+
+
+def select_pair(change: str, cfg: GridworldConfig, alpha0: float, seed: int) -> dict[str, Any]:
+    """Draw tasks, learn each source, compute D for all pairs, pick the most similar pair."""
+    rng = np.random.default_rng(seed)
+    sources, targets = _draw(change, rng, cfg.n_tasks)
+    kns = [learn_source(s, cfg, int(rng.integers(2**31))) for s in sources]
+    sched = PowerSchedule(alpha0)
+    D = np.empty((len(sources), len(targets)))
+    D_abs = np.empty_like(D)
+    for j, t in enumerate(targets):
+        mdp = target_mdp(t)
+        for i, (s, kn) in enumerate(zip(sources, kns, strict=True)):
+            table = knowledge_table(mapped(kn, s, t), t.n_states)
+            d = exact_similarity(mdp, table, sched, cfg.gamma, cfg.dp_iterations)
+            D[i, j], D_abs[i, j] = d.max(), np.abs(d).mean()
+    # most similar: smallest max D (Definition 2); many pairs tie at alpha_0 x the goal reward
+    # (the goal step dominates D), so ties are broken by the smallest mean |D|
+    i, j = min(np.ndindex(D.shape), key=lambda ij: (round(float(D[ij]), 9), float(D_abs[ij])))
+    src, tgt = sources[i], targets[j]
+    kn = mapped(kns[i], src, tgt)
+    mdp = target_mdp(tgt)
+    table = knowledge_table(kn, tgt.n_states)
+    C = exact_benefit(mdp, table, sched, cfg.gamma, 0, cfg.horizon)
+    s0 = tgt.index(tgt.start)
+    optimal_value = shaped_value_iteration(mdp, cfg.gamma, cfg.dp_iterations)[-1][s0].min()
+    return {"source": src.describe(), "target": tgt.describe(), "D": D.tolist(),
+            "D_mean_abs": D_abs.tolist(),
+            "pair": [int(i), int(j)], "D_min": float(D[i, j]), "similar": bool(D[i, j] < cfg.tau),
+            "benefit_C": float(C[s0].max()), "table": table.tolist(),
+            "alpha0": alpha0, "optimal_value": float(optimal_value),
+            "optimal_return": _optimal_return(tgt, mdp, cfg)}
+
+
+def _optimal_return(task: GridworldTask, mdp: TabularMDP, cfg: GridworldConfig) -> float:
+    """Undiscounted episode return of the optimal (shortest-path) policy from the start."""
+    Q = shaped_value_iteration(mdp, cfg.gamma, cfg.dp_iterations)[-1]
+    s, total = task.index(task.start), 0.0
+    for _ in range(task.max_steps):
+        a = int(np.argmin(Q[s]))
+        s2 = int(np.argmax(mdp.P[s, a]))
+        total -= mdp.C[s, a]
+        s = s2
+        if mdp.terminal[s]:
+            break
+    return float(total)
+
+
+def run_one(method: str, alpha0: float | None, target: str, run: int, seed: int,
+            config: dict[str, Any], pair: dict[str, Any]) -> dict[str, Any]:
+    """One learning run on the selected target task; `target` names the task change."""
+    cfg = GridworldConfig(**config)
+    t0 = time.perf_counter()
+    task = _task_from(pair["target"])
+    table = np.asarray(pair["table"])
+    kn = QTableKnowledge(table)
+    tab = cfg.tabular()
+    rng = np.random.default_rng(seed)
+    shaper, q_init = None, None
+    if method == "rlks":
+        shaper = KnowledgeShaper(kn, PowerSchedule(alpha0), cfg.gamma)
+    elif method == "pbrs":
+        alpha0 = cfg.pbrs_alpha0
+        shaper = PotentialShaper(kn, cfg.gamma, PowerSchedule(alpha0))
+    elif method == "qinit":
+        q_init = table
+    elif method != "naive":
+        raise ValueError(f"method = {method!r} is not allowed for the gridworld")
+    agent = TabularAgent(task.n_states, 4, tab, rng, shaper, q_init)
+    env = WindyGridworldEnv(task)
+    env.reset(seed=seed)
+    returns, steps = [], []
+    for _ in range(cfg.episodes):
+        out = agent.run_episode(env)
+        returns.append(out["return"])
+        steps.append(out["steps"])
+    threshold = cfg.success_fraction * pair["optimal_return"]
+    hit = time_to_threshold(returns, threshold, cfg.window)
+    return {
+        "experiment": "gridworld", "method": method,
+        "alpha0": alpha0 if method in ("rlks", "pbrs") else None, "target": target, "run": run,
+        "seed": seed, "success": hit is not None,
+        "samples": int(np.sum(steps[: hit + 1])) if hit is not None else int(np.sum(steps)),
+        "episodes": hit + 1 if hit is not None else cfg.episodes,
+        "curve": returns, "threshold": threshold, "wall_time": time.perf_counter() - t0,
+    }
+
+
+def _task_from(d: dict[str, Any]) -> GridworldTask:
+    return GridworldTask(d["rows"], d["cols"], tuple(d["start"]), tuple(d["goal"]),
+                         tuple((tuple(c), w) for c, w in d["wind"]))
+
+
+def build_jobs(methods: list[str], alphas: list[float], changes: list[str], runs: int, seed: int,
+               cfg: GridworldConfig, pairs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    from .common import run_seed
+
+    jobs = []
+    for change in changes:
+        for run in range(runs):
+            s = run_seed(seed, run)
+            for method in methods:
+                for a in (alphas if method == "rlks" else [None]):
+                    jobs.append({"method": method, "alpha0": a, "target": change, "run": run,
+                                 "seed": s, "config": asdict(cfg), "pair": pairs[change]})
+    return jobs
+
+
+def run_one_job(**job: Any) -> dict[str, Any]:
+    rec = run_one(**{k: v for k, v in job.items() if k != "knowledge"})
+    rec["knowledge"] = job.get("knowledge", "source")
+    return rec
+
+
+def oracle_jobs(methods: list[str], alphas: list[float], changes: list[str], runs: int, seed: int,
+                cfg: GridworldConfig, pairs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Ablation: the same runs with the target's own optimal Q* as the knowledge table."""
+    out = []
+    for change in changes:
+        p = dict(pairs[change])
+        mdp = target_mdp(_task_from(p["target"]))
+        p["table"] = shaped_value_iteration(mdp, cfg.gamma, cfg.dp_iterations)[-1].tolist()
+        for job in build_jobs([m for m in methods if m != "naive"], alphas, [change], runs, seed, cfg,
+                              {change: p}):
+            out.append({**job, "knowledge": "oracle"})
+    return out

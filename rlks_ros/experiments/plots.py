@@ -1,0 +1,151 @@
+"""Figures drawn from results.json records (never from in-memory state)."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from rlks_ros.core.stats import bootstrap_ci  # noqa: E402
+
+from .common import METHODS, method_label  # noqa: E402
+
+__all__ = ["gridworld_figure", "cartpole_samples_figure", "trajectory_figure", "draw_all"]
+
+COLORS = {"naive": "#444444", "pretrained": "#1f77b4", "rlks(a0=0.5)": "#ff7f0e",
+          "rlks(a0=0.8)": "#d62728", "pbrs": "#2ca02c", "qinit": "#9467bd"}
+
+
+def _label(r: dict[str, Any]) -> str:
+    return method_label(r["method"], r.get("alpha0"))
+
+
+def _order(labels: Sequence[str]) -> list[str]:
+    def key(lab: str) -> tuple[int, str]:
+        base = lab.split("(")[0]
+        return (METHODS.index(base) if base in METHODS else 99, lab)
+
+    return sorted(set(labels), key=key)
+
+
+def _smooth(y: np.ndarray, w: int) -> np.ndarray:
+    if w <= 1 or y.shape[-1] < w:
+        return y
+    k = np.ones(w) / w
+    return np.apply_along_axis(lambda v: np.convolve(v, k, mode="valid"), -1, y)
+
+
+def gridworld_figure(records: Sequence[dict[str, Any]], path: str | Path, window: int = 10) -> Path:
+    """Fig. 2: average episode return of `window` consecutive episodes, mean over runs with a
+    95 % band (normal approximation), one panel per task change."""
+    recs = [r for r in records if r["experiment"] == "gridworld" and r.get("knowledge", "source") == "source"]
+    changes = [c for c in ("wind", "size") if any(r["target"] == c for r in recs)]
+    titles = {"wind": "(a) changed wind", "size": "(b) changed size and goal"}
+    fig, axes = plt.subplots(1, len(changes), figsize=(6 * len(changes), 4), squeeze=False)
+    for ax, change in zip(axes[0], changes, strict=True):
+        groups: dict[str, list] = defaultdict(list)
+        for r in recs:
+            if r["target"] == change:
+                groups[_label(r)].append(r["curve"])
+        for lab in _order(groups):
+            y = _smooth(np.asarray(groups[lab], dtype=float), window)
+            m = y.mean(0)
+            half = 1.96 * y.std(0, ddof=1) / np.sqrt(len(y)) if len(y) > 1 else np.zeros_like(m)
+            x = np.arange(window, window + m.size)
+            ax.plot(x, m, color=COLORS.get(lab), label=f"{lab} (n={len(y)})")
+            ax.fill_between(x, m - half, m + half, color=COLORS.get(lab), alpha=0.2)
+        ax.set_title(titles[change])
+        ax.set_xlabel("episode")
+        ax.set_ylabel(f"mean return of {window} episodes")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def cartpole_samples_figure(records: Sequence[dict[str, Any]], path: str | Path,
+                            experiment: str = "cartpole", value: str = "samples",
+                            xlabel: str = "half pole length l (m)", ylabel: str | None = None) -> Path:
+    """Fig. 4 / Fig. 6: mean samples to success per target and method (successful runs, 95 %
+    bootstrap interval), with the success rate printed under each bar."""
+    recs = [r for r in records if r["experiment"] == experiment]
+    targets = sorted({r["target"] for r in recs})
+    labels = _order([_label(r) for r in recs])
+    width = 0.8 / max(len(labels), 1)
+    fig, ax = plt.subplots(figsize=(max(7, 1.6 * len(targets) * len(labels) / 3), 4.5))
+    for k, lab in enumerate(labels):
+        for i, t in enumerate(targets):
+            group = [r for r in recs if r["target"] == t and _label(r) == lab]
+            if not group:
+                continue
+            ok = [float(r[value]) for r in group if r["success"]]
+            mean, lo, hi = bootstrap_ci(ok)
+            x = i + (k - (len(labels) - 1) / 2) * width
+            if np.isfinite(mean):
+                ax.bar(x, mean, width, color=COLORS.get(lab), label=lab if i == 0 else None,
+                       yerr=[[mean - lo], [hi - mean]], capsize=2)
+            ax.annotate(f"{len(ok)}/{len(group)}", (x, 0), xytext=(0, -22), textcoords="offset points",
+                        ha="center", fontsize=6, rotation=90)
+    ax.set_xticks(range(len(targets)), [f"{t:g}" for t in targets])
+    ax.set_xlabel(xlabel, labelpad=22)
+    ax.set_ylabel(ylabel or f"{value.replace('_', ' ')} to success (mean, 95% CI)")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8, ncol=3)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def trajectory_figure(records: Sequence[dict[str, Any]], path: str | Path,
+                      experiment: str = "cartpole_trajectories") -> Path:
+    """Fig. 5: pole angle, cart position and control during training, one line per method."""
+    recs = [r for r in records if r["experiment"] == experiment and "trace" in r]
+    names = ("pole angle (deg)", "cart position (m)", "control u")
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    for r in sorted(recs, key=lambda r: _order([_label(q) for q in recs]).index(_label(r))):
+        tr = np.asarray(r["trace"]["theta_x_u"], dtype=float)
+        if tr.size == 0:
+            continue
+        t = np.arange(len(tr)) * 0.02
+        tr[:, 0] = np.degrees(tr[:, 0])
+        for j, ax in enumerate(axes):
+            ax.plot(t, tr[:, j], lw=0.7, color=COLORS.get(_label(r)), label=_label(r) if j == 0 else None)
+    for ax, name in zip(axes, names, strict=True):
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("training time (s), trials concatenated")
+    if recs:
+        axes[0].set_title(f"l = {recs[0]['target']:g} m, every trial from 5 deg")
+        axes[0].legend(fontsize=8, ncol=3)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig: plt.Figure, path: str | Path) -> Path:
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p
+
+
+def draw_all(records: Sequence[dict[str, Any]], out_dir: str | Path) -> list[Path]:
+    """Every figure the records support, into `out_dir`."""
+    out = Path(out_dir)
+    made = []
+    kinds = {r["experiment"] for r in records}
+    if "gridworld" in kinds:
+        made.append(gridworld_figure(records, out / "fig2_gridworld.png"))
+    if "cartpole" in kinds:
+        made.append(cartpole_samples_figure(records, out / "fig4_cartpole_samples.png"))
+        made.append(cartpole_samples_figure(records, out / "fig4_cartpole_samples_before.png",
+                                            value="samples_before"))
+    if "cartpole_trajectories" in kinds:
+        made.append(trajectory_figure(records, out / "fig5_cartpole_trajectories.png"))
+    return made

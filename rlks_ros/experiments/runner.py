@@ -1,0 +1,93 @@
+"""Entry points of `rlks experiment ...`: build jobs, run them, write results.json, print, plot."""
+
+from __future__ import annotations
+
+import platform
+from dataclasses import asdict, replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import cartpole as cp
+from . import gridworld as gw
+from .common import Timer, console, print_summary, run_jobs, save_results, summary_rows
+from .plots import draw_all
+
+__all__ = ["run_gridworld", "run_cartpole"]
+
+
+def _meta(name: str, args: dict[str, Any], config: Any, seconds: float) -> dict[str, Any]:
+    return {"experiment": name, "args": args, "config": config, "wall_time_s": seconds,
+            "finished": datetime.now(UTC).isoformat(timespec="seconds"),
+            "python": platform.python_version(), "machine": platform.machine()}
+
+
+def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: int,
+                  methods: list[str], alphas: list[float], cfg: gw.GridworldConfig,
+                  oracle: bool = False) -> list[dict[str, Any]]:
+    timer = Timer()
+    pairs = {}
+    for change in changes:
+        pairs[change] = gw.select_pair(change, cfg, max(alphas), seed)
+        p = pairs[change]
+        console.print(f"[bold]{change}[/]: most similar pair {p['pair']} of {cfg.n_tasks} x {cfg.n_tasks}: "
+                      f"max D = {p['D_min']:.3f} (tau = {cfg.tau:g}: {'similar' if p['similar'] else 'NOT similar'}),"
+                      f" benefit C at i = 0 from the start = {p['benefit_C']:.3f}")
+    jobs = gw.build_jobs(methods, alphas, changes, runs, seed, cfg, pairs)
+    if oracle:
+        jobs += gw.oracle_jobs(methods, alphas, changes, runs, seed, cfg, pairs)
+    records = run_jobs(gw.run_one_job, jobs, workers, "gridworld runs")
+    meta = _meta("gridworld", {"runs": runs, "seed": seed, "changes": changes, "methods": methods,
+                               "alphas": alphas, "oracle": oracle}, asdict(cfg), timer.seconds())
+    meta["pairs"] = {k: {kk: v for kk, v in p.items() if kk != "table"} for k, p in pairs.items()}
+    path = save_results(records, out, meta)
+    rows = summary_rows([r for r in records if r.get("knowledge", "source") == "source"], "gridworld",
+                        value="episodes")
+    print_summary(rows, "Windy gridworld: episodes to reach 90 % of the optimal return", value="episodes")
+    if oracle:
+        rows_o = summary_rows([r for r in records if r.get("knowledge") == "oracle" or r["method"] == "naive"],
+                              "gridworld",
+                              value="episodes")
+        print_summary(rows_o, "Ablation: knowledge = the target's own optimal Q*", value="episodes")
+    for p in draw_all(records, out):
+        console.print(f"plot: {p}")
+    console.print(f"results: {path}  ({timer.seconds():.0f} s)")
+    return records
+
+
+def run_cartpole(runs: int, seed: int, targets: list[float], out: Path, workers: int,
+                 methods: list[str], alphas: list[float], cfg: cp.CartPoleConfig,
+                 trajectories: bool = True, trajectory_steps: int = 5000) -> list[dict[str, Any]]:
+    timer = Timer()
+    jobs = cp.build_jobs(methods, alphas, targets, runs, seed, cfg)
+    records = run_jobs(cp.run_one, jobs, workers, "cart-pole runs")
+    if trajectories:
+        tj = cp.trajectory_jobs(methods, alphas, seed, cfg, steps=trajectory_steps)
+        records += run_jobs(cp.run_trajectory_job, tj, workers, "Fig. 5 trajectories")
+    meta = _meta("cartpole", {"runs": runs, "seed": seed, "targets": targets, "methods": methods,
+                              "alphas": alphas}, cfg.to_dict(), timer.seconds())
+    path = save_results(records, out, meta)
+    for value, what in (("samples", "total samples (all trials incl. the successful one)"),
+                        ("samples_before", "samples before the successful trial")):
+        print_summary(summary_rows(records, "cartpole", value=value), f"Cart-pole: {what}", value=value)
+    for p in draw_all(records, out):
+        console.print(f"plot: {p}")
+    console.print(f"results: {path}  ({timer.seconds():.0f} s)")
+    return records
+
+
+def quick_cartpole(cfg: cp.CartPoleConfig) -> cp.CartPoleConfig:
+    """A smoke-test size: short success criterion, few trials."""
+    return replace(cfg, max_trials=60, success_steps=1000, probe_trials=5)
+
+
+def median_ratio(records: list[dict[str, Any]], method: str, alpha0: float | None, target: float,
+                 value: str = "samples") -> float:
+    """Median over paired runs of method samples / naive samples (successful pairs only)."""
+    base = {r["run"]: r for r in records if r["method"] == "naive" and r["target"] == target}
+    ratios = [r[value] / base[r["run"]][value] for r in records
+              if r["method"] == method and r.get("alpha0") == alpha0 and r["target"] == target
+              and r["success"] and r["run"] in base and base[r["run"]]["success"] and base[r["run"]][value] > 0]
+    return float(np.median(ratios)) if ratios else float("nan")
