@@ -28,11 +28,15 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
     from rlks_ros.experiments.common import default_workers
 
     p.add_argument("--runs", type=_positive, default=10, help="runs per method and target (default 10)")
-    p.add_argument("--seed", type=int, default=0, help="experiment seed; run r uses a seed derived from (seed, r)")
-    p.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
-    p.add_argument("--jobs", type=_positive, default=default_workers(), help="worker processes (default: cores)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="experiment seed; run r uses a seed derived from (seed, r)")
+    p.add_argument("--out", type=Path, default=Path(default_out),
+                   help=f"output folder (default {default_out})")
+    p.add_argument("--jobs", type=_positive, default=default_workers(),
+                   help="worker processes (default: cores)")
     p.add_argument("--methods", default=None, help="comma-separated subset of the methods")
-    p.add_argument("--alphas", type=_floats, default=[0.5, 0.8], help="alpha_0 values of rlks (default 0.5,0.8)")
+    p.add_argument("--alphas", type=_floats, default=[0.5, 0.8],
+                   help="alpha_0 values of rlks (default 0.5,0.8)")
     p.add_argument("--quick", action="store_true", help="a small, fast version (smoke test)")
 
 
@@ -58,6 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what i of alpha_i counts (default trial)")
     c.add_argument("--no-trajectories", action="store_true", help="skip the Fig. 5 runs")
 
+    pr = esub.add_parser("prosthesis", help="knee-prosthesis tuning across body weights, Figs. 6-7")
+    _common(pr, "out/prosthesis")
+    pr.add_argument("--targets", type=_floats, default=None, help="body weights, default 0.08,...,0.12")
+    pr.add_argument("--max-cycles", type=_positive, default=None, help="gait cycles per run (default 200)")
+    pr.add_argument("--no-trajectories", action="store_true", help="skip the Fig. 7 runs")
+
     pl = sub.add_parser("plot", help="redraw the figures of a results.json")
     pl.add_argument("results", type=Path)
     pl.add_argument("--out", type=Path, default=None)
@@ -71,6 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--jobs", type=_positive, default=None)
     bc.add_argument("--out", type=Path, default=Path("out/bench"))
     bc.add_argument("--quick", action="store_true")
+
+    from rlks_ros.cli_ros import add_ros_commands
+
+    add_ros_commands(sub, bsub)
     return ap
 
 
@@ -84,7 +98,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _dispatch(args: argparse.Namespace) -> int:
+    from rlks_ros.cli_ros import dispatch_ros
     from rlks_ros.experiments.common import parse_methods
+
+    handled = dispatch_ros(args)
+    if handled is not None:
+        return handled
 
     if args.command == "run":
         from rlks_ros.experiments.demo import cartpole_demo
@@ -103,7 +122,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         changes = [c.strip() for c in args.targets.split(",") if c.strip()]
         bad = [c for c in changes if c not in gw.TASK_CHANGES]
         if bad:
-            raise ValueError(f"--targets = {args.targets!r}: {bad} not allowed; choose from {gw.TASK_CHANGES}")
+            raise ValueError(f"--targets = {args.targets!r}: {bad} not allowed; "
+                             f"choose from {gw.TASK_CHANGES}")
         methods = parse_methods(args.methods, ("naive", "rlks", "pbrs", "qinit"))
         run_gridworld(3 if args.quick and args.runs == 10 else args.runs, args.seed, changes, args.out,
                       args.jobs, methods, args.alphas, cfg, oracle=args.oracle)
@@ -130,6 +150,24 @@ def _dispatch(args: argparse.Namespace) -> int:
         run_cartpole(runs, args.seed, targets, args.out, args.jobs, parse_methods(args.methods, METHODS),
                      args.alphas, cfg, trajectories=not args.no_trajectories,
                      trajectory_steps=1000 if args.quick else 5000)
+        return 0
+    if args.command == "experiment" and args.experiment == "prosthesis":
+        from rlks_ros.experiments import prosthesis as pr
+        from rlks_ros.experiments.common import METHODS
+        from rlks_ros.experiments.runner import run_prosthesis
+
+        cfg = pr.ProsthesisConfig()
+        if args.quick:
+            cfg = replace(cfg, max_cycles=30, source_samples=15)
+        if args.max_cycles:
+            cfg = replace(cfg, max_cycles=args.max_cycles)
+        targets = args.targets or ([0.08] if args.quick else list(pr.TARGETS))
+        for t in targets:
+            if not 0.05 <= t <= 0.15:
+                raise ValueError(f"--targets: body weight {t!r} is not allowed: use 0.05 .. 0.15")
+        runs = 1 if args.quick and args.runs == 10 else args.runs
+        run_prosthesis(runs, args.seed, targets, args.out, args.jobs, parse_methods(args.methods, METHODS),
+                       args.alphas, cfg, trajectories=not args.no_trajectories)
         return 0
     if args.command == "plot":
         from rlks_ros.experiments.common import console, load_results

@@ -245,15 +245,9 @@ class DHDP:
         mask = np.ones(self.B, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
         self.trials[mask] += 1
 
-    def step(self, x: np.ndarray, u: np.ndarray, cost: np.ndarray, x_next: np.ndarray,
-             terminal: np.ndarray, learn: bool = True) -> np.ndarray:
-        """One online dHDP iteration (module docstring); returns u_{k+1} for every agent.
-
-        x, x_next (B, n); u (B, m); cost, terminal (B,). At a terminal x_{k+1} the returned
-        action is meaningless (the caller resets the plant).
-        """
-        c = self.config
-        B = self.B
+    def _check(self, x: np.ndarray, u: np.ndarray, cost: np.ndarray, x_next: np.ndarray,
+               terminal: np.ndarray) -> tuple[np.ndarray, ...]:
+        c, B = self.config, self.B
         x = np.asarray(x, dtype=np.float64).reshape(B, c.state_dim)
         x_next = np.asarray(x_next, dtype=np.float64).reshape(B, c.state_dim)
         u = np.asarray(u, dtype=np.float64).reshape(B, c.action_dim)
@@ -262,18 +256,43 @@ class DHDP:
         if not (np.isfinite(x).all() and np.isfinite(x_next).all() and np.isfinite(u).all()
                 and np.isfinite(cost).all()):
             raise ValueError("dHDP step got non-finite x, u, cost or x_next")
-        W = self._np
-        xn = x / self._scale
-        xn1 = x_next / self._scale
+        return x, u, cost, x_next, terminal
+
+    def step(self, x: np.ndarray, u: np.ndarray, cost: np.ndarray, x_next: np.ndarray,
+             terminal: np.ndarray, learn: bool = True) -> np.ndarray:
+        """One online dHDP iteration (module docstring); returns u_{k+1} for every agent.
+
+        x, x_next (B, n); u (B, m); cost, terminal (B,). At a terminal x_{k+1} the returned
+        action is meaningless (the caller resets the plant). With a shaper, R' is formed here
+        (eqs. 9-10) with u_{k+1} = pi_i(x_{k+1}); callers that obtain the knowledge values
+        elsewhere (the ROS tuner asks a server) form R' themselves and call `update`.
+        """
+        x, u, cost, x_next, terminal = self._check(x, u, cost, x_next, terminal)
         u_pre = self.act(x_next)
-        shaped, r_f = cost, np.zeros(B)
+        shaped, r_f = cost, np.zeros(self.B)
         alpha = 0.0
         if self.shaper is not None:
             i = int(self.iteration().min())
             alpha = float(self.shaper.alpha(i))
             if self.shaper.active(i):
                 shaped, r_f = self.shaper(cost, x, u, x_next, u_pre, terminal, i, self.policy)
-        shaped = np.asarray(shaped, dtype=np.float64)
+        return self.update(x, u, shaped, x_next, terminal, u_pre, learn=learn, shaping=r_f, alpha=alpha)
+
+    def update(self, x: np.ndarray, u: np.ndarray, shaped_cost: np.ndarray, x_next: np.ndarray,
+               terminal: np.ndarray, u_pre: np.ndarray | None = None, learn: bool = True,
+               shaping: np.ndarray | None = None, alpha: float = 0.0) -> np.ndarray:
+        """Critic (eq. 75) and actor (eq. 77) cycles on a given cost R'; returns u_{k+1}.
+
+        `u_pre` = pi_i(x_{k+1}) from before the update (computed if not given): the action of
+        the bootstrap term and of the knowledge term u_{k+1}.
+        """
+        c = self.config
+        B = self.B
+        x, u, shaped, x_next, terminal = self._check(x, u, shaped_cost, x_next, terminal)
+        u_pre = self.act(x_next) if u_pre is None else np.asarray(u_pre, dtype=np.float64).reshape(B, -1)
+        W = self._np
+        xn = x / self._scale
+        xn1 = x_next / self._scale
         lr_c, lr_a = self._lr(c.lr_critic), self._lr(c.lr_actor)
         q_next = np.empty(B)
         e = np.zeros(B)
@@ -298,7 +317,8 @@ class DHDP:
                 u_next[b] = K.act_batch(Wa1, Wa2, x_next[b:b + 1], self._scale)[0]
         self.trial_steps += 1
         self.steps += 1
-        self.info = StepInfo(q=q_next, critic_error=e, shaped_cost=shaped, shaping=r_f,
+        self.info = StepInfo(q=q_next, critic_error=e, shaped_cost=shaped,
+                             shaping=np.zeros(B) if shaping is None else np.asarray(shaping, dtype=float),
                              critic_cycles=cc, actor_cycles=ac, alpha=alpha)
         return u_next
 

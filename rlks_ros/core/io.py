@@ -29,7 +29,8 @@ def save_npz(path: str | Path, kind: str, meta: dict[str, Any], arrays: dict[str
     return path
 
 
-def load_npz(path: str | Path, expect_kind: str | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def load_npz(path: str | Path,
+             expect_kind: str | None = None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Read a file written by `save_npz`; returns (header, arrays)."""
     path = Path(path)
     if not path.is_file():

@@ -39,6 +39,7 @@ __all__ = [
     "QTableKnowledge",
     "ModelRolloutKnowledge",
     "SquaredNextStateKnowledge",
+    "PerAgentKnowledge",
     "monte_carlo_table",
     "q_learning_table",
     "load_knowledge",
@@ -346,6 +347,64 @@ class SquaredNextStateKnowledge(KnowledgeSource):
         return settings, {f"model.{k}": v for k, v in marrays.items()}
 
 
+class PerAgentKnowledge(KnowledgeSource):
+    """One knowledge source per agent of a batched learner (the prosthesis: one per gait phase).
+
+    Row r of a batch belongs to agent r % n_agents, the convention of `DHDP.policy`.
+    """
+
+    kind = "per_agent"
+
+    def __init__(self, sources: list[KnowledgeSource], meta: dict[str, Any] | None = None) -> None:
+        if not sources:
+            raise ValueError("PerAgentKnowledge needs at least one source")
+        if any(isinstance(s, PerAgentKnowledge) for s in sources):
+            raise ValueError("PerAgentKnowledge sources cannot be nested")
+        self.sources = list(sources)
+        self.needs_policy = any(s.needs_policy for s in sources)
+        self.meta = dict(meta or {})
+
+    def __len__(self) -> int:
+        return len(self.sources)
+
+    def _split(self, n: int) -> list[np.ndarray]:
+        rows = np.arange(n)
+        return [rows[rows % len(self.sources) == a] for a in range(len(self.sources))]
+
+    def value(self, x: np.ndarray, u: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        u = np.asarray(u, dtype=np.float64).reshape(x.shape[0], -1)
+        out = np.empty(x.shape[0])
+        for src, rows in zip(self.sources, self._split(x.shape[0]), strict=True):
+            if rows.size:
+                out[rows] = src.value(x[rows], u[rows], policy)
+        return out
+
+    def value_for(self, agent: int, x: np.ndarray, u: np.ndarray,
+                  policy: Policy | None = None) -> np.ndarray:
+        """Q' of one agent's source for a batch of that agent's pairs (a server's query)."""
+        if not 0 <= agent < len(self.sources):
+            raise ValueError(f"agent/phase = {agent!r} is not allowed: use 0..{len(self.sources) - 1}")
+        return self.sources[agent].value(x, u, policy)
+
+    def state_value(self, x: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+        out = np.empty(x.shape[0])
+        for src, rows in zip(self.sources, self._split(x.shape[0]), strict=True):
+            if rows.size:
+                out[rows] = src.state_value(x[rows], policy)
+        return out
+
+    def _arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        settings: dict[str, Any] = {"sources": []}
+        arrays: dict[str, np.ndarray] = {}
+        for a, src in enumerate(self.sources):
+            sset, sarr = src._arrays()
+            settings["sources"].append({"kind": src.kind, "settings": sset, "meta": src.meta})
+            arrays.update({f"a{a}.{k}": v for k, v in sarr.items()})
+        return settings, arrays
+
+
 @dataclass
 class _Loaded:
     settings: dict[str, Any]
@@ -361,14 +420,28 @@ def load_knowledge(path: str | Path) -> KnowledgeSource:
     """Load any knowledge source written by `KnowledgeSource.save`."""
     header, arrays = load_npz(path)
     kind = str(header.get("kind", ""))
-    ld = _Loaded(header.get("settings", {}), header.get("meta", {}), arrays)
-    if kind == "knowledge/qtable":
-        return QTableKnowledge(arrays["table"], arrays.get("state_map"), ld.meta)
-    if kind == "knowledge/model_rollout":
-        s = ld.settings
+    if not kind.startswith("knowledge/"):
+        raise ValueError(f"{str(path)!r} holds {kind!r}: not a knowledge source this version can read")
+    return _build(kind.split("/", 1)[1], header.get("settings", {}), header.get("meta", {}), arrays,
+                  str(path))
+
+
+def _build(kind: str, settings: dict[str, Any], meta: dict[str, Any], arrays: dict[str, np.ndarray],
+           where: str) -> KnowledgeSource:
+    ld = _Loaded(settings, meta, arrays)
+    if kind == "qtable":
+        return QTableKnowledge(arrays["table"], arrays.get("state_map"), meta)
+    if kind == "model_rollout":
+        s = settings
         return ModelRolloutKnowledge(ld.model(), stage_cost_from_dict(s["cost"]), float(s["gamma"]),
-                                     int(s["horizon"]), ld.meta)
-    if kind == "knowledge/squared_next_state":
-        s = ld.settings
-        return SquaredNextStateKnowledge(ld.model(), s["action_low"], s["action_high"], ld.meta)
-    raise ValueError(f"{str(path)!r} holds {kind!r}: not a knowledge source this version can read")
+                                     int(s["horizon"]), meta)
+    if kind == "squared_next_state":
+        return SquaredNextStateKnowledge(ld.model(), settings["action_low"], settings["action_high"], meta)
+    if kind == "per_agent":
+        sources = []
+        for a, sub in enumerate(settings["sources"]):
+            pre = f"a{a}."
+            sub_arrays = {k[len(pre):]: v for k, v in arrays.items() if k.startswith(pre)}
+            sources.append(_build(sub["kind"], sub["settings"], sub.get("meta", {}), sub_arrays, where))
+        return PerAgentKnowledge(sources, meta)
+    raise ValueError(f"{where!r} holds knowledge kind {kind!r}: not one this version can read")

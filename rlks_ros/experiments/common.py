@@ -38,6 +38,8 @@ __all__ = [
 ]
 
 console = Console(stderr=True)
+out_console = Console(width=None if Console().is_terminal else 120)
+"""Tables go to stdout; in a log (no terminal) they are laid out 120 columns wide."""
 
 METHODS = ("naive", "pretrained", "rlks", "pbrs", "qinit")
 """Method names used in every output."""
@@ -77,20 +79,28 @@ def run_jobs(fn: Callable[..., dict[str, Any]], jobs: Sequence[dict[str, Any]], 
     """Run fn(**job) for every job, in `workers` processes, with a progress bar; keeps job order."""
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=False) as progress:
+    timer = Timer()
+    every = max(1, len(jobs) // 20)
+
+    def done(progress: Progress, task: Any, k: int) -> None:
+        progress.advance(task)
+        if not console.is_terminal and (k % every == 0 or k == len(jobs)):
+            console.print(f"{description}: {k}/{len(jobs)} done, {timer.seconds():.0f} s")
+
+    with Progress(*columns, console=console, transient=False, disable=not console.is_terminal) as progress:
         task = progress.add_task(description, total=len(jobs))
         if workers <= 1:
             _init_worker()
             for i, job in enumerate(jobs):
                 results[i] = fn(**job)
-                progress.advance(task)
+                done(progress, task, i + 1)
         else:
             with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
                                      initializer=_init_worker) as pool:
                 futures = {pool.submit(fn, **job): i for i, job in enumerate(jobs)}
-                for fut in as_completed(futures):
+                for k, fut in enumerate(as_completed(futures), 1):
                     results[futures[fut]] = fut.result()
-                    progress.advance(task)
+                    done(progress, task, k)
     return [r for r in results if r is not None]
 
 
@@ -174,9 +184,10 @@ def print_summary(rows: Sequence[dict[str, Any]], title: str, value: str = "samp
             f"{r['successes']}/{r['runs']}",
             f"{_fmt(r[f'{value}_mean'])} [{_fmt(lo)}, {_fmt(hi)}]",
             _fmt(r[f"{value}_median"]),
-            "-" if ratio is None or not np.isfinite(ratio[0]) else f"{ratio[0]:.2f} [{ratio[1]:.2f}, {ratio[2]:.2f}]",
+            "-" if ratio is None or not np.isfinite(ratio[0])
+            else f"{ratio[0]:.2f} [{ratio[1]:.2f}, {ratio[2]:.2f}]",
         )
-    (console_ or Console()).print(table)
+    (console_ or out_console).print(table)
     return table
 
 

@@ -73,13 +73,14 @@ def gridworld_figure(records: Sequence[dict[str, Any]], path: str | Path, window
 def cartpole_samples_figure(records: Sequence[dict[str, Any]], path: str | Path,
                             experiment: str = "cartpole", value: str = "samples",
                             xlabel: str = "half pole length l (m)", ylabel: str | None = None) -> Path:
-    """Fig. 4 / Fig. 6: mean samples to success per target and method (successful runs, 95 %
-    bootstrap interval), with the success rate printed under each bar."""
+    """Fig. 4 / Fig. 6: mean samples to success per target and method over the successful runs
+    (95 % bootstrap interval), and below it the success rate of each method."""
     recs = [r for r in records if r["experiment"] == experiment]
     targets = sorted({r["target"] for r in recs})
     labels = _order([_label(r) for r in recs])
     width = 0.8 / max(len(labels), 1)
-    fig, ax = plt.subplots(figsize=(max(7, 1.6 * len(targets) * len(labels) / 3), 4.5))
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True,
+                                  gridspec_kw={"height_ratios": [3, 1]})
     for k, lab in enumerate(labels):
         for i, t in enumerate(targets):
             group = [r for r in recs if r["target"] == t and _label(r) == lab]
@@ -88,41 +89,52 @@ def cartpole_samples_figure(records: Sequence[dict[str, Any]], path: str | Path,
             ok = [float(r[value]) for r in group if r["success"]]
             mean, lo, hi = bootstrap_ci(ok)
             x = i + (k - (len(labels) - 1) / 2) * width
+            first = i == 0
             if np.isfinite(mean):
-                ax.bar(x, mean, width, color=COLORS.get(lab), label=lab if i == 0 else None,
-                       yerr=[[mean - lo], [hi - mean]], capsize=2)
-            ax.annotate(f"{len(ok)}/{len(group)}", (x, 0), xytext=(0, -22), textcoords="offset points",
-                        ha="center", fontsize=6, rotation=90)
-    ax.set_xticks(range(len(targets)), [f"{t:g}" for t in targets])
-    ax.set_xlabel(xlabel, labelpad=22)
-    ax.set_ylabel(ylabel or f"{value.replace('_', ' ')} to success (mean, 95% CI)")
+                ax.bar(x, mean, width, color=COLORS.get(lab), label=lab if first else None,
+                       yerr=[[mean - lo], [hi - mean]], capsize=2, error_kw={"lw": 0.8})
+            ax2.bar(x, len(ok) / len(group), width, color=COLORS.get(lab))
+    ax.set_ylabel(ylabel or f"{value.replace('_', ' ')} to success\n(mean of successful runs, 95% CI)")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8, ncol=3)
+    ax2.set_ylim(0, 1.05)
+    ax2.set_ylabel("success rate")
+    ax2.grid(axis="y", alpha=0.3)
+    ax2.set_xticks(range(len(targets)), [f"{t:g}" for t in targets])
+    ax2.set_xlabel(xlabel)
     fig.tight_layout()
     return _save(fig, path)
 
 
 def trajectory_figure(records: Sequence[dict[str, Any]], path: str | Path,
                       experiment: str = "cartpole_trajectories") -> Path:
-    """Fig. 5: pole angle, cart position and control during training, one line per method."""
-    recs = [r for r in records if r["experiment"] == experiment and "trace" in r]
+    """Fig. 5: pole angle, cart position and control during training; one column per method."""
+    recs = [r for r in records if r["experiment"] == experiment and r.get("trace")]
+    labels = _order([_label(r) for r in recs])
+    by_label = {_label(r): r for r in recs}
     names = ("pole angle (deg)", "cart position (m)", "control u")
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
-    for r in sorted(recs, key=lambda r: _order([_label(q) for q in recs]).index(_label(r))):
+    cols = max(len(labels), 1)
+    fig, axes = plt.subplots(3, cols, figsize=(2.8 * cols + 1, 6.5), sharex=True, sharey="row",
+                             squeeze=False)
+    for c, lab in enumerate(labels):
+        r = by_label[lab]
         tr = np.asarray(r["trace"]["theta_x_u"], dtype=float)
-        if tr.size == 0:
-            continue
         t = np.arange(len(tr)) * 0.02
         tr[:, 0] = np.degrees(tr[:, 0])
-        for j, ax in enumerate(axes):
-            ax.plot(t, tr[:, j], lw=0.7, color=COLORS.get(_label(r)), label=_label(r) if j == 0 else None)
-    for ax, name in zip(axes, names, strict=True):
-        ax.set_ylabel(name)
-        ax.grid(alpha=0.3)
-    axes[-1].set_xlabel("training time (s), trials concatenated")
+        for j in range(3):
+            ax = axes[j, c]
+            ax.plot(t, tr[:, j], lw=0.6, color=COLORS.get(lab))
+            for s in r["trace"]["trial_starts"][1:]:
+                ax.axvline(s * 0.02, color="#bbbbbb", lw=0.4, zorder=0)
+            ax.grid(alpha=0.3)
+        status = "balanced" if r["success"] else "not yet"
+        axes[0, c].set_title(f"{lab}\n{r['episodes']} trials, {status}", fontsize=9)
+        axes[-1, c].set_xlabel("training time (s)")
+    for j, name in enumerate(names):
+        axes[j, 0].set_ylabel(name)
     if recs:
-        axes[0].set_title(f"l = {recs[0]['target']:g} m, every trial from 5 deg")
-        axes[0].legend(fontsize=8, ncol=3)
+        fig.suptitle(f"Cart-pole l = {recs[0]['target']:g} m during training, every trial from 5 deg "
+                     "(grey lines: trial starts)", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 

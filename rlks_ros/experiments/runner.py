@@ -12,10 +12,17 @@ import numpy as np
 
 from . import cartpole as cp
 from . import gridworld as gw
+from . import prosthesis as pr
 from .common import Timer, console, print_summary, run_jobs, save_results, summary_rows
 from .plots import draw_all
+from .transfer_report import print_transfer, transfer_rows
 
 __all__ = ["run_gridworld", "run_cartpole"]
+
+TAU_CARTPOLE = 25.0
+"""The paper's similarity threshold for the cart-pole."""
+TAU_PROSTHESIS = 6.0
+"""The paper's similarity threshold for the prosthesis."""
 
 
 def _meta(name: str, args: dict[str, Any], config: Any, seconds: float) -> dict[str, Any]:
@@ -32,8 +39,9 @@ def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: 
     for change in changes:
         pairs[change] = gw.select_pair(change, cfg, max(alphas), seed)
         p = pairs[change]
+        verdict = "similar" if p["similar"] else "NOT similar"
         console.print(f"[bold]{change}[/]: most similar pair {p['pair']} of {cfg.n_tasks} x {cfg.n_tasks}: "
-                      f"max D = {p['D_min']:.3f} (tau = {cfg.tau:g}: {'similar' if p['similar'] else 'NOT similar'}),"
+                      f"max D = {p['D_min']:.3f} (tau = {cfg.tau:g}: {verdict}),"
                       f" benefit C at i = 0 from the start = {p['benefit_C']:.3f}")
     jobs = gw.build_jobs(methods, alphas, changes, runs, seed, cfg, pairs)
     if oracle:
@@ -46,9 +54,11 @@ def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: 
     rows = summary_rows([r for r in records if r.get("knowledge", "source") == "source"], "gridworld",
                         value="episodes")
     print_summary(rows, "Windy gridworld: episodes to reach 90 % of the optimal return", value="episodes")
+    print_transfer(transfer_rows(records, "gridworld", cfg.tau), "Gridworld transfer measures vs naive "
+                   "(paired runs; jump-start over the first 10 episodes)", "return")
     if oracle:
-        rows_o = summary_rows([r for r in records if r.get("knowledge") == "oracle" or r["method"] == "naive"],
-                              "gridworld",
+        oracle_recs = [r for r in records if r.get("knowledge") == "oracle" or r["method"] == "naive"]
+        rows_o = summary_rows(oracle_recs, "gridworld",
                               value="episodes")
         print_summary(rows_o, "Ablation: knowledge = the target's own optimal Q*", value="episodes")
     for p in draw_all(records, out):
@@ -72,6 +82,8 @@ def run_cartpole(runs: int, seed: int, targets: list[float], out: Path, workers:
     for value, what in (("samples", "total samples (all trials incl. the successful one)"),
                         ("samples_before", "samples before the successful trial")):
         print_summary(summary_rows(records, "cartpole", value=value), f"Cart-pole: {what}", value=value)
+    print_transfer(transfer_rows(records, "cartpole", TAU_CARTPOLE), "Cart-pole transfer measures vs naive "
+                   "(paired runs; jump-start = first 10 trial lengths)", "steps")
     for p in draw_all(records, out):
         console.print(f"plot: {p}")
     console.print(f"results: {path}  ({timer.seconds():.0f} s)")
@@ -89,5 +101,28 @@ def median_ratio(records: list[dict[str, Any]], method: str, alpha0: float | Non
     base = {r["run"]: r for r in records if r["method"] == "naive" and r["target"] == target}
     ratios = [r[value] / base[r["run"]][value] for r in records
               if r["method"] == method and r.get("alpha0") == alpha0 and r["target"] == target
-              and r["success"] and r["run"] in base and base[r["run"]]["success"] and base[r["run"]][value] > 0]
+              and r["success"] and r["run"] in base and base[r["run"]]["success"]
+              and base[r["run"]][value] > 0]
     return float(np.median(ratios)) if ratios else float("nan")
+
+
+def run_prosthesis(runs: int, seed: int, targets: list[float], out: Path, workers: int,
+                   methods: list[str], alphas: list[float], cfg: pr.ProsthesisConfig,
+                   trajectories: bool = True) -> list[dict[str, Any]]:
+    timer = Timer()
+    jobs = pr.build_jobs(methods, alphas, targets, runs, seed, cfg)
+    records = run_jobs(pr.run_one, jobs, workers, "prosthesis runs")
+    if trajectories:
+        records += run_jobs(pr.run_one, pr.trajectory_jobs(methods, alphas, seed, cfg), workers,
+                            "Fig. 7 trajectories")
+    meta = _meta("prosthesis", {"runs": runs, "seed": seed, "targets": targets, "methods": methods,
+                                "alphas": alphas}, cfg.to_dict(), timer.seconds())
+    path = save_results(records, out, meta)
+    print_summary(summary_rows(records, "prosthesis"), "Prosthesis: gait cycles to success "
+                  "(7 of the last 10 cycles in tolerance in all phases)")
+    print_transfer(transfer_rows(records, "prosthesis", TAU_PROSTHESIS), "Prosthesis transfer measures "
+                   "vs naive (paired runs)", "phases in tolerance")
+    for p in draw_all(records, out):
+        console.print(f"plot: {p}")
+    console.print(f"results: {path}  ({timer.seconds():.0f} s)")
+    return records

@@ -222,3 +222,18 @@ def test_cartpole_rejects_bad_parameters_naming_them() -> None:
         env.reset()
         env.step(np.array([np.nan]))
     assert CartPoleParams().pole_mass == 0.1
+
+
+def test_fit_critic_initialises_the_critic_to_given_values() -> None:
+    """The Q-value initialisation baseline: the torch critic module is fitted in place."""
+    a = agent(0)
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-0.5, 0.5, (200, 4)) * np.asarray(STATE_SCALE)
+    u = rng.uniform(-1, 1, (200, 1))
+    targets = 0.3 * np.tanh(x[:, 0] / STATE_SCALE[0]) + 0.2 * u[:, 0]
+    before = np.mean((a.q_value(x[None], u[None])[0] - targets) ** 2)
+    mse = a.fit_critic(x, u, targets, epochs=300)
+    after = np.mean((a.q_value(x[None], u[None])[0] - targets) ** 2)
+    assert after == pytest.approx(mse, rel=0.2)
+    assert after < 0.2 * before
+    assert np.max(np.abs(a.state_dict()["Wc1"])) <= 1.5 + 1e-12

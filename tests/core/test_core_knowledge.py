@@ -11,6 +11,7 @@ from rlks_ros.core.dynamics import LinearDynamics, MLPConfig, MLPDynamics, load_
 from rlks_ros.core.knowledge import (
     FailureCost,
     ModelRolloutKnowledge,
+    PerAgentKnowledge,
     QTableKnowledge,
     QuadraticCost,
     SquaredNextStateKnowledge,
@@ -232,6 +233,8 @@ def test_every_source_saves_and_loads(tmp_path: Path) -> None:
         ModelRolloutKnowledge(model, FailureCost((1.0, 2.0)), 0.9, 50, meta={"samples": 300}),
         ModelRolloutKnowledge(model, QuadraticCost((1.0, 1.0), (0.01,)), 0.95, 20),
         SquaredNextStateKnowledge(model, -1.0, 1.0),
+        PerAgentKnowledge([SquaredNextStateKnowledge(model), SquaredNextStateKnowledge(
+            LinearDynamics(model.weights * 0.5, 2, 1))], meta={"phases": 2}),
     ]
     for i, src in enumerate(sources):
         path = src.save(tmp_path / f"k{i}.npz")
@@ -265,3 +268,15 @@ def test_knowledge_shaper_batches_both_terms() -> None:
     assert np.allclose(out, 0.1 + r_f)
     skip = KnowledgeShaper(kn, PowerSchedule(0.5), 0.9, skip_below=0.3)
     assert not skip.active(1)  # alpha_1 = 0.25
+
+
+def test_per_agent_knowledge_routes_rows_to_agents() -> None:
+    m1 = LinearDynamics(np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]]), 2, 1)
+    m2 = LinearDynamics(np.array([[2.0, 0.0, 0.0, 0.0], [0.0, 2.0, 0.0, 0.0]]), 2, 1)
+    kn = PerAgentKnowledge([SquaredNextStateKnowledge(m1), SquaredNextStateKnowledge(m2)])
+    x = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]])
+    u = np.zeros((4, 1))
+    assert np.allclose(kn.value(x, u), [1.0, 4.0, 1.0, 4.0])  # row r -> agent r % 2
+    assert np.allclose(kn.value_for(1, x[:1], u[:1]), [4.0])
+    with pytest.raises(ValueError, match="phase"):
+        kn.value_for(2, x[:1], u[:1])

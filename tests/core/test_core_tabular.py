@@ -180,3 +180,34 @@ def test_model_matches_the_environment() -> None:
             s2, r, *_ = env.step(a)
             assert P[s, a, s2] == 1.0
             assert C[s, a] == pytest.approx(-r)
+
+
+def test_rlks_tabular_is_learning_from_minus_alpha_knowledge() -> None:
+    """Why tabular RL-KS gives no jump-start (see README): with a constant alpha and Q_0 = 0,
+    Q_rlks - alpha Q' evolves exactly like an unshaped learner started from -alpha Q' that
+    bootstraps on the greedy action of Q_rlks (Wiewiora 2003's argument, for the paper's
+    state-action form and sign). So Q_rlks starts flat: the knowledge shows up in the greedy
+    choice only after an action was tried, and its unshaped part starts pessimistic exactly
+    where Q' says an action is good."""
+    from rlks_ros.core.shaping import ConstantSchedule
+
+    cfg = TabularConfig()
+    env = WindyGridworldEnv()
+    knowledge = np.random.default_rng(3).uniform(-10, 2, size=(30, 4))
+    alpha = 0.6
+    agent = TabularAgent(30, 4, cfg, np.random.default_rng(4),
+                         KnowledgeShaper(QTableKnowledge(knowledge), ConstantSchedule(alpha), cfg.gamma))
+    Qu = -alpha * knowledge
+    for ep in range(30):
+        s, _ = env.reset(seed=ep)
+        done = False
+        while not done:
+            a = agent.act(int(s))
+            s2, r, term, trunc, _ = env.step(a)
+            row = agent.Q[s2]
+            tied = np.flatnonzero(row == row.min())
+            target = -r + (0.0 if term else cfg.gamma * Qu[s2, tied].mean())
+            Qu[s, a] += cfg.lr * (target - Qu[s, a])
+            agent.update(int(s), a, -r, int(s2), bool(term))
+            assert np.allclose(agent.Q - alpha * knowledge, Qu, atol=1e-10)
+            s, done = s2, term or trunc

@@ -1,0 +1,224 @@
+"""What the nodes of the tuning system share: topic names, QoS, parameters from a dataclass,
+message <-> array conversion, defensive decoding of raw CDR, and the ``main()`` pattern.
+
+Names are relative, so ``--ros-args -r __ns:=/subject1`` moves a whole subject:
+
+==================  ===========================  ==========================================
+name                type                         QoS / direction
+==================  ===========================  ==========================================
+gait_features       rlks_msgs/GaitFeatures       reliable, transient_local, depth 1 (latched)
+applied_impedance   rlks_msgs/ImpedanceCommand   reliable, transient_local, depth 1 (latched)
+impedance_command   rlks_msgs/ImpedanceCommand   reliable, volatile, depth 10
+tuner_status        rlks_msgs/TunerStatus        reliable, volatile, depth 10
+query_knowledge     rlks_msgs/QueryKnowledge     service
+get_knowledge_info  rlks_msgs/GetKnowledgeInfo   service
+pause resume reset  std_srvs/Trigger             services of the tuner
+approve reject      std_srvs/Trigger             services of the tuner (step mode)
+==================  ===========================  ==========================================
+
+The plant's two topics are latched (transient_local, last message kept): a tuner that starts
+after the plant, or restarts, still receives the plant's latest cycle and its impedance and
+carries on. A subscriber that asks for transient_local needs a transient_local publisher (a
+volatile one does not match; rclpy logs an incompatible-QoS warning): publish gait_features and
+applied_impedance with :data:`LATCHED_QOS`. Volatile subscribers (recorders, ``ros2 topic echo``)
+match either.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+__all__ = [
+    "APPLIED", "COMMAND", "FEATURES", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
+    "LATCHED_QOS", "LATCHED_SUB_QOS", "STREAM_QOS",
+    "param", "frange", "irange", "declare_config", "config_from_overrides",
+    "impedance_from_msg", "fill_impedance", "decode", "spin_node",
+]
+
+FEATURES = "gait_features"
+APPLIED = "applied_impedance"
+COMMAND = "impedance_command"
+STATUS = "tuner_status"
+QUERY = "query_knowledge"
+INFO = "get_knowledge_info"
+LATCHED_TOPICS = (FEATURES, APPLIED)
+
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""Publisher QoS of gait_features and applied_impedance (the last cycle is latched)."""
+LATCHED_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""Subscription QoS for the latched topics: receives the publisher's last message on joining."""
+STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+"""QoS of impedance_command and tuner_status (publishers and subscriptions)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Parameters declared from a frozen dataclass
+
+
+def param(doc: str, *, read_only: bool = True, **descriptor: Any) -> dict[str, Any]:
+    """Field metadata: the parameter's description, read-only flag and descriptor fields
+    (``floating_point_range=frange(...)``, ``integer_range=irange(...)``,
+    ``additional_constraints=...``)."""
+    return {"doc": doc, "read_only": read_only, "descriptor": descriptor}
+
+
+def frange(lo: float, hi: float) -> list[FloatingPointRange]:
+    return [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+
+
+def irange(lo: int, hi: int) -> list[IntegerRange]:
+    return [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+
+
+def _field_kind(cfg: Any, f: dataclasses.Field) -> type:
+    hints = typing.get_type_hints(type(cfg))
+    hint = hints.get(f.name, type(getattr(cfg, f.name)))
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        return tuple[args[0]] if args else tuple[float]  # type: ignore[valid-type]
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return args[0]
+    return hint
+
+
+_ARRAY_TYPES = {float: Parameter.Type.DOUBLE_ARRAY, int: Parameter.Type.INTEGER_ARRAY,
+                str: Parameter.Type.STRING_ARRAY, bool: Parameter.Type.BOOL_ARRAY}
+
+
+def declare_config(node: Node, cfg: Any) -> Any:
+    """Declare one ROS parameter per field of the frozen dataclass ``cfg`` (its value the
+    default, its metadata the descriptor) and return ``cfg`` with the values the node got
+    (parameter overrides from ``--ros-args -p``/``--params-file`` win over the defaults).
+
+    Tuples become arrays (an empty default declares the array type, so an override fills it).
+    A float parameter given as an integer (``-p x:=1``) is rejected by rclpy: write ``1.0``.
+    """
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        default = getattr(cfg, f.name)
+        kind = _field_kind(cfg, f)
+        meta = f.metadata or {"doc": f.name, "read_only": True, "descriptor": {}}
+        descriptor = ParameterDescriptor(description=meta["doc"], read_only=meta["read_only"],
+                                         **meta["descriptor"])
+        if isinstance(default, tuple):
+            elem = typing.get_args(kind)[0] if typing.get_args(kind) else float
+            value: Any = [elem(v) for v in default] if default else _ARRAY_TYPES[elem]
+        else:
+            value = default
+        try:
+            node.declare_parameter(f.name, value, descriptor)
+        except InvalidParameterTypeException as exc:
+            raise ValueError(f"{node.get_name()}: parameter {f.name!r}: {exc} (a float needs a "
+                             "decimal point, e.g. 1.0)") from exc
+        got = node.get_parameter_or(f.name, None)
+        v = got.value if got is not None else None
+        if isinstance(default, tuple):
+            v = tuple(v) if v is not None else ()
+        values[f.name] = v
+    return dataclasses.replace(cfg, **values)
+
+
+def config_from_overrides(cfg: Any, overrides: dict[str, Any] | None) -> list[Parameter]:
+    """Parameter overrides (for ``Node(parameter_overrides=...)``) from a {name: value} dict,
+    checked against the fields of ``cfg``."""
+    names = {f.name for f in dataclasses.fields(cfg)}
+    out = []
+    for k, v in (overrides or {}).items():
+        if k not in names:
+            raise ValueError(f"unknown parameter {k!r}: allowed {sorted(names)}")
+        out.append(Parameter(k, value=list(v) if isinstance(v, tuple) else v))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Messages
+
+
+def impedance_from_msg(msg: Any) -> np.ndarray:
+    """(4, 3) [K, B, theta_e] per phase from an ImpedanceCommand; ValueError on a wrong array
+    length (possible when a sender had ROS_PYTHON_CHECK_FIELDS unset) or a non-finite value."""
+    cols = []
+    for name in ("stiffness", "damping", "equilibrium_angle"):
+        arr = np.asarray(getattr(msg, name), dtype=np.float64).reshape(-1)
+        if arr.size != 4:
+            raise ValueError(f"{name} has {arr.size} values, not 4")
+        cols.append(arr)
+    imp = np.stack(cols, axis=1)
+    if not np.all(np.isfinite(imp)):
+        raise ValueError(f"non-finite impedance {imp.tolist()}")
+    return imp
+
+
+def fill_impedance(msg: Any, impedance: np.ndarray) -> Any:
+    """Write a (4, 3) impedance into an ImpedanceCommand's three arrays; returns ``msg``."""
+    imp = np.asarray(impedance, dtype=np.float64).reshape(4, 3)
+    msg.stiffness = [float(v) for v in imp[:, 0]]
+    msg.damping = [float(v) for v in imp[:, 1]]
+    msg.equilibrium_angle = [float(v) for v in imp[:, 2]]
+    return msg
+
+
+def decode(data: bytes, cls: type) -> Any:
+    """Deserialize CDR ``data`` into ``cls``; ValueError (with the reason) for data that does not
+    decode, or whose size differs from the decoded message's by 4 bytes or more (extra or
+    missing array elements shift the fields behind them; fixed-size arrays carry no length)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    try:
+        msg = deserialize_message(data, cls)
+    except Exception as exc:  # RMWError: truncated or malformed CDR
+        raise ValueError(f"undecodable {cls.__name__} ({len(data)} bytes): {exc}") from None
+    try:
+        size = len(serialize_message(msg))
+    except Exception as exc:  # fields that cannot serialize back (cannot happen for valid CDR)
+        raise ValueError(f"malformed {cls.__name__}: {exc}") from None
+    if abs(size - len(data)) >= 4:
+        raise ValueError(f"{cls.__name__} of {len(data)} bytes where its fields take {size}: "
+                         "wrong array length or trailing data")
+    return msg
+
+
+# --------------------------------------------------------------------------------------------
+# main()
+
+
+def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
+    """The ros2/demos (jazzy) ``main()``: init, build the node, spin, and on Ctrl-C or an external
+    shutdown destroy the node and try_shutdown. The node takes ``--ros-args`` (``-p``,
+    ``--params-file``, ``-r __ns:=/subject1``)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    executor = SingleThreadedExecutor()
+    try:
+        node = factory()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,75 @@
+"""Source knowledge for the prosthesis: per-phase F_s from a few source gait cycles (paper VII-C).
+
+Samples (x_k, u_k, x_{k+1}) per phase come from the source subject (body weight 0.10) under
+uniformly random adjustments (the exploratory policy of Section IV-B); one linear least-squares
+F_s per phase (eqs. 21-22); Q'(x, u) = ||F_s(x, u)||^2. The same builder serves the experiment,
+the knowledge server and the session, from simulation or from a recorded source session.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from rlks_ros.core.dynamics import LinearDynamics
+from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
+
+__all__ = ["collect_source_samples", "fit_phase_knowledge", "build_source_knowledge"]
+
+
+def collect_source_samples(body_weight: float, n: int, seed: int,
+                           env_kwargs: dict[str, Any] | None = None) -> tuple[np.ndarray, ...]:
+    """n transitions per phase, X (n, 4, 2), U (n, 4, 3), Xn (n, 4, 2), in normalised units.
+
+    A transition that crosses a trial restart (the environment reset the impedance after a
+    failure) is not a response to u_k and is left out.
+    """
+    from sim_nodes.prosthesis.env import ProsthesisTuningEnv
+
+    rng = np.random.default_rng(seed)
+    env = ProsthesisTuningEnv(body_weight=body_weight, **(env_kwargs or {}))
+    try:
+        x, _ = env.reset(seed=int(rng.integers(2**31)))
+        X, U, Xn = [], [], []
+        while len(X) < n:
+            u = rng.uniform(-1.0, 1.0, size=(4, 3))
+            x_next, _, terminated, truncated, info = env.step(u)
+            X.append(np.asarray(x, dtype=np.float64))
+            U.append(u)
+            Xn.append(np.asarray(x_next, dtype=np.float64))
+            x = x_next
+            if info["failure"]:
+                # the next cycle starts from the trial's initial impedance: measure it, no sample
+                x, _, terminated, truncated, _ = env.step(np.zeros((4, 3)))
+            if terminated or truncated:
+                x, _ = env.reset()
+        return np.array(X), np.array(U), np.array(Xn)
+    finally:
+        env.close()
+
+
+def fit_phase_knowledge(X: np.ndarray, U: np.ndarray, Xn: np.ndarray,
+                        meta: dict[str, Any] | None = None) -> PerAgentKnowledge:
+    """One least-squares F_s per phase and Q' = ||F_s(x, u)||^2; meta records the fit errors."""
+    X, U, Xn = (np.asarray(a, dtype=np.float64) for a in (X, U, Xn))
+    if X.ndim != 3 or X.shape[1:] != (4, 2) or U.shape != (X.shape[0], 4, 3) or Xn.shape != X.shape:
+        raise ValueError(f"samples have shapes X {X.shape}, U {U.shape}, Xn {Xn.shape}: expected "
+                         "(n, 4, 2), (n, 4, 3), (n, 4, 2)")
+    if X.shape[0] < 7:
+        raise ValueError(f"{X.shape[0]} samples per phase are too few for a linear F_s (6 parameters "
+                         "per output): give at least 7")
+    sources, mse = [], []
+    for p in range(4):
+        model = LinearDynamics.fit(X[:, p], U[:, p], Xn[:, p])
+        mse.append(model.loss(X[:, p], U[:, p], Xn[:, p]))
+        sources.append(SquaredNextStateKnowledge(model, -1.0, 1.0, meta={"phase": p}))
+    return PerAgentKnowledge(sources, meta={"samples": int(X.shape[0]), "fit_mse": mse, **(meta or {})})
+
+
+def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: int = 0,
+                           env_kwargs: dict[str, Any] | None = None) -> PerAgentKnowledge:
+    """Collect `samples` source cycles in simulation and fit the per-phase knowledge."""
+    X, U, Xn = collect_source_samples(body_weight, samples, seed, env_kwargs)
+    return fit_phase_knowledge(X, U, Xn, meta={"source": "simulation", "body_weight": body_weight,
+                                               "seed": seed})

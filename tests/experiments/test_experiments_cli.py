@@ -1,0 +1,82 @@
+"""Smoke runs of every `rlks` entry point with tiny budgets, as subprocesses (as a user runs them)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+RLKS = [sys.executable, "-m", "rlks_ros.cli"]
+
+
+def rlks(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*RLKS, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_gridworld_experiment_writes_records_and_plot(tmp_path: Path) -> None:
+    out = tmp_path / "gw"
+    p = rlks("experiment", "gridworld", "--quick", "--runs", "2", "--episodes", "30", "--jobs", "1",
+             "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    records = json.loads((out / "results.json").read_text())
+    assert {r["method"] for r in records} == {"naive", "rlks", "pbrs", "qinit"}
+    assert {r["target"] for r in records} == {"wind", "size"}
+    for r in records:
+        for key in ("experiment", "method", "alpha0", "target", "run", "seed", "success", "samples",
+                    "episodes", "curve"):
+            assert key in r
+        assert len(r["curve"]) == 30
+    assert {r["alpha0"] for r in records if r["method"] == "rlks"} == {0.5, 0.8}
+    assert (out / "fig2_gridworld.png").stat().st_size > 10_000
+    meta = json.loads((out / "results.meta.json").read_text())
+    assert set(meta["pairs"]) == {"wind", "size"}
+
+
+def test_cartpole_experiment_and_replot(tmp_path: Path) -> None:
+    out = tmp_path / "cp"
+    p = rlks("experiment", "cartpole", "--runs", "1", "--targets", "0.5", "--max-trials", "4",
+             "--success-steps", "200", "--jobs", "1", "--out", str(out), "--methods", "naive,rlks,qinit")
+    assert p.returncode == 0, p.stderr
+    records = json.loads((out / "results.json").read_text())
+    runs = [r for r in records if r["experiment"] == "cartpole"]
+    assert sorted((r["method"], r["alpha0"] or 0) for r in runs) == [
+        ("naive", 0), ("qinit", 0), ("rlks", 0.5), ("rlks", 0.8)]
+    for r in runs:
+        assert r["episodes"] == len(r["trial_lengths"]) <= 4
+        assert r["samples"] == sum(r["trial_lengths"])
+        assert r["samples_before"] <= r["samples"]
+        assert r["success"] == (r["trial_lengths"][-1] == 200)
+    traj = [r for r in records if r["experiment"] == "cartpole_trajectories"]
+    assert traj and all(len(r["trace"]["theta_x_u"]) > 0 for r in traj)
+    assert "Cart-pole" in p.stdout
+    for name in ("fig4_cartpole_samples.png", "fig5_cartpole_trajectories.png"):
+        (out / name).unlink()
+    p = rlks("plot", str(out / "results.json"))
+    assert p.returncode == 0, p.stderr
+    assert (out / "fig4_cartpole_samples.png").exists() and (out / "fig5_cartpole_trajectories.png").exists()
+
+
+def test_bench_cartpole_writes_its_numbers(tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    p = rlks("bench", "cartpole", "--quick", "--runs", "1", "--targets", "0.5", "--jobs", "1",
+             "--out", str(out))
+    assert p.returncode == 0, p.stderr
+    res = json.loads((out / "bench_cartpole.json").read_text())
+    assert res["targets"] == [0.5]
+    assert res["agent_step_us_naive"] > 0 and res["agent_step_us_rlks_knowledge_active"] > 0
+    entry = res["per_target"][0]
+    assert "ratio_rlks_0.8_to_naive_median" in entry and "success_rate_naive" in entry
+
+
+@pytest.mark.parametrize("args, field", [
+    (("experiment", "cartpole", "--targets", "9.0"), "--targets"),
+    (("experiment", "gridworld", "--targets", "moon"), "--targets"),
+    (("experiment", "cartpole", "--methods", "magic"), "--methods"),
+])
+def test_bad_options_are_rejected_with_the_field_named(args: tuple[str, ...], field: str) -> None:
+    p = rlks(*args, "--out", "/nonexistent/never-written")
+    assert p.returncode == 2
+    assert field in p.stderr
