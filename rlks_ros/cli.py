@@ -72,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("results", type=Path)
     pl.add_argument("--out", type=Path, default=None)
 
+    rp = sub.add_parser("report", help="markdown tables from results.json files")
+    rp.add_argument("results", type=Path, help="a results.json or a folder searched for them")
+
     b = sub.add_parser("bench", help="benchmarks (results written to files)")
     bsub = b.add_subparsers(dest="bench", required=True)
     bc = bsub.add_parser("cartpole", help="RL-KS / naive samples per target, success, wall and step times")
@@ -176,6 +179,11 @@ def _dispatch(args: argparse.Namespace) -> int:
         out = args.out or (args.results if args.results.is_dir() else args.results.parent)
         for p in draw_all(load_results(args.results), out):
             console.print(f"plot: {p}")
+        return 0
+    if args.command == "report":
+        from rlks_ros.experiments.report import report
+
+        print(report(args.results))
         return 0
     if args.command == "bench" and args.bench == "cartpole":
         from rlks_ros.experiments.bench import bench_cartpole

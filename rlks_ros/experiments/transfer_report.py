@@ -8,7 +8,7 @@ and Taylor & Stone's jump-start and total reward, each against the naive run of 
   trial i = 1..K (actor-critic) -- the max over probes and trials is compared with tau.
 - jump-start: mean of the first k trial lengths (cart-pole) or episode returns (gridworld) minus
   the naive run's; total reward: the area under the learning curve relative to naive (cart-pole:
-  over the first 50 trials).
+  over the first 50 trials), the median over pairs (one lucky naive run makes a mean meaningless).
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def transfer_rows(records: Sequence[dict[str, Any]], experiment: str, tau: float
                     D.append(float(similarity(np.asarray(base["probe_q"][:n]),
                                               np.asarray(r["probe_q"][:n])).max()))
         row = {"target": target, "method": method, "alpha0": alpha0, "pairs": len(js),
-               "jump_start": bootstrap_ci(js), "transfer_ratio": bootstrap_ci(tr)}
+               "jump_start": bootstrap_ci(js), "transfer_ratio": bootstrap_ci(tr, statistic="median")}
         if C:
             row["C"] = bootstrap_ci(C)
             row["C_positive"] = int(np.sum(np.asarray(C) > 0))
@@ -85,7 +85,7 @@ def transfer_rows(records: Sequence[dict[str, Any]], experiment: str, tau: float
 
 def print_transfer(rows: Sequence[dict[str, Any]], title: str, curve_name: str) -> Table:
     table = Table(title=title)
-    cols = ["target", "method", f"jump-start ({curve_name})", "area vs naive"]
+    cols = ["target", "method", f"jump-start ({curve_name})", "area vs naive (median)"]
     has_c = any("C" in r for r in rows)
     has_d = any("D_max" in r for r in rows)
     if has_c:

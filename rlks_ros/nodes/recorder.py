@@ -32,7 +32,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from rlks_ros.bag import (
     McapBagWriter,
@@ -69,6 +69,10 @@ class RecorderConfig:
         "subscribe best-effort (matches every publisher, may drop) instead of reliable"))
     compression: str = field(default="zstd", metadata=_param(
         "chunk compression", additional_constraints="one of: zstd, lz4, none"))
+    transient_local_topics: tuple[str, ...] = field(default=(), metadata=_param(
+        "topics (names as in 'topics') subscribed with durability transient_local, so the last "
+        "message of a latched publisher that was sent before the recorder matched is recorded "
+        "too; they only match transient_local publishers"))
 
 
 TopicSpec = tuple[str, Any]
@@ -163,9 +167,20 @@ class Recorder(Node):
         self._writer = McapBagWriter(
             path, flush_period=p["flush_period"], compression=p["compression"]
         )
+        latched = set(p["transient_local_topics"] or ())
+        unknown = latched - {t.name for t in self._topics}
+        if unknown:
+            raise ValueError(
+                f"parameter 'transient_local_topics': {sorted(unknown)} are not in 'topics'"
+            )
+        latched_qos = QoSProfile(
+            depth=self._qos.depth, reliability=self._qos.reliability,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
         for topic, cls in zip(self._topics, classes, strict=True):
+            qos = latched_qos if topic.name in latched else self._qos
             sub = self.create_subscription(
-                cls, topic.name, partial(self._on_message, topic), self._qos, raw=True
+                cls, topic.name, partial(self._on_message, topic), qos, raw=True
             )
             topic.resolved = sub.topic_name
 
@@ -219,6 +234,10 @@ class Recorder(Node):
     def flush(self) -> None:
         """Hand everything recorded so far to the file now."""
         self._writer.flush()
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """Write a key-value metadata record into the file (e.g. the run's configuration)."""
+        self._writer.add_metadata(name, data)
 
     def destroy_node(self) -> None:
         """Close the file (summary written), then destroy the node."""

@@ -1,0 +1,92 @@
+"""`rlks report`: markdown tables from results.json files (the README's tables come from here)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .common import load_results, method_label, summary_rows
+from .transfer_report import transfer_rows
+
+__all__ = ["markdown_summary", "markdown_transfer", "report"]
+
+
+def _num(x: float, digits: int = 0) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:,.{digits}f}"
+
+
+def _target(t: Any) -> str:
+    return f"{t:g}" if isinstance(t, float) else str(t)
+
+
+def markdown_summary(records: Sequence[dict[str, Any]], experiment: str, value: str = "samples",
+                     label: str = "samples") -> str:
+    rows = summary_rows(records, experiment, value=value)
+    out = [f"| target | method | success | mean {label} [95% CI] | median | ratio to naive [95% CI] |",
+           "|---|---|---|---|---|---|"]
+    for r in rows:
+        lo, hi = r[f"{value}_ci"]
+        ratio = r.get("ratio_to_naive")
+        rs = "-" if ratio is None or not np.isfinite(ratio[0]) else \
+            f"{ratio[0]:.2f} [{ratio[1]:.2f}, {ratio[2]:.2f}]"
+        out.append(f"| {_target(r['target'])} | {method_label(r['method'], r['alpha0'])} | "
+                   f"{r['successes']}/{r['runs']} | {_num(r[f'{value}_mean'])} [{_num(lo)}, {_num(hi)}] | "
+                   f"{_num(r[f'{value}_median'])} | {rs} |")
+    return "\n".join(out)
+
+
+def markdown_transfer(records: Sequence[dict[str, Any]], experiment: str, tau: float, curve: str) -> str:
+    rows = transfer_rows(records, experiment, tau)
+    has_c = any("C" in r for r in rows)
+    has_d = any("D_max" in r for r in rows)
+    head = f"| target | method | jump-start ({curve}) [95% CI] | area vs naive (median) |"
+    sep = "|---|---|---|---|"
+    if has_c:
+        head += " benefit C (eq. 69) | C > 0 |"
+        sep += "---|---|"
+    if has_d:
+        head += " max D (Def. 2) | D < tau |"
+        sep += "---|---|"
+    out = [head, sep]
+    for r in rows:
+        js, tr = r["jump_start"], r["transfer_ratio"]
+        line = (f"| {_target(r['target'])} | {method_label(r['method'], r['alpha0'])} | "
+                f"{js[0]:+.2f} [{js[1]:+.2f}, {js[2]:+.2f}] | {tr[0]:+.0%} |")
+        if has_c:
+            line += (f" {r['C'][0]:+.3f} | {r['C_positive']}/{r['pairs']} |" if "C" in r else " - | - |")
+        if has_d:
+            line += (f" {r['D_max']:.2f} | {r['similar_runs']}/{r['pairs']} |" if "D_max" in r else " - | - |")
+        out.append(line)
+    return "\n".join(out)
+
+
+TAUS = {"gridworld": 10.0, "cartpole": 25.0, "prosthesis": 6.0}
+CURVES = {"gridworld": "return", "cartpole": "trial length", "prosthesis": "phases in tolerance"}
+VALUES = {"gridworld": [("episodes", "episodes")],
+          "cartpole": [("samples", "samples"), ("samples_before", "samples before the last trial")],
+          "prosthesis": [("samples", "gait cycles")]}
+
+
+def report(path: str | Path) -> str:
+    """Markdown tables for every experiment in a results.json (or a folder of them)."""
+    p = Path(path)
+    files = sorted(p.rglob("results.json")) if p.is_dir() else [p]
+    parts = []
+    for f in files:
+        records = load_results(f)
+        for exp in sorted({r["experiment"] for r in records} & set(TAUS)):
+            recs = [r for r in records if r.get("knowledge", "source") == "source"]
+            for value, label in VALUES[exp]:
+                parts.append(f"#### {exp}: {label} ({f})\n\n" + markdown_summary(recs, exp, value, label))
+            parts.append(f"#### {exp}: transfer measures vs naive ({f})\n\n"
+                         + markdown_transfer(recs, exp, TAUS[exp], CURVES[exp]))
+            oracle = [r for r in records if r.get("knowledge") == "oracle" or
+                      (r["method"] == "naive" and r["experiment"] == exp)]
+            if any(r.get("knowledge") == "oracle" for r in oracle):
+                parts.append(f"#### {exp}, knowledge = the target's own Q* ({f})\n\n"
+                             + markdown_summary([dict(r, knowledge="source") for r in oracle], exp,
+                                                VALUES[exp][0][0], VALUES[exp][0][1]))
+    return "\n\n".join(parts)

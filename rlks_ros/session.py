@@ -1,0 +1,591 @@
+"""A tuning session: every node in one process on ONE SingleThreadedExecutor, recorded to MCAP.
+
+``rlks session`` (see :func:`run_session`): recorder (started first), knowledge server, tuner,
+gait sim, and a small monitor node (progress line, stop criterion, step-mode prompts), all in one
+rclpy context. Embedded default: knowledge from the source subject (body weight 0.10, built by
+simulation), target subject 0.08, RL-KS with alpha0 0.8; it runs until the tuner reports success
+(7 of the last 10 cycles with every phase in tolerance) or the cycle budget (200) is spent, and
+records gait_features, impedance_command, applied_impedance and tuner_status to
+``bags/session_<UTC time>.mcap``. The bag also holds two metadata records, written before the
+first message (so a killed session's bag has them too):
+
+- ``rlks_session``: ``config`` (the session), ``tuner`` (the tuner node's parameters, with the
+  prescribed impedance written out), ``gait_sim``, ``feature_limits``, ``namespace``,
+  ``knowledge_version``, ``created``;
+- ``rlks_knowledge``: ``version`` and ``npz_base64``, the knowledge file itself, so
+  ``rlks replay --retune`` answers exactly what the server answered.
+
+The recorder flushes every 0.5 s, so ``kill -9`` leaves a bag readable up to its last flush.
+
+``bench_ros`` measures the tuner node's features-in to command-out latency (stub plant, knowledge
+server present) and the gait cycles per second of a whole session (real_time_factor 0).
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import datetime as _dt
+import io
+import json
+import queue
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path", "knowledge_to_metadata",
+           "knowledge_from_metadata", "bench_ros", "SESSION_TOPICS"]
+
+SESSION_TOPICS = (
+    ("gait_features", "rlks_msgs/msg/GaitFeatures"),
+    ("impedance_command", "rlks_msgs/msg/ImpedanceCommand"),
+    ("applied_impedance", "rlks_msgs/msg/ImpedanceCommand"),
+    ("tuner_status", "rlks_msgs/msg/TunerStatus"),
+)
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """What ``rlks session`` runs (its options)."""
+
+    target_weight: float = 0.08
+    source_weight: float = 0.10
+    alpha0: float = 0.8
+    cycles: int = 200
+    seed: int = 0
+    knowledge: str = ""
+    """Knowledge npz, or a source session's MCAP bag; empty: simulate the source subject."""
+    knowledge_samples: int = 50
+    real_time_factor: float = 0.0
+    init_noise: float = 0.1
+    namespace: str = ""
+    bag: str = ""
+    """Bag path, or a name for bags/<name>.mcap; empty: bags/session_<UTC time>.mcap."""
+    step: bool = False
+    knowledge_timeout: float = 0.2
+    safety_band: float = 0.5
+    max_step: float = 0.1
+    stop_on_success: bool = True
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("target_weight", 0.05, 0.15), ("source_weight", 0.05, 0.15),
+                             ("alpha0", 0.0, 0.999), ("real_time_factor", 0.0, 100.0),
+                             ("init_noise", 0.0, 0.5), ("knowledge_timeout", 0.001, 10.0)):
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                raise ValueError(f"{name} = {v!r} is not allowed: use {lo} .. {hi}")
+        if self.cycles < 1:
+            raise ValueError(f"cycles = {self.cycles!r}: give at least 1")
+        if self.namespace and not self.namespace.startswith("/"):
+            object.__setattr__(self, "namespace", "/" + self.namespace)
+
+
+@dataclass
+class SessionResult:
+    bag: Path
+    cycles: int
+    """Gait cycles the tuner handled."""
+    success: bool
+    cycles_to_success: int | None
+    final_errors: np.ndarray | None
+    """(4, 2) [peak rad, duration s] of the last cycle."""
+    wall_s: float
+    """Time from the first to the last handled cycle."""
+    cycles_per_s: float
+    knowledge_version: str
+    trials: int
+    knowledge_cycles: int
+    """Cycles whose update used knowledge."""
+    interrupted: bool = False
+    message_counts: dict[str, int] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["bag"] = str(self.bag)
+        d["final_errors"] = None if self.final_errors is None else self.final_errors.tolist()
+        return d
+
+
+def bag_path(name: str, folder: str | Path = "bags") -> Path:
+    """``--bag``: a path (with a folder or the .mcap suffix) as given, else ``bags/<name>.mcap``."""
+    if not name:
+        name = "session_" + _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    p = Path(name)
+    if p.suffix != ".mcap":
+        p = p.with_name(p.name + ".mcap")
+    return p if (len(p.parts) > 1 or name.endswith(".mcap")) else Path(folder) / p
+
+
+def knowledge_to_metadata(knowledge: Any) -> dict[str, str]:
+    """The knowledge file as a metadata record: {version, npz_base64}."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = knowledge.save(Path(tmp) / "knowledge.npz")
+        data = path.read_bytes()
+    return {"version": knowledge.fingerprint(), "npz_base64": base64.b64encode(data).decode()}
+
+
+def knowledge_from_metadata(record: dict[str, str]) -> Any:
+    from rlks_ros.core.knowledge import load_knowledge
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "knowledge.npz"
+        path.write_bytes(base64.b64decode(record["npz_base64"]))
+        kn = load_knowledge(path)
+    if record.get("version") and kn.fingerprint() != record["version"]:
+        raise ValueError(f"knowledge in the bag has version {kn.fingerprint()}, recorded as "
+                         f"{record['version']}")
+    return kn
+
+
+# --------------------------------------------------------------------------------------------
+# Monitor: progress line, stop criterion, step-mode prompts
+
+
+Approver = Callable[[str], "bool | None"]
+"""Gets the prompt text, returns True (approve), False (reject) or None (stop the session)."""
+
+
+def terminal_approver(prompt: str) -> bool | None:
+    """Ask at the terminal: y = approve, n = reject, q or end of input = stop."""
+    while True:
+        try:
+            answer = input(prompt + " apply? [y/n/q] ").strip().lower()
+        except EOFError:
+            return None
+        if answer in ("y", "yes"):
+            return True
+        if answer in ("n", "no"):
+            return False
+        if answer in ("q", "quit"):
+            return None
+
+
+def _progress_line(st: Any, feats: Any | None) -> str:
+    tol = sum(bool(v) for v in st.in_tolerance)
+    line = f"cycle {st.cycle:4d} | trial {st.trial:2d}"
+    if feats is not None:
+        pe = " ".join(f"{np.rad2deg(v):+5.1f}" for v in feats.peak_angle_error)
+        de = " ".join(f"{1e3 * v:+4.0f}" for v in feats.duration_error)
+        line += f" | peak err [{pe}] deg | dur err [{de}] ms"
+    line += (f" | in tol {tol}/4 | alpha {st.alpha:.3f} | knowledge "
+             f"{'yes' if st.knowledge_available else 'no'}")
+    if st.success:
+        line += " | SUCCESS"
+    return line
+
+
+class _Monitor:
+    """Watches tuner_status and gait_features; decides when the session is done."""
+
+    def __init__(self, node: Any, cfg: SessionConfig, out: Callable[[str], None],
+                 progress: bool, approver: Approver | None) -> None:
+        from rlks_msgs.msg import GaitFeatures, TunerStatus
+        from std_srvs.srv import Trigger
+
+        from rlks_ros.nodes.common import FEATURES, STATUS, STREAM_QOS
+
+        self.node, self.cfg, self.out, self.progress = node, cfg, out, progress
+        self.tty = bool(getattr(sys.stdout, "isatty", lambda: False)())
+        self.features: dict[int, Any] = {}
+        self.handled = 0
+        self.knowledge_cycles = 0
+        self.trials = 1
+        self.success_cycle: int | None = None
+        self.first_t: float | None = None
+        self.last_t: float | None = None
+        self.last_status: Any = None
+        self.stop_reason = ""
+        node.create_subscription(TunerStatus, STATUS, self._on_status, STREAM_QOS)
+        node.create_subscription(GaitFeatures, FEATURES, self._on_features, STREAM_QOS)
+        self.approver = approver
+        self._prompts: queue.Queue[str | None] = queue.Queue()
+        self._answers: queue.Queue[bool | None] = queue.Queue()
+        if approver is not None:
+            self._approve = node.create_client(Trigger, "approve")
+            self._reject = node.create_client(Trigger, "reject")
+            self._thread = threading.Thread(target=self._ask_loop, daemon=True, name="step-prompt")
+            self._thread.start()
+            node.create_timer(0.05, self._poll_answers)
+
+    def _on_features(self, msg: Any) -> None:
+        self.features[int(msg.cycle)] = msg
+        for k in [k for k in self.features if k < msg.cycle - 20]:
+            del self.features[k]
+
+    def _on_status(self, st: Any) -> None:
+        if st.awaiting_approval:
+            if self.approver is not None:
+                self._newline()
+                self._prompts.put(f"cycle {st.cycle}: {st.message}")
+            return
+        now = time.monotonic()
+        self.first_t = self.first_t if self.first_t is not None else now
+        self.last_t = now
+        self.handled += 1
+        self.knowledge_cycles += bool(st.knowledge_available)
+        self.trials = max(self.trials, int(st.trial))
+        self.last_status = st
+        if st.success and self.success_cycle is None:
+            self.success_cycle = int(st.cycle)
+        if self.progress:
+            line = _progress_line(st, self.features.get(int(st.cycle)))
+            if self.tty:
+                self.out("\r" + line[:200] + "\x1b[K")
+            elif st.cycle % 10 == 0 or st.success:
+                self.out(line + "\n")
+        if self.success_cycle is not None and self.cfg.stop_on_success:
+            self.stop_reason = "success"
+        elif self.handled >= self.cfg.cycles:
+            self.stop_reason = "cycle budget spent"
+
+    def _newline(self) -> None:
+        if self.progress and self.tty:
+            self.out("\n")
+
+    def _ask_loop(self) -> None:
+        while True:
+            prompt = self._prompts.get()
+            if prompt is None:
+                return
+            self._answers.put(self.approver(prompt))
+
+    def _poll_answers(self) -> None:
+        from std_srvs.srv import Trigger
+
+        try:
+            answer = self._answers.get_nowait()
+        except queue.Empty:
+            return
+        if answer is None:
+            self.stop_reason = "stopped by the operator"
+            return
+        client = self._approve if answer else self._reject
+        if not client.service_is_ready():
+            self.out("approve/reject service not available\n")
+            return
+        client.call_async(Trigger.Request())
+
+    def close(self) -> None:
+        if self.approver is not None:
+            self._prompts.put(None)
+
+    @property
+    def done(self) -> bool:
+        return bool(self.stop_reason)
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def _write(text: str) -> None:
+    sys.stdout.write(text)
+    sys.stdout.flush()
+
+
+def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain_id: int | None = None,
+                knowledge: Any = None, approver: Approver | None = None,
+                out: Callable[[str], None] = _write, progress: bool = True,
+                max_wall_s: float | None = None) -> SessionResult:
+    """Run a session (module docstring); returns its result and prints a summary via ``out``.
+
+    ``context``: an initialised rclpy Context to use (else a new one, on ``domain_id`` or
+    ROS_DOMAIN_ID). ``knowledge``: a KnowledgeSource to serve instead of loading/building one.
+    ``approver``: step mode's operator (default: ask at the terminal when ``cfg.step``).
+    ``max_wall_s``: stop after this long regardless (tests).
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    from rlks_ros.nodes.common import LATCHED_TOPICS
+    from rlks_ros.nodes.knowledge_server import KnowledgeServer, describe_knowledge, load_or_build
+    from rlks_ros.nodes.recorder import Recorder, RecorderConfig
+    from rlks_ros.nodes.tuner import FeatureLimits, Tuner, TunerNodeConfig
+    from sim_nodes.gait_node import GaitSim, GaitSimConfig
+    from sim_nodes.prosthesis.prescribed import prescribed_impedance
+
+    cfg = cfg or SessionConfig()
+    path = bag_path(cfg.bag)
+    if cfg.step and approver is None:
+        approver = terminal_approver
+    use_knowledge = cfg.alpha0 > 0
+    if use_knowledge and knowledge is None:
+        src = cfg.knowledge or f"simulation of the source subject ({cfg.source_weight}, " \
+                              f"{cfg.knowledge_samples} cycles)"
+        out(f"knowledge: loading/building from {src} ...\n")
+        t0 = time.monotonic()
+        knowledge = load_or_build(cfg.knowledge, "", cfg.source_weight, cfg.knowledge_samples, cfg.seed)
+        out(f"knowledge: {knowledge.fingerprint()} ({describe_knowledge(knowledge)}) in "
+            f"{time.monotonic() - t0:.1f} s\n")
+    version = knowledge.fingerprint() if use_knowledge else ""
+
+    prescribed = prescribed_impedance()
+    tuner_cfg = TunerNodeConfig(alpha0=cfg.alpha0, seed=cfg.seed, knowledge_timeout=cfg.knowledge_timeout,
+                                safety_band=cfg.safety_band, max_step=cfg.max_step, step_mode=cfg.step,
+                                prescribed_impedance=tuple(float(v) for v in prescribed.reshape(-1)))
+    gait_cfg = GaitSimConfig(body_weight=cfg.target_weight, seed=cfg.seed,
+                             real_time_factor=cfg.real_time_factor, init_noise=cfg.init_noise,
+                             autostart=False)
+
+    own_context = context is None
+    if own_context:
+        context = Context()
+        rclpy.init(context=context, domain_id=domain_id)
+    executor = SingleThreadedExecutor(context=context)
+    nodes: list[Any] = []
+    kw = {"context": context, "namespace": cfg.namespace or None}
+    kw = {k: v for k, v in kw.items() if v is not None}
+    recorder = gait = None
+    monitor = None
+    interrupted = False
+    try:
+        recorder = Recorder(path, list(SESSION_TOPICS), config=RecorderConfig(
+            transient_local_topics=LATCHED_TOPICS), **kw)
+        nodes.append(recorder)
+        executor.add_node(recorder)
+        recorder.add_metadata("rlks_session", {
+            "config": json.dumps(dataclasses.asdict(cfg), sort_keys=True),
+            "tuner": json.dumps(tuner_cfg.to_dict(), sort_keys=True),
+            "gait_sim": json.dumps(dataclasses.asdict(gait_cfg), sort_keys=True),
+            "feature_limits": json.dumps(FeatureLimits.default().to_dict()),
+            "namespace": cfg.namespace,
+            "knowledge_version": version,
+            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        })
+        if use_knowledge:
+            recorder.add_metadata("rlks_knowledge", knowledge_to_metadata(knowledge))
+            server = KnowledgeServer(knowledge=knowledge, **kw)
+            nodes.append(server)
+            executor.add_node(server)
+        tuner = Tuner(tuner_cfg, **kw)
+        nodes.append(tuner)
+        executor.add_node(tuner)
+        gait = GaitSim(gait_cfg, **kw)
+        nodes.append(gait)
+        executor.add_node(gait)
+        mon_node = rclpy.create_node("session_monitor", **kw)
+        nodes.append(mon_node)
+        monitor = _Monitor(mon_node, cfg, out, progress, approver if cfg.step else None)
+        executor.add_node(mon_node)
+        out(f"session: target body weight {cfg.target_weight}, "
+            + (f"RL-KS alpha0 {cfg.alpha0}, knowledge {version}" if use_knowledge else "naive tuner")
+            + f", budget {cfg.cycles} cycles, recording to {path}\n")
+        # The knowledge server answers get_knowledge_info on the executor: let the tuner see it
+        # before the first cycle, so cycle 1 already uses knowledge.
+        t_wait = time.monotonic()
+        while use_knowledge and not tuner.knowledge_version and time.monotonic() - t_wait < 3.0:
+            executor.spin_once(timeout_sec=0.05)
+        gait.start()
+        t_start = time.monotonic()
+        while not monitor.done:
+            executor.spin_once(timeout_sec=0.1)
+            if max_wall_s is not None and time.monotonic() - t_start > max_wall_s:
+                monitor.stop_reason = f"wall-time limit {max_wall_s} s"
+    except KeyboardInterrupt:
+        interrupted = True
+        if monitor is not None:
+            monitor.stop_reason = "interrupted"
+    finally:
+        if gait is not None:
+            gait.stop()
+        if monitor is not None:
+            monitor.close()
+            if monitor.progress and monitor.tty:
+                out("\n")
+        # let the recorder take what is still queued
+        t_end = time.monotonic() + 0.2
+        try:
+            while time.monotonic() < t_end:
+                executor.spin_once(timeout_sec=0.02)
+        except KeyboardInterrupt:
+            interrupted = True
+        counts = dict(recorder.message_counts) if recorder is not None else {}
+        executor.shutdown()
+        for node in reversed(nodes):  # the recorder last: it closes the bag
+            executor.remove_node(node)
+            node.destroy_node()
+        if own_context:
+            rclpy.try_shutdown(context=context)
+
+    st = monitor.last_status if monitor else None
+    feats = monitor.features.get(int(st.cycle)) if st is not None else None
+    final = (np.stack([np.asarray(feats.peak_angle_error), np.asarray(feats.duration_error)], axis=1)
+             if feats is not None else None)
+    wall = (monitor.last_t - monitor.first_t) if monitor and monitor.first_t is not None else 0.0
+    handled = monitor.handled if monitor else 0
+    result = SessionResult(
+        bag=path, cycles=handled, success=monitor is not None and monitor.success_cycle is not None,
+        cycles_to_success=None if not monitor or monitor.success_cycle is None else monitor.success_cycle + 1,
+        final_errors=final, wall_s=wall, cycles_per_s=(handled - 1) / wall if wall > 0 else 0.0,
+        knowledge_version=version, trials=monitor.trials if monitor else 0,
+        knowledge_cycles=monitor.knowledge_cycles if monitor else 0, interrupted=interrupted,
+        message_counts=counts)
+    out(format_summary(result, monitor.stop_reason if monitor else "not started"))
+    return result
+
+
+def format_summary(r: SessionResult, reason: str = "") -> str:
+    lines = [f"session ended ({reason}): {r.cycles} gait cycles, {r.trials} trial(s), "
+             f"{r.cycles_per_s:.1f} cycles/s"]
+    if r.success:
+        lines.append(f"  success after {r.cycles_to_success} cycles (7 of the last 10 in tolerance)")
+    else:
+        lines.append("  no success within the run")
+    if r.final_errors is not None:
+        from rlks_ros.tuning import PHASES
+
+        parts = [f"{ph} {np.rad2deg(e[0]):+.2f} deg {1e3 * e[1]:+.0f} ms"
+                 for ph, e in zip(PHASES, r.final_errors, strict=True)]
+        lines.append("  final errors: " + ", ".join(parts))
+    lines.append(f"  knowledge: {r.knowledge_version or 'none'} (used in {r.knowledge_cycles} cycles)")
+    lines.append(f"  bag: {r.bag} ({sum(r.message_counts.values())} messages)")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------------------------
+# Benchmark
+
+
+def _synthetic_knowledge(seed: int = 0) -> Any:
+    from rlks_ros.core.dynamics import LinearDynamics
+    from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
+
+    rng = np.random.default_rng(seed)
+    sources = []
+    for p in range(4):
+        w = np.hstack([0.8 * np.eye(2), 0.2 * rng.standard_normal((2, 3)), np.zeros((2, 1))])
+        sources.append(SquaredNextStateKnowledge(LinearDynamics(w, 2, 3), meta={"phase": p}))
+    return PerAgentKnowledge(sources, meta={"source": "synthetic", "seed": seed})
+
+
+def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context: Any = None,
+                    domain_id: int | None = None, knowledge: Any = None) -> dict[str, Any]:
+    """Features-in to command-out latency of the tuner node, in process: a stub plant publishes
+    gait_features (small random errors, never failing) and the next one as soon as the command
+    arrives; the knowledge server answers every query."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
+
+    from rlks_ros.nodes.common import (
+        APPLIED, COMMAND, FEATURES, LATCHED_QOS, STATUS, STREAM_QOS, fill_impedance,
+    )
+    from rlks_ros.nodes.knowledge_server import KnowledgeServer
+    from rlks_ros.nodes.tuner import FeatureLimits, Tuner, TunerNodeConfig
+    from sim_nodes.prosthesis.prescribed import prescribed_impedance
+
+    own = context is None
+    if own:
+        context = Context()
+        rclpy.init(context=context, domain_id=domain_id)
+    ex = SingleThreadedExecutor(context=context)
+    rng = np.random.default_rng(seed)
+    bounds = FeatureLimits.default().failure_bounds
+    latencies: list[float] = []
+    used: list[bool] = []
+    state = {"cycle": 0, "t": 0.0}
+    nodes = []
+    try:
+        server = KnowledgeServer(knowledge=knowledge or _synthetic_knowledge(seed), context=context,
+                                 node_name="bench_knowledge")
+        tuner = Tuner(TunerNodeConfig(alpha0=0.8, seed=seed, knowledge_timeout=1.0), context=context,
+                      node_name="bench_tuner")
+        plant = rclpy.create_node("bench_plant", context=context)
+        nodes = [server, tuner, plant]
+        fpub = plant.create_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
+        apub = plant.create_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
+
+        def publish_features() -> None:
+            msg = GaitFeatures()
+            msg.cycle = state["cycle"]
+            err = rng.uniform(-0.4, 0.4, size=(4, 2)) * bounds
+            msg.peak_angle_error = [float(v) for v in err[:, 0]]
+            msg.duration_error = [float(v) for v in err[:, 1]]
+            msg.peak_angle = [0.2, 0.1, 1.0, 0.1]
+            msg.duration = [0.12, 0.43, 0.16, 0.29]
+            msg.body_weight = 0.08
+            state["t"] = time.perf_counter()
+            fpub.publish(msg)
+
+        def on_command(msg: Any) -> None:
+            latencies.append(time.perf_counter() - state["t"])
+            state["cycle"] += 1
+            if state["cycle"] < cycles + warmup:
+                publish_features()
+
+        plant.create_subscription(ImpedanceCommand, COMMAND, on_command, STREAM_QOS)
+        plant.create_subscription(TunerStatus, STATUS, lambda st: used.append(st.knowledge_available),
+                                  STREAM_QOS)
+        for n in nodes:
+            ex.add_node(n)
+        applied = ImpedanceCommand()
+        fill_impedance(applied, prescribed_impedance())
+        apub.publish(applied)
+        t_wait = time.monotonic()
+        while not tuner.knowledge_version and time.monotonic() - t_wait < 5.0:
+            ex.spin_once(timeout_sec=0.05)
+        publish_features()
+        t0 = time.monotonic()
+        while len(latencies) < cycles + warmup and time.monotonic() - t0 < 120:
+            ex.spin_once(timeout_sec=0.1)
+        for _ in range(5):
+            ex.spin_once(timeout_sec=0.01)
+    finally:
+        ex.shutdown()
+        for n in nodes:
+            n.destroy_node()
+        if own:
+            rclpy.try_shutdown(context=context)
+    lat = np.asarray(latencies[warmup:]) * 1e3
+    k_used = used[warmup:]
+    return {
+        "cycles": int(lat.size),
+        "median_ms": float(np.median(lat)) if lat.size else float("nan"),
+        "p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
+        "max_ms": float(lat.max()) if lat.size else float("nan"),
+        "mean_ms": float(lat.mean()) if lat.size else float("nan"),
+        "knowledge_used_fraction": float(np.mean(k_used)) if k_used else 0.0,
+    }
+
+
+def bench_ros(out_dir: str | Path = "out/bench", latency_cycles: int = 1000, session_cycles: int = 100,
+              seed: int = 0, out: Callable[[str], None] = _write) -> dict[str, Any]:
+    """``rlks bench ros``: latency (:func:`measure_latency`) and a whole session's gait cycles per
+    second at real_time_factor 0 (knowledge built by simulation, not counted); writes
+    ``<out_dir>/bench_ros.json``."""
+    import os
+    import platform
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out(f"latency: {latency_cycles} cycles, stub plant, knowledge server present ...\n")
+    lat = measure_latency(latency_cycles, seed=seed)
+    out(f"  median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms "
+        f"(knowledge used in {lat['knowledge_used_fraction']:.0%} of the cycles)\n")
+    out(f"session: {session_cycles} cycles, real_time_factor 0 ...\n")
+    sink = io.StringIO()
+    res = run_session(SessionConfig(cycles=session_cycles, seed=seed, stop_on_success=False,
+                                    bag=str(out_dir / "bench_session.mcap")),
+                      out=sink.write, progress=False)
+    sess = {"cycles": res.cycles, "wall_s": res.wall_s, "cycles_per_s": res.cycles_per_s,
+            "trials": res.trials, "knowledge_cycles": res.knowledge_cycles, "bag": str(res.bag)}
+    out(f"  {res.cycles} cycles in {res.wall_s:.2f} s: {res.cycles_per_s:.1f} gait cycles/s "
+        f"({res.trials} trial(s))\n")
+    result = {
+        "latency": lat, "session": sess,
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                    "platform": platform.platform()},
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    }
+    path = out_dir / "bench_ros.json"
+    path.write_text(json.dumps(result, indent=2) + "\n")
+    out(f"written: {path}\n")
+    return result
