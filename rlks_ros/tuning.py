@@ -30,8 +30,18 @@ N_PHASES = 4
 
 
 def _prosthesis_dhdp() -> DHDPConfig:
+    """The paper's 5-8-1 / 2-8-3 networks and gamma 0.95; three settings differ from the
+    cart-pole's, each for a reason of scale (chosen on the source subject, body weight 0.10,
+    from eleven candidates of 4 runs each, before any target was run; see the README):
+    - weight_limit 10: with 1.5 the critic's output is bounded by 8 x 1.5 = 12, below the
+      cost-to-go of the quadratic cost (25 x error^2 / (1 - 0.95) reaches tens);
+    - constant learning rates 0.1 (critic) and 0.02 (actor): Si & Wang's schedule restarts at
+      every trial and reaches its floor of 0.005 after 30 steps, but a tuning trial restarts
+      only after a failure, so it would learn at the floor almost throughout.
+    """
     return DHDPConfig(state_dim=2, action_dim=3, critic_hidden=8, actor_hidden=8, gamma=0.95,
-                      state_scale=(1.0, 1.0), alpha_index="step")
+                      state_scale=(1.0, 1.0), alpha_index="step", weight_limit=10.0,
+                      lr_critic=0.1, lr_actor=0.02, lr_decay=0.0)
 
 
 @dataclass(frozen=True)
@@ -52,6 +62,12 @@ class TunerConfig:
     """r of the stage cost."""
     shaping: str = "rlks"
     """'rlks' (eqs. 9-10 with Q'(x, u)) or 'pbrs' (Ng's potential shaping with V'(x) = min_u Q'(x, u))."""
+    exploration: float = 0.3
+    """Std of Gaussian noise added to each actor output before it is applied (clipped to [-1, 1]).
+    Without it a phase whose actor starts near u = 0 never varies u, so its critic never learns
+    how the adjustment changes the cost and the actor never moves (seen in tuning traces)."""
+    exploration_decay: float = 0.02
+    """The noise std is exploration / (1 + exploration_decay x cycle): halved after 50 cycles."""
 
     def __post_init__(self) -> None:
         if self.shaping not in ("rlks", "pbrs"):
@@ -89,6 +105,7 @@ class ImpedanceTuner:
         self.schedule: AlphaSchedule | None = (
             make_schedule(self.config.schedule, self.config.alpha0) if self.knowledge is not None else None)
         self.agent = DHDP(self.config.dhdp, n_agents=N_PHASES, seed=seed)
+        self._noise = np.random.default_rng(np.random.SeedSequence([seed, 7]))
         self._x: np.ndarray | None = None
         self._u: np.ndarray | None = None
         self._u_pre: np.ndarray | None = None
@@ -116,8 +133,16 @@ class ImpedanceTuner:
         """Begin a trial at the normalised errors x0 (4, 2) of the first cycle; returns u_0 (4, 3)."""
         x0 = self._state(x0)
         self._x = x0
-        self._u = self.agent.start(x0)
+        self._u = self._explore(self.agent.start(x0))
         return self._u.copy()
+
+    def _explore(self, u: np.ndarray) -> np.ndarray:
+        """The applied adjustment: the actor's output plus exploration noise, in [-1, 1]."""
+        c = self.config
+        if c.exploration <= 0.0:
+            return u
+        std = c.exploration / (1.0 + c.exploration_decay * int(self.agent.steps.min()))
+        return np.clip(u + std * self._noise.standard_normal(u.shape), -1.0, 1.0)
 
     def query(self, x_next: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """The knowledge this update needs: (states (8, 2), actions (8, 3), phases (8,)) for
@@ -167,8 +192,8 @@ class ImpedanceTuner:
             self.agent.end_trial()
             self._x = self._u = None
             return np.zeros((N_PHASES, 3))
-        self._x, self._u = x_next, u_next
-        return u_next.copy()
+        self._x, self._u = x_next, self._explore(u_next)
+        return self._u.copy()
 
     def observe(self, x_next: np.ndarray, failed: bool) -> np.ndarray:
         """`query` + local knowledge + `complete`, for offline use (the experiment)."""

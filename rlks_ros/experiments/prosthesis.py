@@ -39,8 +39,9 @@ class ProsthesisConfig:
     """Gait cycles per run (the paper's i_max)."""
     source_samples: int = 50
     """Source gait cycles for F_s and for the pretrained baseline."""
-    init_noise: float = 0.10
-    """Initial impedance = prescribed x (1 + U(-init_noise, init_noise))."""
+    init_noise: float = 0.20
+    """Initial impedance = prescribed x (1 + U(-init_noise, init_noise)): the paper's "20 %"; with
+    the lab's 10 % most stance phases of this plant would start inside tolerance."""
     pbrs_alpha0: float = 0.8
     """alpha_0 of the potential-shaping baseline's schedule."""
     qinit_epochs: int = 300
@@ -69,6 +70,12 @@ def tune(tuner: ImpedanceTuner, env: Any, seed: int, max_cycles: int,
          options: dict[str, Any] | None = None, record: bool = False) -> dict[str, Any]:
     """Run the tuner on the environment until success or `max_cycles` gait cycles."""
     x, info = env.reset(seed=seed, options=options)
+    redraws = 0
+    while info["failure"] and options is None and redraws < 20:
+        # an initial impedance that cannot walk cannot be tuned (every trial would restart
+        # there): draw another one, as a clinician would not start from it either
+        x, info = env.reset()
+        redraws += 1
     u = tuner.start(x)
     errors = [info["errors"].tolist()] if record else []
     cycles, trials, success = 0, 1, False
@@ -96,6 +103,7 @@ def tune(tuner: ImpedanceTuner, env: Any, seed: int, max_cycles: int,
         if terminated or truncated:
             break
     out = {"success": success, "samples": cycles, "trials": trials, "clipped_cycles": clipped,
+           "initial_redraws": redraws,
            "in_tolerance_phases": in_tol, "final_impedance": np.asarray(info["impedance"]).tolist(),
            "final_errors": np.asarray(info["errors"]).tolist()}
     if record:

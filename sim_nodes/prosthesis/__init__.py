@@ -1,11 +1,15 @@
 """PyBullet knee-prosthesis gait simulator and the impedance-tuning environment.
 
-- `walker.ProsthesisWalker`: planar human-prosthesis walker; `run_cycle(impedance)`.
+- `walker.ProsthesisWalker`: planar human-prosthesis walker with a load-bearing prosthetic
+  knee and event-driven gait timing; `run_cycle(impedance)`. Design and measurements:
+  README.md in this folder.
 - `controller`: the finite-state impedance controller's phase machine.
 - `features.FeatureSpec`: targets, tolerances, failure bounds.
 - `prescribed.load_prescribed`: the calibrated prescribed impedance (data/*.json).
 - `env.ProsthesisTuningEnv`: Gymnasium `sim_nodes/ProsthesisTuning-v0`.
-- `sensitivity.sensitivity_report`, `sensitivity.benchmark_speed`.
+- `sensitivity.sensitivity_report`, `sensitivity.initial_tolerance_fraction`,
+  `sensitivity.benchmark_speed`.
+- `calibrate.calibrate_impedance`: the offline calibration (also at other body weights).
 """
 
 from sim_nodes.prosthesis.features import FeatureSpec

@@ -6,10 +6,13 @@ Kinematic tree (all joints in the sagittal x-z plane, y is the joint axis):
     pelvis --hip--> thigh --knee--> shank --ankle--> foot   (right = prosthetic, left = intact)
 
 `body_weight` is the paper's normalised body weight: total body mass = body_weight x
-`mass_per_unit_kg` (700 kg, so the source subject 0.10 weighs 70 kg). Every segment mass
-(head-arms-trunk on the pelvis, thighs, shanks, feet; prosthetic side included) is that
-total times Winter's mass fraction, and the moments of inertia follow Winter's radii of
-gyration; the segment lengths do not change. The harness sliders have fixed tiny masses.
+`mass_per_unit_kg` (700 kg, so the source subject 0.10 weighs 70 kg). The human segment
+masses (head-arms-trunk on the pelvis, both thighs, the intact shank and foot) are that
+total times Winter's mass fractions; the prosthetic shank and foot are hardware and keep
+the masses they have for the source subject (`prosthesis_mass_fixed`). Moments of inertia
+follow Winter's radii of gyration; segment lengths do not change. The harness sliders
+have fixed tiny masses. Nothing else scales with body weight: a heavier subject puts more
+load on the same prosthetic knee (and on the same human-side controllers).
 
 Joint sign conventions (joint angle as PyBullet reports it): hip positive = thigh forward,
 knee positive = flexion, ankle positive = dorsiflexion.
@@ -65,6 +68,11 @@ class BodyConfig:
     """Foot radius of gyration about its COM, fraction of foot length (Winter)."""
     slider_mass_kg: float = 0.01
     """Mass of the dummy harness slider link, kg."""
+    prosthesis_mass_fixed: bool = True
+    """Prosthetic shank and foot keep their source-subject (0.10) masses at every body
+    weight (False: they scale like the human segments)."""
+    source_body_weight: float = 0.10
+    """Body weight whose Winter masses the prosthetic shank and foot keep."""
 
     def total_mass(self, body_weight: float) -> float:
         """Total body mass in kg for a normalised body weight."""
@@ -114,6 +122,8 @@ def build_walker(client: int, cfg: BodyConfig, body_weight: float, hip_z_m: floa
     m = cfg.total_mass(body_weight)
     m_hat, m_th, m_sh, m_ft = (m * cfg.frac_hat, m * cfg.frac_thigh, m * cfg.frac_shank,
                                m * cfg.frac_foot)
+    m_src = cfg.total_mass(cfg.source_body_weight) if cfg.prosthesis_mass_fixed else m
+    m_psh, m_pft = m_src * cfg.frac_shank, m_src * cfg.frac_foot
     plane_shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=client)
     ground = pb.createMultiBody(0, plane_shape, physicsClientId=client)
 
@@ -148,13 +158,14 @@ def build_walker(client: int, cfg: BodyConfig, body_weight: float, hip_z_m: floa
                    [0, 0, 1], [1.0, 1.0, 1.0])
     hips, knees, ankles, feet = [], [], [], []
     for side in (-1.0, 1.0):  # right (prosthetic) first
+        msh, mft = (m_psh, m_pft) if side < 0 else (m_sh, m_ft)
         hip = add(m_th, -1, [0, side * cfg.hip_half_width_m, 0], [0, 0, -cfg.com_thigh * lt],
                   z_slider + 1, pb.JOINT_REVOLUTE, [0, -1, 0],
                   _rod_inertia(m_th, lt, cfg.gyr_thigh))
-        knee = add(m_sh, -1, [0, 0, -lt], [0, 0, -cfg.com_shank * ls], hip + 1,
-                   pb.JOINT_REVOLUTE, [0, 1, 0], _rod_inertia(m_sh, ls, cfg.gyr_shank))
-        ankle = add(m_ft, foot_shape, [0, 0, -ls], foot_com, knee + 1, pb.JOINT_REVOLUTE,
-                    [0, -1, 0], _rod_inertia(m_ft, cfg.foot_length_m, cfg.gyr_foot))
+        knee = add(msh, -1, [0, 0, -lt], [0, 0, -cfg.com_shank * ls], hip + 1,
+                   pb.JOINT_REVOLUTE, [0, 1, 0], _rod_inertia(msh, ls, cfg.gyr_shank))
+        ankle = add(mft, foot_shape, [0, 0, -ls], foot_com, knee + 1, pb.JOINT_REVOLUTE,
+                    [0, -1, 0], _rod_inertia(mft, cfg.foot_length_m, cfg.gyr_foot))
         hips.append(hip)
         knees.append(knee)
         ankles.append(ankle)
@@ -172,7 +183,9 @@ def build_walker(client: int, cfg: BodyConfig, body_weight: float, hip_z_m: floa
     for i, inertia in enumerate(inertias):
         pb.changeDynamics(body, i, localInertiaDiagonal=inertia, linearDamping=0.0,
                           angularDamping=0.0, jointDamping=0.0, physicsClientId=client)
-    masses_kg = {"total": m, "hat": m_hat, "thigh": m_th, "shank": m_sh, "foot": m_ft}
+    total = m - (m_sh + m_ft) + (m_psh + m_pft)
+    masses_kg = {"total": total, "hat": m_hat, "thigh": m_th, "shank": m_sh, "foot": m_ft,
+                 "prosthetic_shank": m_psh, "prosthetic_foot": m_pft}
     return WalkerHandles(
         body=body, ground=ground, x_slider=x_slider, z_slider=z_slider,
         hips=(hips[0], hips[1]), knees=(knees[0], knees[1]), ankles=(ankles[0], ankles[1]),

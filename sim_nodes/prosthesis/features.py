@@ -26,15 +26,15 @@ class FeatureSpec:
     """Target features, tolerances and failure bounds (reference facts, Sec. VII-C)."""
 
     target_peak_rad: tuple[float, float, float, float] = field(
-        default=_deg(16.0, 6.0, 62.0, 5.0)  # type: ignore[assignment]
+        default=_deg(16.0, 6.0, 62.0, 4.0)  # type: ignore[assignment]
     )
     """Target peak knee flexion per phase (STF, STE, SWF, SWE), rad: a normative adult
-    profile (16 deg loading flexion, 6 deg late-stance minimum, 62 deg swing peak, 5 deg
+    profile (16 deg loading flexion, 6 deg late-stance minimum, 62 deg swing peak, 4 deg
     before heel strike)."""
-    target_duration_s: tuple[float, float, float, float] = (0.14, 0.38, 0.21, 0.27)
-    """Target phase durations (STF, STE, SWF, SWE), s, for a 1 s gait cycle: the loading
-    peak at 14 %, pre-swing flexion from 52 %, the swing peak at 73 %, heel strike at 100 %.
-    (STE ends when the knee starts flexing for pre-swing, after its minimum near 40 %.)"""
+    target_duration_s: tuple[float, float, float, float] = (0.12, 0.45, 0.13, 0.30)
+    """Target phase durations (STF, STE, SWF, SWE), s, for a 1.0 s gait cycle: the loading
+    peak at 12 %, pre-swing flexion from 57 %, the swing peak at 70 %, heel strike at 100 %.
+    (STE ends when the knee starts flexing for pre-swing, after its late-stance minimum.)"""
     tol_peak_rad: float = float(np.deg2rad(1.0))
     """In tolerance when |peak error| < this, rad (1 deg)."""
     tol_duration_s: float = 0.02

@@ -1,16 +1,19 @@
-"""Is the plant worth tuning? Feature sensitivity, body-weight transfer and speed.
+"""Is the plant worth tuning? Feature sensitivity, body-weight transfer, start difficulty, speed.
 
 `sensitivity_report` sweeps each phase's K, B and theta_e over +-`frac` of the prescribed
 value (others fixed) and records that phase's peak and duration (mean of steady cycles
-after a reset), whether every point walked regularly (no failure flag, one phase cycle
-per gait cycle), whether the response is smooth (no adjacent step larger than
-`jump_factor` times the mean step and 2 tolerances) and whether it moves by more than
-the tolerance. It also evaluates the prescribed set and the mass-scaled set (K, B times
-body_weight / 0.10) at other body weights. `benchmark_speed` measures cycles per second.
+after a reset), whether every point walked regularly (no failure flag, exactly one
+STF -> STE -> SWF -> SWE cycle per gait cycle), whether the response is smooth (no
+adjacent step larger than `jump_factor` times the mean step and 2 tolerances), monotone,
+and whether it moves by more than the tolerance. It also evaluates the prescribed set at
+other body weights, and the target-meeting set there when data/body_weight_calibration.json
+has one. `initial_tolerance_fraction` measures how often a randomly perturbed start is
+already in tolerance; `benchmark_speed` measures cycles per second.
 """
 
 from __future__ import annotations
 
+import json
 import time
 from typing import Any
 
@@ -19,7 +22,7 @@ from numpy.typing import ArrayLike
 
 from sim_nodes.prosthesis.features import FeatureSpec
 from sim_nodes.prosthesis.phases import FEATURE_COLUMNS, IMPEDANCE_COLUMNS, PHASE_NAMES
-from sim_nodes.prosthesis.prescribed import prescribed_impedance
+from sim_nodes.prosthesis.prescribed import DATA_DIR, prescribed_impedance
 from sim_nodes.prosthesis.walker import ProsthesisWalker, WalkerConfig
 
 
@@ -27,6 +30,8 @@ def _features(walker: ProsthesisWalker, imp, n_cycles: int):
     walker.reset(imp)
     res = walker.run_cycles(imp, n_cycles)
     failed = [r.reason for r in res if r.failed]
+    failed += [f"segments:{len(r.phase_sequence)}" for r in res
+               if not r.failed and len(r.phase_sequence) != len(PHASE_NAMES)]
     return np.mean([r.features for r in res], axis=0), failed
 
 
@@ -36,7 +41,7 @@ def sensitivity_report(
     n_points: int = 5,
     n_cycles: int = 3,
     impedance: ArrayLike | None = None,
-    body_weights: tuple[float, ...] = (0.08, 0.09, 0.11, 0.12),
+    body_weights: tuple[float, ...] = (0.08, 0.12),
     phases: tuple[int, ...] = (0, 1, 2, 3),
     jump_factor: float = 3.0,
     config: WalkerConfig | None = None,
@@ -106,28 +111,77 @@ def sensitivity_report(
 
 
 def _transfer(walker, base, bw0, body_weights, n_cycles, spec) -> dict[str, Any]:
-    """Errors of the source impedance and of the mass-scaled impedance at each body weight.
-
-    All human masses and human-side gains scale with body weight, so a set meeting the
-    target at bw0 meets it at bw exactly when K and B are scaled by bw / bw0."""
+    """Errors of the source impedance at each body weight, and of the target-meeting set
+    found there by calibration (data/body_weight_calibration.json), when present."""
+    calibrated: dict[str, Any] = {}
+    path = DATA_DIR / "body_weight_calibration.json"
+    if path.exists():
+        calibrated = json.loads(path.read_text()).get("body_weights", {})
     out = {}
     tol = spec.tolerances
     for bw in body_weights:
         walker.set_body_weight(bw)
         f_src, fl_src = _features(walker, base, n_cycles)
-        scaled = base.copy()
-        scaled[:, :2] *= bw / bw0
-        f_sc, fl_sc = _features(walker, scaled, n_cycles)
-        e_src, e_sc = f_src - spec.targets, f_sc - spec.targets
-        out[f"{bw:.2f}"] = {
+        e_src = f_src - spec.targets
+        entry: dict[str, Any] = {
             "source_impedance_errors": e_src.tolist(),
             "source_in_tolerance": bool(np.all(np.abs(e_src) < tol)) and not fl_src,
-            "scaled_impedance": scaled.tolist(),
-            "scaled_impedance_errors": e_sc.tolist(),
-            "scaled_in_tolerance": bool(np.all(np.abs(e_sc) < tol)) and not fl_sc,
         }
+        cal = calibrated.get(f"{bw:.2f}")
+        if cal is not None:
+            imp = np.asarray(cal["impedance"], dtype=float)
+            f_cal, fl_cal = _features(walker, imp, n_cycles)
+            e_cal = f_cal - spec.targets
+            entry.update({
+                "calibrated_impedance": imp.tolist(),
+                "calibrated_relative_change": (imp / base - 1.0).tolist(),
+                "calibrated_errors": e_cal.tolist(),
+                "calibrated_in_tolerance": bool(np.all(np.abs(e_cal) < tol)) and not fl_cal,
+            })
+        out[f"{bw:.2f}"] = entry
     walker.set_body_weight(bw0)
     return out
+
+
+def initial_tolerance_fraction(
+    n_starts: int = 100, noise: float = 0.1, body_weight: float = 0.10, seed: int = 0,
+    impedance: ArrayLike | None = None, config: WalkerConfig | None = None,
+) -> dict[str, Any]:
+    """How hard is the tuning task at the start? For `n_starts` impedances drawn like the
+    environment does (prescribed x (1 + U(-noise, noise)) per parameter), the fraction whose
+    first gait cycle after reset is in tolerance, per phase and for all four together."""
+    spec = FeatureSpec()
+    base = np.asarray(impedance if impedance is not None else prescribed_impedance(), float)
+    rng = np.random.default_rng(seed)
+    walker = ProsthesisWalker(body_weight, config)
+    inside = np.zeros((n_starts, len(PHASE_NAMES)), dtype=bool)
+    peak_in = np.zeros_like(inside)
+    dur_in = np.zeros_like(inside)
+    errors = np.zeros((n_starts, len(PHASE_NAMES), 2))
+    failed = 0
+    try:
+        for i in range(n_starts):
+            imp = base * (1.0 + rng.uniform(-noise, noise, size=base.shape))
+            walker.reset(imp)
+            r = walker.run_cycle(imp)
+            err = r.features - spec.targets
+            errors[i] = err
+            failed += bool(r.failed)
+            ok = np.abs(err) < spec.tolerances
+            peak_in[i], dur_in[i] = ok[:, 0], ok[:, 1]
+            inside[i] = ok.all(axis=1) & (not r.failed)
+    finally:
+        walker.close()
+    return {
+        "n_starts": n_starts, "noise": noise, "body_weight": body_weight,
+        "in_tolerance_fraction": dict(zip(PHASE_NAMES, inside.mean(axis=0).tolist(),
+                                          strict=True)),
+        "all_phases_in_tolerance_fraction": float(inside.all(axis=1).mean()),
+        "peak_in_tolerance_fraction": peak_in.mean(axis=0).tolist(),
+        "duration_in_tolerance_fraction": dur_in.mean(axis=0).tolist(),
+        "mean_abs_error": np.abs(errors).mean(axis=0).tolist(),
+        "failed_starts": failed,
+    }
 
 
 def benchmark_speed(
@@ -160,7 +214,6 @@ def benchmark_speed(
 
 
 if __name__ == "__main__":
-    import json
-
     print(json.dumps(benchmark_speed(), indent=2))
+    print(json.dumps(initial_tolerance_fraction(), indent=1))
     print(json.dumps(sensitivity_report(), indent=1))

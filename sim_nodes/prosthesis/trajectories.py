@@ -2,8 +2,11 @@
 
 Each trajectory is a periodic cubic spline through keypoints (percent of the gait cycle,
 angle in degrees) approximating adult level walking (Winter's normative curves; see also
-Fukuchi et al. 2018, PeerJ e4640). Cycle time 0 is the heel strike of the leg the
-trajectory belongs to; the other leg runs half a cycle later.
+Fukuchi et al. 2018, PeerJ e4640), adjusted for this planar model: the double-support
+geometry is consistent (the leading heel reaches the ground as the trailing toe leaves
+its lowest point) and the swing foot clears the ground. Cycle time 0 is the heel strike
+of the leg the trajectory belongs to; the other leg runs half a cycle later. The walker
+indexes these patterns with an event-driven clock (see walker.py), not with time.
 
 The prosthetic ankle has its own pattern (more swing dorsiflexion).
 
@@ -28,43 +31,50 @@ Keypoints = tuple[tuple[float, float], ...]
 class GaitPatternConfig:
     """Normative gait pattern: cycle time and the keypoints of each trajectory."""
 
-    period_s: float = 1.0
-    """Gait cycle duration, s (the lab's model walks a 1 s cycle)."""
+    period_s: float = 0.95
+    """Duration of the pattern, s. The event-driven clock adds a short, knee-dependent
+    wait in terminal swing, so a steady gait cycle lasts about 1.0 s (the lab's cycle)."""
     thigh_deg: Keypoints = field(
         default=(
-            (0, 21.0), (10, 18.0), (20, 12.0), (30, 4.0), (40, -4.0), (50, -12.0),
-            (55, -14.0), (60, -11.0), (65, -5.0), (70, 4.0), (75, 12.0), (80, 18.0),
-            (85, 22.0), (90, 23.5), (95, 23.0),
+            (0, 18.0), (10, 17.0), (20, 12.0), (30, 4.0), (40, -4.0), (50, -11.0),
+            (55, -13.0), (60, -11.0), (65, -5.0), (70, 4.0), (75, 14.0), (80, 20.0),
+            (85, 23.0), (90, 22.5), (95, 20.0),
         )
     )
     """Thigh angle keypoints, (percent of cycle, deg from vertical, forward positive)."""
     knee_deg: Keypoints = field(
         default=(
-            (0, 3.0), (5, 10.0), (10, 16.0), (15, 18.0), (20, 16.5), (30, 10.0),
-            (40, 6.0), (45, 10.0), (50, 22.0), (55, 32.0), (60, 42.0), (65, 53.0),
-            (70, 60.0), (73, 62.0), (76, 61.0), (80, 56.0), (85, 44.0), (90, 25.0),
-            (95, 8.0),
+            (0, 2.0), (5, 9.0), (10, 15.0), (15, 17.0), (20, 16.0), (30, 10.0), (35, 8.0),
+            (40, 8.0), (45, 12.0), (50, 20.0), (55, 31.0), (60, 42.0), (65, 53.0),
+            (70, 60.0), (73, 62.0), (76, 61.0), (80, 56.0), (85, 42.0), (90, 22.0),
+            (95, 6.0),
         )
     )
     """Intact knee keypoints, (percent of cycle, deg flexion)."""
     ankle_deg: Keypoints = field(
         default=(
-            (0, 0.0), (5, -4.0), (8, -5.0), (12, -3.0), (20, 2.0), (30, 6.0), (40, 9.0),
-            (45, 8.0), (50, 2.0), (55, -7.0), (60, -14.0), (63, -15.0), (67, -11.0),
-            (72, -3.0), (78, 3.0), (85, 5.0), (92, 3.0),
+            (0, 0.0), (5, -4.0), (8, -5.0), (12, -3.0), (20, 2.0), (30, 6.0), (40, 10.0),
+            (45, 13.0), (50, 14.0), (55, 6.0), (60, -6.0), (63, -10.0), (67, -4.0),
+            (72, 3.0), (78, 7.0), (85, 7.0), (92, 3.0),
         )
     )
-    """Intact-ankle keypoints, (percent of cycle, deg dorsiflexion)."""
+    """Intact-ankle keypoints, (percent of cycle, deg dorsiflexion). Little heel rise
+    before the other leg's heel strike, so the intact leg's reach (and the pelvis) comes
+    down gradually at the end of the prosthetic swing."""
     prosthetic_ankle_deg: Keypoints = field(
         default=(
             (0, 0.0), (5, -4.0), (8, -5.0), (12, -3.0), (20, 2.0), (30, 6.0), (40, 9.0),
-            (45, 8.0), (50, 2.0), (55, -7.0), (60, -12.0), (63, -10.0), (67, -2.0),
-            (72, 6.0), (78, 10.0), (85, 10.0), (92, 5.0),
+            (45, 11.0), (50, 10.0), (55, 4.0), (60, -3.0), (64, 3.0), (68, 14.0),
+            (72, 20.0), (76, 19.0), (81, 13.0), (86, 8.0), (92, 4.0),
         )
     )
     """Prosthetic-ankle keypoints, (percent of cycle, deg dorsiflexion): the intact
-    pattern in stance, but dorsiflexed in swing (as a powered ankle does) for toe
-    clearance when the tuned swing flexion is low."""
+    stance pattern, but dorsiflexed in early swing (as a powered ankle does) for toe
+    clearance, and less so when the shank passes the vertical (heel clearance)."""
+
+    def __post_init__(self) -> None:
+        if not self.period_s > 0:
+            raise ValueError(f"period_s = {self.period_s!r} must be > 0")
 
 
 class PeriodicSpline:

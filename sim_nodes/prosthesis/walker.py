@@ -1,19 +1,36 @@
 """PyBullet planar human-prosthesis walker with a finite-state impedance-controlled knee.
 
-Design: the pelvis is guided forward by a soft harness (a spring and damper toward a
-point moving at walking speed) and is free vertically, under gravity, with pitch locked.
-Only the hips are tracked stiffly (relative to the pelvis); the intact knee and both
-ankles track normative trajectories through finite PD gains, and the foot contact is
-compliant. The human's tracking gains, the harness and the contact scale with body mass
-(a heavier person is proportionally stronger); the prosthesis impedance does not.
+The plant is built so that the prosthetic knee carries the body in stance and the gait
+timing follows events, not a fixed clock (the first version of this walker had neither;
+see the package README for the measurements behind each choice):
 
-Known limitation (measured, see the xfail test): this did NOT make the stance knee
-load-bearing. With the thigh angle prescribed, the early-stance shank leans with its foot
-ahead of the knee, so body weight tends to extend rather than flex the knee, and stance
-flexion follows the pelvis's forward progression; even zero stance impedance walks with a
-near-normal stance profile. Stance features respond to theta_e (about +-1 deg per +-20 %)
-but barely to K and B. A compliant (torque-controlled) hip or free pelvis pitch is the
-likely fix.
+- Pelvis: guided forward by a stiff treadmill-like harness (x), free vertically under
+  gravity (z), pitch locked (a perfect trunk stabiliser). With x guided and the foot on
+  the ground, single stance has one free degree of freedom, the pelvis height, and the
+  prosthetic knee is what holds it up: body weight flexes the knee and the stance
+  impedance decides how much (a knee with zero stance stiffness buckles).
+- Prosthetic leg: full physical leg with heel and toe contact spheres. The hip is torque
+  driven by a PD on the thigh angle whose gains depend on what the leg is doing: stiff
+  in swing (the normative thigh pattern), compliant while the foot carries weight (so the
+  hip does not prescribe the stance knee angle), and moderately stiff when it is the
+  trailing leg after the intact heel strike (it pulls the thigh forward against the
+  stance-extension impedance: pre-swing). The prosthetic ankle is a PD on its pattern,
+  compliant in stance. The knee is the impedance T = K (theta - theta_e) + B omega.
+- Intact leg: a kinematic limb (stiff PD on the normative hip, knee and ankle patterns;
+  its masses move with it) whose ground support is a compliant telescopic leg acting
+  vertically on the pelvis (a spring-damper whose rest length is the pattern's
+  hip-to-ground reach, active from late swing to toe-off). It carries the body in its own
+  stance and in double support shares the load by compliance, so weight moves onto the
+  prosthesis at the rate the intact leg unloads, and off it when the intact leg lands.
+- Clock: the patterns are indexed by one event-driven phase variable. It restarts at
+  every prosthetic heel strike (and holds the heel-strike pose if the strike is late),
+  and in terminal swing it advances at a rate that falls as the prosthetic knee is still
+  flexed (the subject waits for the knee to extend before committing to the step). Heel
+  strike, toe-off and the knee's own velocity reversals define the phase boundaries, so
+  the phase durations follow the knee's dynamics.
+- Body weight: the human segment masses scale with body weight; no controller gain or
+  contact parameter does (the prosthesis masses are fixed hardware). A heavier subject
+  loads the same knee more, which is what moves the target-meeting impedance.
 
 One `run_cycle` call simulates from one prosthetic heel strike to the next. The state is
 kept between calls, so consecutive cycles continue walking; `reset` starts over.
@@ -40,53 +57,110 @@ from sim_nodes.prosthesis.phases import N_PHASES, Phase, validate_impedance
 from sim_nodes.prosthesis.trajectories import GaitPatternConfig, NormativeGait
 
 GRAVITY = 9.81
+_FATAL = ("fall", "buckle", "non_finite", "timeout")
 
 
 @dataclass(frozen=True)
 class WalkerConfig:
-    """Simulation and human-model settings of the walker."""
+    """Simulation and human-model settings of the walker.
+
+    Every gain here is an absolute value (N m/rad, N/m, ...): none scales with body
+    weight, so a heavier subject loads the same controllers (and the prosthesis) more.
+    """
 
     dt: float = 1.0 / 500.0
     """Physics time step, s (part of the plant's definition: features are not dt-converged)."""
     solver_iterations: int = 50
     """PyBullet constraint solver iterations per step."""
     friction: float = 1.0
-    """Foot-ground lateral friction coefficient."""
-    contact_stiffness_per_kg: float = 1500.0
-    """Foot-ground contact stiffness per kg of body mass, N/m/kg (compliant, like the lab's
+    """Prosthetic foot-ground lateral friction coefficient."""
+    contact_stiffness: float = 1.05e5
+    """Prosthetic foot-ground contact stiffness, N/m (compliant, like the lab's
     Hunt-Crossley spheres; 0 = PyBullet's rigid contact)."""
-    contact_damping_per_kg: float = 30.0
-    """Foot-ground contact damping per kg of body mass, N s/m/kg."""
-    speed_mps: float = 1.1
-    """Harness (treadmill) walking speed, m/s."""
-    harness_kp_per_kg: float = 10.0
-    """Horizontal harness stiffness per kg of body mass, N/m/kg."""
-    harness_kd_per_kg: float = 5.0
-    """Horizontal harness damping per kg of body mass, N s/m/kg."""
-    hip_kp: float = 0.3
-    """Hip position-control gain (PyBullet POSITION_CONTROL positionGain)."""
-    hip_kd: float = 1.0
-    """Hip velocity gain (PyBullet POSITION_CONTROL velocityGain)."""
-    hip_force_per_kg: float = 10.0
-    """Hip actuator force limit per kg of body mass, N m/kg."""
-    knee_kp_per_kg: float = 20.0
-    """Intact-knee PD stiffness per kg of body mass, N m/rad/kg."""
-    knee_kd_per_kg: float = 0.3
-    """Intact-knee PD damping per kg of body mass, N m s/rad/kg."""
-    ankle_kp_per_kg: float = 6.0
-    """Intact-ankle PD stiffness per kg of body mass, N m/rad/kg."""
-    ankle_kd_per_kg: float = 0.05
-    """Intact-ankle PD damping per kg of body mass, N m s/rad/kg."""
-    prosthetic_ankle_kp_per_kg: float = 5.0
-    """Prosthetic-ankle PD stiffness per kg of body mass, N m/rad/kg."""
-    prosthetic_ankle_kd_per_kg: float = 0.05
-    """Prosthetic-ankle PD damping per kg of body mass, N m s/rad/kg."""
+    contact_damping: float = 2.1e3
+    """Prosthetic foot-ground contact damping, N s/m."""
+    speed_mps: float = 1.28
+    """Treadmill speed, m/s: the stance progression the patterns imply."""
+    harness_kp: float = 2.0e4
+    """Horizontal harness stiffness toward a point moving at `speed_mps`, N/m."""
+    harness_kd: float = 2.0e3
+    """Horizontal harness damping relative to `speed_mps`, N s/m."""
+    hip_kp_swing: float = 1500.0
+    """Hip PD stiffness on the thigh angle in swing (both legs), N m/rad."""
+    hip_kd_swing: float = 30.0
+    """Hip PD damping in swing (both legs), N m s/rad."""
+    hip_kp_stance: float = 100.0
+    """Prosthetic-side hip stiffness while its foot carries weight, N m/rad."""
+    hip_kd_stance: float = 10.0
+    """Prosthetic-side hip damping while its foot carries weight, N m s/rad."""
+    hip_kp_preswing: float = 300.0
+    """Prosthetic-side hip stiffness while it is the trailing leg (after the intact heel
+    strike, foot still loaded), N m/rad."""
+    hip_kd_preswing: float = 15.0
+    """Prosthetic-side hip damping while trailing, N m s/rad."""
+    stance_load_full: float = 0.3
+    """Foot load (fraction of body weight) from which the prosthetic hip and ankle use
+    their stance (or pre-swing) gains; below it they blend linearly toward swing gains."""
+    trail_ramp_s: float = 0.05
+    """After the intact heel strike the prosthetic hip and ankle move from stance to
+    pre-swing gains over this time, s."""
+    hip_torque_limit_nm: float = 300.0
+    """Hip actuator torque limit, N m."""
+    knee_kp: float = 1400.0
+    """Intact-knee PD stiffness, N m/rad."""
+    knee_kd: float = 21.0
+    """Intact-knee PD damping, N m s/rad."""
+    ankle_kp: float = 420.0
+    """Intact-ankle PD stiffness, N m/rad."""
+    ankle_kd: float = 3.5
+    """Intact-ankle PD damping, N m s/rad."""
+    prosthetic_ankle_kp: float = 100.0
+    """Prosthetic-ankle PD stiffness (a powered ankle following its pattern) in swing,
+    N m/rad."""
+    prosthetic_ankle_kd: float = 1.0
+    """Prosthetic-ankle PD damping in swing, N m s/rad."""
+    prosthetic_ankle_kp_stance: float = 150.0
+    """Prosthetic-ankle PD stiffness while its foot carries weight, N m/rad."""
+    prosthetic_ankle_kd_stance: float = 3.5
+    """Prosthetic-ankle PD damping while its foot carries weight, N m s/rad."""
+    prosthetic_ankle_kp_preswing: float = 30.0
+    """Prosthetic-ankle PD stiffness while trailing (lets the leg unload), N m/rad."""
+    prosthetic_ankle_kd_preswing: float = 1.0
+    """Prosthetic-ankle PD damping while trailing, N m s/rad."""
+    intact_support_stiffness: float = 4.0e4
+    """Stiffness of the intact leg's telescopic ground support, N/m."""
+    intact_support_damping: float = 3.0
+    """Hunt-Crossley damping of the intact leg's ground support, s/m: the force is
+    k d (1 + c dd/dt) for compression d (like the lab's contact spheres)."""
+    intact_support_preload_m: float = 0.008
+    """Rest length of the intact support above the pattern's reach, m (about its static
+    compression at the source body weight, so the loaded leg has the pattern's length)."""
+    intact_support_window: tuple[float, float] = (0.88, 0.65)
+    """Intact-cycle fractions (from, to) in which its support may carry weight: terminal
+    swing through stance to toe-off (it never catches the body in mid-swing). The leg
+    lands when its reach meets the pelvis, so the landing is soft."""
+    ready_window: float = 0.85
+    """Cycle fraction from which the clock waits for the prosthetic knee to extend; the
+    rate falls linearly from 1 at `ready_rad[0]` of knee flexion to 0 at `ready_rad[1]`
+    (1.0 = a plain clock)."""
+    ready_rad: tuple[float, float] = (0.0, float(np.deg2rad(20.0)))
+    """Knee flexion range over which the terminal-swing clock rate falls from 1 to 0, rad."""
+    ready_min_rate: float = 0.2
+    """Lowest terminal-swing clock rate (the subject never stops completely)."""
+    clock_hold: bool = True
+    """At the end of the pattern without a heel strike: hold the heel-strike pose (True)
+    or run the pattern on periodically (False)."""
     knee_limit_rad: tuple[float, float] = (0.0, float(np.deg2rad(120.0)))
     """Prosthetic knee mechanical range (hyperextension stop at 0), rad."""
+    buckle_rad: float = float(np.deg2rad(50.0))
+    """Prosthetic knee flexion in stance (STF, STE) beyond which the knee has buckled, rad."""
     fall_height_m: float = 0.72
     """A pelvis lower than this (standing ~0.98 m) is a fall, m."""
     max_cycle_s: float = 1.8
     """A gait cycle without a heel strike by then is a failure, s."""
+    clearance_until: float = 0.85
+    """Mid-swing foot clearance is checked from 0.05 s after lift-off until the clock
+    reaches this cycle fraction (afterwards the foot is lowered to the ground)."""
     start_phase: float = 0.8
     """Cycle fraction of the prosthetic leg at reset (terminal swing)."""
     warmup_cycles: int = 2
@@ -123,7 +197,8 @@ class GaitCycleResult:
     pelvis_height_m: NDArray[np.float64]
     """Pelvis (hip joint) height above the ground, m."""
     clock_phase: NDArray[np.float64]
-    """Phase of the normative trajectories' clock (0..1, 0 = scheduled heel strike)."""
+    """Phase of the event-driven clock that indexes the patterns (0 at the cycle's heel
+    strike, 1 = end of the pattern; it holds at 1 while a late heel strike is awaited)."""
     phase_sequence: tuple[tuple[str, float, float], ...]
     """(phase name, start s, end s) of each phase segment in order."""
     features: NDArray[np.float64]
@@ -132,13 +207,16 @@ class GaitCycleResult:
     """Cycle duration, s."""
     failed: bool
     reason: str
-    """'' when not failed; otherwise fall, timeout, missing_phase:<names>, phase_order,
-    non_finite or fallen_earlier."""
+    """'' when not failed; otherwise fall, buckle (stance knee flexed past buckle_rad),
+    timeout, missing_phase:<names>, phase_order, non_finite, or fallen_earlier:<reason>
+    (the walker failed in an earlier cycle or during reset's warm-up and needs a reset)."""
     min_swing_clearance_m: float
-    """Lowest prosthetic-foot sphere bottom during swing after toe-off, m (0 when the
-    foot touched the ground: a scuff)."""
+    """Lowest prosthetic-foot point in mid-swing, m (0 when the foot touched the ground:
+    a scuff)."""
     torque_saturation_fraction: float
     """Fraction of samples with the knee torque on its limit."""
+    intact_load_bw: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """Filtered vertical load on the intact leg, fraction of body weight."""
 
 
 class ProsthesisWalker:
@@ -156,6 +234,13 @@ class ProsthesisWalker:
         self._tables = self._gait.tables(self.config.dt)
         self._n = self._tables.steps_per_cycle
         self._half = self._n // 2
+        # Rest length of the intact leg's support along its pattern: the pattern's
+        # hip-to-ground reach plus the preload compression.
+        pre = self.config.intact_support_preload_m
+        self._reach = [
+            pre - self._foot_lowest(float(r[0]), float(r[1]), float(r[2]))
+            for r in self._tables.position
+        ]
         self.gui = gui
         self._client = pb.connect(pb.GUI if gui else pb.DIRECT)
         self._h: WalkerHandles | None = None
@@ -179,7 +264,15 @@ class ProsthesisWalker:
 
     @property
     def total_mass_kg(self) -> float:
-        return self.config.body.total_mass(self.body_weight)
+        """Total mass of the walker (human segments and prosthesis), kg."""
+        if self._h is not None:
+            return float(self._h.masses_kg["total"])
+        b = self.config.body
+        m = b.total_mass(self.body_weight)
+        if b.prosthesis_mass_fixed:
+            src = b.total_mass(b.source_body_weight)
+            m += (src - m) * (b.frac_shank + b.frac_foot)
+        return m
 
     def reset(self, impedance: ArrayLike, warmup_cycles: int | None = None) -> None:
         """Rebuild the world, start in terminal swing and walk to a prosthetic heel strike,
@@ -195,39 +288,38 @@ class ProsthesisWalker:
         )
         h = build_walker(cid, c.body, self.body_weight, hip_z_m=0.0)
         self._h = h
-        m = self.total_mass_kg
-        for link in h.feet:
-            pb.changeDynamics(h.body, link, lateralFriction=c.friction, physicsClientId=cid)
-            if c.contact_stiffness_per_kg > 0:
-                pb.changeDynamics(
-                    h.body, link, contactStiffness=c.contact_stiffness_per_kg * m,
-                    contactDamping=c.contact_damping_per_kg * m, physicsClientId=cid,
-                )
+        foot = h.feet[0]
+        pb.changeDynamics(h.body, foot, lateralFriction=c.friction, physicsClientId=cid)
+        if c.contact_stiffness > 0:
+            pb.changeDynamics(h.body, foot, contactStiffness=c.contact_stiffness,
+                              contactDamping=c.contact_damping, physicsClientId=cid)
+        # The intact foot is supported by its telescopic leg model, not by collision.
+        pb.setCollisionFilterPair(h.body, h.ground, h.feet[1], -1, 0, physicsClientId=cid)
         pb.changeDynamics(h.ground, -1, lateralFriction=c.friction, physicsClientId=cid)
         pb.changeDynamics(h.body, h.knees[0], jointLowerLimit=c.knee_limit_rad[0],
                           jointUpperLimit=c.knee_limit_rad[1], physicsClientId=cid)
-        m = self.total_mass_kg
-        self._mg = m * GRAVITY
-        self._torque_joints = [h.x_slider, h.knees[0], h.knees[1], h.ankles[0], h.ankles[1]]
-        self._all_joints = [h.x_slider, h.z_slider, *h.hips, *h.knees, *h.ankles]
-        # Free the z slider and the torque-driven joints from PyBullet's default motors.
+        self._mg = h.masses_kg["total"] * GRAVITY
+        # Joint order used below: x, z, hip R, hip L, knee R, knee L, ankle R, ankle L
+        # (R = prosthetic). Every joint is torque driven (x by the harness, z by the
+        # intact support): PyBullet's default velocity motors are switched off.
+        self._joints = [h.x_slider, h.z_slider, *h.hips, *h.knees, *h.ankles]
         pb.setJointMotorControlArray(
-            h.body, [h.z_slider, *self._torque_joints], pb.VELOCITY_CONTROL,
-            forces=[0.0] * 6, physicsClientId=cid,
+            h.body, self._joints, pb.VELOCITY_CONTROL,
+            forces=[0.0] * len(self._joints), physicsClientId=cid,
         )
-        self._gains = (
-            c.harness_kp_per_kg * m, c.harness_kd_per_kg * m,
-            c.knee_kp_per_kg * m, c.knee_kd_per_kg * m,
-            c.ankle_kp_per_kg * m, c.ankle_kd_per_kg * m, c.hip_force_per_kg * m,
-            c.prosthetic_ankle_kp_per_kg * m, c.prosthetic_ankle_kd_per_kg * m,
-        )
-        self._step_index = round(c.start_phase * self._n) % self._n
+        self._ph = float(round(c.start_phase * self._n) % self._n)
         self._steps = 0
+        self._load_f = [0.0, 0.0]
+        self._trail_on = False
+        self._trail = 0.0
+
+        self._l_swing = 1.0
         self._set_initial_pose()
         self._pm = PhaseMachine(c.phase, c.dt)
         self._pm.reset(Phase.SWE)
         self._pm.time_since_stance = 1.0
         self._fallen = False
+        self._fall_reason = ""
         self._strike_pending = False
         self._impedance = imp
         # Walk into the first heel strike with the knee on the normative trajectory, so the
@@ -240,13 +332,11 @@ class ProsthesisWalker:
     def _set_initial_pose(self) -> None:
         h, c, tab = self._h, self.config, self._tables
         assert h is not None
-        k = self._step_index
+        k = int(self._ph)
         rows = (k, (k + self._half) % self._n)
-        lowest = math.inf
-        for side in (0, 1):
-            q = tab.position[rows[side]]
-            lowest = min(lowest, self._foot_lowest(q[0], q[1], q[3 if side == 0 else 2]))
-        pelvis_z = -lowest + 1e-3
+        q = tab.position[rows[0]]
+        lowest = self._foot_lowest(q[0], q[1], q[3])
+        pelvis_z = max(-lowest, self._reach[rows[1]] - c.intact_support_preload_m) + 1e-3
         cid = self._client
         pb.resetJointState(h.body, h.x_slider, 0.0, c.speed_mps, physicsClientId=cid)
         pb.resetJointState(h.body, h.z_slider, pelvis_z, 0.0, physicsClientId=cid)
@@ -257,19 +347,15 @@ class ProsthesisWalker:
                 pb.resetJointState(h.body, joint, float(q[j]), float(qd[j]), physicsClientId=cid)
 
     def _foot_lowest(self, thigh: float, knee: float, ankle: float) -> float:
-        """Lowest contact-sphere point relative to the hip, m (planar kinematics)."""
+        """Lowest contact-sphere point relative to the hip, m (planar kinematics, pitch
+        locked: the thigh angle is absolute)."""
         b = self.config.body
         shank = thigh - knee
-        ax = b.thigh_length_m * math.sin(thigh) + b.shank_length_m * math.sin(shank)
         az = -b.thigh_length_m * math.cos(thigh) - b.shank_length_m * math.cos(shank)
-        del ax
         pitch = shank + ankle
         zc = -b.ankle_height_m + b.contact_radius_m
-        lows = [
-            az + x * math.sin(pitch) + zc * math.cos(pitch) - b.contact_radius_m
-            for x in (b.heel_x_m, b.toe_x_m)
-        ]
-        return min(lows)
+        s, co = math.sin(pitch), math.cos(pitch)
+        return az + min(b.heel_x_m * s, b.toe_x_m * s) + zc * co - b.contact_radius_m
 
     # ------------------------------------------------------------------ simulation
     def run_cycle(self, impedance: ArrayLike) -> GaitCycleResult:
@@ -300,74 +386,137 @@ class ProsthesisWalker:
         self, imp: NDArray[np.float64], record: bool, reference_knee: bool = False
     ) -> GaitCycleResult:
         if self._fallen:
-            return self._failure("fallen_earlier")
+            return self._failure(f"fallen_earlier:{self._fall_reason}")
         h, c, tab, pm = self._h, self.config, self._tables, self._pm
         assert h is not None
         cid, body = self._client, h.body
         pos_tab, vel_tab = tab.position, tab.velocity
         n, half = self._n, self._half
-        kx, bx, kk, bk, ka, ba, hip_force, kpa, bpa = self._gains
-        v = c.speed_mps
+        last = n - 1
+        hold = c.clock_hold
         dt = c.dt
-        tau_max = c.phase.torque_limit_nm
+        v = c.speed_mps
         mg = self._mg
-        feet = h.feet
+        # Controller gains (absolute, see WalkerConfig).
+        kx, bx = c.harness_kp, c.harness_kd
+        khw, bhw = c.hip_kp_swing, c.hip_kd_swing
+        khs, bhs = c.hip_kp_stance, c.hip_kd_stance
+        khp, bhp = c.hip_kp_preswing, c.hip_kd_preswing
+        kaw, baw = c.prosthetic_ankle_kp, c.prosthetic_ankle_kd
+        kas, bas = c.prosthetic_ankle_kp_stance, c.prosthetic_ankle_kd_stance
+        kap, bap = c.prosthetic_ankle_kp_preswing, c.prosthetic_ankle_kd_preswing
+        kk, bk = c.knee_kp, c.knee_kd
+        ka, ba = c.ankle_kp, c.ankle_kd
+        hip_lim = c.hip_torque_limit_nm
+        tau_max = c.phase.torque_limit_nm
+        inv_full = 1.0 / (c.stance_load_full * mg)
+        ramp = dt / c.trail_ramp_s
+        kv, hc = c.intact_support_stiffness, c.intact_support_damping
+        v_on = round(c.intact_support_window[0] * n)
+        v_off = round(c.intact_support_window[1] * n)
+        reach = self._reach
+        ready_at = round(c.ready_window * n)
+        ready_hi = c.ready_rad[1]
+        ready_inv = 1.0 / (c.ready_rad[1] - c.ready_rad[0])
+        ready_min = c.ready_min_rate
+        clear_until = c.clearance_until * n
+        buckle = c.buckle_rad
+        alpha = dt / (c.phase.load_filter_s + dt)
+        l_on, l_off = c.phase.load_on * mg, c.phase.load_off * mg
+        l_min_swing = c.phase.min_swing_s
+        load_off = c.phase.load_off
+        foot_r = h.feet[0]
         ground = h.ground
-        all_joints = self._all_joints
-        torque_joints = self._torque_joints
-        hips = list(h.hips)
-        hip_forces = [hip_force, hip_force]
-        hip_kp = [c.hip_kp, c.hip_kp]
-        hip_kd = [c.hip_kd, c.hip_kd]
+        joints = self._joints
         imp_rows = [tuple(float(x) for x in imp[i]) for i in range(N_PHASES)]
         max_steps = round(c.max_cycle_s / dt)
         reference_knee = reference_knee or c.reference_knee
-        sole_offset = c.body.contact_radius_m
+        foot_lowest = self._foot_lowest
+        zero4 = (0.0, 0.0, 0.0, 0.0)
+        # Recording buffers.
         theta_l: list[float] = []
         tau_l: list[float] = []
         phase_l: list[int] = []
         load_l: list[float] = []
+        iload_l: list[float] = []
         z_l: list[float] = []
-        clock_l: list[int] = []
-        clear_l: list[float] = []
-        lift_off = -1
+        clock_l: list[float] = []
+        clearance = math.inf
+        lift_off_t = -1.0
         saturated = 0
         reason = ""
         swing_started = False
+        lf_r, lf_l = self._load_f
+        tr = self._trail
         getJointStates = pb.getJointStates
         getContactPoints = pb.getContactPoints
         setArray = pb.setJointMotorControlArray
-        TORQUE, POSITION = pb.TORQUE_CONTROL, pb.POSITION_CONTROL
+        TORQUE = pb.TORQUE_CONTROL
         stepSimulation = pb.stepSimulation
-        for _ in range(max_steps):
-            states = getJointStates(body, all_joints, physicsClientId=cid)
-            x, xd = states[0][0], states[0][1]
-            z = states[1][0]
-            theta, omega = states[4][0], states[4][1]
+        for step in range(max_steps):
+            st = getJointStates(body, joints, physicsClientId=cid)
+            x, xd = st[0][0], st[0][1]
+            z, zd = st[1][0], st[1][1]
+            theta, omega = st[4][0], st[4][1]
             if not (math.isfinite(z) and math.isfinite(theta) and math.isfinite(omega)):
                 reason = "non_finite"
                 break
             if z < c.fall_height_m:
                 reason = "fall"
                 break
-            k = self._step_index
-            rr, rl = pos_tab[k], pos_tab[(k + half) % n]
-            vr, vl = vel_tab[k], vel_tab[(k + half) % n]
-            # Prosthetic foot load (vertical ground reaction), fraction of body weight.
-            load = 0.0
-            for cp in getContactPoints(body, ground, feet[0], -1, physicsClientId=cid):
-                load += cp[9]
+            ph_f = self._ph
+            k = int(ph_f)
+            # Pattern rows: prosthetic leg at k, intact leg half a cycle on.
+            if k < n:
+                rr, vr = pos_tab[k], vel_tab[k]
+                k2 = (k + half) % n
+            elif hold:
+                rr, vr = pos_tab[last], zero4
+                k2 = (last + half) % n
+            else:
+                rr, vr = pos_tab[k % n], vel_tab[k % n]
+                k2 = (k + half) % n
+            rl, vl = pos_tab[k2], vel_tab[k2]
+            # Ground reactions: prosthetic foot contact, intact telescopic support.
+            load_r = 0.0
+            for cp in getContactPoints(body, ground, foot_r, -1, physicsClientId=cid):
+                load_r += cp[9]
+            f_int = 0.0
+            if k2 >= v_on or k2 < v_off:
+                pen = reach[k2] - z
+                if pen > 0.0:
+                    # Hunt-Crossley: damping grows with the compression (no impact spike).
+                    f_int = kv * pen * (1.0 - hc * zd)
+                    if f_int < 0.0:
+                        f_int = 0.0
+            lf_r += alpha * (load_r - lf_r)
+            lf_l += alpha * (f_int - lf_l)
+            # Intact heel strike (loaded after a swing): the prosthesis becomes trailing.
+            if lf_l < l_off:
+                self._l_swing += dt
+            elif lf_l > l_on:
+                if self._l_swing >= l_min_swing:
+                    self._trail_on = True
+                self._l_swing = 0.0
             if self._strike_pending:
                 # This state was already classified when the previous cycle ended on it.
                 phase, strike = pm.phase, False
                 self._strike_pending = False
             else:
-                phase, strike = pm.update(theta, omega, load / mg)
+                phase, strike = pm.update(theta, omega, load_r / mg)
             if strike:
                 self._strike_pending = True
+                self._ph = 0.0
+                self._trail_on, tr = False, 0.0
                 break
-            if phase in (Phase.SWF, Phase.SWE) and pm.load < c.phase.load_off:
-                swing_started = True
+            tr = min(1.0, tr + ramp) if self._trail_on else 0.0
+            if phase >= Phase.SWF:
+                if pm.load < load_off:
+                    swing_started = True
+            elif theta > buckle:
+                reason = "buckle"
+                break
+            # Prosthetic knee: the impedance law.
             kp_, bp_, te_ = imp_rows[phase]
             t_ext = kp_ * (theta - te_) + bp_ * omega
             if reference_knee:
@@ -377,58 +526,61 @@ class ProsthesisWalker:
             elif t_ext < -tau_max:
                 t_ext, saturated = -tau_max, saturated + 1
             t_harness = kx * (v * self._steps * dt - x) + bx * (v - xd)
-            qkl, wkl = states[5][0], states[5][1]
-            qar, war = states[6][0], states[6][1]
-            qal, wal = states[7][0], states[7][1]
-            t_knee_l = kk * (rl[1] - qkl) + bk * (vl[1] - wkl)
-            t_ank_r = kpa * (rr[3] - qar) + bpa * (vr[3] - war)
-            t_ank_l = ka * (rl[2] - qal) + ba * (vl[2] - wal)
-            setArray(body, torque_joints, TORQUE,
-                     forces=[t_harness, -t_ext, t_knee_l, t_ank_r, t_ank_l],
+            # Prosthetic hip and ankle: gains blend swing -> stance (or pre-swing when
+            # trailing) with the foot load.
+            s = min(1.0, lf_r * inv_full)
+            wsw, wst, wpr = 1.0 - s, s * (1.0 - tr), s * tr
+            qhr, whr = st[2][0], st[2][1]
+            t_hr = ((wsw * khw + wst * khs + wpr * khp) * (rr[0] - qhr)
+                    + (wsw * bhw + wst * bhs + wpr * bhp) * (vr[0] - whr))
+            t_hr = max(-hip_lim, min(hip_lim, t_hr))
+            qar, war = st[6][0], st[6][1]
+            t_ar = ((wsw * kaw + wst * kas + wpr * kap) * (rr[3] - qar)
+                    + (wsw * baw + wst * bas + wpr * bap) * (vr[3] - war))
+            # Intact leg: stiff tracking of its pattern (a kinematic limb).
+            qhl, whl = st[3][0], st[3][1]
+            t_hl = max(-hip_lim, min(hip_lim, khw * (rl[0] - qhl) + bhw * (vl[0] - whl)))
+            t_kl = kk * (rl[1] - st[5][0]) + bk * (vl[1] - st[5][1])
+            t_al = ka * (rl[2] - st[7][0]) + ba * (vl[2] - st[7][1])
+            setArray(body, joints, TORQUE,
+                     forces=[t_harness, f_int, t_hr, t_hl, -t_ext, t_kl, t_ar, t_al],
                      physicsClientId=cid)
-            setArray(body, hips, POSITION, targetPositions=[rr[0], rl[0]],
-                     targetVelocities=[vr[0], vl[0]], forces=hip_forces,
-                     positionGains=hip_kp, velocityGains=hip_kd, physicsClientId=cid)
             if record:
                 theta_l.append(theta)
                 tau_l.append(t_ext)
                 phase_l.append(int(phase))
                 load_l.append(pm.load)
+                iload_l.append(lf_l / mg)
                 z_l.append(z)
-                clock_l.append(k)
-                if swing_started and load == 0.0 and lift_off < 0:
-                    lift_off = len(clear_l)
-                clear_l.append(self._swing_clearance(sole_offset) if lift_off >= 0 else math.nan)
+                clock_l.append(min(ph_f, float(n)))
+                if swing_started and load_r == 0.0 and lift_off_t < 0:
+                    lift_off_t = step * dt
+                if lift_off_t >= 0 and step * dt >= lift_off_t + 0.05 and ph_f < clear_until:
+                    low = z + foot_lowest(qhr, theta, qar)
+                    if low < clearance:
+                        clearance = low
             stepSimulation(physicsClientId=cid)
             self._steps += 1
-            self._step_index = (k + 1) % n
+            # Event-driven clock: unit rate, slower in terminal swing while the knee is
+            # still flexed.
+            rate = 1.0
+            if k >= ready_at:
+                rate = (ready_hi - theta) * ready_inv
+                rate = 1.0 if rate > 1.0 else (ready_min if rate < ready_min else rate)
+            self._ph = ph_f + rate
         else:
             reason = "timeout"
+        self._load_f = [lf_r, lf_l]
+        self._trail = tr
         if not record:
-            if reason in ("fall", "non_finite"):
-                self._fallen = True
-            return self._failure(reason) if reason else self._failure("")
-        extra = (np.asarray(load_l), np.asarray(z_l), np.asarray(clock_l, dtype=float) / n)
-        # Scuff check over mid-swing only: lift-off and the approach to heel strike are
-        # at ground level by design.
-        clr = np.asarray(clear_l)
-        clearance = math.inf
-        if lift_off >= 0:
-            window = clr[lift_off + round(0.05 / dt) : len(clr) - round(0.08 / dt)]
-            if len(window):
-                clearance = float(window.min())
+            if reason in _FATAL:
+                self._fallen, self._fall_reason = True, reason
+            return self._failure(reason)
+        if lift_off_t >= 0 and math.isfinite(clearance):
+            clearance = max(0.0, clearance)
+        extra = (np.asarray(load_l), np.asarray(z_l), np.asarray(clock_l) / n,
+                 np.asarray(iload_l))
         return self._finish(theta_l, tau_l, phase_l, extra, reason, clearance, saturated)
-
-    def _swing_clearance(self, radius: float) -> float:
-        h = self._h
-        assert h is not None
-        ls = pb.getLinkState(h.body, h.feet[0], physicsClientId=self._client)
-        pos, orn = ls[4], ls[5]
-        b = self.config.body
-        rot = pb.getMatrixFromQuaternion(orn)
-        zc = -b.ankle_height_m + b.contact_radius_m
-        lows = [pos[2] + rot[6] * xc + rot[8] * zc - radius for xc in (b.heel_x_m, b.toe_x_m)]
-        return max(0.0, min(lows))
 
     def _finish(
         self, theta_l, tau_l, phase_l, extra, reason, clearance, saturated
@@ -438,8 +590,8 @@ class ProsthesisWalker:
         tau = np.asarray(tau_l, dtype=np.float64)
         phase = np.asarray(phase_l, dtype=np.int64)
         t = np.arange(len(theta)) * dt
-        if reason in ("fall", "non_finite"):
-            self._fallen = True
+        if reason in _FATAL:
+            self._fallen, self._fall_reason = True, reason
         finite = bool(np.all(np.isfinite(theta)))
         if not finite:
             theta = np.nan_to_num(theta, nan=0.0, posinf=0.0, neginf=0.0)
@@ -465,4 +617,5 @@ class ProsthesisWalker:
             duration_s=float(len(theta) * dt), failed=bool(reason), reason=reason,
             min_swing_clearance_m=float(clearance) if math.isfinite(clearance) else 0.0,
             torque_saturation_fraction=float(saturated / max(1, len(theta))),
+            intact_load_bw=extra[3],
         )

@@ -123,3 +123,24 @@ def test_bad_kwargs_rejected():
         ProsthesisTuningEnv(body_weight=1.0)
     with pytest.raises(ValueError, match="init_noise"):
         ProsthesisTuningEnv(init_noise=-0.1)
+
+
+@pytest.mark.parametrize(("phase", "param", "sign"), [(0, 0, -1), (1, 1, +1), (2, 2, +1), (3, 1, +1)])
+def test_error_state_responds_smoothly_to_actions(phase, param, sign):
+    """Repeating one action moves that phase's normalised peak or duration error
+    monotonically, cycle after cycle (the state is informative for a learner)."""
+    e = ProsthesisTuningEnv(max_cycles=10)
+    try:
+        obs, _ = e.reset(seed=0, options={"exact": True})
+        u = np.zeros((4, 3), dtype=np.float32)
+        u[phase, param] = 1.0
+        col = 1 if (phase, param) == (1, 1) else 0
+        xs = [float(obs[phase, col])]
+        for _ in range(3):
+            obs, _, _, _, info = e.step(u)
+            assert not info["failure"]
+            xs.append(float(obs[phase, col]))
+        steps = np.diff(xs) * sign
+        assert np.all(steps > 0), xs
+    finally:
+        e.close()

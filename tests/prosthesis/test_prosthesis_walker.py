@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
-from sim_nodes.prosthesis.calibrate import evaluate
+from sim_nodes.prosthesis.calibrate import BODY_WEIGHT_PATH, evaluate
 from sim_nodes.prosthesis.features import FeatureSpec
 from sim_nodes.prosthesis.phases import PHASE_NAMES, Phase
 from sim_nodes.prosthesis.prescribed import load_prescribed, prescribed_impedance
 from sim_nodes.prosthesis.walker import ProsthesisWalker
 
 SPEC = FeatureSpec()
+K, B, TH = 0, 1, 2
+PEAK, DUR = 0, 1
 
 
 @pytest.fixture(scope="module")
@@ -24,6 +28,12 @@ def walker():
     w = ProsthesisWalker(0.10)
     yield w
     w.close()
+
+
+def _features(walker, imp, n_cycles=2):
+    walker.reset(imp)
+    res = walker.run_cycles(imp, n_cycles)
+    return np.mean([r.features for r in res], axis=0), [r for r in res if r.failed]
 
 
 def test_deterministic_across_walkers_and_resets(prescribed, walker):
@@ -48,12 +58,22 @@ def test_cycle_result_is_one_regular_gait_cycle(prescribed, walker):
     (r,) = walker.run_cycles(prescribed, 1)
     assert not r.failed, r.reason
     assert [s[0] for s in r.phase_sequence] == list(PHASE_NAMES)
-    assert 0.9 < r.duration_s < 1.1
-    assert r.time_s.shape == r.knee_angle_rad.shape == r.phase.shape
+    assert 0.95 < r.duration_s < 1.05
+    assert r.time_s.shape == r.knee_angle_rad.shape == r.phase.shape == r.intact_load_bw.shape
     assert np.all(np.isfinite(r.features))
     # Cycles continue walking: the next one starts at the next heel strike.
     r2 = walker.run_cycle(prescribed)
     assert not r2.failed and r2.phase[0] == Phase.STF
+
+
+def test_single_stance_is_carried_by_the_prosthesis(prescribed, walker):
+    walker.reset(prescribed)
+    r = walker.run_cycle(prescribed)
+    single = (r.time_s > 0.12) & (r.time_s < 0.35)
+    assert np.all(r.intact_load_bw[single] < 0.05)  # intact leg in swing
+    assert r.foot_load_bw[single].mean() > 0.6  # the body rests on the prosthetic leg
+    knee_torque = r.knee_torque_nm[single]
+    assert knee_torque.mean() > 10.0  # and the knee holds it (extension torque)
 
 
 def test_calibrated_impedance_meets_target_at_source_weight(prescribed):
@@ -86,35 +106,80 @@ def test_swing_foot_clears_ground(prescribed, walker):
         assert r.min_swing_clearance_m > 0.01
 
 
+def test_stance_knee_is_load_bearing(prescribed, walker):
+    # Zero stance impedance: the knee cannot hold the body and buckles (a failure, not a
+    # crash); zero stance stiffness alone does too.
+    for limp in ([Phase.STF, Phase.STE], [Phase.STF]):
+        imp = prescribed.copy()
+        imp[limp] = 0.0
+        walker.reset(imp)
+        r = walker.run_cycle(imp)
+        assert r.failed and "buckle" in r.reason, r.reason
+        assert np.all(np.isfinite(r.features))
+    imp = prescribed.copy()
+    imp[Phase.STF, K] = 0.0
+    walker.reset(imp)
+    r = walker.run_cycle(imp)
+    assert r.failed and "buckle" in r.reason, r.reason
+
+
+def test_stance_flexion_depends_on_stance_stiffness(prescribed, walker):
+    lo, hi = prescribed.copy(), prescribed.copy()
+    lo[Phase.STF, K] *= 0.8
+    hi[Phase.STF, K] *= 1.2
+    f_lo, fail_lo = _features(walker, lo)
+    f_hi, fail_hi = _features(walker, hi)
+    assert not fail_lo and not fail_hi
+    assert f_lo[Phase.STF, PEAK] - f_hi[Phase.STF, PEAK] > np.deg2rad(2.0)
+
+
+def test_stance_flexion_grows_with_body_weight(prescribed):
+    f_light, fail_light = evaluate(prescribed, 0.08, n_cycles=2)
+    f_heavy, fail_heavy = evaluate(prescribed, 0.12, n_cycles=2)
+    assert not fail_light and not fail_heavy
+    # Same impedance, more load: more stance flexion (several degrees).
+    assert f_heavy[Phase.STF, PEAK] - f_light[Phase.STF, PEAK] > np.deg2rad(3.0)
+
+
+# One own-phase parameter per feature that moves it by more than its tolerance
+# (the slow test in test_prosthesis_sensitivity sweeps all of them).
 @pytest.mark.parametrize(
-    ("phase", "param"),
-    [(Phase.STF, 2), (Phase.STE, 2), (Phase.SWF, 2), (Phase.SWF, 1), (Phase.SWE, 1)],
+    ("phase", "param", "feature"),
+    [
+        (Phase.STF, K, PEAK), (Phase.STF, K, DUR),
+        (Phase.STE, K, PEAK), (Phase.STE, B, DUR),
+        (Phase.SWF, TH, PEAK), (Phase.SWF, TH, DUR),
+        (Phase.SWE, B, PEAK), (Phase.SWE, B, DUR),
+    ],
 )
-def test_peak_responds_to_own_parameter(prescribed, phase, param):
+def test_feature_responds_to_own_parameter(prescribed, walker, phase, param, feature):
     lo, hi = prescribed.copy(), prescribed.copy()
     lo[phase, param] *= 0.8
     hi[phase, param] *= 1.2
-    f_lo, fail_lo = evaluate(lo, 0.10, n_cycles=2)
-    f_hi, fail_hi = evaluate(hi, 0.10, n_cycles=2)
+    f_lo, fail_lo = _features(walker, lo)
+    f_hi, fail_hi = _features(walker, hi)
     assert not fail_lo and not fail_hi
-    assert abs(f_hi[phase, 0] - f_lo[phase, 0]) > SPEC.tol_peak_rad
+    assert abs(f_hi[phase, feature] - f_lo[phase, feature]) > SPEC.tolerances[phase, feature]
 
 
 def test_best_impedance_moves_with_body_weight(prescribed):
-    # The source set misses the target at 0.12; the mass-scaled set (K, B x 1.2) meets it.
-    f_src, _ = evaluate(prescribed, 0.12, n_cycles=2)
-    assert np.any(np.abs(f_src - SPEC.targets) >= SPEC.tolerances)
-    scaled = prescribed.copy()
-    scaled[:, :2] *= 1.2
-    f_sc, failed = evaluate(scaled, 0.12, n_cycles=2)
-    assert not failed
-    assert np.all(np.abs(f_sc - SPEC.targets) < SPEC.tolerances)
+    """The 0.10 set misses the targets at 0.08 and 0.12; the calibrated sets stored for
+    those weights meet them and differ from the 0.10 set."""
+    data = json.loads(BODY_WEIGHT_PATH.read_text())
+    assert np.allclose(data["source_impedance"], prescribed)
+    for bw in (0.08, 0.12):
+        f_src, _ = evaluate(prescribed, bw, n_cycles=2)
+        assert np.any(np.abs(f_src - SPEC.targets) >= SPEC.tolerances)
+        imp = np.asarray(data["body_weights"][f"{bw:.2f}"]["impedance"])
+        f_cal, failed = evaluate(imp, bw, n_cycles=3)
+        assert not failed
+        assert np.all(np.abs(f_cal - SPEC.targets) < SPEC.tolerances)
+        assert np.max(np.abs(imp / prescribed - 1.0)) > 0.1
 
 
 def test_unstable_impedance_reports_failure_without_nan(prescribed, walker):
     bad = prescribed.copy()
-    bad[Phase.SWF] = [0.0, 0.0, 0.0]  # a limp swing knee: the toe catches, SWE goes missing
-    bad[Phase.SWE] = [0.0, 0.0, 0.0]
+    bad[Phase.STE] = [0.0, 0.0, 0.0]  # nothing holds the knee in late stance
     walker.reset(bad)
     results = walker.run_cycles(bad, 3)
     assert any(r.failed for r in results)
@@ -143,18 +208,3 @@ def test_bad_impedance_rejected(walker, value, match):
 def test_bad_body_weight_rejected():
     with pytest.raises(ValueError, match="body_weight"):
         ProsthesisWalker(0.5)
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="known limitation: with the thigh angle prescribed, stance knee flexion is set by "
-    "the pelvis progression, not by body weight on the knee; zero stance impedance still "
-    "walks with a near-normal stance profile",
-)
-def test_stance_knee_is_load_bearing(prescribed):
-    limp = prescribed.copy()
-    limp[Phase.STF] = [0.0, 0.0, 0.0]
-    limp[Phase.STE] = [0.0, 0.0, 0.0]
-    f_limp, failed = evaluate(limp, 0.10, n_cycles=2)
-    f_ok, _ = evaluate(prescribed, 0.10, n_cycles=2)
-    assert failed or abs(f_limp[Phase.STF, 0] - f_ok[Phase.STF, 0]) > np.deg2rad(10.0)
