@@ -84,6 +84,10 @@ def build_parser() -> argparse.ArgumentParser:
     bc.add_argument("--jobs", type=_positive, default=None)
     bc.add_argument("--out", type=Path, default=Path("out/bench"))
     bc.add_argument("--quick", action="store_true")
+    bg = bsub.add_parser("gait", help="gait cycles per second of the PyBullet walker; --sensitivity report")
+    bg.add_argument("--cycles", type=_positive, default=60)
+    bg.add_argument("--sensitivity", action="store_true", help="also the +-20 %% sensitivity report")
+    bg.add_argument("--out", type=Path, default=Path("out/bench"))
 
     from rlks_ros.cli_ros import add_ros_commands
 
@@ -184,6 +188,11 @@ def _dispatch(args: argparse.Namespace) -> int:
         from rlks_ros.experiments.report import report
 
         print(report(args.results))
+        return 0
+    if args.command == "bench" and args.bench == "gait":
+        from rlks_ros.experiments.bench import bench_gait
+
+        bench_gait(args.out, args.cycles, args.sensitivity)
         return 0
     if args.command == "bench" and args.bench == "cartpole":
         from rlks_ros.experiments.bench import bench_cartpole

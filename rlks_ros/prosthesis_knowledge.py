@@ -2,7 +2,7 @@
 
 Samples (x_k, u_k, x_{k+1}) per phase come from the source subject (body weight 0.10) under
 uniformly random adjustments (the exploratory policy of Section IV-B); one linear least-squares
-F_s per phase (eqs. 21-22); Q'(x, u) = ||F_s(x, u)||^2. The same builder serves the experiment,
+F_s per phase (eqs. 21-22); Q'(x, u) = w ||F_s(x, u)||^2 in the units of the stage cost. The same builder serves the experiment,
 the knowledge server and the session, from simulation or from a recorded source session.
 """
 
@@ -15,7 +15,10 @@ import numpy as np
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
 
-__all__ = ["collect_source_samples", "fit_phase_knowledge", "build_source_knowledge"]
+__all__ = ["collect_source_samples", "fit_phase_knowledge", "build_source_knowledge", "COST_WEIGHT"]
+
+COST_WEIGHT = 25.0
+"""w of the tuner's stage cost w (x1^2 + x2^2 + 0.01 |u|^2) (`tuning.TunerConfig.cost_weight`)."""
 
 
 def collect_source_samples(body_weight: float, n: int, seed: int,
@@ -50,8 +53,12 @@ def collect_source_samples(body_weight: float, n: int, seed: int,
 
 
 def fit_phase_knowledge(X: np.ndarray, U: np.ndarray, Xn: np.ndarray,
-                        meta: dict[str, Any] | None = None) -> PerAgentKnowledge:
-    """One least-squares F_s per phase and Q' = ||F_s(x, u)||^2; meta records the fit errors."""
+                        meta: dict[str, Any] | None = None, weight: float = COST_WEIGHT) -> PerAgentKnowledge:
+    """One least-squares F_s per phase and Q' = w ||F_s(x, u)||^2; meta records the fit errors.
+
+    w (default: the tuner's stage-cost weight, 25) puts Q' in the units of the stage cost it is
+    added to; with w = 1 the knowledge would weigh 1/25 of the cost.
+    """
     X, U, Xn = (np.asarray(a, dtype=np.float64) for a in (X, U, Xn))
     if X.ndim != 3 or X.shape[1:] != (4, 2) or U.shape != (X.shape[0], 4, 3) or Xn.shape != X.shape:
         raise ValueError(f"samples have shapes X {X.shape}, U {U.shape}, Xn {Xn.shape}: expected "
@@ -63,7 +70,7 @@ def fit_phase_knowledge(X: np.ndarray, U: np.ndarray, Xn: np.ndarray,
     for p in range(4):
         model = LinearDynamics.fit(X[:, p], U[:, p], Xn[:, p])
         mse.append(model.loss(X[:, p], U[:, p], Xn[:, p]))
-        sources.append(SquaredNextStateKnowledge(model, -1.0, 1.0, meta={"phase": p}))
+        sources.append(SquaredNextStateKnowledge(model, -1.0, 1.0, meta={"phase": p}, weight=weight))
     return PerAgentKnowledge(sources, meta={"samples": int(X.shape[0]), "fit_mse": mse, **(meta or {})})
 
 

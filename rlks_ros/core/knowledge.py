@@ -301,24 +301,29 @@ class ModelRolloutKnowledge(KnowledgeSource):
 
 
 class SquaredNextStateKnowledge(KnowledgeSource):
-    """Q'(x, u) = ||F_s(x, u)||^2: the squared predicted next state (the prosthesis experiment).
+    """Q'(x, u) = w ||F_s(x, u)||^2: the squared predicted next state (the prosthesis experiment).
 
     With the state an error vector, this is the source model's prediction of how large the
-    error will be after applying u: low for adjustments that worked on the source subject.
+    error will be after applying u: low for adjustments that worked on the source subject. The
+    weight w puts it in the units of the learner's stage cost (the paper's Q' = x_{k+1}^2 goes
+    with a cost in x^2; with the lab's cost 25 (x1^2 + x2^2 + ...), w = 25).
     """
 
     kind = "squared_next_state"
 
     def __init__(self, model: DynamicsModel, action_low: float = -1.0, action_high: float = 1.0,
-                 meta: dict[str, Any] | None = None) -> None:
+                 meta: dict[str, Any] | None = None, weight: float = 1.0) -> None:
+        if not (np.isfinite(weight) and weight > 0):
+            raise ValueError(f"weight = {weight!r} is not allowed: it must be > 0")
         self.model = model
         self.action_low = float(action_low)
         self.action_high = float(action_high)
+        self.weight = float(weight)
         self.meta = dict(meta or {})
 
     def value(self, x: np.ndarray, u: np.ndarray, policy: Policy | None = None) -> np.ndarray:
         x_hat = self.model.predict(x, u)
-        return np.sum(x_hat**2, axis=1)
+        return self.weight * np.sum(x_hat**2, axis=1)
 
     def state_value(self, x: np.ndarray, policy: Policy | None = None, iters: int = 200) -> np.ndarray:
         """V'(x) = min over the action box of ||F_s(x, u)||^2 (projected gradient on u).
@@ -342,7 +347,7 @@ class SquaredNextStateKnowledge(KnowledgeSource):
 
     def _arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         mmeta, marrays = self.model.to_arrays()
-        settings = {"model_kind": self.model.kind, "model": mmeta,
+        settings = {"model_kind": self.model.kind, "model": mmeta, "weight": self.weight,
                     "action_low": self.action_low, "action_high": self.action_high}
         return settings, {f"model.{k}": v for k, v in marrays.items()}
 
@@ -436,7 +441,8 @@ def _build(kind: str, settings: dict[str, Any], meta: dict[str, Any], arrays: di
         return ModelRolloutKnowledge(ld.model(), stage_cost_from_dict(s["cost"]), float(s["gamma"]),
                                      int(s["horizon"]), meta)
     if kind == "squared_next_state":
-        return SquaredNextStateKnowledge(ld.model(), settings["action_low"], settings["action_high"], meta)
+        return SquaredNextStateKnowledge(ld.model(), settings["action_low"], settings["action_high"], meta,
+                                         float(settings.get("weight", 1.0)))
     if kind == "per_agent":
         sources = []
         for a, sub in enumerate(settings["sources"]):

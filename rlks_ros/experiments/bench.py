@@ -89,3 +89,38 @@ def bench_cartpole(runs: int, seed: int, targets: list[float], out: Path, worker
     console.print_json(json.dumps(result))
     console.print(f"benchmark written: {path}")
     return result
+
+
+def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False) -> dict[str, Any]:
+    """`rlks bench gait`: gait cycles per second in DIRECT mode and, optionally, the plant's
+    sensitivity report (every phase's features against its own K, B, theta_e at +-20 %)."""
+    from rich.table import Table
+
+    from sim_nodes.prosthesis.sensitivity import benchmark_speed, sensitivity_report
+
+    from .common import out_console
+
+    out.mkdir(parents=True, exist_ok=True)
+    speed = benchmark_speed(n_cycles=cycles)
+    (out / "bench_gait.json").write_text(json.dumps(speed, indent=2) + "\n")
+    console.print(f"gait: {speed['cycles_per_second']:.1f} cycles/s on one core "
+                  f"({speed['real_time_factor']:.1f} x real time, dt {speed['dt']:.4f} s, "
+                  f"{speed['failed_cycles']} failed of {speed['n_cycles']})")
+    result: dict[str, Any] = {"speed": speed}
+    if sensitivity:
+        rep = sensitivity_report()
+        (out / "gait_sensitivity.json").write_text(json.dumps(rep, indent=1) + "\n")
+        table = Table(title="Feature change for -20 % / +20 % of each own-phase parameter")
+        for col in ("phase", "param", "peak (deg)", "duration (ms)", "smooth", "regular"):
+            table.add_column(col)
+        for phase, entry in rep["phases"].items():
+            for pname, d in entry["params"].items():
+                lo, hi = d["change_minus"], d["change_plus"]
+                table.add_row(phase, pname, f"{np.degrees(lo[0]):+.2f} / {np.degrees(hi[0]):+.2f}",
+                              f"{1e3 * lo[1]:+.0f} / {1e3 * hi[1]:+.0f}", str(all(d["smooth"])),
+                              str(d["regular"]))
+        out_console.print(table)
+        console.print(f"all sensitivity requirements met: {rep['all_requirements_met']}")
+        result["sensitivity_all_met"] = rep["all_requirements_met"]
+    console.print(f"benchmark written: {out}")
+    return result

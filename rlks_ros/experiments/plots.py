@@ -17,7 +17,8 @@ from rlks_ros.core.stats import bootstrap_ci  # noqa: E402
 
 from .common import METHODS, method_label  # noqa: E402
 
-__all__ = ["gridworld_figure", "cartpole_samples_figure", "trajectory_figure", "draw_all"]
+__all__ = ["gridworld_figure", "cartpole_samples_figure", "trajectory_figure", "prosthesis_error_figure",
+           "draw_all"]
 
 COLORS = {"naive": "#444444", "pretrained": "#1f77b4", "rlks(a0=0.5)": "#ff7f0e",
           "rlks(a0=0.8)": "#d62728", "pbrs": "#2ca02c", "qinit": "#9467bd"}
@@ -139,6 +140,37 @@ def trajectory_figure(records: Sequence[dict[str, Any]], path: str | Path,
     return _save(fig, path)
 
 
+def prosthesis_error_figure(records: Sequence[dict[str, Any]], path: str | Path,
+                            experiment: str = "prosthesis_trajectories") -> Path:
+    """Fig. 7: per-phase peak-angle and duration errors over the gait cycles of tuning, one
+    line per method, with the tolerance band."""
+    recs = [r for r in records if r["experiment"] == experiment and r.get("errors")]
+    phases = ("STF", "STE", "SWF", "SWE")
+    fig, axes = plt.subplots(2, 4, figsize=(14, 5.5), sharex=True)
+    for r in sorted(recs, key=lambda q: _order([_label(v) for v in recs]).index(_label(q))):
+        e = np.asarray(r["errors"], dtype=float)  # (cycles + 1, 4, 2)
+        k = np.arange(len(e))
+        for p in range(4):
+            axes[0, p].plot(k, np.degrees(e[:, p, 0]), lw=0.9, color=COLORS.get(_label(r)),
+                            label=_label(r) + (" (ok)" if r["success"] else "") if p == 0 else None)
+            axes[1, p].plot(k, 1e3 * e[:, p, 1], lw=0.9, color=COLORS.get(_label(r)))
+    for p, name in enumerate(phases):
+        axes[0, p].axhspan(-1, 1, color="#cccccc", alpha=0.4, zorder=0)
+        axes[1, p].axhspan(-20, 20, color="#cccccc", alpha=0.4, zorder=0)
+        axes[0, p].set_title(name)
+        axes[1, p].set_xlabel("gait cycle")
+        for ax in axes[:, p]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("peak-angle error (deg)")
+    axes[1, 0].set_ylabel("duration error (ms)")
+    if recs:
+        axes[0, 0].legend(fontsize=7)
+        fig.suptitle(f"Tuning at body weight {recs[0]['target']:g}, starting 10 % above the prescribed "
+                     "impedance (grey: tolerance)", fontsize=10)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
 def _save(fig: plt.Figure, path: str | Path) -> Path:
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -160,4 +192,10 @@ def draw_all(records: Sequence[dict[str, Any]], out_dir: str | Path) -> list[Pat
                                             value="samples_before"))
     if "cartpole_trajectories" in kinds:
         made.append(trajectory_figure(records, out / "fig5_cartpole_trajectories.png"))
+    if "prosthesis" in kinds:
+        made.append(cartpole_samples_figure(records, out / "fig6_prosthesis_cycles.png", "prosthesis",
+                                            xlabel="normalised body weight (source 0.10)",
+                                            ylabel="gait cycles to success\n(mean of successful runs, 95% CI)"))
+    if "prosthesis_trajectories" in kinds:
+        made.append(prosthesis_error_figure(records, out / "fig7_prosthesis_errors.png"))
     return made

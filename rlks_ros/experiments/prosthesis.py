@@ -4,7 +4,7 @@ Source subject: body weight 0.10; targets 0.08 .. 0.12. Per run, on `ProsthesisT
 (one step = one gait cycle, initial impedance = prescribed x (1 + U(-noise, noise))):
 - naive:       four dHDP agents (one per phase, critic 5-8-1, actor 2-8-3, gamma 0.95) from scratch.
 - pretrained:  the same agents first tuned for `source_samples` gait cycles on the source subject.
-- rlks:        R' with Q'(x, u) = ||F_s(x, u)||^2, F_s per phase by least squares on `source_samples`
+- rlks:        R' with Q'(x, u) = 25 ||F_s(x, u)||^2 (the stage cost's units), F_s per phase by least squares on `source_samples`
                source cycles under random adjustments; alpha_i = alpha_0^(i+1), i = gait cycles.
 - pbrs:        potential shaping with Phi_i = alpha_i min_u ||F_s(x, u)||^2 (alpha_0 = `pbrs_alpha0`).
 - qinit:       each phase's critic first fitted to Q' on the source samples' states with random
@@ -46,6 +46,8 @@ class ProsthesisConfig:
     """alpha_0 of the potential-shaping baseline's schedule."""
     qinit_epochs: int = 300
     """Adam steps of each critic fit for the Q-value initialisation baseline."""
+    knowledge_weight: float | None = None
+    """w of Q' = w ||F_s(x, u)||^2; None = the stage cost's weight (25), 1.0 = the unweighted form."""
     initial_scale: float | None = None
     """Start every run at prescribed x this factor instead of noise (Fig. 7: 1.1)."""
     tuner: TunerConfig = field(default_factory=TunerConfig)
@@ -123,7 +125,9 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     if method in ("rlks", "pbrs", "qinit"):
         X, U, Xn = collect_source_samples(cfg.source_weight, cfg.source_samples, src_seed,
                                           {"init_noise": cfg.init_noise})
-        knowledge = fit_phase_knowledge(X, U, Xn, meta={"body_weight": cfg.source_weight})
+        knowledge = fit_phase_knowledge(X, U, Xn, meta={"body_weight": cfg.source_weight},
+                                        weight=cfg.knowledge_weight if cfg.knowledge_weight is not None
+                                        else tcfg.cost_weight)
         src = (X, U)
     if method == "rlks":
         tcfg = replace(tcfg, alpha0=alpha0, shaping="rlks")

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 RLKS = [sys.executable, "-m", "rlks_ros.cli"]
@@ -80,3 +81,27 @@ def test_bad_options_are_rejected_with_the_field_named(args: tuple[str, ...], fi
     p = rlks(*args, "--out", "/nonexistent/never-written")
     assert p.returncode == 2
     assert field in p.stderr
+
+
+def test_prosthesis_experiment_smoke(tmp_path: Path) -> None:
+    out = tmp_path / "pr"
+    p = rlks("experiment", "prosthesis", "--quick", "--runs", "1", "--max-cycles", "6", "--jobs", "1",
+             "--methods", "naive,rlks,pbrs", "--alphas", "0.8", "--out", str(out), timeout=600)
+    assert p.returncode == 0, p.stderr
+    records = json.loads((out / "results.json").read_text())
+    main = [r for r in records if r["experiment"] == "prosthesis"]
+    assert sorted(r["method"] for r in main) == ["naive", "pbrs", "rlks"]
+    for r in main:
+        assert 1 <= r["samples"] <= 6
+        assert len(r["in_tolerance_phases"]) == r["samples"]
+        assert np.asarray(r["final_impedance"]).shape == (4, 3)
+    traj = [r for r in records if r["experiment"] == "prosthesis_trajectories"]
+    assert traj and all(np.asarray(r["errors"]).shape[1:] == (4, 2) for r in traj)
+    assert (out / "fig6_prosthesis_cycles.png").exists() and (out / "fig7_prosthesis_errors.png").exists()
+
+
+def test_bench_gait_writes_speed(tmp_path: Path) -> None:
+    p = rlks("bench", "gait", "--cycles", "5", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    res = json.loads((tmp_path / "bench_gait.json").read_text())
+    assert res["n_cycles"] == 5 and res["cycles_per_second"] > 0
