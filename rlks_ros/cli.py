@@ -44,7 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="rlks", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
 
-    sub.add_parser("run", help="the main job on its embedded default")
+    sub.add_parser("run", help="the main job on its embedded default: a tuning session (= rlks session)")
+    demo = sub.add_parser("demo", help="short demonstrations")
+    demo.add_argument("which", choices=["cartpole"], help="cartpole: naive vs RL-KS on a 0.6 m pole")
 
     exp = sub.add_parser("experiment", help="reproduce a paper experiment")
     esub = exp.add_subparsers(dest="experiment", required=True)
@@ -67,6 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--targets", type=_floats, default=None, help="body weights, default 0.08,...,0.12")
     pr.add_argument("--max-cycles", type=_positive, default=None, help="gait cycles per run (default 200)")
     pr.add_argument("--no-trajectories", action="store_true", help="skip the Fig. 7 runs")
+    pr.add_argument("--schedule", default=None, metavar="NAME[:PARAM]",
+                    help="alpha schedule of rlks/pbrs, e.g. power (default) or exponential:50 (half-life)")
 
     pl = sub.add_parser("plot", help="redraw the figures of a results.json")
     pl.add_argument("results", type=Path)
@@ -113,6 +117,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return handled
 
     if args.command == "run":
+        from rlks_ros.session import SessionConfig, run_session
+
+        return 130 if run_session(SessionConfig(), progress=True).interrupted else 0
+    if args.command == "demo":
         from rlks_ros.experiments.demo import cartpole_demo
 
         cartpole_demo()
@@ -168,6 +176,15 @@ def _dispatch(args: argparse.Namespace) -> int:
             cfg = replace(cfg, max_cycles=30, source_samples=15)
         if args.max_cycles:
             cfg = replace(cfg, max_cycles=args.max_cycles)
+        if args.schedule:
+            from rlks_ros.core.shaping import SCHEDULES
+
+            name, _, param = args.schedule.partition(":")
+            if name not in SCHEDULES:
+                raise ValueError(f"--schedule = {args.schedule!r}: {name!r} not allowed; choose from "
+                                 f"{sorted(SCHEDULES)}")
+            cfg = replace(cfg, tuner=replace(cfg.tuner, schedule=name,
+                                             schedule_param=float(param) if param else None))
         targets = args.targets or ([0.08] if args.quick else list(pr.TARGETS))
         for t in targets:
             if not 0.05 <= t <= 0.15:

@@ -10,7 +10,8 @@ records gait_features, impedance_command, applied_impedance and tuner_status to
 first message (so a killed session's bag has them too):
 
 - ``rlks_session``: ``config`` (the session), ``tuner`` (the tuner node's parameters, with the
-  prescribed impedance written out), ``gait_sim``, ``feature_limits``, ``namespace``,
+  prescribed impedance written out), ``tuner_core`` (the ImpedanceTuner settings: networks,
+  learning rates, exploration noise), ``gait_sim``, ``feature_limits``, ``namespace``,
   ``knowledge_version``, ``created``;
 - ``rlks_knowledge``: ``version`` and ``npz_base64``, the knowledge file itself, so
   ``rlks replay --retune`` answers exactly what the server answered.
@@ -29,6 +30,7 @@ import datetime as _dt
 import io
 import json
 import queue
+import signal
 import sys
 import tempfile
 import threading
@@ -41,12 +43,12 @@ from typing import Any
 import numpy as np
 
 __all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path", "knowledge_to_metadata",
-           "knowledge_from_metadata", "bench_ros", "SESSION_TOPICS"]
+           "knowledge_from_metadata", "write_session_metadata", "bench_ros", "SESSION_TOPICS"]
 
-SESSION_TOPICS = (
+SESSION_TOPICS = (  # in the order the plant and the tuner publish them per cycle
+    ("applied_impedance", "rlks_msgs/msg/ImpedanceCommand"),
     ("gait_features", "rlks_msgs/msg/GaitFeatures"),
     ("impedance_command", "rlks_msgs/msg/ImpedanceCommand"),
-    ("applied_impedance", "rlks_msgs/msg/ImpedanceCommand"),
     ("tuner_status", "rlks_msgs/msg/TunerStatus"),
 )
 
@@ -105,6 +107,8 @@ class SessionResult:
     """Cycles whose update used knowledge."""
     interrupted: bool = False
     message_counts: dict[str, int] = field(default_factory=dict)
+    sim_cpu_ms_per_cycle: float = float("nan")
+    """CPU time of one gait cycle in the walker (the plant's share of a cycle)."""
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -142,6 +146,27 @@ def knowledge_from_metadata(record: dict[str, str]) -> Any:
         raise ValueError(f"knowledge in the bag has version {kn.fingerprint()}, recorded as "
                          f"{record['version']}")
     return kn
+
+
+def write_session_metadata(recorder: Any, tuner_cfg: Any, knowledge: Any = None, *, namespace: str = "",
+                           config: dict[str, Any] | None = None, gait_sim: dict[str, Any] | None = None,
+                           limits: Any = None) -> None:
+    """The ``rlks_session`` (and, with knowledge, ``rlks_knowledge``) metadata records that make a
+    bag re-tunable (module docstring); ``recorder`` is a Recorder node or an McapBagWriter."""
+    from rlks_ros.nodes.tuner import FeatureLimits
+
+    recorder.add_metadata("rlks_session", {
+        "config": json.dumps(config or {}, sort_keys=True),
+        "tuner": json.dumps(tuner_cfg.to_dict(), sort_keys=True),
+        "tuner_core": json.dumps(tuner_cfg.tuner_config().to_dict(), sort_keys=True),
+        "gait_sim": json.dumps(gait_sim or {}, sort_keys=True),
+        "feature_limits": json.dumps((limits or FeatureLimits.default()).to_dict()),
+        "namespace": namespace,
+        "knowledge_version": knowledge.fingerprint() if knowledge is not None else "",
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    })
+    if knowledge is not None:
+        recorder.add_metadata("rlks_knowledge", knowledge_to_metadata(knowledge))
 
 
 # --------------------------------------------------------------------------------------------
@@ -185,7 +210,8 @@ class _Monitor:
     """Watches tuner_status and gait_features; decides when the session is done."""
 
     def __init__(self, node: Any, cfg: SessionConfig, out: Callable[[str], None],
-                 progress: bool, approver: Approver | None) -> None:
+                 progress: bool, approver: Approver | None,
+                 on_done: Callable[[], None] | None = None) -> None:
         from rlks_msgs.msg import GaitFeatures, TunerStatus
         from std_srvs.srv import Trigger
 
@@ -201,7 +227,8 @@ class _Monitor:
         self.first_t: float | None = None
         self.last_t: float | None = None
         self.last_status: Any = None
-        self.stop_reason = ""
+        self._stop_reason = ""
+        self.on_done = on_done
         node.create_subscription(TunerStatus, STATUS, self._on_status, STREAM_QOS)
         node.create_subscription(GaitFeatures, FEATURES, self._on_features, STREAM_QOS)
         self.approver = approver
@@ -219,7 +246,20 @@ class _Monitor:
         for k in [k for k in self.features if k < msg.cycle - 20]:
             del self.features[k]
 
+    @property
+    def stop_reason(self) -> str:
+        return self._stop_reason
+
+    @stop_reason.setter
+    def stop_reason(self, reason: str) -> None:
+        if reason and not self._stop_reason:
+            self._stop_reason = reason
+            if self.on_done is not None:
+                self.on_done()
+
     def _on_status(self, st: Any) -> None:
+        if self.done:
+            return  # cycles after the stop decision are recorded, not counted
         if st.awaiting_approval:
             if self.approver is not None:
                 self._newline()
@@ -236,7 +276,9 @@ class _Monitor:
             self.success_cycle = int(st.cycle)
         if self.progress:
             line = _progress_line(st, self.features.get(int(st.cycle)))
-            if self.tty:
+            if self.approver is not None:  # prompts interleave: one line per cycle
+                self.out("\n" + line + "\n")
+            elif self.tty:
                 self.out("\r" + line[:200] + "\x1b[K")
             elif st.cycle % 10 == 0 or st.success:
                 self.out(line + "\n")
@@ -289,6 +331,19 @@ def _write(text: str) -> None:
     sys.stdout.flush()
 
 
+def _stop_on_sigterm() -> Any:
+    """SIGTERM ends the session like Ctrl-C (bag closed, summary printed); returns a function that
+    puts the previous handler back (a no-op off the main thread, where none can be installed)."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    return lambda: signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+
+
 def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain_id: int | None = None,
                 knowledge: Any = None, approver: Approver | None = None,
                 out: Callable[[str], None] = _write, progress: bool = True,
@@ -307,7 +362,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     from rlks_ros.nodes.common import LATCHED_TOPICS
     from rlks_ros.nodes.knowledge_server import KnowledgeServer, describe_knowledge, load_or_build
     from rlks_ros.nodes.recorder import Recorder, RecorderConfig
-    from rlks_ros.nodes.tuner import FeatureLimits, Tuner, TunerNodeConfig
+    from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
     from sim_nodes.gait_node import GaitSim, GaitSimConfig
     from sim_nodes.prosthesis.prescribed import prescribed_impedance
 
@@ -338,6 +393,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     if own_context:
         context = Context()
         rclpy.init(context=context, domain_id=domain_id)
+    restore_sigterm = _stop_on_sigterm()
     executor = SingleThreadedExecutor(context=context)
     nodes: list[Any] = []
     kw = {"context": context, "namespace": cfg.namespace or None}
@@ -350,17 +406,10 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
             transient_local_topics=LATCHED_TOPICS), **kw)
         nodes.append(recorder)
         executor.add_node(recorder)
-        recorder.add_metadata("rlks_session", {
-            "config": json.dumps(dataclasses.asdict(cfg), sort_keys=True),
-            "tuner": json.dumps(tuner_cfg.to_dict(), sort_keys=True),
-            "gait_sim": json.dumps(dataclasses.asdict(gait_cfg), sort_keys=True),
-            "feature_limits": json.dumps(FeatureLimits.default().to_dict()),
-            "namespace": cfg.namespace,
-            "knowledge_version": version,
-            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        })
+        write_session_metadata(recorder, tuner_cfg, knowledge if use_knowledge else None,
+                               namespace=cfg.namespace, config=dataclasses.asdict(cfg),
+                               gait_sim=dataclasses.asdict(gait_cfg))
         if use_knowledge:
-            recorder.add_metadata("rlks_knowledge", knowledge_to_metadata(knowledge))
             server = KnowledgeServer(knowledge=knowledge, **kw)
             nodes.append(server)
             executor.add_node(server)
@@ -369,11 +418,15 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         executor.add_node(tuner)
         gait = GaitSim(gait_cfg, **kw)
         nodes.append(gait)
-        executor.add_node(gait)
         mon_node = rclpy.create_node("session_monitor", **kw)
         nodes.append(mon_node)
-        monitor = _Monitor(mon_node, cfg, out, progress, approver if cfg.step else None)
+        monitor = _Monitor(mon_node, cfg, out, progress, approver if cfg.step else None,
+                           on_done=gait.stop)
         executor.add_node(mon_node)
+        executor.add_node(gait)
+        # the plant itself stops at the budget: the monitor sees a cycle's status only after the
+        # plant may have taken that cycle's command (the executor's order between nodes is free)
+        gait.limit_cycles(cfg.cycles)
         out(f"session: target body weight {cfg.target_weight}, "
             + (f"RL-KS alpha0 {cfg.alpha0}, knowledge {version}" if use_knowledge else "naive tuner")
             + f", budget {cfg.cycles} cycles, recording to {path}\n")
@@ -407,12 +460,14 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         except KeyboardInterrupt:
             interrupted = True
         counts = dict(recorder.message_counts) if recorder is not None else {}
+        sim_ms = 1e3 * gait.cycle_cpu_s / gait.cycles if gait is not None and gait.cycles else float("nan")
         executor.shutdown()
         for node in reversed(nodes):  # the recorder last: it closes the bag
             executor.remove_node(node)
             node.destroy_node()
         if own_context:
             rclpy.try_shutdown(context=context)
+        restore_sigterm()
 
     st = monitor.last_status if monitor else None
     feats = monitor.features.get(int(st.cycle)) if st is not None else None
@@ -426,7 +481,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         final_errors=final, wall_s=wall, cycles_per_s=(handled - 1) / wall if wall > 0 else 0.0,
         knowledge_version=version, trials=monitor.trials if monitor else 0,
         knowledge_cycles=monitor.knowledge_cycles if monitor else 0, interrupted=interrupted,
-        message_counts=counts)
+        message_counts=counts, sim_cpu_ms_per_cycle=sim_ms)
     out(format_summary(result, monitor.stop_reason if monitor else "not started"))
     return result
 
@@ -466,17 +521,24 @@ def _synthetic_knowledge(seed: int = 0) -> Any:
 
 
 def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context: Any = None,
-                    domain_id: int | None = None, knowledge: Any = None) -> dict[str, Any]:
+                    domain_id: int | None = None, knowledge: Any = None,
+                    alpha0: float = 0.8) -> dict[str, Any]:
     """Features-in to command-out latency of the tuner node, in process: a stub plant publishes
     gait_features (small random errors, never failing) and the next one as soon as the command
-    arrives; the knowledge server answers every query."""
+    arrives; the knowledge server answers every query (``alpha0`` 0: the naive tuner, no query)."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 
     from rlks_ros.nodes.common import (
-        APPLIED, COMMAND, FEATURES, LATCHED_QOS, STATUS, STREAM_QOS, fill_impedance,
+        APPLIED,
+        COMMAND,
+        FEATURES,
+        LATCHED_QOS,
+        STATUS,
+        STREAM_QOS,
+        fill_impedance,
     )
     from rlks_ros.nodes.knowledge_server import KnowledgeServer
     from rlks_ros.nodes.tuner import FeatureLimits, Tuner, TunerNodeConfig
@@ -496,7 +558,7 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
     try:
         server = KnowledgeServer(knowledge=knowledge or _synthetic_knowledge(seed), context=context,
                                  node_name="bench_knowledge")
-        tuner = Tuner(TunerNodeConfig(alpha0=0.8, seed=seed, knowledge_timeout=1.0), context=context,
+        tuner = Tuner(TunerNodeConfig(alpha0=alpha0, seed=seed, knowledge_timeout=1.0), context=context,
                       node_name="bench_tuner")
         plant = rclpy.create_node("bench_plant", context=context)
         nodes = [server, tuner, plant]
@@ -530,7 +592,7 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
         fill_impedance(applied, prescribed_impedance())
         apub.publish(applied)
         t_wait = time.monotonic()
-        while not tuner.knowledge_version and time.monotonic() - t_wait < 5.0:
+        while alpha0 > 0 and not tuner.knowledge_version and time.monotonic() - t_wait < 5.0:
             ex.spin_once(timeout_sec=0.05)
         publish_features()
         t0 = time.monotonic()
@@ -570,17 +632,21 @@ def bench_ros(out_dir: str | Path = "out/bench", latency_cycles: int = 1000, ses
     lat = measure_latency(latency_cycles, seed=seed)
     out(f"  median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms "
         f"(knowledge used in {lat['knowledge_used_fraction']:.0%} of the cycles)\n")
+    naive = measure_latency(latency_cycles, seed=seed, alpha0=0.0)
+    out(f"  naive tuner (no knowledge query): median {naive['median_ms']:.3f} ms, p99 "
+        f"{naive['p99_ms']:.3f} ms\n")
     out(f"session: {session_cycles} cycles, real_time_factor 0 ...\n")
     sink = io.StringIO()
     res = run_session(SessionConfig(cycles=session_cycles, seed=seed, stop_on_success=False,
                                     bag=str(out_dir / "bench_session.mcap")),
                       out=sink.write, progress=False)
     sess = {"cycles": res.cycles, "wall_s": res.wall_s, "cycles_per_s": res.cycles_per_s,
-            "trials": res.trials, "knowledge_cycles": res.knowledge_cycles, "bag": str(res.bag)}
+            "trials": res.trials, "knowledge_cycles": res.knowledge_cycles, "bag": str(res.bag),
+            "sim_cpu_ms_per_cycle": res.sim_cpu_ms_per_cycle}
     out(f"  {res.cycles} cycles in {res.wall_s:.2f} s: {res.cycles_per_s:.1f} gait cycles/s "
-        f"({res.trials} trial(s))\n")
+        f"({res.trials} trial(s); the walker takes {res.sim_cpu_ms_per_cycle:.1f} ms CPU per cycle)\n")
     result = {
-        "latency": lat, "session": sess,
+        "latency": lat, "latency_naive": naive, "session": sess,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform()},
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),

@@ -54,6 +54,8 @@ class TunerConfig:
     """alpha_0 of the knowledge weight; None = no knowledge (the naive tuner)."""
     schedule: str = "power"
     """Name of the alpha schedule (`shaping.SCHEDULES`)."""
+    schedule_param: float | None = None
+    """The schedule's second parameter when it has one (half_life, scale or horizon), else its default."""
     action_scale: float = 0.05
     """Impedance change per unit action, as a fraction of |prescribed value|."""
     cost_weight: float = 25.0
@@ -86,6 +88,15 @@ class TunerConfig:
         return cls(dhdp=DHDPConfig(**dh), **d)
 
 
+def _schedule_kwargs(name: str, param: float | None) -> dict[str, float]:
+    if param is None:
+        return {}
+    key = {"exponential": "half_life", "harmonic": "scale", "linear": "horizon"}.get(name)
+    if key is None:
+        raise ValueError(f"schedule {name!r} takes no parameter (schedule_param = {param!r})")
+    return {key: int(param) if key == "horizon" else float(param)}
+
+
 def adjust_impedance(impedance: np.ndarray, u: np.ndarray, prescribed: np.ndarray,
                      scale: float) -> np.ndarray:
     """The impedance after an adjustment u (4, 3): p + u x scale x |prescribed| (before safety)."""
@@ -102,8 +113,10 @@ class ImpedanceTuner:
         if not np.all(np.isfinite(self.prescribed)):
             raise ValueError("prescribed impedance contains non-finite values")
         self.knowledge = knowledge if self.config.alpha0 else None
-        self.schedule: AlphaSchedule | None = (
-            make_schedule(self.config.schedule, self.config.alpha0) if self.knowledge is not None else None)
+        self.schedule: AlphaSchedule | None = None
+        if self.knowledge is not None:
+            self.schedule = make_schedule(self.config.schedule, self.config.alpha0,
+                                          **_schedule_kwargs(self.config.schedule, self.config.schedule_param))
         self.agent = DHDP(self.config.dhdp, n_agents=N_PHASES, seed=seed)
         self._noise = np.random.default_rng(np.random.SeedSequence([seed, 7]))
         self._x: np.ndarray | None = None

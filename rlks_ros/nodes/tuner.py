@@ -32,15 +32,18 @@ Per gait cycle (:class:`TuningLoop`, ROS-free, also used by ``rlks replay --retu
 TunerStatus.similarity (D, Definition 2) and benefit (C, eq. 69) are NaN: both compare the
 knowledge-shaped learner with a naive one on the same task, which an online tuner does not run.
 
-Operator events show in the status message as tags, so a replay can reproduce them: ``[reset]``
-on the cycle a reset took effect, ``[rejected]`` on a rejected command, ``[paused]`` while held.
+Events show in the status message as tags, so a replay can reproduce them: ``[reset]`` on the
+cycle a reset took effect, ``[rejected]`` on a rejected command, ``[paused]`` while held, and
+``[device]`` when applied_impedance showed that the device ran the cycle with another impedance than
+the tuner's last command (lost command, restarted plant): the tuner then continues, and rate-limits,
+from the device's impedance.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
@@ -75,8 +78,8 @@ from rlks_ros.safety import SafetyEnvelope, SafetyLimits
 from rlks_ros.tuning import N_PHASES, PHASES, ImpedanceTuner, TunerConfig
 
 __all__ = [
-    "TunerNodeConfig", "FeatureLimits", "FeatureSample", "features_from_msg", "Decision", "Step", "TuningLoop",
-    "Tuner", "main",
+    "TunerNodeConfig", "FeatureLimits", "FeatureSample", "features_from_msg", "Decision", "Step",
+    "TuningLoop", "Tuner", "status_msg", "main",
 ]
 
 MAX_DURATION_S = 2.0
@@ -280,8 +283,11 @@ class TuningLoop:
     """
 
     def __init__(self, prescribed: np.ndarray, config: TunerNodeConfig | None = None,
-                 limits: FeatureLimits | None = None) -> None:
+                 limits: FeatureLimits | None = None, core: TunerConfig | None = None) -> None:
+        """``core``: the ImpedanceTuner settings (default ``config.tuner_config()``, i.e. the
+        core's defaults with alpha0 and schedule from ``config``); a replay passes the recorded ones."""
         self.config = config or TunerNodeConfig()
+        self.core = core or self.config.tuner_config()
         self.prescribed = np.asarray(prescribed, dtype=np.float64).reshape(4, 3)
         self.safety = SafetyEnvelope(self.prescribed, self.config.safety_limits())
         self.spec = limits or FeatureLimits.default()
@@ -293,7 +299,7 @@ class TuningLoop:
         self._new_tuner()
 
     def _new_tuner(self) -> None:
-        cfg = self.config.tuner_config()
+        cfg = self.core
         self.tuner = ImpedanceTuner(self.prescribed, cfg,
                                     _RemoteKnowledge() if cfg.alpha0 else None, seed=self.config.seed)
         self.trial = 1
@@ -303,6 +309,15 @@ class TuningLoop:
     @property
     def uses_knowledge(self) -> bool:
         return self.tuner.knowledge is not None
+
+    def warm_up(self) -> None:
+        """Run the agents' compiled kernels once on a throwaway tuner: their first call loads
+        them (about 0.3 s), which would otherwise delay the first command."""
+        t = ImpedanceTuner(self.prescribed, dataclasses.replace(self.tuner.config, alpha0=None), None, seed=0)
+        x = np.zeros((N_PHASES, 2))
+        t.start(x)
+        t.query(x)
+        t.complete(x, False, None)
 
     def set_initial(self, impedance: np.ndarray) -> bool:
         """The device's impedance before the first command; True when it was taken (only once)."""
@@ -465,6 +480,7 @@ class Tuner(Node):
             raise ValueError(f"success_count = {self.cfg.success_count} exceeds success_window = "
                              f"{self.cfg.success_window}")
         self.loop = TuningLoop(self.cfg.prescribed(), self.cfg)
+        self.loop.warm_up()
         self._step_mode = self.cfg.step_mode
         self._timeout = self.cfg.knowledge_timeout
         self._paused = False
@@ -475,6 +491,7 @@ class Tuner(Node):
         self._inflight: tuple[Step, Any] | None = None
         self._pending: tuple[Decision, str] | None = None
         self._last_sent: Decision | None = None
+        self._applied: dict[int, np.ndarray] = {}
         self._knowledge_version = ""
         self._knowledge_problem = ""
         self._info_future = None
@@ -483,8 +500,9 @@ class Tuner(Node):
 
         self._cmd_pub = self.create_publisher(ImpedanceCommand, COMMAND, STREAM_QOS)
         self._status_pub = self.create_publisher(TunerStatus, STATUS, STREAM_QOS)
-        self.create_subscription(GaitFeatures, FEATURES, self._on_features, LATCHED_SUB_QOS, raw=True)
+        # applied_impedance first: when both are ready, the executor takes it before the features
         self.create_subscription(ImpedanceCommand, APPLIED, self._on_applied, LATCHED_SUB_QOS, raw=True)
+        self.create_subscription(GaitFeatures, FEATURES, self._on_features, LATCHED_SUB_QOS, raw=True)
         self._query = self.create_client(QueryKnowledge, QUERY)
         self._info = self.create_client(GetKnowledgeInfo, INFO)
         for name, cb in (("pause", self._srv_pause), ("resume", self._srv_resume),
@@ -494,7 +512,7 @@ class Tuner(Node):
         self._timeout_timer = self.create_timer(self._timeout, self._on_timeout, autostart=False)
         self._info_timer = None
         if self.loop.uses_knowledge:
-            self._info_timer = self.create_timer(0.5, self._poll_info)
+            self._info_timer = self.create_timer(0.2, self._poll_info)
         self.add_on_set_parameters_callback(self._check_params)
         self.add_post_set_parameters_callback(self._apply_params)
         mode = (f"RL-KS alpha0 {self.cfg.alpha0}" if self.loop.uses_knowledge else "naive (alpha0 0)")
@@ -543,12 +561,21 @@ class Tuner(Node):
     # -- knowledge server
 
     def _poll_info(self) -> None:
-        if self._info_future is not None or not self._info.service_is_ready():
+        if self._info_future is not None:
+            future, asked = self._info_future
+            if time.monotonic() - asked < 2.0:
+                return
+            self._info.remove_pending_request(future)  # never answered (server gone): ask again
+            self._info_future = None
+        if not self._info.service_is_ready():
             return
-        self._info_future = self._info.call_async(GetKnowledgeInfo.Request())
-        self._info_future.add_done_callback(self._on_info)
+        future = self._info.call_async(GetKnowledgeInfo.Request())
+        self._info_future = (future, time.monotonic())
+        future.add_done_callback(self._on_info)
 
     def _on_info(self, future: Any) -> None:
+        if self._info_future is None or self._info_future[0] is not future:
+            return
         self._info_future = None
         try:
             info = future.result()
@@ -578,10 +605,14 @@ class Tuner(Node):
 
     def _on_applied(self, data: bytes) -> None:
         try:
-            imp = impedance_from_msg(decode(data, ImpedanceCommand))
+            msg = decode(data, ImpedanceCommand)
+            imp = impedance_from_msg(msg)
         except ValueError as exc:
             self._drop("applied_impedance", str(exc))
             return
+        self._applied[int(msg.cycle)] = imp
+        while len(self._applied) > 8:  # oldest first
+            del self._applied[next(iter(self._applied))]
         if self.loop.set_initial(imp):
             self.get_logger().info(f"initial impedance from the device: {_format_impedance(imp)}")
             if self._waiting is not None:
@@ -622,6 +653,15 @@ class Tuner(Node):
     def _handle(self, sample: FeatureSample) -> None:
         self._last_cycle = sample.cycle
         tags = []
+        device = self._applied.pop(sample.cycle, None)
+        if device is not None and not np.array_equal(device, self.loop.current):
+            # the device ran this cycle with another impedance than the tuner believes (a lost
+            # command, a restarted plant): rate limits are taken from what the device has
+            self.get_logger().warning(
+                f"cycle {sample.cycle}: the device applied {_format_impedance(device)}, not the "
+                f"commanded {_format_impedance(self.loop.current)}: continuing from the device's")
+            self.loop.current = device.copy()
+            tags.append("[device]")
         if self._reset_requested:
             self._reset_requested = False
             self.loop.reset()
@@ -784,15 +824,6 @@ class Tuner(Node):
         if self._queued is not None and self._inflight is None and self._pending is None:
             sample, self._queued = self._queued, None
             self._accept(sample)
-
-    # -- for tests and the session
-
-    def describe(self) -> dict[str, Any]:
-        return {"node": self.get_fully_qualified_name(), "config": self.cfg.to_dict(),
-                "knowledge_version": self._knowledge_version}
-
-    def config_json(self) -> str:
-        return json.dumps(self.cfg.to_dict(), sort_keys=True)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import pybullet as pb
+from sim_nodes.prosthesis._pybullet import pb
 
 BODY_WEIGHT_RANGE: tuple[float, float] = (0.05, 0.15)
 """Accepted normalised body weights (the paper's targets are 0.08..0.12)."""

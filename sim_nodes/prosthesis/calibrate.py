@@ -23,9 +23,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pybullet as pb
 from numpy.typing import ArrayLike, NDArray
 
+from sim_nodes.prosthesis._pybullet import pb
 from sim_nodes.prosthesis.features import FeatureSpec
 from sim_nodes.prosthesis.phases import IMPEDANCE_COLUMNS, PHASE_NAMES, validate_impedance
 from sim_nodes.prosthesis.prescribed import DATA_DIR, PRESCRIBED_PATH

@@ -42,9 +42,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import pybullet as pb
 from numpy.typing import ArrayLike, NDArray
 
+from sim_nodes.prosthesis._pybullet import pb
 from sim_nodes.prosthesis.body import (
     BodyConfig,
     WalkerHandles,

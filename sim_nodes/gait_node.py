@@ -1,0 +1,265 @@
+"""Gait sim node: the PyBullet knee-prosthesis walker as a ROS 2 plant, one gait cycle per command.
+
+Topics (relative names; QoS in :mod:`rlks_ros.nodes.common`):
+
+- subscribes ``impedance_command`` (rlks_msgs/ImpedanceCommand): each command runs one gait
+  cycle with the commanded impedance. A command whose ``cycle`` is not the last published
+  cycle is still applied, and logged; an invalid one (wrong array length, non-finite, K or
+  B < 0, undecodable) is refused and logged;
+- publishes ``applied_impedance`` (ImpedanceCommand, latched: the impedance the cycle ran with,
+  ``cycle`` = that cycle) and then ``gait_features`` (rlks_msgs/GaitFeatures, latched: peak
+  angle, duration and their errors against ``FeatureSpec`` targets, fell + failure_reason,
+  body weight, cycle counter from 0, header.stamp at the end of the cycle).
+
+On start-up it runs a first cycle at its initial impedance (``initial_impedance``, else the
+prescribed impedance x (1 + U(-init_noise, init_noise)) drawn with ``seed``) and publishes it.
+``fell`` is true when the walker failed (fall, buckle, timeout, missing phase, ...) or a
+failure bound was crossed (``failure_reason`` "bound:STF.peak,..."). A walker failure rebuilds
+the walker before the next cycle, warmed up with the next commanded impedance: it keeps walking.
+
+Pacing: ``real_time_factor`` 0 runs a cycle as soon as its command arrives; r > 0 lets a cycle
+start no earlier than (simulated duration of the previous cycle) / r after the previous one
+started, so 1 means one cycle per simulated second. The wait is a one-shot timer: the executor
+is never blocked (a cycle itself takes ~10-50 ms of CPU inside its callback).
+
+Run alone: ``rlks-gait-sim --ros-args --params-file rlks_ros/params/gait_sim.yaml
+-r __ns:=/subject1``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from rclpy.node import Node
+from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
+
+from rlks_ros.nodes.common import (
+    APPLIED,
+    COMMAND,
+    FEATURES,
+    LATCHED_QOS,
+    STREAM_QOS,
+    declare_config,
+    decode,
+    fill_impedance,
+    frange,
+    impedance_from_msg,
+    irange,
+    param,
+    spin_node,
+)
+from sim_nodes.prosthesis import FeatureSpec, ProsthesisWalker, prescribed_impedance, validate_impedance
+
+__all__ = ["GaitSimConfig", "GaitSim", "initial_impedance", "main"]
+
+PHASES = ("STF", "STE", "SWF", "SWE")
+
+
+@dataclass(frozen=True)
+class GaitSimConfig:
+    """Defaults of the gait sim node; each field is a read-only ROS parameter."""
+
+    body_weight: float = field(default=0.10, metadata=param(
+        "normalised body weight of the simulated subject (source subject 0.10)",
+        floating_point_range=frange(0.05, 0.15)))
+    seed: int = field(default=0, metadata=param(
+        "seed of the initial-impedance noise", integer_range=irange(0, 2**31 - 1)))
+    real_time_factor: float = field(default=0.0, metadata=param(
+        "0: a cycle as soon as its command arrives; r > 0: at most r simulated seconds per "
+        "second (1 = one cycle per simulated second)", floating_point_range=frange(0.0, 100.0)))
+    init_noise: float = field(default=0.1, metadata=param(
+        "initial impedance = prescribed x (1 + U(-init_noise, init_noise)) (fraction)",
+        floating_point_range=frange(0.0, 0.5)))
+    initial_impedance: tuple[float, ...] = field(default=(), metadata=param(
+        "initial impedance, 12 values phase-major [K, B, theta_e] x STF, STE, SWF, SWE; empty: "
+        "prescribed with init_noise"))
+    autostart: bool = field(default=True, metadata=param(
+        "run the first cycle at start-up (false: when start() is called, e.g. by the session)"))
+
+
+def initial_impedance(cfg: GaitSimConfig, prescribed: np.ndarray | None = None) -> np.ndarray:
+    """The impedance the plant starts with (seeded; see the module docstring)."""
+    p = prescribed_impedance() if prescribed is None else np.asarray(prescribed, dtype=np.float64)
+    if cfg.initial_impedance:
+        arr = np.asarray(cfg.initial_impedance, dtype=np.float64)
+        if arr.size != 12:
+            raise ValueError(f"parameter initial_impedance has {arr.size} values: give 12 (or none)")
+        return validate_impedance(arr.reshape(4, 3), "initial_impedance")
+    rng = np.random.default_rng(cfg.seed)
+    return validate_impedance(p * (1.0 + rng.uniform(-cfg.init_noise, cfg.init_noise, size=p.shape)),
+                              "initial impedance")
+
+
+class GaitSim(Node):
+    """The plant node (module docstring)."""
+
+    def __init__(self, config: GaitSimConfig | None = None, *, node_name: str = "gait_sim",
+                 **node_kwargs: Any) -> None:
+        super().__init__(node_name, **node_kwargs)
+        self.cfg: GaitSimConfig = declare_config(self, config or GaitSimConfig())
+        self.spec = FeatureSpec()
+        self.initial = initial_impedance(self.cfg)
+        self._walker = ProsthesisWalker(self.cfg.body_weight)
+        self._walker.reset(self.initial)
+        self._needs_reset = False
+        self._impedance = self.initial.copy()
+        self._cycle = -1  # last published cycle
+        self._pending: tuple[np.ndarray, int] | None = None
+        self._next_due = 0.0
+        self._stopped = False
+        self._limit: int | None = None
+        self.cycles = 0
+        self.falls = 0
+        self.refused = 0
+        self.cycle_cpu_s = 0.0
+        self._features_pub = self.create_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
+        self._applied_pub = self.create_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
+        self.create_subscription(ImpedanceCommand, COMMAND, self._on_command, STREAM_QOS, raw=True)
+        self._timer = self.create_timer(0.0, self._on_timer, autostart=False)
+        self._started = False
+        if self.cfg.autostart:
+            self.start()
+        self.get_logger().info(
+            f"gait sim ready: body weight {self.cfg.body_weight}, real-time factor "
+            f"{self.cfg.real_time_factor:g}, initial impedance "
+            + ("given" if self.cfg.initial_impedance else
+               f"prescribed x (1 +- {self.cfg.init_noise:g}), seed {self.cfg.seed}"))
+
+    # -- control
+
+    def start(self) -> None:
+        """Run the first cycle (at the initial impedance) at the next spin."""
+        if self._started:
+            return
+        self._started = True
+        self._pending = (self.initial.copy(), -1)
+        self._arm(0.0)
+
+    def stop(self) -> None:
+        """Ignore further commands (the session ends)."""
+        self._stopped = True
+        self._timer.cancel()
+
+    def limit_cycles(self, n: int | None) -> None:
+        """Run at most ``n`` gait cycles in all (None: no limit); later commands are ignored."""
+        self._limit = None if n is None else int(n)
+
+    @property
+    def cycle(self) -> int:
+        """Last published cycle (-1 before the first)."""
+        return self._cycle
+
+    # -- commands
+
+    def _on_command(self, data: bytes) -> None:
+        if self._stopped:
+            return
+        try:
+            msg = decode(data, ImpedanceCommand)
+            imp = validate_impedance(impedance_from_msg(msg), "impedance_command")
+        except ValueError as exc:
+            self.refused += 1
+            self.get_logger().error(f"impedance_command refused: {exc}")
+            return
+        if int(msg.cycle) != self._cycle:
+            self.get_logger().warning(
+                f"impedance_command answers cycle {msg.cycle}, the last published cycle is "
+                f"{self._cycle}: applied anyway")
+        if self._pending is not None:
+            self.get_logger().warning(
+                f"impedance_command for cycle {msg.cycle} replaces the one for cycle "
+                f"{self._pending[1]} that had not run yet")
+        self._pending = (imp, int(msg.cycle))
+        self._arm(self._next_due - time.monotonic())
+
+    def _arm(self, delay: float) -> None:
+        if self.cfg.real_time_factor <= 0 or delay <= 0:
+            if self._started and self._cycle >= 0:
+                self._run_pending()  # as fast as possible: run in this callback
+                return
+            delay = 0.0
+        self._timer.cancel()
+        self._timer.timer_period_ns = int(max(delay, 0.0) * 1e9)
+        self._timer.reset()
+
+    def _on_timer(self) -> None:
+        self._timer.cancel()
+        self._run_pending()
+
+    # -- one gait cycle
+
+    def _run_pending(self) -> None:
+        if self._pending is None or self._stopped:
+            return
+        if self._limit is not None and self.cycles >= self._limit:
+            self._pending = None
+            return
+        imp, _answered = self._pending
+        self._pending = None
+        t0 = time.monotonic()
+        cpu0 = time.process_time()
+        if self._needs_reset:
+            self._walker.reset(imp)
+            self._needs_reset = False
+        try:
+            res = self._walker.run_cycle(imp)
+            features = np.asarray(res.features, dtype=np.float64)
+            walker_failed, reason, sim_duration = bool(res.failed), str(res.reason), float(res.duration_s)
+        except Exception as exc:  # noqa: BLE001 - a simulator error is reported as a failure
+            features = np.zeros((4, 2))
+            walker_failed, reason, sim_duration = True, f"simulator error: {exc}", 0.0
+        self.cycle_cpu_s += time.process_time() - cpu0
+        if not np.all(np.isfinite(features)):  # never sent: a NaN would only confuse the tuner
+            features = np.where(np.isfinite(features), features, 0.0)
+            walker_failed, reason = True, reason or "non_finite"
+        errors = features - self.spec.targets
+        bad = np.abs(errors) >= self.spec.failure_bounds
+        if walker_failed:
+            self._needs_reset = True
+            self.falls += 1
+        elif bad.any():
+            reason = "bound:" + ",".join(f"{PHASES[i]}.{('peak', 'duration')[j]}"
+                                         for i, j in np.argwhere(bad))
+        fell = walker_failed or bool(bad.any())
+        self._impedance = imp
+        self._cycle += 1
+        self.cycles += 1
+        stamp = self.get_clock().now().to_msg()
+        applied = ImpedanceCommand()
+        applied.header.stamp = stamp
+        applied.cycle = self._cycle
+        fill_impedance(applied, imp)
+        msg = GaitFeatures()
+        msg.header.stamp = stamp
+        msg.cycle = self._cycle
+        msg.peak_angle = [float(v) for v in features[:, 0]]
+        msg.duration = [float(v) for v in features[:, 1]]
+        msg.peak_angle_error = [float(v) for v in errors[:, 0]]
+        msg.duration_error = [float(v) for v in errors[:, 1]]
+        msg.fell = fell
+        msg.failure_reason = reason if fell else ""
+        msg.body_weight = float(self.cfg.body_weight)
+        self._applied_pub.publish(applied)
+        self._features_pub.publish(msg)
+        if walker_failed:
+            self.get_logger().info(f"cycle {self._cycle}: walker failed ({reason}); it restarts")
+        rtf = self.cfg.real_time_factor
+        self._next_due = t0 + (sim_duration if sim_duration > 0 else 1.0) / rtf if rtf > 0 else 0.0
+
+    def destroy_node(self) -> None:
+        self._stopped = True
+        if getattr(self, "_walker", None) is not None:
+            self._walker.close()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """``rlks-gait-sim [--ros-args --params-file rlks_ros/params/gait_sim.yaml -r __ns:=/subject1]``"""
+    spin_node(GaitSim, args)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,91 @@
+"""The gait sim node: first cycle at start-up, one cycle per command, refusals, pacing."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
+from test_ros_helpers import wait
+
+from rlks_ros.nodes.common import APPLIED, COMMAND, FEATURES, LATCHED_SUB_QOS, STREAM_QOS, fill_impedance
+from sim_nodes.gait_node import GaitSim, GaitSimConfig
+
+
+class Listener:
+    def __init__(self, context):
+        self.node = Node("listener", context=context)
+        self.features: list[GaitFeatures] = []
+        self.applied: list[ImpedanceCommand] = []
+        self.times: list[float] = []
+        self.node.create_subscription(GaitFeatures, FEATURES, self._on_features, LATCHED_SUB_QOS)
+        self.node.create_subscription(ImpedanceCommand, APPLIED, self.applied.append, LATCHED_SUB_QOS)
+        self.cmd = self.node.create_publisher(ImpedanceCommand, COMMAND, STREAM_QOS)
+
+    def _on_features(self, msg):
+        self.features.append(msg)
+        self.times.append(time.monotonic())
+
+    def send(self, impedance, cycle):
+        msg = ImpedanceCommand(cycle=cycle)
+        fill_impedance(msg, impedance)
+        self.cmd.publish(msg)
+
+
+def test_first_cycle_then_one_cycle_per_command(ros_context, executor, spin):
+    gait = GaitSim(GaitSimConfig(body_weight=0.09, seed=4, init_noise=0.2), context=ros_context)
+    lis = Listener(ros_context)
+    executor.add_node(gait)
+    executor.add_node(lis.node)
+    assert spin(lambda: lis.features and lis.applied, timeout=5.0)
+    f0, a0 = lis.features[0], lis.applied[0]
+    assert f0.cycle == 0 and a0.cycle == 0 and f0.body_weight == pytest.approx(0.09)
+    applied0 = np.stack([a0.stiffness, a0.damping, a0.equilibrium_angle], axis=1)
+    assert np.array_equal(applied0, gait.initial)
+    assert np.allclose(np.asarray(f0.peak_angle) - np.asarray(f0.peak_angle_error),
+                       gait.spec.targets[:, 0])
+    assert f0.fell == bool(f0.failure_reason)
+
+    imp = gait.initial * 1.01
+    lis.send(imp, 0)
+    assert spin(lambda: len(lis.features) == 2 and len(lis.applied) == 2)
+    assert lis.features[1].cycle == 1
+    assert np.allclose(lis.applied[1].stiffness, imp[:, 0])
+    lis.send(imp, 7)  # answers a cycle that was never published: applied anyway (logged)
+    assert spin(lambda: len(lis.features) == 3)
+    bad = imp.copy()
+    bad[1, 0] = -5.0  # negative stiffness: refused
+    lis.send(bad, 2)
+    wait(spin, 0.3)
+    assert len(lis.features) == 3 and gait.refused == 1
+
+
+def test_real_time_factor_paces_the_cycles(ros_context, executor, spin):
+    gait = GaitSim(GaitSimConfig(real_time_factor=5.0), context=ros_context)
+    lis = Listener(ros_context)
+    executor.add_node(gait)
+    executor.add_node(lis.node)
+    assert spin(lambda: lis.features, timeout=5.0)
+    for k in range(2):
+        lis.send(gait.initial, k)
+        assert spin(lambda k=k: len(lis.features) == k + 2, timeout=5.0)
+    gap = lis.times[2] - lis.times[1]
+    assert gap >= 0.9 * max(sum(lis.features[1].duration), 1.0 if lis.features[1].fell else 0.0) / 5.0
+
+
+def test_parameter_ranges(ros_context):
+    with pytest.raises(InvalidParameterValueException):
+        GaitSim(context=ros_context, parameter_overrides=[Parameter("body_weight", value=0.2)])
+    with pytest.raises(ValueError, match="12"):
+        GaitSim(context=ros_context, parameter_overrides=[Parameter("initial_impedance", value=[1.0, 2.0])])
+    g = GaitSim(GaitSimConfig(autostart=False), context=ros_context)
+    try:
+        d = g.describe_parameter("real_time_factor")
+        assert d.read_only and d.floating_point_range[0].to_value == 100.0
+        assert g.cycle == -1
+    finally:
+        g.destroy_node()

@@ -1,0 +1,119 @@
+"""The knowledge server: answers, refusals, info, and knowledge fitted from a recorded bag."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
+from rlks_msgs.srv import GetKnowledgeInfo, QueryKnowledge
+from test_ros_helpers import PRESCRIBED, synthetic_knowledge
+
+from rlks_ros.bag import McapBagWriter
+from rlks_ros.nodes.common import fill_impedance
+from rlks_ros.nodes.knowledge_server import (
+    KnowledgeServer,
+    KnowledgeServerConfig,
+    knowledge_from_bag,
+    knowledge_values,
+)
+from rlks_ros.nodes.tuner import FeatureLimits
+
+
+def call(spin, client, request):
+    assert spin(client.service_is_ready, timeout=5.0)
+    future = client.call_async(request)
+    assert spin(future.done, timeout=5.0)
+    return future.result()
+
+
+def test_query_answers_unweighted_values_per_phase(ros_context, executor, spin):
+    kn = synthetic_knowledge(1)
+    server = KnowledgeServer(knowledge=kn, context=ros_context)
+    client_node = Node("asker", context=ros_context)
+    executor.add_node(server)
+    executor.add_node(client_node)
+    query = client_node.create_client(QueryKnowledge, "query_knowledge")
+    info = client_node.create_client(GetKnowledgeInfo, "get_knowledge_info")
+
+    rng = np.random.default_rng(0)
+    states, actions = rng.uniform(-1, 1, (8, 2)), rng.uniform(-1, 1, (8, 3))
+    phases = [0, 1, 2, 3] * 2
+    req = QueryKnowledge.Request(batch=8, state_dim=2, action_dim=3, states=states.reshape(-1).tolist(),
+                                 actions=actions.reshape(-1).tolist(), phases=phases)
+    resp = call(spin, query, req)
+    assert resp.success and resp.knowledge_version == kn.fingerprint()
+    expected = np.array([kn.value_for(p, states[i:i + 1], actions[i:i + 1])[0] for i, p in enumerate(phases)])
+    assert np.allclose(resp.values, expected, rtol=0, atol=1e-15)
+    assert np.array_equal(resp.values, knowledge_values(kn, states, actions, np.array(phases)))
+    assert np.allclose(resp.values, kn.value(states, actions))  # rows r % 4 = phase r % 4
+
+    for bad, text in (
+        ({"batch": 8, "state_dim": 3}, "state_dim"),
+        ({"batch": 7}, "values for batch"),
+        ({"phases": [0, 1, 2, 9] * 2}, "phase indices"),
+        ({"phases": [0, 1]}, "phase indices for batch"),
+        ({"batch": 0}, "batch"),
+    ):
+        r = QueryKnowledge.Request(batch=8, state_dim=2, action_dim=3, states=req.states,
+                                   actions=req.actions, phases=phases)
+        for k, v in bad.items():
+            setattr(r, k, v)
+        resp = call(spin, query, r)
+        assert not resp.success and text in resp.message and len(resp.values) == 0
+
+    i = call(spin, info, GetKnowledgeInfo.Request())
+    assert i.available and i.knowledge_version == kn.fingerprint() and i.kind == "squared_next_state"
+    assert (i.state_dim, i.action_dim, i.num_phases) == (2, 3, 4)
+
+
+def write_source_bag(path, n=20, seed=0):
+    """A recorded 'session' on a linear plant: x_{k+1} = A x_k + B u_k per phase."""
+    limits = FeatureLimits.default()
+    A = np.array([[0.7, 0.1], [0.0, 0.8]])
+    B = np.array([[0.2, 0.0, -0.1], [0.0, 0.15, 0.05]])
+    rng = np.random.default_rng(seed)
+    scale = 0.05 * np.abs(PRESCRIBED)
+    x = rng.uniform(-0.3, 0.3, (4, 2))
+    p = PRESCRIBED.copy()
+    with McapBagWriter(path) as w:
+        for k in range(n):
+            applied = ImpedanceCommand(cycle=k)
+            fill_impedance(applied, p)
+            w.write("/applied_impedance", applied)
+            err = x * limits.failure_bounds
+            f = GaitFeatures(cycle=k, peak_angle=[0.2] * 4, duration=[0.2] * 4,
+                             peak_angle_error=err[:, 0].tolist(), duration_error=err[:, 1].tolist())
+            w.write("/gait_features", f)
+            u = rng.uniform(-1, 1, (4, 3))
+            p = p + u * scale
+            x = x @ A.T + u @ B.T
+    return A, B
+
+
+def test_knowledge_fitted_from_a_recorded_session(tmp_path, ros_context):
+    path = tmp_path / "source.mcap"
+    A, B = write_source_bag(path)
+    kn = knowledge_from_bag(path)
+    assert kn.meta["source"] == "bag" and kn.meta["transitions"] == 19
+    for p in range(4):
+        w = kn.sources[p].model.weights
+        assert np.allclose(w[:, :2], A, atol=1e-6) and np.allclose(w[:, 2:5], B, atol=1e-6)
+    server = KnowledgeServer(context=ros_context, parameter_overrides=[
+        Parameter("source_bag", value=str(path)), Parameter("save_to", value=str(tmp_path / "k.npz"))])
+    try:
+        assert server.version == kn.fingerprint()
+    finally:
+        server.destroy_node()
+    server = KnowledgeServer(KnowledgeServerConfig(knowledge_file=str(tmp_path / "k.npz")),
+                             context=ros_context)
+    try:
+        assert server.version == kn.fingerprint()
+        assert server.describe_parameter("source_body_weight").floating_point_range[0].from_value == 0.05
+    finally:
+        server.destroy_node()
+    short = tmp_path / "short.mcap"
+    write_source_bag(short, n=5)
+    with pytest.raises(ValueError, match="at least 7"):
+        knowledge_from_bag(short)

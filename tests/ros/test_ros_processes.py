@@ -1,0 +1,125 @@
+"""The nodes as separate processes over loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, the
+test-only domain id): gait sim + tuner in a namespace without a knowledge server, and a session
+killed with SIGKILL whose bag is still readable (and re-tunes to the same commands)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from rclpy.node import Node
+from rlks_msgs.msg import ImpedanceCommand, TunerStatus
+from test_ros_helpers import domain_id, synthetic_knowledge
+
+import rlks_ros
+from rlks_ros import bag
+from rlks_ros.nodes.common import STREAM_QOS
+from rlks_ros.replay import read_metadata, retune
+
+BIN = Path(sys.executable).parent
+PARAMS = Path(rlks_ros.__file__).parent / "params"
+
+
+def _command(script: str, module: str) -> list[str]:
+    exe = BIN / script
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", module]
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(domain_id()), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONUNBUFFERED="1")
+    return env
+
+
+@pytest.fixture
+def processes(tmp_path):
+    started: list[tuple[subprocess.Popen, Path]] = []
+
+    def start(cmd: list[str], name: str) -> subprocess.Popen:
+        log = tmp_path / f"{name}.log"
+        with open(log, "w") as f:
+            p = subprocess.Popen(cmd, env=_env(), stdout=f, stderr=subprocess.STDOUT, cwd=tmp_path)
+        started.append((p, log))
+        return p
+
+    yield start
+    for p, _log in started:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    for p, log in started:
+        try:
+            p.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            print(f"{log.name} did not stop on SIGINT:\n{log.read_text()[-2000:]}")
+
+
+def test_gait_sim_and_tuner_as_separate_processes_in_a_namespace(processes, ros_context, executor, spin,
+                                                                   tmp_path):
+    ns = "/subject1"
+    tuner = processes(_command("rlks-tuner", "rlks_ros.nodes.tuner")
+                      + ["--ros-args", "--params-file", str(PARAMS / "tuner.yaml"), "-r", f"__ns:={ns}"],
+                      "tuner")
+    gait = processes(_command("rlks-gait-sim", "sim_nodes.gait_node")
+                     + ["--ros-args", "--params-file", str(PARAMS / "gait_sim.yaml"),
+                        "-p", "real_time_factor:=20.0", "-r", f"__ns:={ns}"], "gait")
+    listener = Node("process_listener", context=ros_context)
+    statuses: list[TunerStatus] = []
+    commands: list[ImpedanceCommand] = []
+    root: list[TunerStatus] = []
+    listener.create_subscription(TunerStatus, f"{ns}/tuner_status", statuses.append, STREAM_QOS)
+    listener.create_subscription(ImpedanceCommand, f"{ns}/impedance_command", commands.append, STREAM_QOS)
+    listener.create_subscription(TunerStatus, "/tuner_status", root.append, STREAM_QOS)
+    executor.add_node(listener)
+    ok = spin(lambda: len(statuses) >= 5 or tuner.poll() is not None or gait.poll() is not None,
+              timeout=40.0)
+    logs = {p.name: p.read_text()[-3000:] for p in tmp_path.glob("*.log")}
+    assert ok and len(statuses) >= 5, logs
+    assert not root  # nothing outside the namespace
+    cycles = [s.cycle for s in statuses]
+    assert cycles == sorted(cycles) and len(set(cycles)) == len(cycles)
+    later = [s for s in statuses if s.iteration > 0]
+    assert later and all(not s.knowledge_available and "no knowledge server" in s.message for s in later)
+    assert set(cycles[-3:-1]) <= {c.cycle for c in commands}  # each handled cycle got its command
+    # both shut down cleanly on Ctrl-C
+    for p in (gait, tuner):
+        p.send_signal(signal.SIGINT)
+    for p in (gait, tuner):
+        assert p.wait(timeout=10) == 0, logs
+
+
+def test_a_killed_session_leaves_a_readable_bag(processes, tmp_path):
+    kn = synthetic_knowledge(5).save(tmp_path / "k.npz")
+    path = tmp_path / "killed.mcap"
+    p = processes([sys.executable, "-m", "rlks_ros.cli", "session", "--cycles", "100000", "--knowledge",
+                   str(kn), "--bag", str(path), "--quiet", "--no-stop-on-success"], "session")
+    deadline = time.monotonic() + 40
+    seen = 0
+    while time.monotonic() < deadline and p.poll() is None:
+        time.sleep(0.3)
+        if path.exists():
+            try:
+                seen = sum(t["message_count"] for t in bag.info(path)["topics"])
+            except Exception:  # noqa: BLE001 - the file is being written
+                continue
+            if seen >= 120:
+                break
+    assert p.poll() is None and seen >= 120, (tmp_path / "session.log").read_text()[-3000:]
+    os.kill(p.pid, signal.SIGKILL)
+    p.wait(timeout=5)
+    summary = bag.info(path)
+    assert not summary["complete"] and summary["message_count"] >= seen
+    topics = {t["topic"] for t in summary["topics"]}
+    assert topics == {"/gait_features", "/impedance_command", "/applied_impedance", "/tuner_status"}
+    msgs = list(bag.read_messages(path))
+    assert len(msgs) == summary["message_count"]
+    assert {"rlks_session", "rlks_knowledge"} <= set(read_metadata(path))
+    report = retune(path)
+    assert report.identical and report.cycles >= 25, report.format()

@@ -1,0 +1,186 @@
+"""A whole in-process session (one executor), what it records, replay (--fast, --retune), step
+mode from an operator function, and two subjects kept apart by namespaces."""
+
+from __future__ import annotations
+
+import io
+from contextlib import redirect_stdout
+
+import numpy as np
+import pytest
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rlks_msgs.msg import GaitFeatures, TunerStatus
+from test_ros_helpers import domain_id, synthetic_knowledge
+
+from rlks_ros import bag
+from rlks_ros.cli import main as rlks_main
+from rlks_ros.nodes.common import STATUS, STREAM_QOS, impedance_from_msg
+from rlks_ros.nodes.knowledge_server import KnowledgeServer
+from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
+from rlks_ros.replay import read_metadata, replay, retune
+from rlks_ros.safety import SafetyEnvelope
+from rlks_ros.session import SESSION_TOPICS, SessionConfig, bag_path, run_session
+from sim_nodes.gait_node import GaitSim, GaitSimConfig
+from sim_nodes.prosthesis.prescribed import prescribed_impedance
+
+CYCLES = 15
+
+
+@pytest.fixture(scope="module")
+def knowledge_file(tmp_path_factory):
+    return synthetic_knowledge(2).save(tmp_path_factory.mktemp("kn") / "synthetic.npz")
+
+
+@pytest.fixture(scope="module")
+def session_bag(tmp_path_factory, knowledge_file):
+    """One recorded session for the tests below (its own context, as `rlks session` runs)."""
+    path = tmp_path_factory.mktemp("session") / "s.mcap"
+    out = io.StringIO()
+    result = run_session(SessionConfig(cycles=CYCLES, knowledge=str(knowledge_file), bag=str(path),
+                                       stop_on_success=False, seed=1),
+                         domain_id=domain_id(), out=out.write)
+    return path, result, out.getvalue()
+
+
+def test_session_runs_end_to_end_and_records_every_topic(session_bag, knowledge_file):
+    path, result, text = session_bag
+    assert result.cycles == CYCLES and result.bag == path
+    assert "session ended" in text and str(path) in text and "final errors" in text
+    summary = bag.info(path)
+    assert summary["complete"]
+    counts = {t["topic"]: t["message_count"] for t in summary["topics"]}
+    for name, _ in SESSION_TOPICS:
+        assert counts[f"/{name}"] >= CYCLES, counts
+    meta = read_metadata(path)
+    assert {"rlks_session", "rlks_knowledge"} <= set(meta)
+    version = synthetic_knowledge(2).fingerprint()
+    assert meta["rlks_session"]["knowledge_version"] == version == result.knowledge_version
+
+    # every command obeys the safety envelope (bounds, and 10 % of |prescribed| per cycle)
+    envelope = SafetyEnvelope(prescribed_impedance())
+    applied = [impedance_from_msg(m.message) for m in bag.read_messages(path, "/applied_impedance")]
+    commands = [impedance_from_msg(m.message) for m in bag.read_messages(path, "/impedance_command")]
+    previous = applied[0]
+    for cmd in commands:
+        assert envelope.contains(cmd)
+        assert np.all(np.abs(cmd - previous) <= envelope.max_delta * (1 + 1e-12))
+        previous = cmd
+    # the plant applied what was commanded, one cycle later
+    for k, cmd in enumerate(commands[: len(applied) - 1]):
+        assert np.array_equal(applied[k + 1], cmd)
+
+    statuses = [m.message for m in bag.read_messages(path, "/tuner_status")]
+    used = [s for s in statuses if s.knowledge_available]
+    assert used and result.knowledge_cycles == len([s for s in statuses[:CYCLES] if s.knowledge_available])
+    assert all(0.0 < s.alpha <= 0.8 for s in used)
+    assert all(s.alpha == 0.0 for s in statuses if not s.knowledge_available)
+    assert [s.cycle for s in statuses[:CYCLES]] == list(range(CYCLES))
+
+
+def test_retune_reproduces_the_commands_exactly(session_bag):
+    path, _, _ = session_bag
+    report = retune(path)
+    assert report.identical, report.format()
+    assert report.cycles >= CYCLES and report.max_abs_diff == 0.0 and report.knowledge_cycles > 0
+    out = io.StringIO()
+    with redirect_stdout(out):
+        assert rlks_main(["replay", str(path), "--retune"]) == 0
+    assert "IDENTICAL" in out.getvalue()
+
+
+def test_bag_info_cli(session_bag):
+    path, _, _ = session_bag
+    out = io.StringIO()
+    with redirect_stdout(out):
+        assert rlks_main(["bag", "info", str(path)]) == 0
+    text = out.getvalue()
+    assert "/gait_features" in text and "rlks_msgs/msg/TunerStatus" in text and "Duration:" in text
+
+
+def test_replay_republishes_on_the_recorded_topics(session_bag, ros_context, executor, spin):
+    path, _, _ = session_bag
+    listener = Node("replay_listener", context=ros_context)
+    got: dict[str, int] = {}
+    qos = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
+    for name, cls in (("/gait_features", GaitFeatures), ("/tuner_status", TunerStatus)):
+        listener.create_subscription(cls, name, lambda m, n=name: got.__setitem__(n, got.get(n, 0) + 1), qos)
+    executor.add_node(listener)
+    n = replay(path, fast=True, context=ros_context, discovery_wait=0.1)
+    assert n == bag.info(path)["message_count"]
+    counts = {t["topic"]: t["message_count"] for t in bag.info(path)["topics"]}
+    assert spin(lambda: got.get("/gait_features") == counts["/gait_features"]
+                and got.get("/tuner_status") == counts["/tuner_status"], timeout=5.0), got
+
+
+def test_step_mode_with_an_operator(tmp_path, knowledge_file):
+    answers = []
+
+    def operator(prompt: str) -> bool:
+        answers.append(prompt)
+        return len(answers) % 3 != 0  # reject every third command
+
+    path = tmp_path / "step.mcap"
+    result = run_session(SessionConfig(cycles=7, knowledge=str(knowledge_file), bag=str(path), step=True,
+                                       stop_on_success=False), domain_id=domain_id(), approver=operator,
+                         out=io.StringIO().write)
+    assert result.cycles == 7 and len(answers) >= 7
+    assert "awaiting approval" in answers[0] and "K=[" in answers[0]
+    statuses = [m.message for m in bag.read_messages(path, "/tuner_status")]
+    assert any(s.awaiting_approval for s in statuses)
+    assert any("[rejected]" in s.message for s in statuses)
+    report = retune(path)
+    assert report.identical, report.format()
+
+
+def test_two_subjects_in_namespaces_stay_apart(ros_context, executor, spin):
+    kn = synthetic_knowledge(3)
+    seen: dict[str, list[TunerStatus]] = {"/s1": [], "/s2": []}
+    weights = {"/s1": 0.07, "/s2": 0.12}
+    features: dict[str, set[float]] = {"/s1": set(), "/s2": set()}
+    watcher = Node("watcher", context=ros_context)
+    gaits = {}
+    for ns, bw in weights.items():
+        executor.add_node(KnowledgeServer(knowledge=kn, context=ros_context, namespace=ns))
+        executor.add_node(Tuner(TunerNodeConfig(alpha0=0.8), context=ros_context, namespace=ns))
+        gaits[ns] = GaitSim(GaitSimConfig(body_weight=bw, seed=int(bw * 100)), context=ros_context,
+                            namespace=ns)
+        executor.add_node(gaits[ns])
+        watcher.create_subscription(TunerStatus, f"{ns}/{STATUS}", seen[ns].append, STREAM_QOS)
+        watcher.create_subscription(GaitFeatures, f"{ns}/gait_features",
+                                    lambda m, ns=ns: features[ns].add(round(m.body_weight, 3)), STREAM_QOS)
+    root: list[TunerStatus] = []
+    watcher.create_subscription(TunerStatus, f"/{STATUS}", root.append, STREAM_QOS)
+    executor.add_node(watcher)
+    assert spin(lambda: len(seen["/s1"]) >= 5 and len(seen["/s2"]) >= 5, timeout=15.0)
+    assert features == {"/s1": {0.07}, "/s2": {0.12}}
+    assert not root
+    for ns in seen:
+        cycles = [s.cycle for s in seen[ns]]
+        assert cycles == list(range(len(cycles)))  # each tuner answers only its own plant
+        assert gaits[ns].cycle >= len(cycles) - 1
+    assert any(s.knowledge_available for s in seen["/s1"]) and any(s.knowledge_available for s in seen["/s2"])
+
+
+def test_bag_names():
+    assert bag_path("run1").as_posix() == "bags/run1.mcap"
+    assert bag_path("out/x").as_posix() == "out/x.mcap"
+    assert bag_path("y.mcap").as_posix() == "y.mcap"
+    assert bag_path("").name.startswith("session_")
+
+
+def test_the_embedded_default_session_reaches_success(tmp_path):
+    """`make run`: the default session (knowledge simulated from the 0.10 source subject, target
+    0.08, RL-KS alpha0 0.8, seed 0) tunes all four phases into tolerance and leaves a readable bag."""
+    path = tmp_path / "default.mcap"
+    out = io.StringIO()
+    result = run_session(SessionConfig(bag=str(path)), domain_id=domain_id(), out=out.write)
+    assert result.success, out.getvalue()[-2000:]
+    assert result.cycles_to_success is not None and result.cycles_to_success <= 200
+    # success needs 7 of the last 10 cycles in tolerance, so the last one is at least near it
+    assert np.all(np.abs(result.final_errors) < [np.radians(2.0), 0.04])
+    assert result.knowledge_cycles > 0
+    summary = bag.info(path)
+    counts = {t["topic"]: t["message_count"] for t in summary["topics"]}
+    assert counts["/gait_features"] >= result.cycles
+    assert "success after" in out.getvalue()

@@ -1,0 +1,196 @@
+"""The tuner node on a real SingleThreadedExecutor with a stub plant: feature rejection,
+knowledge (absent, slow, present), services pause/resume/reset, step mode approve/reject.
+
+How bad feature messages reach the tuner although the conftest sets ROS_PYTHON_CHECK_FIELDS=1:
+with the check on, rclpy refuses to *assign* a wrong-length array to a float64[4] field, so no
+publisher in this process can build one. NaN and inf pass the check (its range test is false
+for NaN and lets inf through), so those messages are built normally. For the wrong lengths the
+test serializes a valid message, inserts or removes doubles in the CDR bytes of peak_angle (a
+fixed-size array carries no length on the wire: the bytes behind it shift) and publishes the
+bytes with ``Publisher.publish(bytes)`` (rclpy's raw publish). The tuner subscribes raw and
+decodes itself (``nodes.common.decode``): undecodable data, or data whose size differs from the
+decoded message's, is dropped with its reason; the decoded message is then checked for array
+lengths, finiteness and ranges.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rlks_msgs.srv import QueryKnowledge
+from test_ros_helpers import PRESCRIBED, StubPlant, features, synthetic_knowledge, wait, wrong_length_cdr
+
+from rlks_ros.nodes.common import QUERY
+from rlks_ros.nodes.knowledge_server import KnowledgeServer
+from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
+from rlks_ros.safety import SafetyEnvelope
+
+
+def setup(ros_context, executor, **cfg):
+    tuner = Tuner(TunerNodeConfig(**cfg), context=ros_context)
+    plant = StubPlant(ros_context)
+    executor.add_node(tuner)
+    executor.add_node(plant.node)
+    plant.publish_applied(PRESCRIBED)
+    return tuner, plant
+
+
+def test_bad_feature_messages_are_dropped_and_never_commanded(ros_context, executor, spin):
+    tuner, plant = setup(ros_context, executor, alpha0=0.0)
+    assert plant.exchange(spin, 0) is not None
+    bad = {
+        "nan": features(1, peak_angle=[0.28, math.nan, 1.08, 0.07]),
+        "inf": features(1, duration_error=[0.0, math.inf, 0.0, 0.0]),
+        "out of range angle": features(1, peak_angle=[0.28, 0.1, 4.0, 0.07]),
+        "negative duration": features(1, duration=[0.12, -0.01, 0.16, 0.29]),
+        "too long a phase": features(1, duration=[0.12, 2.5, 0.16, 0.29]),
+        "6 peak angles": wrong_length_cdr(features(1), +2),
+        "2 peak angles": wrong_length_cdr(features(1), -2),
+        "truncated": wrong_length_cdr(features(1), 0)[:40],
+    }
+    n_cmd, n_status = len(plant.commands), len(plant.statuses)
+    for i, (what, msg) in enumerate(bad.items()):
+        plant.features_pub.publish(msg)
+        assert spin(lambda i=i: tuner.dropped == i + 1, timeout=3.0), f"{what} not dropped"
+    wait(spin, 0.2)
+    assert len(plant.commands) == n_cmd and len(plant.statuses) == n_status
+    assert tuner.dropped == len(bad)
+    # the pipe still works
+    assert plant.exchange(spin, 1) is not None
+
+
+def test_without_knowledge_server_it_runs_and_says_so(ros_context, executor, spin):
+    tuner, plant = setup(ros_context, executor, alpha0=0.8)
+    for k in range(3):
+        assert plant.exchange(spin, k) is not None
+    st = plant.last_status(2)
+    assert not st.knowledge_available and st.alpha == 0.0
+    assert "no knowledge server" in st.message
+    assert math.isnan(st.benefit) and all(math.isnan(v) for v in st.similarity)
+
+
+def test_with_knowledge_server_alpha_and_knowledge_use_are_reported(ros_context, executor, spin):
+    kn = synthetic_knowledge()
+    server = KnowledgeServer(knowledge=kn, context=ros_context)
+    executor.add_node(server)
+    tuner, plant = setup(ros_context, executor, alpha0=0.8)
+    assert spin(lambda: tuner.knowledge_version == kn.fingerprint(), timeout=5.0)
+    for k in range(4):
+        assert plant.exchange(spin, k) is not None
+    st = plant.last_status(3)
+    assert st.knowledge_available and 0.0 < st.alpha < 0.8
+    assert kn.fingerprint() in st.message
+    assert server.queries == 3
+
+
+class SlowServer(Node):
+    def __init__(self, context, delay: float) -> None:
+        super().__init__("slow_knowledge", context=context)
+        self.delay = delay
+        self.create_service(QueryKnowledge, QUERY, self._answer)
+
+    def _answer(self, request, response):
+        time.sleep(self.delay)
+        response.values = [1.0] * request.batch
+        response.success = True
+        response.knowledge_version = "slow"
+        return response
+
+
+def test_a_slow_knowledge_server_is_not_waited_for(ros_context, executor, spin):
+    slow = SlowServer(ros_context, delay=0.4)
+    other = SingleThreadedExecutor(context=ros_context)  # the server spins on its own thread
+    other.add_node(slow)
+    thread = threading.Thread(target=other.spin, daemon=True)
+    thread.start()
+    try:
+        tuner, plant = setup(ros_context, executor, alpha0=0.8, knowledge_timeout=0.05)
+        assert spin(tuner._query.service_is_ready, timeout=5.0)
+        assert plant.exchange(spin, 0) is not None
+        t0 = time.monotonic()
+        assert plant.exchange(spin, 1) is not None
+        assert time.monotonic() - t0 < 0.35  # did not wait for the 0.4 s answer
+        st = plant.last_status(1)
+        assert not st.knowledge_available and "slower than 0.05 s" in st.message
+        wait(spin, 0.5)  # the late answer arrives and is ignored
+        assert plant.exchange(spin, 2) is not None
+    finally:
+        other.shutdown()
+        thread.join(2.0)
+        slow.destroy_node()
+
+
+def test_pause_resume_and_reset_services(ros_context, executor, spin):
+    tuner, plant = setup(ros_context, executor, alpha0=0.0, max_step=0.1)
+    envelope = SafetyEnvelope(PRESCRIBED)
+    cmds = [plant.exchange(spin, k, err=0.05) for k in range(4)]
+    assert all(c is not None for c in cmds)
+    for a, b in zip(cmds, cmds[1:], strict=False):
+        assert np.all(np.abs(b - a) <= envelope.max_delta + 1e-9) and envelope.contains(b)
+    assert plant.call(spin, "pause").success
+    held = [plant.exchange(spin, k) for k in (4, 5)]
+    assert np.array_equal(held[0], cmds[-1]) and np.array_equal(held[1], cmds[-1])
+    assert plant.last_status(5).paused and "[paused]" in plant.last_status(5).message
+    assert plant.call(spin, "resume").success
+    assert plant.exchange(spin, 6) is not None and not plant.last_status(6).paused
+    assert plant.call(spin, "reset").success
+    cmd = plant.exchange(spin, 7)
+    st = plant.last_status(7)
+    assert "[reset]" in st.message and st.trial == 1 and st.iteration == 0
+    # back toward the initial impedance (the one the device had)
+    assert np.abs(cmd - PRESCRIBED).max() <= np.abs(plant.command_for(6) - PRESCRIBED).max() + 1e-12
+
+
+def test_step_mode_waits_for_approval(ros_context, executor, spin):
+    tuner, plant = setup(ros_context, executor, alpha0=0.0, step_mode=True)
+    plant.features_pub.publish(features(0, 0.05))
+    assert spin(lambda: tuner.awaiting_approval, timeout=5.0)
+    wait(spin, 0.1)
+    assert not plant.commands
+    st = plant.statuses[-1]
+    assert st.awaiting_approval and "K=[" in st.message
+    assert plant.call(spin, "approve").success
+    assert spin(lambda: plant.command_for(0) is not None)
+    approved = plant.command_for(0)
+    plant.features_pub.publish(features(1, 0.05))
+    assert spin(lambda: tuner.awaiting_approval, timeout=5.0)
+    assert plant.call(spin, "reject").success
+    assert spin(lambda: plant.command_for(1) is not None)
+    assert np.array_equal(plant.command_for(1), approved)  # held
+    assert "[rejected]" in plant.last_status(1).message
+    assert not plant.call(spin, "approve").success  # nothing pending
+    # step mode off at run time: commands flow again
+    assert tuner.set_parameters([Parameter("step_mode", value=False)])[0].successful
+    assert plant.exchange(spin, 2) is not None
+
+
+def test_parameters_have_descriptors_and_ranges(ros_context):
+    tuner = Tuner(context=ros_context, parameter_overrides=[Parameter("alpha0", value=0.5)])
+    try:
+        assert tuner.cfg.alpha0 == 0.5
+        d = tuner.describe_parameter("knowledge_timeout")
+        assert not d.read_only and d.floating_point_range[0].to_value == 10.0 and "(s)" in d.description
+        assert tuner.describe_parameter("seed").read_only
+        assert not tuner.set_parameters([Parameter("knowledge_timeout", value=50.0)])[0].successful
+        assert tuner.set_parameters([Parameter("knowledge_timeout", value=0.5)])[0].successful
+    finally:
+        tuner.destroy_node()
+
+
+def test_commands_follow_the_impedance_the_device_reports(ros_context, executor, spin):
+    tuner, plant = setup(ros_context, executor, alpha0=0.0)
+    envelope = SafetyEnvelope(PRESCRIBED)
+    c0 = plant.exchange(spin, 0)
+    device = PRESCRIBED * 1.3  # the device did not apply c0 (say, a restarted plant)
+    plant.publish_applied(device, cycle=1)
+    wait(spin, 0.1)
+    c1 = plant.exchange(spin, 1)
+    assert "[device]" in plant.last_status(1).message
+    assert np.all(np.abs(c1 - device) <= envelope.max_delta + 1e-9)
+    assert np.abs(c1 - c0).max() > envelope.max_delta.max()  # relative to the device, not to c0
