@@ -57,7 +57,9 @@ __all__ = [
     "info",
     "message_definition",
     "qos_profiles_yaml",
+    "read_channels",
     "read_messages",
+    "read_metadata",
     "type_hash",
     "type_name_of",
 ]
@@ -584,6 +586,16 @@ class _RecordScan:
                 elif self.header is None and type(record).__name__ == "Header":
                     self.header = record
                 yield record
+
+
+def read_metadata(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
+    """The metadata records of an MCAP file (finished or not), by name."""
+    return {r.name: dict(r.metadata) for r in _RecordScan(path).records() if isinstance(r, Metadata)}
+
+
+def read_channels(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
+    """Channel metadata by topic (offered_qos_profiles, topic_type_hash), finished or not."""
+    return {r.topic: dict(r.metadata) for r in _RecordScan(path).records() if isinstance(r, Channel)}
 
 
 def read_messages(

@@ -2,8 +2,9 @@
 
 Samples (x_k, u_k, x_{k+1}) per phase come from the source subject (body weight 0.10) under
 uniformly random adjustments (the exploratory policy of Section IV-B); one linear least-squares
-F_s per phase (eqs. 21-22); Q'(x, u) = w ||F_s(x, u)||^2 in the units of the stage cost. The same builder serves the experiment,
-the knowledge server and the session, from simulation or from a recorded source session.
+F_s per phase (eqs. 21-22); Q'(x, u) = w ||F_s(x, u)||^2 in the units of the stage cost. The
+same builder serves the experiment, the knowledge server and the session, from simulation or
+from a recorded source session.
 """
 
 from __future__ import annotations

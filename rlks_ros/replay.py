@@ -23,43 +23,16 @@ from __future__ import annotations
 import json
 import re
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from rlks_ros.bag import read_channels, read_metadata
+
 __all__ = ["read_metadata", "read_channels", "replay", "retune", "RetuneReport"]
-
-
-def _records(path: str | Path) -> Iterator[Any]:
-    from mcap.stream_reader import StreamReader
-
-    with open(path, "rb") as f:
-        it = StreamReader(f, validate_crcs=True).records
-        while True:
-            try:
-                record = next(it)
-            except StopIteration:
-                return
-            except Exception:  # noqa: BLE001 - a cut-off tail (writer killed): stop there
-                return
-            yield record
-
-
-def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
-    """The metadata records of an MCAP file (finished or not), by name."""
-    from mcap.records import Metadata
-
-    return {r.name: dict(r.metadata) for r in _records(path) if isinstance(r, Metadata)}
-
-
-def read_channels(path: str | Path) -> dict[str, dict[str, str]]:
-    """Channel metadata by topic (offered_qos_profiles, topic_type_hash)."""
-    from mcap.records import Channel
-
-    return {r.topic: dict(r.metadata) for r in _records(path) if isinstance(r, Channel)}
 
 
 def _durability(channel_meta: dict[str, str]) -> str:

@@ -83,9 +83,7 @@ class TunerConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TunerConfig:
         d = dict(d)
-        dh = dict(d.pop("dhdp"))
-        dh["state_scale"] = tuple(dh["state_scale"])
-        return cls(dhdp=DHDPConfig(**dh), **d)
+        return cls(dhdp=DHDPConfig.from_dict(d.pop("dhdp")), **d)
 
 
 def _schedule_kwargs(name: str, param: float | None) -> dict[str, float]:
@@ -115,8 +113,8 @@ class ImpedanceTuner:
         self.knowledge = knowledge if self.config.alpha0 else None
         self.schedule: AlphaSchedule | None = None
         if self.knowledge is not None:
-            self.schedule = make_schedule(self.config.schedule, self.config.alpha0,
-                                          **_schedule_kwargs(self.config.schedule, self.config.schedule_param))
+            extra = _schedule_kwargs(self.config.schedule, self.config.schedule_param)
+            self.schedule = make_schedule(self.config.schedule, self.config.alpha0, **extra)
         self.agent = DHDP(self.config.dhdp, n_agents=N_PHASES, seed=seed)
         self._noise = np.random.default_rng(np.random.SeedSequence([seed, 7]))
         self._x: np.ndarray | None = None

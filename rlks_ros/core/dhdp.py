@@ -83,6 +83,13 @@ class DHDPConfig:
     alpha_index: Literal["trial", "step"] = "trial"
     """What the iteration index i of alpha_i counts: trials (default) or time steps."""
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> DHDPConfig:
+        """Inverse of `dataclasses.asdict` (JSON turns the state_scale tuple into a list)."""
+        d = dict(d)
+        d["state_scale"] = tuple(d["state_scale"])
+        return cls(**d)
+
     def __post_init__(self) -> None:
         if len(self.state_scale) != self.state_dim:
             raise ValueError(f"state_scale has {len(self.state_scale)} entries, expected "
@@ -372,8 +379,6 @@ class DHDP:
     @classmethod
     def load(cls, path: str | Path, shaper: Shaper | None = None) -> DHDP:
         header, arrays = load_npz(path, expect_kind="agent/dhdp")
-        cfg: dict[str, Any] = dict(header["config"])
-        cfg["state_scale"] = tuple(cfg["state_scale"])
-        agent = cls(DHDPConfig(**cfg), int(header["n_agents"]), shaper=shaper)
+        agent = cls(DHDPConfig.from_dict(header["config"]), int(header["n_agents"]), shaper=shaper)
         agent.load_state_dict(arrays)
         return agent

@@ -223,63 +223,14 @@ def potential_shaped_cost(
 
 
 # --------------------------------------------------------------------------- shapers
-class KnowledgeShaper:
-    """RL-KS shaping: R' = R + alpha_i [Q'(x_k, u_k) - gamma Q'(x_{k+1}, u_{k+1})]  (eqs. 9-10).
+class _ScheduledShaper:
+    """What both shapers share: a knowledge source, gamma, a weight schedule over iterations i
+    and the threshold below which the knowledge is not evaluated at all."""
 
-    `u_next` is the current policy's action at x_{k+1} (pi_i of eq. 14). Knowledge values of
-    (x_k, u_k) and (x_{k+1}, u_{k+1}) are evaluated in one batched call. When alpha_i falls below
-    `skip_below` the knowledge is not evaluated at all and R' = R: with values of order one the
-    neglected term is then below `skip_below` times that order (a speed setting; 0 = never skip).
-    """
+    name = "shaper"
 
-    name = "rlks"
-
-    def __init__(self, knowledge: KnowledgeLike, schedule: AlphaSchedule, gamma: float,
+    def __init__(self, knowledge: KnowledgeLike, gamma: float, schedule: AlphaSchedule | None,
                  skip_below: float = 0.0) -> None:
-        if not 0.0 < gamma < 1.0:
-            raise ValueError(f"gamma = {gamma!r} is not allowed: it must lie in (0, 1)")
-        self.knowledge = knowledge
-        self.schedule = schedule
-        self.gamma = gamma
-        self.skip_below = skip_below
-
-    def alpha(self, i: int) -> float:
-        return self.schedule(i)
-
-    def active(self, i: int) -> bool:
-        a = self.schedule(i)
-        return a > 0.0 and a >= self.skip_below
-
-    def __call__(self, cost: np.ndarray, x: np.ndarray, u: np.ndarray, x_next: np.ndarray,
-                 u_next: np.ndarray, terminal: np.ndarray, i: int,
-                 policy: object | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Batch of transitions -> (R', R_f)."""
-        alpha = self.schedule(i)
-        if alpha <= 0.0 or alpha < self.skip_below:
-            return cost, np.zeros_like(np.asarray(cost, dtype=float))
-        n = np.shape(cost)[0]
-        xs = np.concatenate([np.asarray(x), np.asarray(x_next)])
-        us = np.concatenate([np.asarray(u), np.asarray(u_next)])
-        q = self.knowledge.value(xs, us, policy)
-        r_f = shaping_term(alpha, q[:n], q[n:], self.gamma, terminal)
-        return cost + r_f, np.asarray(r_f, dtype=float)
-
-
-class PotentialShaper:
-    """Potential-based shaping (Ng et al. 1999) with the state potential Phi_i = w_i V'(x).
-
-    V'(x) is the knowledge's state value (`state_value`: min_u Q_s for a table, Q'(x, pi_i(x))
-    for a model rollout). The weight w_i follows a schedule (default: constant 1, Ng's form); a
-    decaying schedule gives the same knowledge and the same decay as RL-KS, so the two differ
-    only in the form of the shaping term. A potential that changes with i or with pi_i is a
-    dynamic potential (Devlin & Kudenko 2012); invariance holds because both states of a
-    transition are evaluated with the same potential.
-    """
-
-    name = "pbrs"
-
-    def __init__(self, knowledge: KnowledgeLike, gamma: float,
-                 schedule: AlphaSchedule | None = None, skip_below: float = 0.0) -> None:
         if not 0.0 < gamma < 1.0:
             raise ValueError(f"gamma = {gamma!r} is not allowed: it must lie in (0, 1)")
         self.knowledge = knowledge
@@ -297,13 +248,63 @@ class PotentialShaper:
     def __call__(self, cost: np.ndarray, x: np.ndarray, u: np.ndarray, x_next: np.ndarray,
                  u_next: np.ndarray, terminal: np.ndarray, i: int,
                  policy: object | None = None) -> tuple[np.ndarray, np.ndarray]:
-        w = self.alpha(i)
-        if w <= 0.0 or w < self.skip_below:
+        """Batch of transitions -> (R', R' - R)."""
+        if not self.active(i):
             return cost, np.zeros_like(np.asarray(cost, dtype=float))
+        shaped = self._shape(cost, x, u, x_next, u_next, terminal, self.alpha(i), policy)
+        return shaped, np.asarray(shaped - cost, dtype=float)
+
+    def _shape(self, cost: np.ndarray, x: np.ndarray, u: np.ndarray, x_next: np.ndarray,
+               u_next: np.ndarray, terminal: np.ndarray, w: float, policy: object | None) -> np.ndarray:
+        raise NotImplementedError
+
+
+class KnowledgeShaper(_ScheduledShaper):
+    """RL-KS shaping: R' = R + alpha_i [Q'(x_k, u_k) - gamma Q'(x_{k+1}, u_{k+1})]  (eqs. 9-10).
+
+    `u_next` is the current policy's action at x_{k+1} (pi_i of eq. 14). Knowledge values of
+    (x_k, u_k) and (x_{k+1}, u_{k+1}) are evaluated in one batched call. When alpha_i falls below
+    `skip_below` the knowledge is not evaluated at all and R' = R: with values of order one the
+    neglected term is then below `skip_below` times that order (a speed setting; 0 = never skip).
+    """
+
+    name = "rlks"
+
+    def __init__(self, knowledge: KnowledgeLike, schedule: AlphaSchedule, gamma: float,
+                 skip_below: float = 0.0) -> None:
+        super().__init__(knowledge, gamma, schedule, skip_below)
+
+    def _shape(self, cost: np.ndarray, x: np.ndarray, u: np.ndarray, x_next: np.ndarray,
+               u_next: np.ndarray, terminal: np.ndarray, w: float, policy: object | None) -> np.ndarray:
+        n = np.shape(cost)[0]
+        xs = np.concatenate([np.asarray(x), np.asarray(x_next)])
+        us = np.concatenate([np.asarray(u), np.asarray(u_next)])
+        q = self.knowledge.value(xs, us, policy)
+        return cost + shaping_term(w, q[:n], q[n:], self.gamma, terminal)
+
+
+class PotentialShaper(_ScheduledShaper):
+    """Potential-based shaping (Ng et al. 1999) with the state potential Phi_i = w_i V'(x).
+
+    V'(x) is the knowledge's state value (`state_value`: min_u Q_s for a table, Q'(x, pi_i(x))
+    for a model rollout). The weight w_i follows a schedule (default: constant 1, Ng's form); a
+    decaying schedule gives the same knowledge and the same decay as RL-KS, so the two differ
+    only in the form of the shaping term. A potential that changes with i or with pi_i is a
+    dynamic potential (Devlin & Kudenko 2012); invariance holds because both states of a
+    transition are evaluated with the same potential.
+    """
+
+    name = "pbrs"
+
+    def __init__(self, knowledge: KnowledgeLike, gamma: float,
+                 schedule: AlphaSchedule | None = None, skip_below: float = 0.0) -> None:
+        super().__init__(knowledge, gamma, schedule, skip_below)
+
+    def _shape(self, cost: np.ndarray, x: np.ndarray, u: np.ndarray, x_next: np.ndarray,
+               u_next: np.ndarray, terminal: np.ndarray, w: float, policy: object | None) -> np.ndarray:
         n = np.shape(cost)[0]
         phi = w * self.knowledge.state_value(np.concatenate([np.asarray(x), np.asarray(x_next)]), policy)
-        shaped = potential_shaped_cost(cost, phi[:n], phi[n:], self.gamma, terminal)
-        return shaped, np.asarray(shaped - cost, dtype=float)
+        return potential_shaped_cost(cost, phi[:n], phi[n:], self.gamma, terminal)
 
 
 class KnowledgeLike(Protocol):

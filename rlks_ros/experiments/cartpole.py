@@ -72,9 +72,7 @@ class CartPoleConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CartPoleConfig:
         d = dict(d)
-        dh = dict(d.pop("dhdp"))
-        dh["state_scale"] = tuple(dh["state_scale"])
-        return cls(dhdp=DHDPConfig(**dh), **d)
+        return cls(dhdp=DHDPConfig.from_dict(d.pop("dhdp")), **d)
 
 
 def collect_source_samples(length: float, n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:

@@ -195,7 +195,8 @@ def draw_all(records: Sequence[dict[str, Any]], out_dir: str | Path) -> list[Pat
     if "prosthesis" in kinds:
         made.append(cartpole_samples_figure(records, out / "fig6_prosthesis_cycles.png", "prosthesis",
                                             xlabel="normalised body weight (source 0.10)",
-                                            ylabel="gait cycles to success\n(mean of successful runs, 95% CI)"))
+                                            ylabel="gait cycles to success\n"
+                                                   "(mean of successful runs, 95% CI)"))
     if "prosthesis_trajectories" in kinds:
         made.append(prosthesis_error_figure(records, out / "fig7_prosthesis_errors.png"))
     return made

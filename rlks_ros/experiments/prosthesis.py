@@ -4,7 +4,8 @@ Source subject: body weight 0.10; targets 0.08 .. 0.12. Per run, on `ProsthesisT
 (one step = one gait cycle, initial impedance = prescribed x (1 + U(-noise, noise))):
 - naive:       four dHDP agents (one per phase, critic 5-8-1, actor 2-8-3, gamma 0.95) from scratch.
 - pretrained:  the same agents first tuned for `source_samples` gait cycles on the source subject.
-- rlks:        R' with Q'(x, u) = 25 ||F_s(x, u)||^2 (the stage cost's units), F_s per phase by least squares on `source_samples`
+- rlks:        R' with Q'(x, u) = 25 ||F_s(x, u)||^2 (the stage cost's units), F_s per phase
+               by least squares on `source_samples`
                source cycles under random adjustments; alpha_i = alpha_0^(i+1), i = gait cycles.
 - pbrs:        potential shaping with Phi_i = alpha_i min_u ||F_s(x, u)||^2 (alpha_0 = `pbrs_alpha0`).
 - qinit:       each phase's critic first fitted to Q' on the source samples' states with random

@@ -38,6 +38,46 @@ def markdown_summary(records: Sequence[dict[str, Any]], experiment: str, value: 
     return "\n".join(out)
 
 
+def markdown_pooled(records: Sequence[dict[str, Any]], experiment: str, value: str = "samples",
+                    budget: float | None = None, label: str | None = None) -> str:
+    """All targets together: successes, mean `value` with failed runs counted at `budget` (when
+    given), and the paired geometric-mean ratio to naive over every pair where both succeeded."""
+    from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci
+
+    from .common import METHODS
+
+    recs = [r for r in records if r["experiment"] == experiment]
+    naive = {(r["target"], r["run"]): r for r in recs if r["method"] == "naive"}
+    groups: dict[tuple, list] = {}
+    for r in recs:
+        groups.setdefault((r["method"], r.get("alpha0")), []).append(r)
+    head = "| method | success | "
+    head += f"mean {label or value} (failures = {budget:g}) [95% CI] | " if budget is not None else ""
+    head += "paired ratio to naive [95% CI] | better than its naive run |"
+    out = [head, "|" + "---|" * (head.count("|") - 1)]
+    order = sorted(groups.items(), key=lambda kv: (METHODS.index(kv[0][0]), kv[0][1] or 0))
+    for (method, alpha0), group in order:
+        line = f"| {method_label(method, alpha0)} | {sum(r['success'] for r in group)}/{len(group)} | "
+        if budget is not None:
+            m, lo, hi = bootstrap_ci([r[value] if r["success"] else budget for r in group])
+            line += f"{m:.0f} [{lo:.0f}, {hi:.0f}] | "
+        if method == "naive":
+            line += "- | - |"
+        else:
+            a, b, better = [], [], 0
+            for r in group:
+                base = naive.get((r["target"], r["run"]))
+                if base is None:
+                    continue
+                a.append(r[value] if r["success"] else np.nan)
+                b.append(base[value] if base["success"] else np.nan)
+                better += int(r["success"] and (not base["success"] or r[value] < base[value]))
+            ratio = paired_ratio_ci(a, b)
+            line += f"{ratio[0]:.2f} [{ratio[1]:.2f}, {ratio[2]:.2f}] | {better}/{len(a)} |"
+        out.append(line)
+    return "\n".join(out)
+
+
 def markdown_transfer(records: Sequence[dict[str, Any]], experiment: str, tau: float, curve: str) -> str:
     rows = transfer_rows(records, experiment, tau)
     has_c = any("C" in r for r in rows)
@@ -58,12 +98,15 @@ def markdown_transfer(records: Sequence[dict[str, Any]], experiment: str, tau: f
         if has_c:
             line += (f" {r['C'][0]:+.3f} | {r['C_positive']}/{r['pairs']} |" if "C" in r else " - | - |")
         if has_d:
-            line += (f" {r['D_max']:.2f} | {r['similar_runs']}/{r['pairs']} |" if "D_max" in r else " - | - |")
+            line += (f" {r['D_max']:.2f} | {r['similar_runs']}/{r['pairs']} |" if "D_max" in r
+                     else " - | - |")
         out.append(line)
     return "\n".join(out)
 
 
 TAUS = {"gridworld": 10.0, "cartpole": 25.0, "prosthesis": 6.0}
+BUDGETS = {"prosthesis": 200.0, "gridworld": 200.0}
+"""Where a failed run is counted at the budget in the pooled mean (gait cycles, episodes)."""
 CURVES = {"gridworld": "return", "cartpole": "trial length", "prosthesis": "phases in tolerance"}
 VALUES = {"gridworld": [("episodes", "episodes")],
           "cartpole": [("samples", "samples"), ("samples_before", "samples before the last trial")],
@@ -81,6 +124,8 @@ def report(path: str | Path) -> str:
             recs = [r for r in records if r.get("knowledge", "source") == "source"]
             for value, label in VALUES[exp]:
                 parts.append(f"#### {exp}: {label} ({f})\n\n" + markdown_summary(recs, exp, value, label))
+            parts.append(f"#### {exp}: all targets pooled ({f})\n\n"
+                         + markdown_pooled(recs, exp, VALUES[exp][0][0], BUDGETS.get(exp), VALUES[exp][0][1]))
             parts.append(f"#### {exp}: transfer measures vs naive ({f})\n\n"
                          + markdown_transfer(recs, exp, TAUS[exp], CURVES[exp]))
             oracle = [r for r in records if r.get("knowledge") == "oracle" or

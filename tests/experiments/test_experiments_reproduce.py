@@ -1,0 +1,60 @@
+"""The committed results are the code's: a few of their runs, re-run from their recorded
+(config, seed), give the same record. (If the method changes on purpose, the full runs under
+results/ have to be made again; this test says so.)"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2] / "results"
+
+
+def _load(name: str) -> tuple[list[dict], dict]:
+    folder = ROOT / name
+    if not (folder / "results.json").exists():
+        pytest.skip(f"no committed results in {folder}")
+    records = json.loads((folder / "results.json").read_text())
+    return records, json.loads((folder / "results.meta.json").read_text())
+
+
+def _shortest(records: list[dict], experiment: str, method: str) -> dict:
+    recs = [r for r in records if r["experiment"] == experiment and r["method"] == method]
+    return min(recs, key=lambda r: r["samples"])
+
+
+@pytest.mark.parametrize("method", ["naive", "rlks", "pbrs"])
+def test_cartpole_runs_reproduce(method: str) -> None:
+    from rlks_ros.experiments.cartpole import run_one
+
+    records, meta = _load("cartpole")
+    rec = _shortest(records, "cartpole", method)
+    again = run_one(rec["method"], rec["alpha0"], rec["target"], rec["run"], rec["seed"], meta["config"])
+    assert again["trial_lengths"] == rec["trial_lengths"]
+    assert np.allclose(again["probe_q"], rec["probe_q"], rtol=0, atol=1e-12)
+
+
+def test_prosthesis_run_reproduces() -> None:
+    from rlks_ros.experiments.prosthesis import run_one
+
+    records, meta = _load("prosthesis")
+    rec = _shortest(records, "prosthesis", "rlks")
+    again = run_one(rec["method"], rec["alpha0"], rec["target"], rec["run"], rec["seed"], meta["config"])
+    assert again["samples"] == rec["samples"]
+    assert again["in_tolerance_phases"] == rec["in_tolerance_phases"]
+    assert np.allclose(again["final_impedance"], rec["final_impedance"], rtol=1e-12, atol=0)
+
+
+def test_gridworld_run_reproduces() -> None:
+    from rlks_ros.experiments import gridworld as gw
+
+    records, meta = _load("gridworld")
+    rec = next(r for r in records if r["method"] == "rlks" and r["target"] == "wind")
+    pair = gw.select_pair("wind", gw.GridworldConfig(**meta["config"]), max(meta["args"]["alphas"]),
+                          meta["args"]["seed"])
+    again = gw.run_one(rec["method"], rec["alpha0"], rec["target"], rec["run"], rec["seed"], meta["config"],
+                       pair)
+    assert again["curve"] == rec["curve"]
