@@ -226,17 +226,9 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
 def build_jobs(methods: list[str], alphas: list[float], targets: list[float], runs: int, seed: int,
                cfg: CartPoleConfig) -> list[dict[str, Any]]:
     """One job per (method, alpha0, target, run); the run seed is shared across methods."""
-    from .common import run_seed
+    from .common import expand_jobs
 
-    jobs = []
-    conf = cfg.to_dict()
-    for target in targets:
-        for run in range(runs):
-            s = run_seed(seed, run)
-            for method in methods:
-                for a in (alphas if method == "rlks" else [None]):
-                    jobs.append({"method": method, "alpha0": a, "target": target, "run": run,
-                                 "seed": s, "config": conf})
+    jobs = expand_jobs(methods, alphas, targets, runs, seed, config=cfg.to_dict())
     # long jobs first keeps both workers busy to the end
     jobs.sort(key=lambda j: -j["target"])
     return jobs

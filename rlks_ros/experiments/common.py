@@ -28,6 +28,7 @@ from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci, rate_ci
 __all__ = [
     "METHODS",
     "run_seed",
+    "expand_jobs",
     "method_label",
     "run_jobs",
     "save_results",
@@ -52,6 +53,21 @@ def run_seed(seed: int, run: int) -> int:
     their initial weights and initial states (paired comparisons).
     """
     return int(np.random.SeedSequence([seed, run]).generate_state(1)[0])
+
+
+def expand_jobs(methods: Sequence[str], alphas: Sequence[float], targets: Sequence[Any], runs: int,
+                seed: int, **fields: Any) -> list[dict[str, Any]]:
+    """One job per (target, run, method, alpha0): rlks once per alpha_0, every other method once;
+    the run seed is shared across methods and targets (`run_seed`). `fields` go into every job."""
+    jobs = []
+    for target in targets:
+        for run in range(runs):
+            s = run_seed(seed, run)
+            for method in methods:
+                for a in (alphas if method == "rlks" else [None]):
+                    jobs.append({"method": method, "alpha0": a, "target": target, "run": run, "seed": s,
+                                 **fields})
+    return jobs
 
 
 def method_label(method: str, alpha0: float | None) -> str:

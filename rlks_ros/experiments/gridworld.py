@@ -26,7 +26,13 @@ import numpy as np
 
 from rlks_ros.core.knowledge import QTableKnowledge, q_learning_table
 from rlks_ros.core.shaping import KnowledgeShaper, PotentialShaper, PowerSchedule
-from rlks_ros.core.tabular import TabularAgent, TabularConfig, TabularMDP, shaped_value_iteration
+from rlks_ros.core.tabular import (
+    TabularAgent,
+    TabularConfig,
+    TabularMDP,
+    knowledge_q_table,
+    shaped_value_iteration,
+)
 from rlks_ros.core.transfer import exact_benefit, exact_similarity, time_to_threshold
 from sim_nodes.gridworld import (
     GridworldTask,
@@ -110,11 +116,6 @@ def target_mdp(task: GridworldTask) -> TabularMDP:
     return TabularMDP(*task.model())
 
 
-def knowledge_table(kn: QTableKnowledge, n_states: int) -> np.ndarray:
-    s = np.repeat(np.arange(n_states), 4)
-    return kn.value(s, np.tile(np.arange(4), n_states)).reshape(n_states, 4)
-
-
 def select_pair(change: str, cfg: GridworldConfig, alpha0: float, seed: int) -> dict[str, Any]:
     """Draw tasks, learn each source, compute D for all pairs, pick the most similar pair."""
     rng = np.random.default_rng(seed)
@@ -126,7 +127,7 @@ def select_pair(change: str, cfg: GridworldConfig, alpha0: float, seed: int) -> 
     for j, t in enumerate(targets):
         mdp = target_mdp(t)
         for i, (s, kn) in enumerate(zip(sources, kns, strict=True)):
-            table = knowledge_table(mapped(kn, s, t), t.n_states)
+            table = knowledge_q_table(mapped(kn, s, t), t.n_states, 4)
             d = exact_similarity(mdp, table, sched, cfg.gamma, cfg.dp_iterations)
             D[i, j], D_abs[i, j] = d.max(), np.abs(d).mean()
     # most similar: smallest max D (Definition 2); many pairs tie at alpha_0 x the goal reward
@@ -135,7 +136,7 @@ def select_pair(change: str, cfg: GridworldConfig, alpha0: float, seed: int) -> 
     src, tgt = sources[i], targets[j]
     kn = mapped(kns[i], src, tgt)
     mdp = target_mdp(tgt)
-    table = knowledge_table(kn, tgt.n_states)
+    table = knowledge_q_table(kn, tgt.n_states, 4)
     C = exact_benefit(mdp, table, sched, cfg.gamma, 0, cfg.horizon)
     s0 = tgt.index(tgt.start)
     optimal_value = shaped_value_iteration(mdp, cfg.gamma, cfg.dp_iterations)[-1][s0].min()
@@ -208,17 +209,10 @@ def _task_from(d: dict[str, Any]) -> GridworldTask:
 
 def build_jobs(methods: list[str], alphas: list[float], changes: list[str], runs: int, seed: int,
                cfg: GridworldConfig, pairs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    from .common import run_seed
+    from .common import expand_jobs
 
-    jobs = []
-    for change in changes:
-        for run in range(runs):
-            s = run_seed(seed, run)
-            for method in methods:
-                for a in (alphas if method == "rlks" else [None]):
-                    jobs.append({"method": method, "alpha0": a, "target": change, "run": run,
-                                 "seed": s, "config": asdict(cfg), "pair": pairs[change]})
-    return jobs
+    return [{**job, "pair": pairs[job["target"]]}
+            for job in expand_jobs(methods, alphas, changes, runs, seed, config=asdict(cfg))]
 
 
 def run_one_job(**job: Any) -> dict[str, Any]:

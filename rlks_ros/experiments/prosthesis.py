@@ -177,18 +177,9 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
 
 def build_jobs(methods: list[str], alphas: list[float], targets: list[float], runs: int, seed: int,
                cfg: ProsthesisConfig) -> list[dict[str, Any]]:
-    from .common import run_seed
+    from .common import expand_jobs
 
-    conf = cfg.to_dict()
-    jobs = []
-    for target in targets:
-        for run in range(runs):
-            s = run_seed(seed, run)
-            for method in methods:
-                for a in (alphas if method == "rlks" else [None]):
-                    jobs.append({"method": method, "alpha0": a, "target": target, "run": run,
-                                 "seed": s, "config": conf})
-    return jobs
+    return expand_jobs(methods, alphas, targets, runs, seed, config=cfg.to_dict())
 
 
 def trajectory_jobs(methods: list[str], alphas: list[float], seed: int, cfg: ProsthesisConfig,
