@@ -71,6 +71,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--no-trajectories", action="store_true", help="skip the Fig. 7 runs")
     pr.add_argument("--schedule", default=None, metavar="NAME[:PARAM]",
                     help="alpha schedule of rlks/pbrs, e.g. power (default) or exponential:50 (half-life)")
+    pr.add_argument("--learner", choices=["fixed", "paper"], default="fixed",
+                    help="the learner's settings: fixed (default) or paper (the paper-literal dHDP)")
 
     pl = sub.add_parser("plot", help="redraw the figures of a results.json")
     pl.add_argument("results", type=Path)
@@ -171,7 +173,9 @@ def _dispatch(args: argparse.Namespace) -> int:
         from rlks_ros.experiments.common import METHODS
         from rlks_ros.experiments.runner import run_prosthesis
 
-        cfg = pr.ProsthesisConfig()
+        from rlks_ros.tuning.learner import TunerConfig
+
+        cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner))
         if args.quick:
             cfg = replace(cfg, max_cycles=30, source_samples=15)
         if args.max_cycles:

@@ -6,11 +6,11 @@ as the executor allows). Latched topics (recorded with a transient_local publish
 transient_local again, so a tuner (whose plant subscriptions ask for transient_local) matches.
 
 ``rlks replay BAG --retune`` (:func:`retune`) runs the recorded gait_features through a fresh
-:class:`~rlks_ros.nodes.tuner.TuningLoop` built from the bag's ``rlks_session`` metadata (tuner
-parameters, seed, prescribed impedance, the ImpedanceTuner settings, feature limits) and compares
-its commands with the recorded impedance_command messages. Determinism: the loop is the tuner
-node's own logic; knowledge answers come from the knowledge file embedded in the bag
-(``rlks_knowledge``) through the server's own function (``knowledge_values``), and only for the
+:class:`~rlks_ros.tuning.loop.TuningLoop` built from the bag's ``rlks_session`` metadata (the
+loop's settings: learner, task, safety limits, seed; the prescribed impedance) and compares its
+commands with the recorded impedance_command messages. Determinism: the loop is the tuner
+node's own; knowledge answers come from the knowledge file embedded in the bag
+(``rlks_knowledge``) through the server's own function (``values_by_agent``), and only for the
 cycles whose recorded tuner_status says knowledge was used (an answer that was late or missing in
 the session is missing in the replay too); ``paused`` flags and the ``[reset]``/``[rejected]``
 tags of the status messages replay the operator's actions, ``[device]`` a resynchronisation to
@@ -159,10 +159,9 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
 
     from rlks_ros.bag import read_messages
     from rlks_ros.nodes.common import APPLIED, COMMAND, FEATURES, STATUS, decode, impedance_from_msg
-    from rlks_ros.nodes.knowledge_server import knowledge_values
-    from rlks_ros.nodes.tuner import FeatureLimits, TunerNodeConfig, TuningLoop, features_from_msg
+    from rlks_ros.nodes.tuner import TunerNodeConfig
     from rlks_ros.session import knowledge_from_metadata
-    from rlks_ros.tuning import TunerConfig
+    from rlks_ros.tuning.loop import LoopConfig, TuningLoop, answer_query, features_from_msg
 
     meta = read_metadata(path)
     if "rlks_session" not in meta:
@@ -171,7 +170,6 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
     tcfg = json.loads(sess["tuner"])
     tcfg["prescribed_impedance"] = tuple(tcfg.get("prescribed_impedance") or ())
     cfg = TunerNodeConfig(**tcfg)
-    limits = FeatureLimits.from_dict(json.loads(sess["feature_limits"]))
     ns = sess.get("namespace", "")
     notes: list[str] = []
     if knowledge is None and "rlks_knowledge" in meta:
@@ -211,16 +209,13 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
             device.setdefault(msg[0], []).append(msg[1])
     seen: dict[int, int] = {}
 
-    core = None
-    if "tuner_core" in sess:
-        try:
-            core = TunerConfig.from_dict(json.loads(sess["tuner_core"]))
-        except (TypeError, ValueError, KeyError) as exc:
-            notes.append(f"recorded tuner settings not readable by this version ({exc}): current defaults")
-        else:
-            if core != cfg.tuner_config():
-                notes.append("the tuner core's defaults changed since the recording: using the recorded ones")
-    loop = TuningLoop(cfg.prescribed(), cfg, limits, core=core)
+    if "loop" not in sess:
+        raise ValueError(f"{path}: no recorded loop settings ('loop' in rlks_session): recorded by an "
+                         "older version; re-record the session")
+    loop_cfg = LoopConfig.from_dict(json.loads(sess["loop"]))
+    if loop_cfg != cfg.loop_config(loop_cfg.task):
+        notes.append("the tuner's defaults changed since the recording: using the recorded settings")
+    loop = TuningLoop(cfg.prescribed(), loop_cfg, uses_knowledge=cfg.alpha0 > 0)
     loop.set_initial(first_applied)
     retuned: dict[int, np.ndarray] = {}
     last_cycle = None
@@ -255,7 +250,7 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
                 if knowledge is None:
                     raise ValueError(f"{path}: cycle {sample.cycle} used knowledge, and the bag "
                                      "holds none: pass it with --knowledge")
-                values = knowledge_values(knowledge, *step.query)
+                values = answer_query(knowledge, step)
                 k_cycles += 1
             elif step.query is None and final.knowledge_available:
                 notes.append(f"cycle {sample.cycle}: recorded with knowledge, the retune asks none")

@@ -10,9 +10,9 @@ records gait_features, impedance_command, applied_impedance and tuner_status to
 first message (so a killed session's bag has them too):
 
 - ``rlks_session``: ``config`` (the session), ``tuner`` (the tuner node's parameters, with the
-  prescribed impedance written out), ``tuner_core`` (the ImpedanceTuner settings: networks,
-  learning rates, exploration noise), ``gait_sim``, ``feature_limits``, ``namespace``,
-  ``knowledge_version``, ``created``;
+  prescribed impedance written out), ``loop`` (the tuning loop's settings: the learner's networks,
+  learning rates and exploration, the task's cost, success rule and feature spec, the safety
+  limits, the seed), ``gait_sim``, ``namespace``, ``knowledge_version``, ``created``;
 - ``rlks_knowledge``: ``version`` and ``npz_base64``, the knowledge file itself, so
   ``rlks replay --retune`` answers exactly what the server answered.
 
@@ -150,17 +150,14 @@ def knowledge_from_metadata(record: dict[str, str]) -> Any:
 
 def write_session_metadata(recorder: Any, tuner_cfg: Any, knowledge: Any = None, *, namespace: str = "",
                            config: dict[str, Any] | None = None, gait_sim: dict[str, Any] | None = None,
-                           limits: Any = None) -> None:
+                           task: Any = None) -> None:
     """The ``rlks_session`` (and, with knowledge, ``rlks_knowledge``) metadata records that make a
     bag re-tunable (module docstring); ``recorder`` is a Recorder node or an McapBagWriter."""
-    from rlks_ros.nodes.tuner import FeatureLimits
-
     recorder.add_metadata("rlks_session", {
         "config": json.dumps(config or {}, sort_keys=True),
         "tuner": json.dumps(tuner_cfg.to_dict(), sort_keys=True),
-        "tuner_core": json.dumps(tuner_cfg.tuner_config().to_dict(), sort_keys=True),
+        "loop": json.dumps(tuner_cfg.loop_config(task).to_dict(), sort_keys=True),
         "gait_sim": json.dumps(gait_sim or {}, sort_keys=True),
-        "feature_limits": json.dumps((limits or FeatureLimits.default()).to_dict()),
         "namespace": namespace,
         "knowledge_version": knowledge.fingerprint() if knowledge is not None else "",
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -359,12 +356,12 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
 
+    from rlks_ros.contract import prescribed_impedance
     from rlks_ros.nodes.common import LATCHED_TOPICS
     from rlks_ros.nodes.knowledge_server import KnowledgeServer, describe_knowledge, load_or_build
     from rlks_ros.nodes.recorder import Recorder, RecorderConfig
     from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
     from sim_nodes.gait_node import GaitSim, GaitSimConfig
-    from sim_nodes.prosthesis.prescribed import prescribed_impedance
 
     cfg = cfg or SessionConfig()
     path = bag_path(cfg.bag)
@@ -494,7 +491,7 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
     else:
         lines.append("  no success within the run")
     if r.final_errors is not None:
-        from rlks_ros.tuning import PHASES
+        from rlks_ros.contract import PHASE_NAMES as PHASES
 
         parts = [f"{ph} {np.rad2deg(e[0]):+.2f} deg {1e3 * e[1]:+.0f} ms"
                  for ph, e in zip(PHASES, r.final_errors, strict=True)]
@@ -531,6 +528,7 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
     from rclpy.executors import SingleThreadedExecutor
     from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 
+    from rlks_ros.contract import FeatureSpec, prescribed_impedance
     from rlks_ros.nodes.common import (
         APPLIED,
         COMMAND,
@@ -541,8 +539,7 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
         fill_impedance,
     )
     from rlks_ros.nodes.knowledge_server import KnowledgeServer
-    from rlks_ros.nodes.tuner import FeatureLimits, Tuner, TunerNodeConfig
-    from sim_nodes.prosthesis.prescribed import prescribed_impedance
+    from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
 
     own = context is None
     if own:
@@ -550,7 +547,7 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
         rclpy.init(context=context, domain_id=domain_id)
     ex = SingleThreadedExecutor(context=context)
     rng = np.random.default_rng(seed)
-    bounds = FeatureLimits.default().failure_bounds
+    bounds = FeatureSpec().failure_bounds
     latencies: list[float] = []
     used: list[bool] = []
     state = {"cycle": 0, "t": 0.0}

@@ -14,8 +14,9 @@ Topics (relative names; QoS in :mod:`rlks_ros.nodes.common`):
 On start-up it runs a first cycle at its initial impedance (``initial_impedance``, else the
 prescribed impedance x (1 + U(-init_noise, init_noise)) drawn with ``seed``) and publishes it.
 ``fell`` is true when the walker failed (fall, buckle, timeout, missing phase, ...) or a
-failure bound was crossed (``failure_reason`` "bound:STF.peak,..."). A walker failure rebuilds
-the walker before the next cycle, warmed up with the next commanded impedance: it keeps walking.
+failure bound was crossed (``failure_reason`` "bound:STF.peak,..."). The plant is
+`sim_nodes.prosthesis.plant.GaitPlant` (the experiments run the same): a walker failure rebuilds
+the walker before the next cycle, warmed up with the next commanded impedance, so it keeps walking.
 
 Pacing: ``real_time_factor`` 0 runs a cycle as soon as its command arrives; r > 0 lets a cycle
 start no earlier than (simulated duration of the previous cycle) / r after the previous one
@@ -36,6 +37,7 @@ import numpy as np
 from rclpy.node import Node
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 
+from rlks_ros.contract import prescribed_impedance, validate_impedance
 from rlks_ros.nodes.common import (
     APPLIED,
     COMMAND,
@@ -51,11 +53,9 @@ from rlks_ros.nodes.common import (
     param,
     spin_node,
 )
-from sim_nodes.prosthesis import FeatureSpec, ProsthesisWalker, prescribed_impedance, validate_impedance
+from sim_nodes.prosthesis.plant import GaitPlant
 
 __all__ = ["GaitSimConfig", "GaitSim", "initial_impedance", "main"]
-
-PHASES = ("STF", "STE", "SWF", "SWE")
 
 
 @dataclass(frozen=True)
@@ -100,11 +100,8 @@ class GaitSim(Node):
                  **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
         self.cfg: GaitSimConfig = declare_config(self, config or GaitSimConfig())
-        self.spec = FeatureSpec()
         self.initial = initial_impedance(self.cfg)
-        self._walker = ProsthesisWalker(self.cfg.body_weight)
-        self._walker.reset(self.initial)
-        self._needs_reset = False
+        self.plant = GaitPlant(self.cfg.body_weight, self.initial)
         self._impedance = self.initial.copy()
         self._cycle = -1  # last published cycle
         self._pending: tuple[np.ndarray, int] | None = None
@@ -200,30 +197,11 @@ class GaitSim(Node):
         imp, _answered = self._pending
         self._pending = None
         t0 = time.monotonic()
-        cpu0 = time.process_time()
-        if self._needs_reset:
-            self._walker.reset(imp)
-            self._needs_reset = False
-        try:
-            res = self._walker.run_cycle(imp)
-            features = np.asarray(res.features, dtype=np.float64)
-            walker_failed, reason, sim_duration = bool(res.failed), str(res.reason), float(res.duration_s)
-        except Exception as exc:  # noqa: BLE001 - a simulator error is reported as a failure
-            features = np.zeros((4, 2))
-            walker_failed, reason, sim_duration = True, f"simulator error: {exc}", 0.0
-        self.cycle_cpu_s += time.process_time() - cpu0
-        if not np.all(np.isfinite(features)):  # never sent: a NaN would only confuse the tuner
-            features = np.where(np.isfinite(features), features, 0.0)
-            walker_failed, reason = True, reason or "non_finite"
-        errors = features - self.spec.targets
-        bad = np.abs(errors) >= self.spec.failure_bounds
-        if walker_failed:
-            self._needs_reset = True
+        res = self.plant.run(imp)
+        self.cycle_cpu_s += res.cpu_s
+        if res.walker_failed:
             self.falls += 1
-        elif bad.any():
-            reason = "bound:" + ",".join(f"{PHASES[i]}.{('peak', 'duration')[j]}"
-                                         for i, j in np.argwhere(bad))
-        fell = walker_failed or bool(bad.any())
+        features, errors, fell, reason = res.features, res.errors, res.fell, res.reason
         self._impedance = imp
         self._cycle += 1
         self.cycles += 1
@@ -244,15 +222,15 @@ class GaitSim(Node):
         msg.body_weight = float(self.cfg.body_weight)
         self._applied_pub.publish(applied)
         self._features_pub.publish(msg)
-        if walker_failed:
+        if res.walker_failed:
             self.get_logger().info(f"cycle {self._cycle}: walker failed ({reason}); it restarts")
         rtf = self.cfg.real_time_factor
-        self._next_due = t0 + (sim_duration if sim_duration > 0 else 1.0) / rtf if rtf > 0 else 0.0
+        self._next_due = t0 + (res.duration_s if res.duration_s > 0 else 1.0) / rtf if rtf > 0 else 0.0
 
     def destroy_node(self) -> None:
         self._stopped = True
-        if getattr(self, "_walker", None) is not None:
-            self._walker.close()
+        if getattr(self, "plant", None) is not None:
+            self.plant.close()
         super().destroy_node()
 
 

@@ -23,10 +23,17 @@ __all__ = ["actor_forward", "critic_forward", "critic_cycles", "actor_cycles", "
 
 @njit(cache=True)
 def _limit(w: np.ndarray, limit: float) -> None:
-    """Si & Wang's normalisation: divide a layer by its largest |weight| once that exceeds `limit`."""
+    """Keep a layer's largest |weight| at most |limit|. limit > 0: Si & Wang's normalisation,
+    the layer is divided by its largest |weight| once that exceeds the limit (back to 1);
+    limit < 0: the layer is scaled back to |limit| instead (its largest |weight| becomes |limit|),
+    which keeps the network's range when the limit is above 1."""
     big = np.max(np.abs(w))
-    if big > limit:
-        w /= big
+    lim = abs(limit)
+    if big > lim:
+        if limit > 0:
+            w /= big
+        else:
+            w *= lim / big
 
 
 @njit(cache=True)
@@ -179,3 +186,37 @@ def q_batch(Wc1: np.ndarray, Wc2: np.ndarray, X: np.ndarray, U: np.ndarray,
             xn[i] = X[r, i] / scale[i]
         out[r] = critic_forward(Wc1, Wc2, xn, U[r], h)
     return out
+
+
+@njit(cache=True)
+def critic_step(Wc1: np.ndarray, Wc2: np.ndarray, x: np.ndarray, u: np.ndarray, target: float,
+                lr: float, limit: float) -> float:
+    """One gradient step of `critic_cycles` (eqs. 75-76) toward a fixed target; returns e_c."""
+    e, _ = critic_cycles(Wc1, Wc2, x, u, target, lr, 1, -1.0, limit)
+    return e
+
+
+@njit(cache=True)
+def replay_sweep(Wc1: np.ndarray, Wc2: np.ndarray, Wa1: np.ndarray, Wa2: np.ndarray,
+                 X: np.ndarray, U: np.ndarray, C: np.ndarray, X1: np.ndarray, T: np.ndarray,
+                 order: np.ndarray, gamma: float, lr_c: float, lr_a: float, actor_tol: float,
+                 limit: float) -> None:
+    """One pass over stored transitions in `order`: for each, one critic step toward
+    C + gamma Q_hat(x1, pi(x1)) (no bootstrap when T), then one actor step (eq. 77) at x1
+    (at x when T). X, X1 normalised states (K, n); U (K, m); C, T (K,)."""
+    ha = Wa1.shape[0]
+    m = Wa2.shape[0]
+    hc = Wc1.shape[0]
+    g = np.empty(ha)
+    u1 = np.empty(m)
+    h = np.empty(hc)
+    for r in order:
+        target = C[r]
+        if T[r] == 0.0:
+            actor_forward(Wa1, Wa2, X1[r], g, u1)
+            target += gamma * critic_forward(Wc1, Wc2, X1[r], u1, h)
+        critic_step(Wc1, Wc2, X[r], U[r], target, lr_c, limit)
+        if T[r] == 0.0:
+            actor_cycles(Wa1, Wa2, Wc1, Wc2, X1[r], lr_a, 1, actor_tol, limit)
+        else:
+            actor_cycles(Wa1, Wa2, Wc1, Wc2, X[r], lr_a, 1, actor_tol, limit)

@@ -77,11 +77,27 @@ class DHDPConfig:
     init_range: float = 0.1
     """Initial weights are drawn from U(-init_range, init_range)."""
     weight_limit: float = 1.5
-    """A layer whose largest |weight| exceeds this is divided by that largest |weight|."""
+    """A layer whose largest |weight| exceeds this is rescaled (see `weight_limit_mode`)."""
+    weight_limit_mode: Literal["unit", "limit"] = "unit"
+    """'unit': Si & Wang's rule, the layer is divided by its largest |weight| (back to 1);
+    'limit': it is scaled back to the limit (its largest |weight| becomes `weight_limit`)."""
     state_scale: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
     """Network inputs are x / state_scale (the physical units of the state stay outside)."""
+    actor_at_failure: bool = False
+    """At a terminal step, also run the actor cycles at x_k, where the failing action was taken,
+    with the critic that has just learned the failure (dHDP skips the actor there, so an actor
+    that repeats a failing action after a restart never learns it)."""
     alpha_index: Literal["trial", "step"] = "trial"
     """What the iteration index i of alpha_i counts: trials (default) or time steps."""
+    replay_passes: int = 0
+    """After each online iteration, this many passes (in random order) over every transition
+    seen so far, each a single critic step toward R' + gamma Q_hat(x', pi(x')) and a single actor
+    step (eq. 77). 0 = dHDP as Si & Wang (learns from the latest transition only)."""
+    replay_capacity: int = 1000
+    """Most transitions kept for replay (oldest dropped)."""
+    replay_budget: int = 0
+    """When > 0, at most this many replayed transitions per agent and iteration: the passes drop
+    to max(1, replay_budget // stored) as the memory fills (bounds the time of an update)."""
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DHDPConfig:
@@ -98,8 +114,15 @@ class DHDPConfig:
             raise ValueError(f"state_scale = {self.state_scale!r}: every entry must be > 0")
         if not 0.0 < self.gamma < 1.0:
             raise ValueError(f"gamma = {self.gamma!r} is not allowed: it must lie in (0, 1)")
+        if self.weight_limit_mode not in ("unit", "limit"):
+            raise ValueError(f"weight_limit_mode = {self.weight_limit_mode!r}: choose 'unit' or 'limit'")
+        if not (np.isfinite(self.weight_limit) and self.weight_limit > 0):
+            raise ValueError(f"weight_limit = {self.weight_limit!r} must be > 0")
         if self.alpha_index not in ("trial", "step"):
             raise ValueError(f"alpha_index = {self.alpha_index!r}: choose 'trial' or 'step'")
+        if self.replay_passes < 0 or self.replay_capacity < 1 or self.replay_budget < 0:
+            raise ValueError(f"replay_passes = {self.replay_passes!r} must be >= 0 and replay_capacity = "
+                             f"{self.replay_capacity!r} >= 1")
         for name in ("critic_hidden", "actor_hidden", "state_dim", "action_dim", "lr_decay_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 1")
@@ -181,6 +204,13 @@ class DHDP:
         self.trials = np.zeros(n_agents, dtype=np.int64)
         self.steps = np.zeros(n_agents, dtype=np.int64)
         self.info = StepInfo()
+        cap = config.replay_capacity if config.replay_passes else 0
+        self._buf = {"x": np.zeros((n_agents, cap, n)), "u": np.zeros((n_agents, cap, m)),
+                     "c": np.zeros((n_agents, cap)), "x1": np.zeros((n_agents, cap, n)),
+                     "t": np.zeros((n_agents, cap))}
+        self._buf_n = 0
+        self._replay_rng = np.random.default_rng(
+            np.random.SeedSequence([0 if seed is None else int(seed), 11]))
 
     # ------------------------------------------------------------------ networks
     def _views(self) -> None:
@@ -301,6 +331,7 @@ class DHDP:
         xn = x / self._scale
         xn1 = x_next / self._scale
         lr_c, lr_a = self._lr(c.lr_critic), self._lr(c.lr_actor)
+        limit = c.weight_limit if c.weight_limit_mode == "unit" else -c.weight_limit  # kernel convention
         q_next = np.empty(B)
         e = np.zeros(B)
         u_next = u_pre.copy()
@@ -313,21 +344,49 @@ class DHDP:
             if not learn:
                 continue
             e[b], used = K.critic_cycles(Wc1, Wc2, xn[b], u[b], target, lr_c[b], c.critic_cycles,
-                                         c.critic_tol, c.weight_limit)
+                                         c.critic_tol, limit)
             cc = max(cc, used)
             if terminal[b]:
+                if c.actor_at_failure:
+                    used = K.actor_cycles(Wa1, Wa2, Wc1, Wc2, xn[b], lr_a[b], c.actor_cycles,
+                                          c.actor_tol, limit)
+                    ac = max(ac, used)
                 continue
             used = K.actor_cycles(Wa1, Wa2, Wc1, Wc2, xn1[b], lr_a[b], c.actor_cycles,
-                                  c.actor_tol, c.weight_limit)
+                                  c.actor_tol, limit)
             ac = max(ac, used)
             if used:
                 u_next[b] = K.act_batch(Wa1, Wa2, x_next[b:b + 1], self._scale)[0]
+        if learn and c.replay_passes:
+            self._replay(xn, u, shaped, xn1, terminal, lr_c, lr_a, limit)
+            for b in range(B):
+                if not terminal[b]:
+                    u_next[b] = K.act_batch(W["Wa1"][b], W["Wa2"][b], x_next[b:b + 1], self._scale)[0]
         self.trial_steps += 1
         self.steps += 1
         self.info = StepInfo(q=q_next, critic_error=e, shaped_cost=shaped,
                              shaping=np.zeros(B) if shaping is None else np.asarray(shaping, dtype=float),
                              critic_cycles=cc, actor_cycles=ac, alpha=alpha)
         return u_next
+
+    def _replay(self, xn: np.ndarray, u: np.ndarray, cost: np.ndarray, xn1: np.ndarray,
+                terminal: np.ndarray, lr_c: np.ndarray, lr_a: np.ndarray, limit: float) -> None:
+        """Store this step's transitions and run the replay passes (`replay_passes`)."""
+        c, buf = self.config, self._buf
+        cap = c.replay_capacity
+        k = self._buf_n % cap
+        buf["x"][:, k], buf["u"][:, k], buf["c"][:, k] = xn, u, cost
+        buf["x1"][:, k], buf["t"][:, k] = xn1, terminal.astype(np.float64)
+        self._buf_n += 1
+        n = min(self._buf_n, cap)
+        W = self._np
+        passes = c.replay_passes if c.replay_budget <= 0 else min(c.replay_passes, max(1, c.replay_budget // n))
+        for _ in range(passes):
+            order = self._replay_rng.permutation(n)
+            for b in range(self.B):
+                K.replay_sweep(W["Wc1"][b], W["Wc2"][b], W["Wa1"][b], W["Wa2"][b], buf["x"][b], buf["u"][b],
+                               buf["c"][b], buf["x1"][b], buf["t"][b], order, c.gamma, lr_c[b], lr_a[b],
+                               c.actor_tol, limit)
 
     def fit_critic(self, x: np.ndarray, u: np.ndarray, targets: np.ndarray, epochs: int = 500,
                    lr: float = 0.05, agent: int = 0) -> float:
@@ -353,7 +412,7 @@ class DHDP:
                 w = self._np[k][agent]
                 big = np.max(np.abs(w))
                 if big > self.config.weight_limit:
-                    w /= big
+                    w *= (1.0 if self.config.weight_limit_mode == "unit" else self.config.weight_limit) / big
         return float(loss.detach())
 
     # ------------------------------------------------------------------ weights

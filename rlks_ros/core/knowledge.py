@@ -39,6 +39,7 @@ __all__ = [
     "QTableKnowledge",
     "ModelRolloutKnowledge",
     "SquaredNextStateKnowledge",
+    "values_by_agent",
     "PerAgentKnowledge",
     "monte_carlo_table",
     "q_learning_table",
@@ -408,6 +409,36 @@ class PerAgentKnowledge(KnowledgeSource):
             settings["sources"].append({"kind": src.kind, "settings": sset, "meta": src.meta})
             arrays.update({f"a{a}.{k}": v for k, v in sarr.items()})
         return settings, arrays
+
+
+def values_by_agent(knowledge: KnowledgeSource, states: np.ndarray, actions: np.ndarray | None,
+                    agents: np.ndarray | None, kind: str = "value") -> np.ndarray:
+    """Unweighted Q'(x, u) (kind 'value') or V'(x) = min_u Q'(x, u) (kind 'state_value') per row:
+    the row's agent's own source for a `PerAgentKnowledge` (rows grouped by ``agents``), the one
+    source otherwise. A knowledge server, a replay and an offline run all answer with this
+    function, so their values agree bit for bit."""
+    if kind not in ("value", "state_value"):
+        raise ValueError(f"kind = {kind!r} is not allowed: 'value' or 'state_value'")
+    states = np.asarray(states, dtype=np.float64)
+    acts = None if actions is None else np.asarray(actions, dtype=np.float64)
+    if kind == "value" and acts is None:
+        raise ValueError("Q'(x, u) needs actions")
+
+    def one(src: KnowledgeSource, rows: np.ndarray | slice) -> np.ndarray:
+        if kind == "value":
+            return np.asarray(src.value(states[rows], acts[rows]), dtype=np.float64)
+        return np.asarray(src.state_value(states[rows]), dtype=np.float64)
+
+    if not isinstance(knowledge, PerAgentKnowledge) or agents is None or len(agents) == 0:
+        return one(knowledge, slice(None))
+    agents = np.asarray(agents, dtype=np.int64)
+    out = np.empty(states.shape[0])
+    for a in np.unique(agents):
+        if not 0 <= a < len(knowledge):
+            raise ValueError(f"agent/phase = {int(a)} is not allowed: use 0..{len(knowledge) - 1}")
+        rows = np.flatnonzero(agents == a)
+        out[rows] = one(knowledge.sources[int(a)], rows)
+    return out
 
 
 @dataclass

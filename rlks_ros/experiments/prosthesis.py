@@ -1,17 +1,22 @@
 """Knee-prosthesis impedance tuning across body weights (paper Section VII-C, Figs. 6 and 7).
 
-Source subject: body weight 0.10; targets 0.08 .. 0.12. Per run, on `ProsthesisTuningEnv`
-(one step = one gait cycle, initial impedance = prescribed x (1 + U(-noise, noise))):
+Source subject: body weight 0.10; targets 0.08 .. 0.12. Every run drives the one tuning loop
+(`rlks_ros.tuning.loop.TuningLoop`, the tuner node's) with the simulated subject
+(`sim_nodes.prosthesis.plant.GaitPlant`, the gait node's) in process; the initial impedance is
+prescribed x (1 + U(-noise, noise)), redrawn while its first cycle fails.
+
 - naive:       four dHDP agents (one per phase, critic 5-8-1, actor 2-8-3, gamma 0.95) from scratch.
 - pretrained:  the same agents first tuned for `source_samples` gait cycles on the source subject.
 - rlks:        R' with Q'(x, u) = 25 ||F_s(x, u)||^2 (the stage cost's units), F_s per phase
-               by least squares on `source_samples`
-               source cycles under random adjustments; alpha_i = alpha_0^(i+1), i = gait cycles.
+               by least squares on `source_samples` source cycles under random adjustments;
+               alpha_i = alpha_0^(i+1), i = gait cycles.
 - pbrs:        potential shaping with Phi_i = alpha_i min_u ||F_s(x, u)||^2 (alpha_0 = `pbrs_alpha0`).
 - qinit:       each phase's critic first fitted to Q' on the source samples' states with random
                adjustments, then naive tuning.
-A run succeeds when 7 of the last 10 gait cycles are in tolerance in all four phases, within
-`max_cycles` cycles; samples = gait cycles used (a cycle that restarts a failed trial counts).
+The learner is `tuner` (default: the fixed learner; ``TunerConfig.preset('paper')`` for the
+paper-literal one). A run succeeds by the task's rule (7 of the last 10 gait cycles in tolerance in
+all four phases) within `max_cycles` gait cycles; samples = gait cycles walked, the first (at the
+initial impedance) included, so 7 is the floor.
 """
 
 from __future__ import annotations
@@ -22,10 +27,17 @@ from typing import Any
 
 import numpy as np
 
+from rlks_ros.contract import N_PHASES, prescribed_impedance
 from rlks_ros.prosthesis_knowledge import collect_source_samples, fit_phase_knowledge
-from rlks_ros.tuning import N_PHASES, ImpedanceTuner, TunerConfig
+from rlks_ros.safety import SafetyEnvelope, SafetyLimits
+from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig
+from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop, run_tuning
+from rlks_ros.tuning.task import TaskConfig
+from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
 
-__all__ = ["ProsthesisConfig", "run_one", "build_jobs", "TARGETS"]
+from .common import expand_jobs, run_seed
+
+__all__ = ["ProsthesisConfig", "run_one", "build_jobs", "TARGETS", "draw_start", "tune_subject"]
 
 TARGETS = (0.08, 0.09, 0.10, 0.11, 0.12)
 
@@ -52,7 +64,11 @@ class ProsthesisConfig:
     initial_scale: float | None = None
     """Start every run at prescribed x this factor instead of noise (Fig. 7: 1.1)."""
     tuner: TunerConfig = field(default_factory=TunerConfig)
-    """The per-phase tuner (alpha0 and shaping are set per method)."""
+    """The per-phase learner (alpha0 and shaping are set per method)."""
+    task: TaskConfig = field(default_factory=TaskConfig)
+    """The task's cost, success rule and impedance step."""
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
+    """The safety envelope of every command."""
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -60,58 +76,51 @@ class ProsthesisConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ProsthesisConfig:
         d = dict(d)
-        return cls(tuner=TunerConfig.from_dict(d.pop("tuner")), **d)
+        loop = LoopConfig.from_dict({"learner": d.pop("tuner"), "task": d.pop("task"),
+                                     "safety": d.pop("safety"), "seed": 0})
+        return cls(tuner=loop.learner, task=loop.task, safety=loop.safety, **d)
 
 
-def _env(body_weight: float, cfg: ProsthesisConfig):  # noqa: ANN202
-    from sim_nodes.prosthesis.env import ProsthesisTuningEnv
+def sample_of(cycle: PlantCycle) -> FeatureSample:
+    """The plant's cycle as the loop receives it (the same fields a GaitFeatures message carries)."""
+    return FeatureSample(cycle.cycle, cycle.errors, cycle.fell, cycle.reason if cycle.fell else "")
 
-    return ProsthesisTuningEnv(body_weight=body_weight, init_noise=cfg.init_noise, max_cycles=cfg.max_cycles)
+
+def draw_start(plant: GaitPlant, rng: np.random.Generator, noise: float,
+               envelope: SafetyEnvelope, fixed: np.ndarray | None = None,
+               redraws: int = 20) -> tuple[np.ndarray, PlantCycle, int]:
+    """An initial impedance (prescribed x (1 + U(-noise, noise)) within the safety bounds, or
+    ``fixed``) and its first cycle; a start whose first cycle fails is redrawn (up to ``redraws``
+    times), as a clinician would not start from a set the subject cannot walk with."""
+    p = envelope.prescribed
+    n = 0
+    while True:
+        start = envelope.clip_to_bounds(fixed if fixed is not None else
+                                        p * (1.0 + rng.uniform(-noise, noise, size=p.shape)))
+        plant.reset(start)
+        first = plant.run(start)
+        if not first.fell or fixed is not None or n >= redraws:
+            return start, first, n
+        n += 1
 
 
-def tune(tuner: ImpedanceTuner, env: Any, seed: int, max_cycles: int,
-         options: dict[str, Any] | None = None, record: bool = False) -> dict[str, Any]:
-    """Run the tuner on the environment until success or `max_cycles` gait cycles."""
-    x, info = env.reset(seed=seed, options=options)
-    redraws = 0
-    while info["failure"] and options is None and redraws < 20:
-        # an initial impedance that cannot walk cannot be tuned (every trial would restart
-        # there): draw another one, as a clinician would not start from it either
-        x, info = env.reset()
-        redraws += 1
-    u = tuner.start(x)
-    errors = [info["errors"].tolist()] if record else []
-    cycles, trials, success = 0, 1, False
-    in_tol: list[int] = []
-    clipped = 0
-    restarting = False
-    while cycles < max_cycles:
-        x, _, terminated, truncated, info = env.step(u)
-        cycles += 1
-        clipped += int(np.any(info["clipped"]))
-        in_tol.append(int(np.sum(info["in_tolerance"])))
-        if record:
-            errors.append(info["errors"].tolist())
-        if restarting:  # first cycle of a new trial: its state starts the trial
-            u = tuner.start(x)
-            restarting = False
-        else:
-            u = tuner.observe(x, bool(info["failure"]))
-            if info["failure"]:
-                trials += 1
-                restarting = True
-        if info["success"]:
-            success = True
-            break
-        if terminated or truncated:
-            break
-    out = {"success": success, "samples": cycles, "trials": trials, "clipped_cycles": clipped,
-           "initial_redraws": redraws,
-           "in_tolerance_phases": in_tol, "final_impedance": np.asarray(info["impedance"]).tolist(),
-           "final_errors": np.asarray(info["errors"]).tolist()}
+def tune_subject(loop: TuningLoop, body_weight: float, rng: np.random.Generator, noise: float,
+                 max_cycles: int, knowledge: Any = None, fixed_start: np.ndarray | None = None,
+                 record: bool = False) -> dict[str, Any]:
+    """One tuning run of ``loop`` on a simulated subject; returns the record's outcome fields."""
+    with GaitPlant(body_weight) as plant:
+        start, first, redraws = draw_start(plant, rng, noise, loop.safety, fixed_start)
+        loop.set_initial(start)
+        out = run_tuning(loop, lambda imp: sample_of(plant.run(imp)), sample_of(first), max_cycles,
+                         knowledge, record=record)
+    rec = {"success": out.success, "samples": out.cycles, "trials": out.trials,
+           "clipped_cycles": out.clipped_cycles, "initial_redraws": redraws,
+           "in_tolerance_phases": out.in_tolerance_phases,
+           "initial_impedance": start.tolist(),
+           "final_impedance": out.final_impedance.tolist(), "final_errors": out.final_errors.tolist()}
     if record:
-        out["errors"] = errors
-    return out
+        rec["errors"] = out.errors
+    return rec
 
 
 def run_one(method: str, alpha0: float | None, target: float, run: int, seed: int,
@@ -122,13 +131,14 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     rng = np.random.default_rng(seed)
     agent_seed, env_seed, src_seed = (int(v) for v in rng.integers(2**31, size=3))
     tcfg = cfg.tuner
+    prescribed = prescribed_impedance()
     knowledge, src = None, None
     if method in ("rlks", "pbrs", "qinit"):
         X, U, Xn = collect_source_samples(cfg.source_weight, cfg.source_samples, src_seed,
                                           {"init_noise": cfg.init_noise})
         knowledge = fit_phase_knowledge(X, U, Xn, meta={"body_weight": cfg.source_weight},
                                         weight=cfg.knowledge_weight if cfg.knowledge_weight is not None
-                                        else tcfg.cost_weight)
+                                        else cfg.task.cost_weight)
         src = (X, U)
     if method == "rlks":
         tcfg = replace(tcfg, alpha0=alpha0, shaping="rlks")
@@ -137,33 +147,30 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
         tcfg = replace(tcfg, alpha0=alpha0, shaping="pbrs")
     else:
         tcfg = replace(tcfg, alpha0=None)
-    env = _env(target, cfg)
+    loop_cfg = LoopConfig(learner=tcfg, task=cfg.task, safety=cfg.safety, seed=agent_seed)
+    tuner = ImpedanceTuner(prescribed, tcfg, knowledge is not None and method != "qinit",
+                           seed=agent_seed, task=cfg.task)
     extra: dict[str, Any] = {}
-    try:
-        from sim_nodes.prosthesis.prescribed import prescribed_impedance
-
-        tuner = ImpedanceTuner(prescribed_impedance(), tcfg, knowledge, seed=agent_seed)
-        if method == "pretrained":
-            src_env = _env(cfg.source_weight, cfg)
-            try:
-                pre = tune(tuner, src_env, src_seed, cfg.source_samples)
-            finally:
-                src_env.close()
-            extra["source_success"] = pre["success"]
-            tuner.agent.trials[:] = 0
-            tuner.agent.steps[:] = 0
-        elif method == "qinit":
-            X, _ = src
-            for p in range(N_PHASES):
-                u = np.random.default_rng(src_seed + p).uniform(-1, 1, size=(X.shape[0], 3))
-                q = knowledge.value_for(p, X[:, p], u)
-                tuner.agent.fit_critic(X[:, p], u, q, epochs=cfg.qinit_epochs, agent=p)
-        options = None
-        if cfg.initial_scale is not None:
-            options = {"initial_impedance": prescribed_impedance() * cfg.initial_scale}
-        out = tune(tuner, env, env_seed, cfg.max_cycles, options, record=experiment != "prosthesis")
-    finally:
-        env.close()
+    if method == "pretrained":
+        pre_loop = TuningLoop(prescribed, loop_cfg, tuner=tuner)
+        pre = tune_subject(pre_loop, cfg.source_weight, np.random.default_rng(src_seed), cfg.init_noise,
+                           cfg.source_samples)
+        extra["source_success"] = pre["success"]
+        tuner.agent.trials[:] = 0
+        tuner.agent.steps[:] = 0
+    elif method == "qinit":
+        X, _ = src
+        extra_dims = tcfg.dhdp.state_dim - 2
+        for p in range(N_PHASES):
+            u = np.random.default_rng(src_seed + p).uniform(-1, 1, size=(X.shape[0], 3))
+            q = knowledge.value_for(p, X[:, p], u)
+            xs = np.hstack([X[:, p], np.zeros((X.shape[0], extra_dims))])
+            tuner.agent.fit_critic(xs, u, q / tcfg.value_scale, epochs=cfg.qinit_epochs, agent=p)
+    loop = TuningLoop(prescribed, loop_cfg, tuner=tuner)
+    fixed = prescribed * cfg.initial_scale if cfg.initial_scale is not None else None
+    out = tune_subject(loop, target, np.random.default_rng(env_seed), cfg.init_noise, cfg.max_cycles,
+                       knowledge if method in ("rlks", "pbrs") else None, fixed,
+                       record=experiment != "prosthesis")
     rec = {"experiment": experiment, "method": method,
            "alpha0": alpha0 if method in ("rlks", "pbrs") else None, "target": float(target), "run": run,
            "seed": seed, "success": out["success"], "samples": out["samples"], "episodes": out["trials"],
@@ -177,16 +184,12 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
 
 def build_jobs(methods: list[str], alphas: list[float], targets: list[float], runs: int, seed: int,
                cfg: ProsthesisConfig) -> list[dict[str, Any]]:
-    from .common import expand_jobs
-
     return expand_jobs(methods, alphas, targets, runs, seed, config=cfg.to_dict())
 
 
 def trajectory_jobs(methods: list[str], alphas: list[float], seed: int, cfg: ProsthesisConfig,
                     target: float = 0.08) -> list[dict[str, Any]]:
     """Fig. 7: target 0.08, every run starting 10 % above the prescribed impedance."""
-    from .common import run_seed
-
     conf = replace(cfg, initial_scale=1.1).to_dict()
     return [{"method": m, "alpha0": a, "target": target, "run": 0, "seed": run_seed(seed, 0),
              "config": conf, "experiment": "prosthesis_trajectories"}

@@ -32,11 +32,11 @@ import numpy as np
 from rclpy.node import Node
 from rlks_msgs.srv import GetKnowledgeInfo, QueryKnowledge
 
-from rlks_ros.core.knowledge import KnowledgeSource, PerAgentKnowledge, load_knowledge
+from rlks_ros.core.knowledge import KnowledgeSource, PerAgentKnowledge, load_knowledge, values_by_agent
 from rlks_ros.nodes.common import INFO, QUERY, declare_config, frange, irange, param, spin_node
 
 __all__ = [
-    "KnowledgeServerConfig", "KnowledgeServer", "knowledge_values", "check_query",
+    "KnowledgeServerConfig", "KnowledgeServer", "check_query",
     "transitions_from_bag", "knowledge_from_bag", "load_or_build", "describe_knowledge", "main",
 ]
 
@@ -73,23 +73,6 @@ def knowledge_dims(knowledge: KnowledgeSource) -> tuple[int, int, int]:
     state_dim = int(getattr(model, "state_dim", 2))
     action_dim = int(getattr(model, "action_dim", 3))
     return state_dim, action_dim, len(sources) if isinstance(knowledge, PerAgentKnowledge) else 0
-
-
-def knowledge_values(knowledge: KnowledgeSource, states: np.ndarray, actions: np.ndarray,
-                     phases: np.ndarray | None) -> np.ndarray:
-    """Unweighted Q' per pair: the phase's own source for PerAgentKnowledge (``value_for`` on the
-    rows of each phase), the one source otherwise. The server and the replay both answer with
-    this function, so a replay reproduces the server's values bit for bit."""
-    states = np.asarray(states, dtype=np.float64)
-    actions = np.asarray(actions, dtype=np.float64)
-    if not isinstance(knowledge, PerAgentKnowledge) or phases is None or len(phases) == 0:
-        return np.asarray(knowledge.value(states, actions), dtype=np.float64)
-    phases = np.asarray(phases, dtype=np.int64)
-    out = np.empty(states.shape[0])
-    for p in np.unique(phases):
-        rows = np.flatnonzero(phases == p)
-        out[rows] = knowledge.value_for(int(p), states[rows], actions[rows])
-    return out
 
 
 def check_query(knowledge: KnowledgeSource, batch: int, state_dim: int, action_dim: int,
@@ -133,18 +116,18 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
     from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 
     from rlks_ros.bag import read_messages
+    from rlks_ros.contract import FeatureSpec
     from rlks_ros.nodes.common import APPLIED, COMMAND, FEATURES, decode, impedance_from_msg
-    from rlks_ros.nodes.tuner import features_from_msg
-    from sim_nodes.prosthesis.env import errors_to_observation
-    from sim_nodes.prosthesis.features import FeatureSpec
+    from rlks_ros.tuning.loop import features_from_msg
+    from rlks_ros.tuning.task import assess
 
     if prescribed is None:
-        from sim_nodes.prosthesis.prescribed import prescribed_impedance
+        from rlks_ros.contract import prescribed_impedance
 
         prescribed = prescribed_impedance()
     spec = FeatureSpec()
     scale = action_scale * np.abs(np.asarray(prescribed, dtype=np.float64).reshape(4, 3))
-    feats: dict[str, dict[int, tuple[np.ndarray, bool]]] = {}
+    feats: dict[str, dict[int, Any]] = {}
     applied: dict[str, dict[int, np.ndarray]] = {}
     commands: dict[str, dict[int, np.ndarray]] = {}
     for m in read_messages(path, decode="none"):
@@ -155,8 +138,7 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
             try:
                 if name == FEATURES:
                     s = features_from_msg(decode(m.data, GaitFeatures))
-                    failed = s.fell or bool(np.any(np.abs(s.errors) >= spec.failure_bounds))
-                    store.setdefault(ns, {})[s.cycle] = (s.errors, failed)
+                    store.setdefault(ns, {})[s.cycle] = assess(s.errors, s.fell, s.reason, spec)
                 else:
                     msg = decode(m.data, ImpedanceCommand)
                     store.setdefault(ns, {})[int(msg.cycle)] = impedance_from_msg(msg)
@@ -170,14 +152,14 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
             return app[k] if k in app else cmd.get(k - 1)
 
         for k in sorted(by_cycle):
-            if k + 1 not in by_cycle or by_cycle[k][1]:
+            if k + 1 not in by_cycle or by_cycle[k].failed:
                 continue
             p0, p1 = impedance_at(k), impedance_at(k + 1)
             if p0 is None or p1 is None:
                 continue
-            X.append(errors_to_observation(by_cycle[k][0], spec).astype(np.float64))
+            X.append(by_cycle[k].x)
             U.append((p1 - p0) / scale)
-            Xn.append(errors_to_observation(by_cycle[k + 1][0], spec).astype(np.float64))
+            Xn.append(by_cycle[k + 1].x)
     if not X:
         return np.zeros((0, 4, 2)), np.zeros((0, 4, 3)), np.zeros((0, 4, 2))
     return np.array(X), np.array(U), np.array(Xn)
@@ -302,7 +284,7 @@ class KnowledgeServer(Node):
             s, a, p = check_query(kn, int(request.batch), int(request.state_dim),
                                   int(request.action_dim), request.states, request.actions,
                                   request.phases)
-            values = knowledge_values(kn, s, a, p)
+            values = values_by_agent(kn, s, a, p)
         except ValueError as exc:
             response.success = False
             response.message = str(exc)

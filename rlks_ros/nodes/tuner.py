@@ -10,24 +10,20 @@ Graph (names relative to the node's namespace)::
     tuner -> get_knowledge_info (rlks_msgs/GetKnowledgeInfo)  client, polled until answered
     services (std_srvs/Trigger): pause, resume, reset, approve, reject
 
-Per gait cycle (:class:`TuningLoop`, ROS-free, also used by ``rlks replay --retune``):
+Per gait cycle the node drives the one tuning loop (:class:`rlks_ros.tuning.loop.TuningLoop`,
+ROS-free; the experiment, the session and ``rlks replay --retune`` drive the same loop):
 
-- the features message is decoded from raw CDR and checked (:func:`features_from_msg`): an
-  undecodable message, a wrong array length, a non-finite value or a value out of range
+- the features message is decoded from raw CDR and checked (:func:`~rlks_ros.tuning.loop.features_from_msg`):
+  an undecodable message, a wrong array length, a non-finite value or a value out of range
   (|peak_angle| > pi, duration < 0 or > 2 s, |peak_angle_error| > 2 pi, |duration_error| > 2 s)
-  is dropped with a logged reason and never becomes a command;
-- trial start (first cycle, or the first cycle after a finished trial): ``ImpedanceTuner.start``;
-- otherwise ``query`` -> an asynchronous QueryKnowledge call (call_async + done callback; a
-  one-shot timer of ``knowledge_timeout`` s) -> ``complete`` with the answer, or without
-  knowledge (alpha treated as 0) when the server is absent, not ready, failed or too slow;
-- a failure (fell, or any |error| >= the failure bound) ends the trial: the tuner steers back
-  to the trial's initial impedance (the device's impedance when the tuner started), in
-  rate-limited steps if the safety envelope requires, and starts a new trial on the features
-  that follow the command that reached it;
-- the proposal passes the safety envelope (:mod:`rlks_ros.safety`), then is published (or, in
-  step mode, waits for ``approve``/``reject``); the status reports clipped flags, costs, alpha,
-  whether knowledge was used, success (7 of the last 10 cycles with every phase in tolerance;
-  the window restarts after a failure, as in the Gymnasium environment).
+  is dropped with a logged reason naming the field and never becomes a command;
+- ``loop.observe``; when the update asks for knowledge, an asynchronous QueryKnowledge call
+  (call_async + done callback; a one-shot timer of ``knowledge_timeout`` s) -> ``loop.finish``
+  with the answer, or without knowledge (alpha treated as 0) when the server is absent, not
+  ready, failed or too slow;
+- failures, restarts, success and the safety envelope are the loop's (see its module);
+- the command is published (or, in step mode, waits for ``approve``/``reject``); the status
+  reports clipped flags, costs, alpha, whether knowledge was used, and success.
 
 TunerStatus.similarity (D, Definition 2) and benefit (C, eq. 69) are NaN: both compare the
 knowledge-shaped learner with a naive one on the same task, which an online tuner does not run.
@@ -44,7 +40,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -55,7 +50,7 @@ from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 from rlks_msgs.srv import GetKnowledgeInfo, QueryKnowledge
 from std_srvs.srv import Trigger
 
-from rlks_ros.core.knowledge import KnowledgeSource
+from rlks_ros.contract import N_PHASES, prescribed_impedance
 from rlks_ros.nodes.common import (
     APPLIED,
     COMMAND,
@@ -74,15 +69,13 @@ from rlks_ros.nodes.common import (
     param,
     spin_node,
 )
-from rlks_ros.safety import SafetyEnvelope, SafetyLimits
-from rlks_ros.tuning import N_PHASES, PHASES, ImpedanceTuner, TunerConfig
+from rlks_ros.safety import SafetyLimits
+from rlks_ros.tuning.learner import LEARNERS, TunerConfig
+from rlks_ros.tuning.loop import Decision, FeatureSample, LoopConfig, Step, TuningLoop, features_from_msg
+from rlks_ros.tuning.task import TaskConfig
 
-__all__ = [
-    "TunerNodeConfig", "FeatureLimits", "FeatureSample", "features_from_msg", "Decision", "Step",
-    "TuningLoop", "Tuner", "status_msg", "main",
-]
+__all__ = ["TunerNodeConfig", "Tuner", "status_msg", "main"]
 
-MAX_DURATION_S = 2.0
 STATE_DIM, ACTION_DIM = 2, 3
 
 
@@ -90,6 +83,9 @@ STATE_DIM, ACTION_DIM = 2, 3
 class TunerNodeConfig:
     """Defaults of the tuner node; each field is a ROS parameter of the same name."""
 
+    learner: str = field(default="fixed", metadata=param(
+        "the learner's settings: 'fixed' (default) or 'paper' (the paper-literal dHDP)",
+        additional_constraints="one of: " + ", ".join(LEARNERS)))
     alpha0: float = field(default=0.8, metadata=param(
         "alpha_0 of the knowledge weight alpha_i (power schedule over gait cycles); 0 = the naive "
         "tuner (no knowledge queried)", floating_point_range=frange(0.0, 0.999)))
@@ -120,10 +116,17 @@ class TunerNodeConfig:
         "the shipped calibration"))
 
     def tuner_config(self) -> TunerConfig:
-        return TunerConfig(alpha0=self.alpha0 if self.alpha0 > 0 else None, schedule=self.schedule)
+        return TunerConfig.preset(self.learner, alpha0=self.alpha0 if self.alpha0 > 0 else None,
+                                  schedule=self.schedule)
 
     def safety_limits(self) -> SafetyLimits:
         return SafetyLimits(band=self.safety_band, max_step=self.max_step)
+
+    def loop_config(self, task: TaskConfig | None = None) -> LoopConfig:
+        """The loop's settings; ``task`` (e.g. a recorded one) supplies the feature spec."""
+        base = task or TaskConfig()
+        task = dataclasses.replace(base, success_window=self.success_window, success_count=self.success_count)
+        return LoopConfig(learner=self.tuner_config(), task=task, safety=self.safety_limits(), seed=self.seed)
 
     def prescribed(self) -> np.ndarray:
         if self.prescribed_impedance:
@@ -131,303 +134,12 @@ class TunerNodeConfig:
             if arr.size != 12 or not np.all(np.isfinite(arr)):
                 raise ValueError("parameter prescribed_impedance: give 12 finite values (or none)")
             return arr.reshape(4, 3)
-        from sim_nodes.prosthesis.prescribed import prescribed_impedance
-
         return prescribed_impedance()
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["prescribed_impedance"] = list(self.prescribed_impedance)
         return d
-
-
-# --------------------------------------------------------------------------------------------
-# Features
-
-
-@dataclass(frozen=True)
-class FeatureSample:
-    """One checked gait cycle."""
-
-    cycle: int
-    errors: np.ndarray
-    """(4, 2) [peak-angle error rad, duration error s] per phase."""
-    fell: bool
-    reason: str
-
-
-@dataclass(frozen=True)
-class FeatureLimits:
-    """The parts of the plant's FeatureSpec the tuner uses (recorded in a session's bag, so a
-    replay judges failures and tolerances as the session did)."""
-
-    failure_bounds: np.ndarray
-    """(4, 2) [peak rad, duration s]: failure at |error| >= bound; state = error / bound."""
-    tolerances: np.ndarray
-    """(4, 2): in tolerance at |error| < tolerance."""
-
-    @classmethod
-    def default(cls) -> FeatureLimits:
-        from sim_nodes.prosthesis.features import FeatureSpec
-
-        spec = FeatureSpec()
-        return cls(np.asarray(spec.failure_bounds, dtype=np.float64),
-                   np.asarray(spec.tolerances, dtype=np.float64))
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"failure_bounds": self.failure_bounds.tolist(), "tolerances": self.tolerances.tolist()}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> FeatureLimits:
-        return cls(np.asarray(d["failure_bounds"], dtype=np.float64).reshape(4, 2),
-                   np.asarray(d["tolerances"], dtype=np.float64).reshape(4, 2))
-
-
-def features_from_msg(msg: Any) -> FeatureSample:
-    """Check a GaitFeatures message; ValueError naming the first problem.
-
-    Array lengths are checked explicitly (a sender with ROS_PYTHON_CHECK_FIELDS unset can fill
-    a float64[4] with another count), then finiteness and ranges.
-    """
-    arrays = {}
-    for name in ("peak_angle", "duration", "peak_angle_error", "duration_error"):
-        arr = np.asarray(getattr(msg, name), dtype=np.float64).reshape(-1)
-        if arr.size != N_PHASES:
-            raise ValueError(f"{name} has {arr.size} values, not {N_PHASES}")
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} is not finite: {arr.tolist()}")
-        arrays[name] = arr
-    checks = (
-        ("peak_angle", np.abs(arrays["peak_angle"]) > math.pi, "|peak_angle| > pi rad"),
-        ("duration", (arrays["duration"] < 0) | (arrays["duration"] > MAX_DURATION_S),
-         f"duration outside [0, {MAX_DURATION_S}] s"),
-        ("peak_angle_error", np.abs(arrays["peak_angle_error"]) > 2 * math.pi,
-         "|peak_angle_error| > 2 pi rad"),
-        ("duration_error", np.abs(arrays["duration_error"]) > MAX_DURATION_S,
-         f"|duration_error| > {MAX_DURATION_S} s"),
-    )
-    for name, bad, text in checks:
-        if bad.any():
-            phases = ", ".join(PHASES[i] for i in np.flatnonzero(bad))
-            raise ValueError(f"out of range: {text} ({phases}: {arrays[name].tolist()})")
-    errors = np.stack([arrays["peak_angle_error"], arrays["duration_error"]], axis=1)
-    return FeatureSample(int(msg.cycle), errors, bool(msg.fell), str(msg.failure_reason))
-
-
-# --------------------------------------------------------------------------------------------
-# The ROS-free loop
-
-
-@dataclass
-class Step:
-    """A gait cycle being handled: what to ask the knowledge server (``query``) if anything."""
-
-    sample: FeatureSample
-    kind: str
-    """'start' (trial start), 'update' (learning update), 'return' (steering to the initial
-    impedance after a failed trial or a reset)."""
-    x: np.ndarray
-    failed: bool
-    in_tolerance: np.ndarray
-    success: bool
-    query: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-    notes: list[str] = field(default_factory=list)
-
-
-@dataclass
-class Decision:
-    """The outcome of one gait cycle: the command to send and what the status reports."""
-
-    cycle: int
-    command: np.ndarray
-    clipped: np.ndarray
-    kind: str
-    """start, update, fail (the update of a failed cycle), return, hold (paused), reject."""
-    trial: int
-    iteration: int
-    alpha: float
-    knowledge_used: bool
-    cost: np.ndarray
-    in_tolerance: np.ndarray
-    success: bool
-    failed: bool
-    message: str
-    prev_current: np.ndarray | None = None
-    prev_mode: str = ""
-
-
-class _RemoteKnowledge(KnowledgeSource):
-    """Stands in for the knowledge held by the server: makes ImpedanceTuner.query ask for it."""
-
-    kind = "remote"
-
-    def __init__(self) -> None:
-        self.meta = {}
-
-    def value(self, x, u, policy=None):  # pragma: no cover - never evaluated locally
-        raise RuntimeError("remote knowledge is answered by the knowledge server")
-
-    def state_value(self, x, policy=None):  # pragma: no cover
-        raise RuntimeError("remote knowledge is answered by the knowledge server")
-
-    def _arrays(self):  # pragma: no cover
-        raise RuntimeError("remote knowledge cannot be saved")
-
-
-class TuningLoop:
-    """The tuner's cycle logic without ROS: features in, a safe command out.
-
-    Modes: 'idle' (the next cycle starts a trial), 'running', 'returning' (steering back to the
-    initial impedance). ``current`` is the impedance the device applies after the last command;
-    ``initial`` the impedance it had when the loop started (``set_initial``).
-    """
-
-    def __init__(self, prescribed: np.ndarray, config: TunerNodeConfig | None = None,
-                 limits: FeatureLimits | None = None, core: TunerConfig | None = None) -> None:
-        """``core``: the ImpedanceTuner settings (default ``config.tuner_config()``, i.e. the
-        core's defaults with alpha0 and schedule from ``config``); a replay passes the recorded ones."""
-        self.config = config or TunerNodeConfig()
-        self.core = core or self.config.tuner_config()
-        self.prescribed = np.asarray(prescribed, dtype=np.float64).reshape(4, 3)
-        self.safety = SafetyEnvelope(self.prescribed, self.config.safety_limits())
-        self.spec = limits or FeatureLimits.default()
-        self._bounds = self.spec.failure_bounds
-        self._tol = self.spec.tolerances
-        self.initial: np.ndarray | None = None
-        self.current: np.ndarray | None = None
-        self.history: deque[bool] = deque(maxlen=self.config.success_window)
-        self._new_tuner()
-
-    def _new_tuner(self) -> None:
-        cfg = self.core
-        self.tuner = ImpedanceTuner(self.prescribed, cfg,
-                                    _RemoteKnowledge() if cfg.alpha0 else None, seed=self.config.seed)
-        self.trial = 1
-        self.mode = "idle"
-        self.history.clear()
-
-    @property
-    def uses_knowledge(self) -> bool:
-        return self.tuner.knowledge is not None
-
-    def warm_up(self) -> None:
-        """Run the agents' compiled kernels once on a throwaway tuner: their first call loads
-        them (about 0.3 s), which would otherwise delay the first command."""
-        t = ImpedanceTuner(self.prescribed, dataclasses.replace(self.tuner.config, alpha0=None), None, seed=0)
-        x = np.zeros((N_PHASES, 2))
-        t.start(x)
-        t.query(x)
-        t.complete(x, False, None)
-
-    def set_initial(self, impedance: np.ndarray) -> bool:
-        """The device's impedance before the first command; True when it was taken (only once)."""
-        if self.initial is not None:
-            return False
-        imp = np.asarray(impedance, dtype=np.float64).reshape(4, 3)
-        if not np.all(np.isfinite(imp)):
-            raise ValueError("initial impedance is not finite")
-        self.initial = imp.copy()
-        self.current = imp.copy()
-        return True
-
-    def reset(self) -> None:
-        """A new tuner (same seed), trial 1, back to the initial impedance."""
-        self._new_tuner()
-        if self.current is not None and not self.safety.reached(self.current, self.initial):
-            self.mode = "returning"
-
-    # -- per cycle
-
-    def _assess(self, sample: FeatureSample) -> tuple[np.ndarray, bool, np.ndarray, bool]:
-        from sim_nodes.prosthesis.env import errors_to_observation
-
-        err = sample.errors
-        failed = bool(sample.fell or np.any(np.abs(err) >= self._bounds))
-        x = errors_to_observation(err, self.spec).astype(np.float64)
-        in_tol = np.all(np.abs(err) < self._tol, axis=1) & (not failed)
-        self.history.append(bool(in_tol.all()))
-        success = sum(self.history) >= self.config.success_count
-        if failed:
-            self.history.clear()
-        return x, failed, in_tol, success
-
-    def observe(self, sample: FeatureSample) -> Step:
-        """Begin handling a cycle; ``step.query`` is what to ask the knowledge server (or None)."""
-        if self.current is None:
-            raise RuntimeError("TuningLoop.set_initial() was not called")
-        x, failed, in_tol, success = self._assess(sample)
-        step = Step(sample, self.mode if self.mode != "idle" else "start", x, failed, in_tol, success)
-        if self.mode == "running":
-            step.kind = "update"
-            step.query = self.tuner.query(x)
-        elif self.mode == "returning":
-            step.kind = "return"
-        return step
-
-    def finish(self, step: Step, values: np.ndarray | None) -> Decision:
-        """The decision for ``step``; ``values`` answers ``step.query`` (None: no knowledge)."""
-        prev_current, prev_mode = self.current.copy(), self.mode
-        notes = list(step.notes)
-        alpha, used = 0.0, False
-        if step.kind == "start":
-            u = self.tuner.start(step.x)
-            cost = self.tuner.stage_cost(step.x, np.zeros((N_PHASES, 3)))
-            result = self.safety.apply(self.current, self.tuner.adjust(self.current, u))
-            self.mode = "running"
-            kind = "start"
-            notes.insert(0, f"trial {self.trial} starts")
-        elif step.kind == "update":
-            if values is not None:
-                values = np.asarray(values, dtype=np.float64).reshape(-1)
-                if values.size != 2 * N_PHASES or not np.all(np.isfinite(values)):
-                    notes.append(f"knowledge answer rejected ({values.size} values or non-finite)")
-                    values = None
-            u = self.tuner.complete(step.x, step.failed, values)
-            last = self.tuner.last
-            cost, alpha, used = np.asarray(last["cost"]), float(last["alpha"]), bool(last["knowledge_used"])
-            if step.failed:
-                self.trial += 1
-                self.mode = "returning"
-                kind = "fail"
-                result = self.safety.step_toward(self.current, self.initial)
-                notes.insert(0, f"failure ({step.sample.reason or 'failure bound'}): trial ends, "
-                                "back to the initial impedance")
-            else:
-                kind = "update"
-                result = self.safety.apply(self.current, self.tuner.adjust(self.current, u))
-        else:  # return
-            cost = self.tuner.stage_cost(step.x, np.zeros((N_PHASES, 3)))
-            result = self.safety.step_toward(self.current, self.initial)
-            kind = "return"
-            notes.insert(0, "returning to the initial impedance")
-        if kind in ("fail", "return") and self.safety.reached(result.command, self.initial):
-            self.mode = "idle"
-            notes.append("initial impedance reached: next cycle starts a trial")
-        if not result.ok or result.reason:
-            notes.append(f"safety: {result.reason}")
-        self.current = result.command.copy()
-        return Decision(step.sample.cycle, result.command.copy(), result.clipped.copy(), kind,
-                        self.trial, self.tuner.iteration, alpha, used, np.asarray(cost, dtype=float),
-                        step.in_tolerance, step.success, step.failed, "; ".join(notes),
-                        prev_current, prev_mode)
-
-    def hold(self, sample: FeatureSample, note: str = "paused") -> Decision:
-        """Paused: no learning, the command stays at the current impedance."""
-        x, failed, in_tol, success = self._assess(sample)
-        cost = self.tuner.stage_cost(x, np.zeros((N_PHASES, 3)))
-        return Decision(sample.cycle, self.current.copy(), np.zeros((4, 3), dtype=bool), "hold",
-                        self.trial, self.tuner.iteration, 0.0, False, cost, in_tol, success, failed,
-                        note, self.current.copy(), self.mode)
-
-    def reject(self, decision: Decision) -> Decision:
-        """The operator rejected ``decision``: the device stays at the impedance before it. A
-        rejected trial start or update re-synchronises the agents at the next cycle (a new trial
-        segment, no failure counted); a rejected return step is tried again next cycle."""
-        self.current = decision.prev_current.copy()
-        self.mode = "returning" if decision.kind in ("fail", "return") else "idle"
-        return dataclasses.replace(decision, command=self.current.copy(),
-                                   clipped=np.zeros((4, 3), dtype=bool), kind="reject",
-                                   message=f"[rejected] command for cycle {decision.cycle}; holding")
 
 
 # --------------------------------------------------------------------------------------------
@@ -479,7 +191,8 @@ class Tuner(Node):
         if self.cfg.success_count > self.cfg.success_window:
             raise ValueError(f"success_count = {self.cfg.success_count} exceeds success_window = "
                              f"{self.cfg.success_window}")
-        self.loop = TuningLoop(self.cfg.prescribed(), self.cfg)
+        self.loop = TuningLoop(self.cfg.prescribed(), self.cfg.loop_config(),
+                               uses_knowledge=self.cfg.alpha0 > 0)
         self.loop.warm_up()
         self._step_mode = self.cfg.step_mode
         self._timeout = self.cfg.knowledge_timeout

@@ -12,9 +12,14 @@
 - `calibrate.calibrate_impedance`: the offline calibration (also at other body weights).
 """
 
-from sim_nodes.prosthesis.features import FeatureSpec
-from sim_nodes.prosthesis.phases import PHASE_NAMES, Phase, validate_impedance
-from sim_nodes.prosthesis.prescribed import load_prescribed, prescribed_impedance
+from rlks_ros.contract import (
+    PHASE_NAMES,
+    FeatureSpec,
+    Phase,
+    load_prescribed,
+    prescribed_impedance,
+    validate_impedance,
+)
 from sim_nodes.prosthesis.walker import GaitCycleResult, ProsthesisWalker, WalkerConfig
 
 __all__ = [

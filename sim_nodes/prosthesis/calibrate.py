@@ -25,10 +25,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rlks_ros.contract import IMPEDANCE_COLUMNS, PHASE_NAMES, PRESCRIBED_PATH, FeatureSpec, validate_impedance
 from sim_nodes.prosthesis._pybullet import pb
-from sim_nodes.prosthesis.features import FeatureSpec
-from sim_nodes.prosthesis.phases import IMPEDANCE_COLUMNS, PHASE_NAMES, validate_impedance
-from sim_nodes.prosthesis.prescribed import DATA_DIR, PRESCRIBED_PATH
+from sim_nodes.prosthesis.body import DATA_DIR
 from sim_nodes.prosthesis.walker import ProsthesisWalker, WalkerConfig
 
 _D = float(np.pi / 180.0)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim_nodes.prosthesis.phases import Phase
+from rlks_ros.contract import Phase
 
 
 @dataclass(frozen=True)

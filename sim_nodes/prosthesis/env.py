@@ -1,29 +1,27 @@
 """Gymnasium environment `sim_nodes/ProsthesisTuning-v0`: tune the knee impedance.
 
-One step = one gait cycle of the walker (prosthetic heel strike to the next).
+One step = one gait cycle of the simulated subject (`plant.GaitPlant`, heel strike to heel
+strike). The task's rules come from `rlks_ros.tuning.task` and the safety envelope from
+`rlks_ros.safety`, the same objects the tuning loop uses:
 
-- Observation, float32 shape (4, 2): per phase (STF, STE, SWF, SWE) the
-  [peak-angle error, duration error] of the last cycle divided by the failure bounds
-  (2 x [7, 5, 6, 4] deg; 0.2 s), clipped to [-1, 1]. Error = measured - target, angles
-  flexion positive. `errors_to_observation` / `observation_to_errors` convert.
-- Action, float32 shape (4, 3) in [-1, 1]: per phase adjustment of (K, B, theta_e),
-  applied as delta = u x 0.05 x |prescribed value|.
-- Stage cost per phase i: c_i = w (x_i1^2 + x_i2^2 + r sum_j u_ij^2), w = 25, r = 0.01
-  (the lab's quadratic form); reward = -sum_i c_i; info["phase_costs"] has the c_i.
-- Success (terminated): at least 7 of the last 10 cycles in tolerance for all four
-  phases (|peak error| < 1 deg and |duration error| < 0.02 s).
-- Failure: |peak error| >= the bound, |duration error| >= 0.2 s, or a failed gait cycle
-  (fall, missing phase, ...). It restarts the trial: the walker and the impedance go back
-  to the trial's initial impedance; info["failure"], info["failure_reason"], info["trial"].
-  After `max_trials` failed trials the episode terminates unsuccessfully.
+- Observation, float32 shape (4, 2): per phase (STF, STE, SWF, SWE) the normalised state
+  [peak-angle error, duration error] / failure bound, clipped to [-1, 1]
+  (`errors_to_observation` / `observation_to_errors` convert).
+- Action, float32 shape (4, 3) in [-1, 1]: per phase adjustment of (K, B, theta_e), applied as
+  the task's impedance step delta = u x 0.05 x |prescribed value|, then the safety envelope
+  (bounds prescribed +- 50 %, K, B >= 0; at most 10 % of |prescribed| per cycle).
+- Stage cost per phase (the task's): c_i = 25 (x_i1^2 + x_i2^2 + 0.01 sum_j u_ij^2);
+  reward = -sum_i c_i; info["phase_costs"] has the c_i.
+- Success (terminated): the task's rule, 7 of the last 10 cycles in tolerance in all four phases.
+- Failure: the task's rule (a failed gait cycle, or an error past its failure bound). The trial
+  restarts at the task's restart impedance (default ``last_safe``: the impedance of the last cycle
+  that did not fail; ``trial_start``: the trial's initial impedance); info["failure"],
+  info["failure_reason"], info["trial"]. After `max_trials` failed trials the episode terminates.
 - Truncation after `max_cycles` gait cycles (default 200).
-- The impedance is clipped to the safe bounds [max(0, (1 - band) p), (1 + band) p] around
-  each prescribed value p (|p| for the width); info["clipped"] flags each parameter.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,44 +30,46 @@ import numpy as np
 from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
+from rlks_ros.contract import N_PHASES, FeatureSpec, prescribed_impedance, validate_impedance
+from rlks_ros.safety import SafetyEnvelope, SafetyLimits
+from rlks_ros.tuning.task import (
+    RESTARTS,
+    SuccessWindow,
+    TaskConfig,
+    adjust_impedance,
+    assess,
+    normalised_state,
+    restart_impedance,
+    stage_cost,
+)
 from sim_nodes.prosthesis.body import validate_body_weight
-from sim_nodes.prosthesis.features import FeatureSpec
-from sim_nodes.prosthesis.phases import N_PHASES, validate_impedance
-from sim_nodes.prosthesis.prescribed import prescribed_impedance
-from sim_nodes.prosthesis.walker import GaitCycleResult, ProsthesisWalker, WalkerConfig
+from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
+from sim_nodes.prosthesis.walker import WalkerConfig
 
 
 @dataclass(frozen=True)
 class TuningEnvConfig:
-    """Task settings of the tuning environment."""
+    """Settings of the tuning environment."""
 
-    action_scale: float = 0.05
-    """Impedance change per unit action, fraction of |prescribed value|."""
-    safe_band: float = 0.5
-    """Safe bounds: prescribed value +- this fraction of its magnitude (K, B >= 0)."""
-    cost_weight: float = 25.0
-    """w in c_i = w (x1^2 + x2^2 + r |u|^2)."""
-    action_cost: float = 0.01
-    """r in c_i = w (x1^2 + x2^2 + r |u|^2)."""
-    success_window: int = 10
-    """Cycles looked back on for success."""
-    success_count: int = 7
-    """In-tolerance cycles needed within the window."""
+    task: TaskConfig = field(default_factory=TaskConfig)
+    """Cost, success rule, impedance step and feature spec (`rlks_ros.tuning.task`)."""
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
+    """Bounds and rate limit of the impedance."""
+    restart: str = "last_safe"
+    """Where a trial restarts after a failure: 'last_safe' or 'trial_start'."""
     max_cycles: int = 200
     """Gait cycles per episode before truncation."""
     max_trials: int = 50
     """Failed trials after which the episode terminates (the lab's limit)."""
-    spec: FeatureSpec = field(default_factory=FeatureSpec)
-    """Targets, tolerances and failure bounds."""
+
+    def __post_init__(self) -> None:
+        if self.restart not in RESTARTS:
+            raise ValueError(f"TuningEnvConfig.restart = {self.restart!r} is not allowed: one of {RESTARTS}")
 
 
-def errors_to_observation(
-    errors: ArrayLike, spec: FeatureSpec | None = None
-) -> NDArray[np.float32]:
-    """(4, 2) raw errors [rad, s] -> normalised observation (clipped to [-1, 1])."""
-    spec = spec or FeatureSpec()
-    x = np.asarray(errors, dtype=np.float64) / spec.failure_bounds
-    return np.clip(x, -1.0, 1.0).astype(np.float32)
+def errors_to_observation(errors: ArrayLike, spec: FeatureSpec | None = None) -> NDArray[np.float32]:
+    """(4, 2) raw errors [rad, s] -> normalised observation (the task's state, as float32)."""
+    return normalised_state(errors, spec or FeatureSpec()).astype(np.float32)
 
 
 def observation_to_errors(obs: ArrayLike, spec: FeatureSpec | None = None) -> NDArray[np.float64]:
@@ -79,7 +79,7 @@ def observation_to_errors(obs: ArrayLike, spec: FeatureSpec | None = None) -> ND
 
 
 class ProsthesisTuningEnv(gym.Env):
-    """Knee-impedance tuning task on the PyBullet walker (paper Sec. VII-C)."""
+    """Knee-impedance tuning task on the simulated subject (paper Sec. VII-C)."""
 
     # No gymnasium render modes: the `gui` flag opens PyBullet's own window instead (a
     # declared 'human' mode would make check_env open a window on headless machines).
@@ -98,6 +98,7 @@ class ProsthesisTuningEnv(gym.Env):
         gui: bool = False,
     ) -> None:
         self.config = config or TuningEnvConfig()
+        self.task = self.config.task
         if max_cycles is not None:
             if int(max_cycles) < 1:
                 raise ValueError(f"max_cycles = {max_cycles!r} must be >= 1")
@@ -119,63 +120,42 @@ class ProsthesisTuningEnv(gym.Env):
             None if initial_impedance is None
             else validate_impedance(initial_impedance, "initial_impedance")
         )
-        width = self.config.safe_band * np.abs(self.prescribed)
-        self.lower = self.prescribed - width
-        self.lower[:, :2] = np.maximum(self.lower[:, :2], 0.0)
-        self.upper = self.prescribed + width
-        self.feature_spec = self.config.spec
+        self.safety = SafetyEnvelope(self.prescribed, self.config.safety)
+        self.lower, self.upper = self.safety.lower, self.safety.upper
+        self.feature_spec = self.task.spec
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(N_PHASES, 2), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_PHASES, 3), dtype=np.float32)
-        self._walker = ProsthesisWalker(
-            self.body_weight, walker_config, gui=gui
-        )
-        self._history: deque[bool] = deque(maxlen=self.config.success_window)
+        self._plant = GaitPlant(self.body_weight, None, walker_config, self.feature_spec, gui=gui)
+        self._window = SuccessWindow(self.task.success_window, self.task.success_count)
         self._impedance = self.prescribed.copy()
         self._trial_start = self.prescribed.copy()
+        self._last_safe: NDArray[np.float64] | None = None
 
     # ------------------------------------------------------------------ helpers
     def clip_impedance(self, impedance: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-        """Clip to the safe bounds; returns (clipped, per-parameter flags)."""
+        """Clip to the safety bounds; returns (clipped, per-parameter flags)."""
         imp = np.asarray(impedance, dtype=np.float64)
-        clipped = np.clip(imp, self.lower, self.upper)
+        clipped = self.safety.clip_to_bounds(imp)
         return clipped, clipped != imp
 
-    def _cycle(self) -> tuple[GaitCycleResult, NDArray[np.float64], bool, str]:
-        res = self._walker.run_cycle(self._impedance)
-        err = res.features - self.feature_spec.targets
-        bounds = self.feature_spec.failure_bounds
-        reason = res.reason
-        failed = res.failed
-        if not failed and np.any(np.abs(err) >= bounds):
-            failed = True
-            bad = np.argwhere(np.abs(err) >= bounds)
-            reason = "bound:" + ",".join(
-                f"{('STF', 'STE', 'SWF', 'SWE')[i]}.{('peak', 'duration')[j]}" for i, j in bad
-            )
-        return res, err, failed, reason
-
-    def _info(self, res, err, failed, reason, costs, clipped, action_clipped) -> dict[str, Any]:
-        tol = self.feature_spec.tolerances
-        in_tol = np.all(np.abs(err) < tol, axis=1) & ~np.full(N_PHASES, failed)
+    def _info(self, res: PlantCycle, in_tol: NDArray[np.bool_], costs: NDArray[np.float64],
+              clipped: NDArray[np.bool_], action_clipped: NDArray[np.bool_]) -> dict[str, Any]:
         return {
-            "errors": err,
+            "errors": res.errors,
             "features": res.features,
             "in_tolerance": in_tol,
             "phase_costs": costs,
-            "impedance": self._impedance.copy(),
+            "impedance": res.impedance.copy(),
             "clipped": clipped,
             "action_clipped": action_clipped,
-            "failure": failed,
-            "failure_reason": reason,
+            "failure": res.fell,
+            "failure_reason": res.reason,
             "trial": self._trial,
             "cycle": self._cycle_count,
             "cycles_in_trial": self._cycles_in_trial,
-            "success": self._success(),
-            "gait_failed": res.failed,
+            "success": self._window.success,
+            "gait_failed": res.walker_failed,
         }
-
-    def _success(self) -> bool:
-        return sum(self._history) >= self.config.success_count
 
     # ------------------------------------------------------------------ gym API
     def reset(
@@ -200,19 +180,21 @@ class ProsthesisTuningEnv(gym.Env):
         start, clipped = self.clip_impedance(start)
         self._trial_start = start
         self._impedance = start.copy()
+        self._last_safe = None
         self._trial = 1
         self._cycle_count = 0
         self._cycles_in_trial = 0
-        self._history.clear()
-        self._walker.reset(self._impedance)
-        res, err, failed, reason = self._cycle()
-        if failed:  # a start that cannot walk: restart it once so the first step is clean
-            self._walker.reset(self._impedance)
-        obs = errors_to_observation(err, self.feature_spec)
-        costs = self.config.cost_weight * np.sum(obs.astype(np.float64) ** 2, axis=1)
-        info = self._info(res, err, failed, reason, costs, clipped,
-                          np.zeros((N_PHASES, 3), dtype=bool))
-        return obs, info
+        self._window.clear()
+        self._plant.reset(self._impedance)
+        res = self._plant.run(self._impedance)
+        if res.fell:  # a start that cannot walk: restart it once so the first step is clean
+            self._plant.reset(self._impedance)
+        a = assess(res.errors, res.fell, res.reason, self.feature_spec)
+        costs = stage_cost(a.x, np.zeros((N_PHASES, 3)), self.task)
+        info = self._info(res, a.in_tolerance, costs, clipped, np.zeros((N_PHASES, 3), dtype=bool))
+        if not res.fell:
+            self._last_safe = self._impedance.copy()
+        return a.x.astype(np.float32), info
 
     def step(
         self, action: ArrayLike
@@ -225,31 +207,28 @@ class ProsthesisTuningEnv(gym.Env):
             raise ValueError(f"action contains non-finite values: {u.tolist()}")
         u_c = np.clip(u, -1.0, 1.0)
         action_clipped = u_c != u
-        proposed = self._impedance + u_c * self.config.action_scale * np.abs(self.prescribed)
-        self._impedance, clipped = self.clip_impedance(proposed)
-        res, err, failed, reason = self._cycle()
+        proposed = adjust_impedance(self._impedance, u_c, self.prescribed, self.task.action_scale)
+        result = self.safety.apply(self._impedance, proposed)
+        self._impedance = result.command.copy()
+        res = self._plant.run(self._impedance)
         self._cycle_count += 1
         self._cycles_in_trial += 1
-        tol = self.feature_spec.tolerances
-        all_in = (not failed) and bool(np.all(np.abs(err) < tol))
-        self._history.append(all_in)
-        obs = errors_to_observation(err, self.feature_spec)
-        x = obs.astype(np.float64)
-        c = self.config
-        costs = c.cost_weight * (np.sum(x**2, axis=1) + c.action_cost * np.sum(u_c**2, axis=1))
-        info = self._info(res, err, failed, reason, costs, clipped, action_clipped)
-        terminated = self._success()
-        if failed:
+        a = assess(res.errors, res.fell, res.reason, self.feature_spec)
+        terminated = self._window.add(a)
+        costs = stage_cost(a.x, u_c, self.task)
+        info = self._info(res, a.in_tolerance, costs, result.clipped, action_clipped)
+        info["success"] = terminated
+        if a.failed:
             self._trial += 1
             self._cycles_in_trial = 0
-            self._history.clear()
-            self._impedance = self._trial_start.copy()
-            self._walker.reset(self._impedance)
+            self._impedance = restart_impedance(self.config.restart, self._trial_start, self._last_safe)
             info["trial"] = self._trial
-            if self._trial > c.max_trials:
+            if self._trial > self.config.max_trials:
                 terminated = True
+        else:
+            self._last_safe = self._impedance.copy()
         truncated = (not terminated) and self._cycle_count >= self._max_cycles
-        return obs, float(-costs.sum()), bool(terminated), bool(truncated), info
+        return a.x.astype(np.float32), float(-costs.sum()), bool(terminated), bool(truncated), info
 
     def close(self) -> None:
-        self._walker.close()
+        self._plant.close()

@@ -20,9 +20,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from sim_nodes.prosthesis.features import FeatureSpec
-from sim_nodes.prosthesis.phases import FEATURE_COLUMNS, IMPEDANCE_COLUMNS, PHASE_NAMES
-from sim_nodes.prosthesis.prescribed import DATA_DIR, prescribed_impedance
+from rlks_ros.contract import (
+    FEATURE_COLUMNS,
+    IMPEDANCE_COLUMNS,
+    PHASE_NAMES,
+    FeatureSpec,
+    prescribed_impedance,
+)
+from sim_nodes.prosthesis.body import DATA_DIR
 from sim_nodes.prosthesis.walker import ProsthesisWalker, WalkerConfig
 
 

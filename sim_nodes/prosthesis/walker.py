@@ -44,6 +44,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from rlks_ros.contract import N_PHASES, Phase, validate_impedance
 from sim_nodes.prosthesis._pybullet import pb
 from sim_nodes.prosthesis.body import (
     BodyConfig,
@@ -53,7 +54,6 @@ from sim_nodes.prosthesis.body import (
 )
 from sim_nodes.prosthesis.controller import PhaseMachine, PhaseMachineConfig
 from sim_nodes.prosthesis.features import phase_features
-from sim_nodes.prosthesis.phases import N_PHASES, Phase, validate_impedance
 from sim_nodes.prosthesis.trajectories import GaitPatternConfig, NormativeGait
 
 GRAVITY = 9.81

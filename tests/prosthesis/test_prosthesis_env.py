@@ -8,12 +8,13 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import sim_nodes  # noqa: F401  (registers the environments)
+from rlks_ros.contract import FeatureSpec
 from sim_nodes.prosthesis.env import (
     ProsthesisTuningEnv,
+    TuningEnvConfig,
     errors_to_observation,
     observation_to_errors,
 )
-from sim_nodes.prosthesis.features import FeatureSpec
 
 
 @pytest.fixture(scope="module")
@@ -69,22 +70,25 @@ def test_impedance_clipped_to_safe_bounds(env):
     assert info["action_clipped"].all()
 
 
-def test_failure_restarts_trial():
-    e = ProsthesisTuningEnv(max_cycles=10)
+@pytest.mark.parametrize("restart", ["last_safe", "trial_start"])
+def test_failure_restarts_the_trial_where_the_rule_says(restart):
+    e = ProsthesisTuningEnv(max_cycles=10, config=TuningEnvConfig(restart=restart))
     try:
         start = e.prescribed.copy()
-        e.reset(seed=0, options={"initial_impedance": start})
+        _, info = e.reset(seed=0, options={"initial_impedance": start})
         u = np.zeros((4, 3), dtype=np.float32)
         u[2, 2] = -1.0  # lower SWF theta_e by 5 % a step until the swing peak fails
         failures = 0
+        last_ok = info["impedance"]
         for _ in range(10):
             _, _, term, trunc, info = e.step(u)
             assert np.all(np.isfinite(info["errors"]))
             if info["failure"]:
                 failures += 1
-                assert info["trial"] == 2
-                assert np.allclose(e._impedance, start)
+                assert info["trial"] == 2 and info["failure_reason"] == "bound:SWF.peak"
+                assert np.allclose(e._impedance, last_ok if restart == "last_safe" else start)
                 break
+            last_ok = info["impedance"]
         assert failures == 1
     finally:
         e.close()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from sim_nodes.prosthesis.phases import PHASE_NAMES
+from rlks_ros.contract import PHASE_NAMES
 from sim_nodes.prosthesis.sensitivity import (
     benchmark_speed,
     initial_tolerance_fraction,

@@ -7,10 +7,8 @@ import json
 import numpy as np
 import pytest
 
+from rlks_ros.contract import PHASE_NAMES, FeatureSpec, Phase, load_prescribed, prescribed_impedance
 from sim_nodes.prosthesis.calibrate import BODY_WEIGHT_PATH, evaluate
-from sim_nodes.prosthesis.features import FeatureSpec
-from sim_nodes.prosthesis.phases import PHASE_NAMES, Phase
-from sim_nodes.prosthesis.prescribed import load_prescribed, prescribed_impedance
 from sim_nodes.prosthesis.walker import ProsthesisWalker
 
 SPEC = FeatureSpec()

@@ -47,7 +47,7 @@ def test_first_cycle_then_one_cycle_per_command(ros_context, executor, spin):
     applied0 = np.stack([a0.stiffness, a0.damping, a0.equilibrium_angle], axis=1)
     assert np.array_equal(applied0, gait.initial)
     assert np.allclose(np.asarray(f0.peak_angle) - np.asarray(f0.peak_angle_error),
-                       gait.spec.targets[:, 0])
+                       gait.plant.spec.targets[:, 0])
     assert f0.fell == bool(f0.failure_reason)
 
     imp = gait.initial * 1.01

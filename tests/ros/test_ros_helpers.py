@@ -13,6 +13,7 @@ from rclpy.serialization import serialize_message
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 from std_srvs.srv import Trigger
 
+from rlks_ros.contract import prescribed_impedance
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
 from rlks_ros.nodes.common import (
@@ -25,7 +26,6 @@ from rlks_ros.nodes.common import (
     fill_impedance,
     impedance_from_msg,
 )
-from sim_nodes.prosthesis.prescribed import prescribed_impedance
 
 PRESCRIBED = prescribed_impedance()
 

@@ -11,14 +11,14 @@ from rlks_msgs.srv import GetKnowledgeInfo, QueryKnowledge
 from test_ros_helpers import PRESCRIBED, synthetic_knowledge
 
 from rlks_ros.bag import McapBagWriter
+from rlks_ros.contract import FeatureSpec
+from rlks_ros.core.knowledge import values_by_agent
 from rlks_ros.nodes.common import fill_impedance
 from rlks_ros.nodes.knowledge_server import (
     KnowledgeServer,
     KnowledgeServerConfig,
     knowledge_from_bag,
-    knowledge_values,
 )
-from rlks_ros.nodes.tuner import FeatureLimits
 
 
 def call(spin, client, request):
@@ -46,7 +46,7 @@ def test_query_answers_unweighted_values_per_phase(ros_context, executor, spin):
     assert resp.success and resp.knowledge_version == kn.fingerprint()
     expected = np.array([kn.value_for(p, states[i:i + 1], actions[i:i + 1])[0] for i, p in enumerate(phases)])
     assert np.allclose(resp.values, expected, rtol=0, atol=1e-15)
-    assert np.array_equal(resp.values, knowledge_values(kn, states, actions, np.array(phases)))
+    assert np.array_equal(resp.values, values_by_agent(kn, states, actions, np.array(phases)))
     assert np.allclose(resp.values, kn.value(states, actions))  # rows r % 4 = phase r % 4
 
     for bad, text in (
@@ -70,7 +70,7 @@ def test_query_answers_unweighted_values_per_phase(ros_context, executor, spin):
 
 def write_source_bag(path, n=20, seed=0):
     """A recorded 'session' on a linear plant: x_{k+1} = A x_k + B u_k per phase."""
-    limits = FeatureLimits.default()
+    limits = FeatureSpec()
     A = np.array([[0.7, 0.1], [0.0, 0.8]])
     B = np.array([[0.2, 0.0, -0.1], [0.0, 0.15, 0.05]])
     rng = np.random.default_rng(seed)

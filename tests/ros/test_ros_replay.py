@@ -7,10 +7,11 @@ import numpy as np
 from test_ros_helpers import PRESCRIBED, StubPlant, features, synthetic_knowledge
 
 from rlks_ros import bag
+from rlks_ros.contract import FeatureSpec
 from rlks_ros.nodes.common import LATCHED_TOPICS
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.recorder import Recorder, RecorderConfig
-from rlks_ros.nodes.tuner import FeatureLimits, Tuner, TunerNodeConfig
+from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
 from rlks_ros.replay import retune
 from rlks_ros.session import SESSION_TOPICS, write_session_metadata
 
@@ -30,7 +31,7 @@ def test_retune_reproduces_failures_returns_pause_and_reset(tmp_path, ros_contex
         executor.add_node(node)
     assert spin(lambda: tuner.knowledge_version == kn.fingerprint(), timeout=5.0)
 
-    bounds = FeatureLimits.default().failure_bounds
+    bounds = FeatureSpec().failure_bounds
     rng = np.random.default_rng(7)
     impedance = PRESCRIBED.copy()
     for k in range(34):
@@ -58,7 +59,7 @@ def test_retune_reproduces_failures_returns_pause_and_reset(tmp_path, ros_contex
 
     statuses = [m.message for m in bag.read_messages(path, "/tuner_status")]
     text = " | ".join(s.message for s in statuses)
-    for tag in ("[device]", "[paused]", "[reset]", "returning to the initial impedance", "failure (fall)",
+    for tag in ("[device]", "[paused]", "[reset]", "returning to the restart impedance", "failure (fall)",
                 "trial 3 starts"):
         assert tag in text, tag
     assert sum("returning" in s.message for s in statuses) >= 3  # rate-limited, several steps

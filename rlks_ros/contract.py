@@ -1,0 +1,174 @@
+"""The contract of the knee-prosthesis tuning system: what every part agrees on.
+
+Phase names and order, the impedance layout, the gait-feature targets, tolerances and failure
+bounds, and the prescribed impedance. The plant (`sim_nodes`), the tuner (`rlks_ros.tuning`),
+the nodes and the experiments all take these from here. This module imports numpy only (no
+pybullet, gymnasium, torch or rclpy), so a device driver can read the contract cheaply.
+
+Phases are always ordered STF, STE, SWF, SWE (stance flexion, stance extension, swing flexion,
+swing extension); every (4, ...) array follows that order. An impedance set is a (4, 3) array of
+[K, B, theta_e] per phase:
+
+- K: stiffness, N m/rad (>= 0)
+- B: damping, N m s/rad (>= 0)
+- theta_e: equilibrium knee angle, rad, flexion positive (0 = straight knee)
+
+The knee extension torque is T = K (theta - theta_e) + B omega (paper, Sec. VII-C). A gait
+feature per phase is (peak angle rad, duration s); its error is measured - target.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from enum import IntEnum
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "Phase", "PHASE_NAMES", "N_PHASES", "IMPEDANCE_COLUMNS", "IMPEDANCE_UNITS", "FEATURE_COLUMNS",
+    "FEATURE_UNITS", "FeatureSpec", "validate_impedance", "PrescribedImpedance", "load_prescribed",
+    "prescribed_impedance", "PRESCRIBED_PATH", "impedance_names",
+]
+
+
+class Phase(IntEnum):
+    """Controller phases in their fixed order."""
+
+    STF = 0
+    STE = 1
+    SWF = 2
+    SWE = 3
+
+
+PHASE_NAMES: tuple[str, ...] = tuple(p.name for p in Phase)
+N_PHASES = len(PHASE_NAMES)
+IMPEDANCE_COLUMNS: tuple[str, ...] = ("K", "B", "theta_e")
+IMPEDANCE_UNITS: tuple[str, ...] = ("N m/rad", "N m s/rad", "rad")
+FEATURE_COLUMNS: tuple[str, ...] = ("peak_angle", "duration")
+FEATURE_UNITS: tuple[str, ...] = ("rad", "s")
+
+
+def impedance_names(mask: NDArray[np.bool_], limit: int = 4) -> str:
+    """'SWF.theta_e, STF.K +2' for the True entries of a (4, 3) mask (for messages)."""
+    idx = np.argwhere(np.asarray(mask).reshape(N_PHASES, 3))
+    names = [f"{PHASE_NAMES[i]}.{IMPEDANCE_COLUMNS[j]}" for i, j in idx[:limit]]
+    more = f" +{len(idx) - limit}" if len(idx) > limit else ""
+    return ", ".join(names) + more
+
+
+def _deg(*v: float) -> tuple[float, ...]:
+    return tuple(float(np.deg2rad(x)) for x in v)
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Target features, tolerances and failure bounds (reference facts, Sec. VII-C)."""
+
+    target_peak_rad: tuple[float, float, float, float] = field(
+        default=_deg(16.0, 6.0, 62.0, 4.0)  # type: ignore[assignment]
+    )
+    """Target peak knee flexion per phase (STF, STE, SWF, SWE), rad: a normative adult
+    profile (16 deg loading flexion, 6 deg late-stance minimum, 62 deg swing peak, 4 deg
+    before heel strike)."""
+    target_duration_s: tuple[float, float, float, float] = (0.12, 0.45, 0.13, 0.30)
+    """Target phase durations (STF, STE, SWF, SWE), s, for a 1.0 s gait cycle: the loading
+    peak at 12 %, pre-swing flexion from 57 %, the swing peak at 70 %, heel strike at 100 %.
+    (STE ends when the knee starts flexing for pre-swing, after its late-stance minimum.)"""
+    tol_peak_rad: float = float(np.deg2rad(1.0))
+    """In tolerance when |peak error| < this, rad (1 deg)."""
+    tol_duration_s: float = 0.02
+    """In tolerance when |duration error| < this, s."""
+    fail_peak_rad: tuple[float, float, float, float] = field(
+        default=_deg(14.0, 10.0, 12.0, 8.0)  # type: ignore[assignment]
+    )
+    """Failure when |peak error| >= this per phase, rad (2 x [7, 5, 6, 4] deg)."""
+    fail_duration_s: float = 0.2
+    """Failure when |duration error| >= this, s."""
+
+    @property
+    def targets(self) -> NDArray[np.float64]:
+        """(4, 2) array of [peak rad, duration s]."""
+        return np.stack([self.target_peak_rad, self.target_duration_s], axis=1).astype(float)
+
+    @property
+    def failure_bounds(self) -> NDArray[np.float64]:
+        """(4, 2) array of failure bounds [peak rad, duration s]."""
+        return np.stack(
+            [self.fail_peak_rad, np.full(N_PHASES, self.fail_duration_s)], axis=1
+        ).astype(float)
+
+    @property
+    def tolerances(self) -> NDArray[np.float64]:
+        """(4, 2) array of tolerances [peak rad, duration s]."""
+        return np.tile([self.tol_peak_rad, self.tol_duration_s], (N_PHASES, 1)).astype(float)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"failure_bounds": self.failure_bounds.tolist(), "tolerances": self.tolerances.tolist(),
+                "targets": self.targets.tolist()}
+
+
+def validate_impedance(impedance: ArrayLike, name: str = "impedance") -> NDArray[np.float64]:
+    """Return `impedance` as a float (4, 3) array or raise ValueError naming the problem.
+
+    K and B must be finite and >= 0 (a physical spring and damper), theta_e finite.
+    """
+    arr = np.asarray(impedance, dtype=np.float64)
+    if arr.shape != (N_PHASES, len(IMPEDANCE_COLUMNS)):
+        raise ValueError(
+            f"{name} must have shape (4, 3) = phases {PHASE_NAMES} x {IMPEDANCE_COLUMNS}, "
+            f"got shape {arr.shape}"
+        )
+    for i, phase in enumerate(PHASE_NAMES):
+        for j, col in enumerate(IMPEDANCE_COLUMNS):
+            v = arr[i, j]
+            if not np.isfinite(v):
+                raise ValueError(f"{name}[{phase}, {col}] = {v} is not finite")
+            if j < 2 and v < 0.0:
+                raise ValueError(
+                    f"{name}[{phase}, {col}] = {v} {IMPEDANCE_UNITS[j]} is negative; "
+                    f"{col} must be >= 0"
+                )
+    return arr.copy()
+
+
+PRESCRIBED_PATH = Path(__file__).resolve().parent / "data" / "prescribed_impedance.json"
+"""The shipped calibration (written by ``python -m sim_nodes.prosthesis.calibrate``)."""
+
+
+@dataclass(frozen=True)
+class PrescribedImpedance:
+    """Prescribed impedances and where they came from."""
+
+    impedance: NDArray[np.float64]
+    """(4, 3) [K, B, theta_e] per phase, physical units."""
+    body_weight: float
+    """Normalised body weight the set was calibrated at."""
+    target_features: NDArray[np.float64]
+    """(4, 2) [peak rad, duration s] targets it was calibrated to."""
+    achieved_features: NDArray[np.float64]
+    """(4, 2) features it produced in calibration."""
+    provenance: dict[str, Any]
+    """Script, date and settings of the calibration run."""
+
+
+def load_prescribed(path: str | Path | None = None) -> PrescribedImpedance:
+    """Read the prescribed impedance JSON (default: the shipped calibration)."""
+    p = Path(path) if path is not None else PRESCRIBED_PATH
+    with p.open() as f:
+        d = json.load(f)
+    return PrescribedImpedance(
+        impedance=validate_impedance(d["impedance"], name=f"{p.name}: impedance"),
+        body_weight=float(d["body_weight"]),
+        target_features=np.asarray(d["target_features"], dtype=np.float64),
+        achieved_features=np.asarray(d["achieved_features"], dtype=np.float64),
+        provenance=dict(d["provenance"]),
+    )
+
+
+def prescribed_impedance(path: str | Path | None = None) -> NDArray[np.float64]:
+    """Just the (4, 3) prescribed impedance array."""
+    return load_prescribed(path).impedance

@@ -1,0 +1,353 @@
+"""Per-phase knee-impedance learner: four dHDP agents with optional RL-KS knowledge (paper VII-C).
+
+One dHDP agent per gait phase (STF, STE, SWF, SWE), batched in one `DHDP` with B = 4. The
+learner's state per phase is x = [peak-angle error, duration error] / failure bound (the task's
+state), optionally followed by the phase's impedance offset (p - prescribed) / (band |prescribed|)
+(three more inputs); its action u in [-1, 1]^3 adjusts (K, B, theta_e) by the task's impedance
+step. The stage cost is the task's c = w (x1^2 + x2^2 + r |u|^2). With knowledge, R' = R +
+alpha_i [Q'(x_k, u_k) - gamma Q'(x_{k+1}, u_{k+1})] (eqs. 9-10), Q' = w ||F_s(x, u)||^2 of the
+phase, i = gait cycles; with potential shaping, R' = R + gamma Phi(x_{k+1}) - Phi(x_k),
+Phi = alpha_i min_u Q'.
+
+Two named settings (`TunerConfig.preset`):
+
+- ``paper``: the learner as the paper and the lab's code describe it (5-8-1 critic, 2-8-3 actor,
+  gamma 0.95, T_c = 0.05, Si & Wang's weight normalisation; a failure ends the trial for every
+  phase with its stage cost only and the trial restarts at the initial impedance), with the three
+  settings of scale chosen earlier on the source subject (weight limit 10, constant learning rates
+  0.1 / 0.02, exploration noise 0.3 / (1 + 0.02 k)).
+- ``fixed`` (the default): the same networks and update equations, with the causes of failure
+  found in the paper setting removed (README, "A learner that works at this cost scale"); every
+  setting chosen on the source subject (0.10) and the validation weight 0.105 only.
+
+The same object runs in every path (experiment, session, replay, node) inside
+`rlks_ros.tuning.loop.TuningLoop`: `start` begins a trial, `query` says which knowledge values an
+update needs, `complete` finishes the update with them (or without knowledge).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from rlks_ros.contract import N_PHASES
+from rlks_ros.core.dhdp import DHDP, DHDPConfig
+from rlks_ros.core.shaping import AlphaSchedule, make_schedule, potential_shaped_cost, shaped_cost
+
+from .task import RESTARTS, TaskConfig, adjust_impedance, stage_cost
+
+__all__ = ["TunerConfig", "ImpedanceTuner", "LEARNERS", "Query"]
+
+LEARNERS = ("fixed", "paper")
+"""Named learner settings (`TunerConfig.preset`)."""
+
+
+def _paper_dhdp() -> DHDPConfig:
+    """The paper's 5-8-1 / 2-8-3 networks and gamma 0.95; three settings differ from the
+    cart-pole's, each for a reason of scale (chosen on the source subject, body weight 0.10):
+    - weight_limit 10: with 1.5 the critic's output is bounded by 8 x 1.5 = 12, below the
+      cost-to-go of the quadratic cost;
+    - constant learning rates 0.1 (critic) and 0.02 (actor): Si & Wang's schedule restarts at
+      every trial and reaches its floor of 0.005 after 30 steps, but a tuning trial restarts
+      only after a failure, so it would learn at the floor almost throughout.
+    """
+    return DHDPConfig(state_dim=2, action_dim=3, critic_hidden=8, actor_hidden=8, gamma=0.95,
+                      state_scale=(1.0, 1.0), alpha_index="step", weight_limit=10.0,
+                      lr_critic=0.1, lr_actor=0.02, lr_decay=0.0)
+
+
+@dataclass(frozen=True)
+class TunerConfig:
+    """Settings of the per-phase learner. Defaults: the ``fixed`` learner; ``preset('paper')``
+    gives the paper-literal one."""
+
+    dhdp: DHDPConfig = field(default_factory=lambda: _FIXED_DHDP)
+    """The four agents' actor-critic; `alpha_index` = 'step' counts gait cycles."""
+    alpha0: float | None = 0.8
+    """alpha_0 of the knowledge weight; None = no knowledge (the naive tuner)."""
+    schedule: str = "power"
+    """Name of the alpha schedule (`shaping.SCHEDULES`)."""
+    schedule_param: float | None = None
+    """The schedule's second parameter when it has one (half_life, scale or horizon), else its default."""
+    shaping: str = "rlks"
+    """'rlks' (eqs. 9-10 with Q'(x, u)) or 'pbrs' (Ng's potential shaping with V'(x) = min_u Q'(x, u))."""
+    exploration: float = 0.5
+    """Std of Gaussian noise added to each actor output before it is applied (clipped to [-1, 1];
+    paper setting 0.3).
+    Without it a phase whose actor starts near u = 0 never varies u, so its critic never learns
+    how the adjustment changes the cost and the actor never moves (seen in tuning traces)."""
+    exploration_decay: float = 0.02
+    """The noise std is exploration / (1 + exploration_decay x cycle)."""
+    exploration_in_tolerance: float = 0.0
+    """Factor on the noise std of a phase that is in tolerance (0 = none; paper 1: the noise walks
+    an in-tolerance SWF peak by 0.4-0.75 deg per cycle)."""
+    step_in_tolerance: float = 0.2
+    """Factor on the impedance step of a phase that is in tolerance (the lab's 0.2; paper 1: one
+    saturated SWF theta_e step moves that peak by about 2.5 deg, past the +-1 deg tolerance)."""
+    value_scale: float = 5.0
+    """The critic learns Q / value_scale (the cost R' is divided by it): keeps the network's
+    output O(1) whatever the cost's units. 1 = the cost as it is (paper)."""
+    failure_cost: float | None = 50.0
+    """Cost-to-go charged to a failed phase (terminal, in the cost's units); None: its stage cost
+    only (paper; at most about 50, so failing could look cheaper than going on)."""
+    failed_phases_only: bool = True
+    """A failure is terminal only for the phases past a bound (True), or for all four (paper)."""
+    restart: str = "last_safe"
+    """Where a trial restarts after a failure: 'last_safe' or 'trial_start' (`task.restart_impedance`)."""
+    impedance_state: bool = False
+    """Append the phase's impedance offset (p - prescribed) / (offset_band |prescribed|) to the
+    learner's state, so an actor can see the safety bounds it is pushing against."""
+    offset_band: float = 0.5
+    """Normalisation of the impedance offset in the state (the safety band)."""
+
+    def __post_init__(self) -> None:
+        if self.shaping not in ("rlks", "pbrs"):
+            raise ValueError(f"TunerConfig.shaping = {self.shaping!r} is not allowed: 'rlks' or 'pbrs'")
+        if self.alpha0 is not None and not 0.0 <= self.alpha0 < 1.0:
+            raise ValueError(f"TunerConfig.alpha0 = {self.alpha0!r} is not allowed: None or in [0, 1)")
+        if self.restart not in RESTARTS:
+            raise ValueError(f"TunerConfig.restart = {self.restart!r} is not allowed: one of {RESTARTS}")
+        want = 5 if self.impedance_state else 2
+        if self.dhdp.state_dim != want:
+            raise ValueError(f"TunerConfig.dhdp.state_dim = {self.dhdp.state_dim}: the learner's state "
+                             f"has {want} inputs (impedance_state = {self.impedance_state})")
+        if self.dhdp.action_dim != 3:
+            raise ValueError(f"TunerConfig.dhdp.action_dim = {self.dhdp.action_dim}: must be 3 "
+                             "(K, B, theta_e)")
+        for name in ("value_scale", "offset_band"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"TunerConfig.{name} = {v!r} is not allowed: > 0")
+        for name in ("exploration", "exploration_decay", "exploration_in_tolerance", "step_in_tolerance"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"TunerConfig.{name} = {v!r} is not allowed: >= 0")
+
+    @classmethod
+    def preset(cls, name: str, **overrides: Any) -> TunerConfig:
+        """The named learner ('fixed' or 'paper'), with field overrides."""
+        if name not in LEARNERS:
+            raise ValueError(f"learner = {name!r} is not allowed: one of {LEARNERS}")
+        base = cls() if name == "fixed" else cls(
+            dhdp=_paper_dhdp(), exploration=0.3, exploration_decay=0.02, exploration_in_tolerance=1.0,
+            step_in_tolerance=1.0, value_scale=1.0, failure_cost=None, failed_phases_only=False,
+            restart="trial_start", impedance_state=False)
+        return replace(base, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TunerConfig:
+        d = dict(d)
+        return cls(dhdp=DHDPConfig.from_dict(d.pop("dhdp")), **d)
+
+
+# The fixed learner (README, "A learner that works at this cost scale"): the paper's networks and
+# update equations; every setting below was chosen on the source subject (0.10) and the validation
+# weight 0.105 (seed 100, never the reported targets' seed), from about 40 candidates.
+_FIXED_DHDP = DHDPConfig(
+    state_dim=2, action_dim=3, critic_hidden=8, actor_hidden=8, gamma=0.95, state_scale=(1.0, 1.0),
+    alpha_index="step",
+    weight_limit=10.0, weight_limit_mode="limit",  # scale a layer back to the limit, not to 1
+    lr_critic=0.1, lr_actor=0.02, lr_decay=0.0,
+    critic_tol=1e-6, actor_tol=1e-6,  # learn every TD error (T_c = 0.05 ignored the in-tolerance range)
+    critic_cycles=1, actor_cycles=1,  # one step on the newest transition ...
+    replay_passes=100, replay_budget=3000,  # ... then passes over all of them (at most 3000 steps)
+    actor_at_failure=True)  # learn from the failing action itself
+
+
+
+def _schedule_kwargs(name: str, param: float | None) -> dict[str, float]:
+    if param is None:
+        return {}
+    key = {"exponential": "half_life", "harmonic": "scale", "linear": "horizon"}.get(name)
+    if key is None:
+        raise ValueError(f"schedule {name!r} takes no parameter (schedule_param = {param!r})")
+    return {key: int(param) if key == "horizon" else float(param)}
+
+
+Query = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""(states (8, 2), actions (8, 3), phases (8,)): the knowledge values an update needs."""
+
+
+class ImpedanceTuner:
+    """Four dHDP agents, one per phase, with optional RL-KS knowledge (module docstring).
+
+    ``uses_knowledge``: whether updates ask for knowledge values (alpha0 set and a knowledge
+    source present, local or answered by a server).
+    """
+
+    def __init__(self, prescribed: np.ndarray, config: TunerConfig | None = None,
+                 uses_knowledge: bool = False, seed: int = 0, task: TaskConfig | None = None) -> None:
+        self.config = config or TunerConfig()
+        self.task = task or TaskConfig()
+        self.prescribed = np.asarray(prescribed, dtype=np.float64).reshape(N_PHASES, 3)
+        if not np.all(np.isfinite(self.prescribed)):
+            raise ValueError("prescribed impedance contains non-finite values")
+        self.uses_knowledge = bool(uses_knowledge and self.config.alpha0)
+        self.schedule: AlphaSchedule | None = None
+        if self.uses_knowledge:
+            extra = _schedule_kwargs(self.config.schedule, self.config.schedule_param)
+            self.schedule = make_schedule(self.config.schedule, self.config.alpha0, **extra)
+        self.agent = DHDP(self.config.dhdp, n_agents=N_PHASES, seed=seed)
+        self._noise = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+        self._s: np.ndarray | None = None  # learner state of x_k
+        self._x: np.ndarray | None = None  # task state of x_k
+        self._u: np.ndarray | None = None
+        self._f: np.ndarray | None = None  # step factor of u_k per phase (1 = the full step)
+        self._s_next: np.ndarray | None = None
+        self._u_pre: np.ndarray | None = None
+        self.last: dict[str, Any] = {}
+
+    # ------------------------------------------------------------------ pieces
+    @property
+    def iteration(self) -> int:
+        return int(self.agent.iteration().min())
+
+    @property
+    def in_trial(self) -> bool:
+        return self._x is not None
+
+    def alpha(self) -> float:
+        return 0.0 if self.schedule is None else float(self.schedule(self.iteration))
+
+    def stage_cost(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The task's stage cost per phase for the state reached x (4, 2) under u (4, 3)."""
+        return stage_cost(x, u, self.task)
+
+    def _factor(self, in_tolerance: np.ndarray | None) -> np.ndarray:
+        """(4, 1) step factor per phase: step_in_tolerance where in tolerance, else 1."""
+        f = np.ones((N_PHASES, 1))
+        if in_tolerance is not None:
+            f[np.asarray(in_tolerance, dtype=bool).reshape(N_PHASES)] = self.config.step_in_tolerance
+        return f
+
+    def step_scale(self, in_tolerance: np.ndarray | None) -> np.ndarray:
+        """Per-phase impedance step (fraction of |prescribed| per unit action)."""
+        s = np.full(N_PHASES, self.task.action_scale)
+        if in_tolerance is not None:
+            s = np.where(np.asarray(in_tolerance, dtype=bool), s * self.config.step_in_tolerance, s)
+        return s
+
+    def adjust(self, impedance: np.ndarray, u: np.ndarray,
+               in_tolerance: np.ndarray | None = None) -> np.ndarray:
+        """The proposed impedance after u (4, 3) (before the safety envelope)."""
+        return adjust_impedance(impedance, u, self.prescribed, self.step_scale(in_tolerance))
+
+    def _learner_state(self, x: np.ndarray, impedance: np.ndarray | None) -> np.ndarray:
+        x = self._check_state(x)
+        if not self.config.impedance_state:
+            return x
+        if impedance is None:
+            raise ValueError("this learner's state includes the impedance: pass the current impedance")
+        imp = np.asarray(impedance, dtype=np.float64).reshape(N_PHASES, 3)
+        width = self.config.offset_band * np.abs(self.prescribed)
+        width[width == 0] = 1.0
+        return np.hstack([x, np.clip((imp - self.prescribed) / width, -1.0, 1.0)])
+
+    def _explore(self, u: np.ndarray, in_tolerance: np.ndarray | None) -> np.ndarray:
+        """The applied adjustment: the actor's output plus exploration noise, in [-1, 1]."""
+        c = self.config
+        if c.exploration <= 0.0:
+            return u
+        base = c.exploration / (1.0 + c.exploration_decay * int(self.agent.steps.min()))
+        std = np.full((N_PHASES, 1), base)
+        if in_tolerance is not None:
+            std[np.asarray(in_tolerance, dtype=bool)] *= c.exploration_in_tolerance
+        noise = self._noise.standard_normal(u.shape)
+        return np.clip(u + std * noise, -1.0, 1.0)
+
+    # ------------------------------------------------------------------ online use
+    def start(self, x0: np.ndarray, impedance: np.ndarray | None = None,
+              in_tolerance: np.ndarray | None = None) -> np.ndarray:
+        """Begin a trial at the state x0 (4, 2) of its first cycle (at ``impedance``); returns u_0."""
+        s0 = self._learner_state(x0, impedance)
+        self._x, self._s = self._check_state(x0), s0
+        self._u = self._explore(self.agent.start(s0), in_tolerance)
+        self._f = self._factor(in_tolerance)
+        return self._u.copy()
+
+    def query(self, x_next: np.ndarray, impedance: np.ndarray | None = None,
+              in_tolerance: np.ndarray | None = None) -> Query | None:
+        """The knowledge this update needs: (states (8, 2), actions (8, 3), phases (8,)) for
+        Q'(x_k, u_k) and Q'(x_{k+1}, pi_i(x_{k+1})) of every phase -- for potential shaping
+        V'(x_k) and V'(x_{k+1}) (the actions are then unused); None when no knowledge is used
+        (or alpha_i = 0). Must be followed by `complete` with the same x_next.
+
+        The actions are the steps as applied, in units of a full step (u x step factor), the
+        units F_s was fitted in."""
+        if self._x is None:
+            raise RuntimeError("ImpedanceTuner.start() was not called")
+        self._s_next = self._learner_state(x_next, impedance)
+        self._u_pre = self.agent.act(self._s_next)
+        if not self.uses_knowledge or self.alpha() <= 0.0:
+            return None
+        phases = np.tile(np.arange(N_PHASES), 2)
+        actions = np.vstack([self._u * self._f, self._u_pre * self._factor(in_tolerance)])
+        return np.vstack([self._x, self._check_state(x_next)]), actions, phases
+
+    def complete(self, x_next: np.ndarray, failed: bool, knowledge_values: np.ndarray | None,
+                 failed_phases: np.ndarray | None = None, in_tolerance: np.ndarray | None = None,
+                 impedance: np.ndarray | None = None) -> np.ndarray:
+        """Finish the update for the cycle that produced x_next (4, 2); returns u_{k+1} (4, 3).
+
+        `knowledge_values` (8,) answers `query` (unweighted Q', first the four (x_k, u_k), then
+        the four (x_{k+1}, u_{k+1})); None runs the update without knowledge (alpha treated as 0).
+        A failed cycle ends the trial; call `start` for the next one.
+        """
+        if self._x is None or self._u is None:
+            raise RuntimeError("ImpedanceTuner.start() was not called")
+        c = self.config
+        x_next = self._check_state(x_next)
+        if self._s_next is None:
+            self._s_next = self._learner_state(x_next, impedance)
+            self._u_pre = self.agent.act(self._s_next)
+        cost = self.stage_cost(x_next, self._u)
+        if failed and c.failed_phases_only and failed_phases is not None:
+            terminal = np.asarray(failed_phases, dtype=bool).reshape(N_PHASES).copy()
+        else:
+            terminal = np.full(N_PHASES, bool(failed))
+        alpha = self.alpha() if knowledge_values is not None else 0.0
+        shaped = cost
+        if knowledge_values is not None and alpha > 0.0:
+            q = np.asarray(knowledge_values, dtype=np.float64).reshape(2 * N_PHASES)
+            if not np.all(np.isfinite(q)):
+                raise ValueError("knowledge values contain non-finite entries")
+            g = c.dhdp.gamma
+            if c.shaping == "rlks":
+                shaped = shaped_cost(cost, alpha, q[:N_PHASES], q[N_PHASES:], g, terminal)
+            else:  # potential-based: the values are V'(x_k), V'(x_{k+1})
+                shaped = potential_shaped_cost(cost, alpha * q[:N_PHASES], alpha * q[N_PHASES:], g, terminal)
+        learn_cost = np.asarray(shaped, dtype=np.float64)
+        if c.failure_cost is not None:
+            learn_cost = np.where(terminal, learn_cost + c.failure_cost, learn_cost)
+        u_next = self.agent.update(self._s, self._u, learn_cost / c.value_scale, self._s_next, terminal,
+                                   self._u_pre, shaping=(np.asarray(shaped) - cost) / c.value_scale,
+                                   alpha=alpha)
+        self.last = {"cost": cost, "shaped_cost": np.asarray(shaped, dtype=float), "alpha": alpha,
+                     "knowledge_used": knowledge_values is not None and alpha > 0.0,
+                     "critic_cycles": self.agent.info.critic_cycles,
+                     "q": self.agent.info.q * c.value_scale}
+        s_next = self._s_next
+        self._u_pre = self._s_next = None
+        if failed:
+            self.agent.end_trial()
+            self._x = self._s = self._u = None
+            return np.zeros((N_PHASES, 3))
+        self._x, self._s = x_next, s_next
+        self._u = self._explore(u_next, in_tolerance)
+        self._f = self._factor(in_tolerance)
+        return self._u.copy()
+
+    @staticmethod
+    def _check_state(x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        if x.size != 2 * N_PHASES:
+            raise ValueError(f"state has {x.size} values: expected 4 phases x [peak error, duration error]")
+        x = x.reshape(N_PHASES, 2)
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"state contains non-finite values: {x.tolist()}")
+        return x

@@ -1,0 +1,393 @@
+"""The tuning loop, ROS-free: a gait cycle's features in, a safe impedance command out.
+
+This is the one loop of the system. The prosthesis experiment (:func:`run_tuning` with the
+simulated plant), ``rlks session`` and the tuner node (features from ROS messages, knowledge from
+the knowledge server) and ``rlks replay --retune`` (features from a bag) all drive it, so the
+published tables measure the deployed tuner.
+
+Per gait cycle (``observe`` then ``finish``, or ``handle`` with local knowledge):
+
+- the cycle is judged by the task's rules (`task.assess`, `task.SuccessWindow`);
+- trial start (first cycle, or the first cycle after a failed trial returned): ``start``;
+- otherwise the learner's update, with knowledge values when ``step.query`` asks for them
+  (None: the update runs without knowledge, alpha treated as 0);
+- a failure ends the trial: the loop steers back to the restart impedance (`task.restart_impedance`:
+  the impedance of the last cycle that did not fail, or the initial impedance for the paper's
+  learner), in rate-limited steps if the safety envelope requires, and starts a new trial on the
+  features of the first cycle run there;
+- every proposal passes the safety envelope (:mod:`rlks_ros.safety`) before it becomes the command.
+
+``current`` is the impedance the device applies after the last command; ``initial`` the
+impedance it had when the loop started (``set_initial``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from rlks_ros.contract import N_PHASES, PHASE_NAMES, FeatureSpec
+from rlks_ros.core.knowledge import KnowledgeSource, values_by_agent
+from rlks_ros.safety import SafetyEnvelope, SafetyLimits
+
+from .learner import ImpedanceTuner, Query, TunerConfig
+from .task import Assessment, SuccessWindow, TaskConfig, assess, restart_impedance
+
+__all__ = ["LoopConfig", "FeatureSample", "features_from_msg", "Step", "Decision", "Mode",
+           "TuningLoop", "TuningOutcome", "run_tuning", "answer_query", "MAX_DURATION_S"]
+
+MAX_DURATION_S = 2.0
+"""Longest phase duration (and |duration error|) a features message may carry, s."""
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Everything the loop needs besides the prescribed impedance."""
+
+    learner: TunerConfig = field(default_factory=TunerConfig)
+    """The per-phase learner (`TunerConfig`; ``TunerConfig.preset('paper')`` for the paper's)."""
+    task: TaskConfig = field(default_factory=TaskConfig)
+    """Cost, success rule, impedance step and feature spec."""
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
+    """Bounds and rate limit of every command."""
+    seed: int = 0
+    """Seed of the learner's initial weights and exploration noise."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> LoopConfig:
+        task = dict(d["task"])
+        spec = {k: tuple(v) if isinstance(v, list) else v for k, v in task.pop("spec").items()}
+        return cls(learner=TunerConfig.from_dict(d["learner"]),
+                   task=TaskConfig(spec=FeatureSpec(**spec), **task),
+                   safety=SafetyLimits(**d["safety"]), seed=int(d["seed"]))
+
+
+@dataclass(frozen=True)
+class FeatureSample:
+    """One checked gait cycle."""
+
+    cycle: int
+    errors: np.ndarray
+    """(4, 2) [peak-angle error rad, duration error s] per phase."""
+    fell: bool
+    reason: str
+
+
+def features_from_msg(msg: Any) -> FeatureSample:
+    """Check a GaitFeatures message (or anything with its fields); ValueError naming the field.
+
+    Array lengths are checked explicitly (a sender with ROS_PYTHON_CHECK_FIELDS unset can fill
+    a float64[4] with another count), then finiteness and ranges: |peak_angle| <= pi rad,
+    0 <= duration <= 2 s, |peak_angle_error| <= 2 pi rad, |duration_error| <= 2 s.
+    """
+    arrays = {}
+    for name in ("peak_angle", "duration", "peak_angle_error", "duration_error"):
+        arr = np.asarray(getattr(msg, name), dtype=np.float64).reshape(-1)
+        if arr.size != N_PHASES:
+            raise ValueError(f"{name} has {arr.size} values, not {N_PHASES}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"{name} is not finite: {arr.tolist()}")
+        arrays[name] = arr
+    checks = (
+        ("peak_angle", np.abs(arrays["peak_angle"]) > math.pi, "|peak_angle| > pi rad"),
+        ("duration", (arrays["duration"] < 0) | (arrays["duration"] > MAX_DURATION_S),
+         f"duration outside [0, {MAX_DURATION_S}] s"),
+        ("peak_angle_error", np.abs(arrays["peak_angle_error"]) > 2 * math.pi,
+         "|peak_angle_error| > 2 pi rad"),
+        ("duration_error", np.abs(arrays["duration_error"]) > MAX_DURATION_S,
+         f"|duration_error| > {MAX_DURATION_S} s"),
+    )
+    for name, bad, text in checks:
+        if bad.any():
+            phases = ", ".join(PHASE_NAMES[i] for i in np.flatnonzero(bad))
+            raise ValueError(f"{name} out of range: {text} ({phases}: {arrays[name].tolist()})")
+    errors = np.stack([arrays["peak_angle_error"], arrays["duration_error"]], axis=1)
+    return FeatureSample(int(msg.cycle), errors, bool(msg.fell), str(msg.failure_reason))
+
+
+class Mode(Enum):
+    """The loop's state."""
+
+    IDLE = "idle"
+    """The next cycle starts a trial."""
+    RUNNING = "running"
+    """A trial runs: the next cycle is a learning update."""
+    RETURNING = "returning"
+    """Steering back to the restart impedance after a failure or a reset."""
+
+
+@dataclass
+class Step:
+    """A gait cycle being handled: what to ask for knowledge (``query``), if anything."""
+
+    sample: FeatureSample
+    kind: str
+    """'start' (trial start), 'update' (learning update), 'return' (steering back)."""
+    assessment: Assessment
+    success: bool
+    query: Query | None = None
+    query_kind: str = "value"
+    """'value': Q'(x, u) per row; 'state_value': V'(x) (potential shaping)."""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def failed(self) -> bool:
+        return self.assessment.failed
+
+
+@dataclass
+class Decision:
+    """The outcome of one gait cycle: the command to send and what the status reports."""
+
+    cycle: int
+    command: np.ndarray
+    clipped: np.ndarray
+    kind: str
+    """start, update, fail (the update of a failed cycle), return, hold (paused), reject."""
+    trial: int
+    iteration: int
+    alpha: float
+    knowledge_used: bool
+    cost: np.ndarray
+    in_tolerance: np.ndarray
+    success: bool
+    failed: bool
+    message: str
+    prev_current: np.ndarray | None = None
+    prev_mode: Mode = Mode.IDLE
+
+
+def answer_query(knowledge: KnowledgeSource, step: Step) -> np.ndarray | None:
+    """The knowledge values ``step.query`` asks for, from a local knowledge source."""
+    if step.query is None:
+        return None
+    states, actions, phases = step.query
+    return values_by_agent(knowledge, states, actions, phases, step.query_kind)
+
+
+class TuningLoop:
+    """The cycle logic (module docstring)."""
+
+    def __init__(self, prescribed: np.ndarray, config: LoopConfig | None = None, *,
+                 uses_knowledge: bool = False, tuner: ImpedanceTuner | None = None) -> None:
+        """``uses_knowledge``: updates ask for knowledge values (when the learner has an alpha0);
+        ``tuner``: start from this learner (e.g. pretrained) instead of a fresh one."""
+        self.config = config or LoopConfig()
+        self.prescribed = np.asarray(prescribed, dtype=np.float64).reshape(N_PHASES, 3)
+        self.safety = SafetyEnvelope(self.prescribed, self.config.safety)
+        self.task = self.config.task
+        self.spec = self.task.spec
+        self._uses_knowledge = bool(uses_knowledge)
+        self.initial: np.ndarray | None = None
+        self.current: np.ndarray | None = None
+        self.last_safe: np.ndarray | None = None
+        self.target: np.ndarray | None = None
+        self.window = SuccessWindow(self.task.success_window, self.task.success_count)
+        self._new_tuner(tuner)
+
+    def _new_tuner(self, tuner: ImpedanceTuner | None = None) -> None:
+        self.tuner = tuner if tuner is not None else ImpedanceTuner(
+            self.prescribed, self.config.learner, self._uses_knowledge, seed=self.config.seed,
+            task=self.task)
+        self.trial = 1
+        self.mode = Mode.IDLE
+        self.window.clear()
+
+    @property
+    def uses_knowledge(self) -> bool:
+        return self.tuner.uses_knowledge
+
+    def warm_up(self) -> None:
+        """Run the agents' compiled kernels once on a throwaway learner: their first call loads
+        them (about 0.3 s), which would otherwise delay the first command."""
+        t = ImpedanceTuner(self.prescribed, self.tuner.config, False, seed=0, task=self.task)
+        x = np.zeros((N_PHASES, 2))
+        t.start(x, self.prescribed)
+        t.query(x, self.prescribed)
+        t.complete(x, False, None, impedance=self.prescribed)
+
+    def set_initial(self, impedance: np.ndarray) -> bool:
+        """The device's impedance before the first command; True when it was taken (only once)."""
+        if self.initial is not None:
+            return False
+        imp = np.asarray(impedance, dtype=np.float64).reshape(N_PHASES, 3)
+        if not np.all(np.isfinite(imp)):
+            raise ValueError(f"initial impedance is not finite: {imp.tolist()}")
+        self.initial = imp.copy()
+        self.current = imp.copy()
+        return True
+
+    def reset(self) -> None:
+        """A new learner (same seed), trial 1, back to the initial impedance."""
+        self._new_tuner()
+        self.last_safe = None
+        if self.current is not None and not self.safety.reached(self.current, self.initial):
+            self.target = self.initial.copy()
+            self.mode = Mode.RETURNING
+
+    # -- per cycle
+
+    def observe(self, sample: FeatureSample) -> Step:
+        """Begin handling a cycle; ``step.query`` is what to ask for knowledge (or None)."""
+        if self.current is None:
+            raise RuntimeError("TuningLoop.set_initial() was not called")
+        a = assess(sample.errors, sample.fell, sample.reason, self.spec)
+        success = self.window.add(a)
+        kind = {Mode.IDLE: "start", Mode.RUNNING: "update", Mode.RETURNING: "return"}[self.mode]
+        step = Step(sample, kind, a, success)
+        if kind == "update":
+            step.query = self.tuner.query(a.x, self.current, a.in_tolerance)
+            step.query_kind = "state_value" if self.tuner.config.shaping == "pbrs" else "value"
+        return step
+
+    def handle(self, sample: FeatureSample, knowledge: KnowledgeSource | None = None) -> Decision:
+        """``observe`` + the knowledge values from a local source (None: without) + ``finish``."""
+        step = self.observe(sample)
+        values = answer_query(knowledge, step) if knowledge is not None else None
+        return self.finish(step, values)
+
+    def _begin_return(self, notes: list[str], why: str) -> Any:
+        self.target = restart_impedance(self.tuner.config.restart, self.initial, self.last_safe)
+        self.mode = Mode.RETURNING
+        where = ("the last impedance that did not fail" if self.tuner.config.restart == "last_safe"
+                 and self.last_safe is not None else "the initial impedance")
+        notes.insert(0, f"{why}: trial ends, back to {where}")
+        return self.safety.step_toward(self.current, self.target)
+
+    def finish(self, step: Step, values: np.ndarray | None) -> Decision:
+        """The decision for ``step``; ``values`` answers ``step.query`` (None: no knowledge)."""
+        prev_current, prev_mode = self.current.copy(), self.mode
+        notes = list(step.notes)
+        a = step.assessment
+        alpha, used = 0.0, False
+        zero_u = np.zeros((N_PHASES, 3))
+        cost = self.tuner.stage_cost(a.x, zero_u)
+        failure = f"failure ({a.reason or 'failure bound'})"
+        if step.kind == "start" and a.failed and not self.safety.reached(self.current, self.initial):
+            # the restart impedance failed again (the walker changed): fall back to the initial one
+            self.last_safe = None
+            self.trial += 1
+            kind = "fail"
+            result = self._begin_return(notes, failure + " at the trial's start")
+        elif step.kind == "start":
+            u = self.tuner.start(a.x, self.current, a.in_tolerance)
+            result = self.safety.apply(self.current, self.tuner.adjust(self.current, u, a.in_tolerance))
+            self.mode = Mode.RUNNING
+            kind = "start"
+            notes.insert(0, f"trial {self.trial} starts")
+        elif step.kind == "update":
+            if values is not None:
+                values = np.asarray(values, dtype=np.float64).reshape(-1)
+                if values.size != 2 * N_PHASES or not np.all(np.isfinite(values)):
+                    notes.append(f"knowledge answer rejected ({values.size} values or non-finite)")
+                    values = None
+            u = self.tuner.complete(a.x, a.failed, values, a.failed_phases, a.in_tolerance, self.current)
+            last = self.tuner.last
+            cost, alpha, used = np.asarray(last["cost"]), float(last["alpha"]), bool(last["knowledge_used"])
+            if a.failed:
+                self.trial += 1
+                kind = "fail"
+                result = self._begin_return(notes, failure)
+            else:
+                kind = "update"
+                result = self.safety.apply(self.current, self.tuner.adjust(self.current, u, a.in_tolerance))
+        else:  # return
+            result = self.safety.step_toward(self.current, self.target)
+            kind = "return"
+            notes.insert(0, "returning to the restart impedance")
+        if not a.failed and step.kind != "return":
+            self.last_safe = self.current.copy()
+        if kind in ("fail", "return") and self.safety.reached(result.command, self.target):
+            self.mode = Mode.IDLE
+            notes.append("restart impedance reached: next cycle starts a trial")
+        if not result.ok or result.reason:
+            notes.append(f"safety: {result.reason}")
+        self.current = result.command.copy()
+        return Decision(step.sample.cycle, result.command.copy(), result.clipped.copy(), kind,
+                        self.trial, self.tuner.iteration, alpha, used, np.asarray(cost, dtype=float),
+                        a.in_tolerance, step.success, a.failed, "; ".join(notes), prev_current, prev_mode)
+
+    def hold(self, sample: FeatureSample, note: str = "paused") -> Decision:
+        """Paused: no learning, the command stays at the current impedance."""
+        a = assess(sample.errors, sample.fell, sample.reason, self.spec)
+        success = self.window.add(a)
+        cost = self.tuner.stage_cost(a.x, np.zeros((N_PHASES, 3)))
+        return Decision(sample.cycle, self.current.copy(), np.zeros((N_PHASES, 3), dtype=bool), "hold",
+                        self.trial, self.tuner.iteration, 0.0, False, cost, a.in_tolerance, success,
+                        a.failed, note, self.current.copy(), self.mode)
+
+    def reject(self, decision: Decision) -> Decision:
+        """The operator rejected ``decision``: the device stays at the impedance before it. A
+        rejected trial start or update re-synchronises the agents at the next cycle (a new trial
+        segment, no failure counted); a rejected return step is tried again next cycle."""
+        self.current = decision.prev_current.copy()
+        self.mode = Mode.RETURNING if decision.kind in ("fail", "return") else Mode.IDLE
+        return dataclasses.replace(decision, command=self.current.copy(),
+                                   clipped=np.zeros((N_PHASES, 3), dtype=bool), kind="reject",
+                                   message=f"[rejected] command for cycle {decision.cycle}; holding")
+
+
+# --------------------------------------------------------------------------------------------
+# Driving the loop with an in-process plant (the experiment path)
+
+
+@dataclass
+class TuningOutcome:
+    """What one tuning run did."""
+
+    success: bool
+    cycles: int
+    """Gait cycles walked, the first one (at the initial impedance) included: at least 7 for a
+    success (the success window), at most the budget."""
+    trials: int
+    clipped_cycles: int
+    """Cycles whose command the safety envelope changed."""
+    in_tolerance_phases: list[int]
+    """Phases in tolerance per gait cycle, the first included."""
+    final_impedance: np.ndarray
+    final_errors: np.ndarray
+    errors: list[list[list[float]]] = field(default_factory=list)
+    """Per cycle (initial first) the (4, 2) errors, when recorded."""
+    commands: list[np.ndarray] = field(default_factory=list)
+    """Every command sent, when recorded."""
+
+
+Plant = Callable[[np.ndarray], FeatureSample]
+"""Runs one gait cycle at the given impedance and returns its checked features."""
+
+
+def run_tuning(loop: TuningLoop, plant: Plant, first: FeatureSample, max_cycles: int,
+               knowledge: KnowledgeSource | None = None, record: bool = False) -> TuningOutcome:
+    """Tune until success or ``max_cycles`` gait cycles in all: ``first`` is the cycle run at the
+    initial impedance (``loop.set_initial`` was called with it); ``plant`` runs each command."""
+    sample = first
+    errors = [first.errors.tolist()] if record else []
+    commands: list[np.ndarray] = []
+    in_tol: list[int] = []
+    clipped = 0
+    decision = loop.handle(sample, knowledge)
+    in_tol.append(int(np.sum(decision.in_tolerance)))
+    cycles = 1
+    success = decision.success
+    while not success and cycles < max_cycles:
+        if record:
+            commands.append(decision.command.copy())
+        sample = plant(decision.command)
+        cycles += 1
+        decision = loop.handle(sample, knowledge)
+        clipped += int(np.any(decision.clipped))
+        in_tol.append(int(np.sum(decision.in_tolerance)))
+        if record:
+            errors.append(sample.errors.tolist())
+        success = decision.success
+    return TuningOutcome(success, cycles, loop.trial, clipped, in_tol, loop.current.copy(),
+                         np.asarray(sample.errors, dtype=float).copy(), errors, commands)

@@ -1,0 +1,109 @@
+"""The simulated subject as a tuning plant: one gait cycle per impedance, checked features out.
+
+`GaitPlant` wraps the walker with what every user of it needs, defined once: the gait node
+(the ROS plant), the tuning environment and the experiments all run cycles through it.
+
+- ``run(impedance)`` runs one gait cycle (prosthetic heel strike to the next) and returns a
+  `PlantCycle`: features, errors against the contract's targets, whether the cycle failed and why
+  (`rlks_ros.tuning.task.assess`: a walker failure, or an error past a failure bound);
+- a walker failure (fall, buckle, timeout, missing phase, simulator error) rebuilds the walker
+  before the next cycle, warmed up with the next impedance: the subject keeps walking. A cycle
+  that only crossed a failure bound keeps the walker as it is;
+- non-finite features never leave it: they become 0 and the cycle a failure.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from rlks_ros.contract import FeatureSpec, validate_impedance
+from rlks_ros.tuning.task import assess
+from sim_nodes.prosthesis.walker import ProsthesisWalker, WalkerConfig
+
+__all__ = ["GaitPlant", "PlantCycle"]
+
+
+@dataclass(frozen=True)
+class PlantCycle:
+    """One simulated gait cycle."""
+
+    cycle: int
+    """Cycle counter from 0 (the first cycle, at the initial impedance)."""
+    impedance: NDArray[np.float64]
+    """(4, 3) the impedance the cycle ran with."""
+    features: NDArray[np.float64]
+    """(4, 2) [peak angle rad, duration s] per phase (0 for a missing phase)."""
+    errors: NDArray[np.float64]
+    """(4, 2) features - targets."""
+    fell: bool
+    """The cycle failed: the walker failed or an error crossed its failure bound."""
+    walker_failed: bool
+    """The walker itself failed (it is rebuilt before the next cycle)."""
+    reason: str
+    """Why it failed ('' when it did not)."""
+    duration_s: float
+    """Simulated duration of the cycle, s (0 after a simulator error)."""
+    cpu_s: float
+    """CPU time the cycle took."""
+
+
+class GaitPlant:
+    """A simulated subject of one body weight (module docstring)."""
+
+    def __init__(self, body_weight: float, initial_impedance: ArrayLike | None = None,
+                 walker_config: WalkerConfig | None = None, spec: FeatureSpec | None = None,
+                 gui: bool = False) -> None:
+        """``initial_impedance``: warm the walker up with it now; None: the first ``run`` (or
+        ``reset``) does."""
+        self.spec = spec or FeatureSpec()
+        self.body_weight = float(body_weight)
+        self._walker = ProsthesisWalker(self.body_weight, walker_config, gui=gui)
+        self._needs_reset = initial_impedance is None
+        if initial_impedance is not None:
+            self._walker.reset(validate_impedance(initial_impedance, "initial_impedance"))
+        self.cycle = -1
+        self.falls = 0
+
+    def reset(self, impedance: ArrayLike) -> None:
+        """Restart the walker (warmed up) at ``impedance``; the cycle counter goes on."""
+        self._walker.reset(validate_impedance(impedance, "impedance"))
+        self._needs_reset = False
+
+    def run(self, impedance: ArrayLike) -> PlantCycle:
+        """One gait cycle with ``impedance`` (4, 3); ValueError for an invalid impedance."""
+        imp = validate_impedance(impedance, "impedance")
+        cpu0 = time.process_time()
+        if self._needs_reset:
+            self._walker.reset(imp)
+            self._needs_reset = False
+        try:
+            res = self._walker.run_cycle(imp)
+            features = np.asarray(res.features, dtype=np.float64)
+            walker_failed, reason, duration = bool(res.failed), str(res.reason), float(res.duration_s)
+        except Exception as exc:  # noqa: BLE001 - a simulator error is reported as a failure
+            features = np.zeros((4, 2))
+            walker_failed, reason, duration = True, f"simulator error: {exc}", 0.0
+        if not np.all(np.isfinite(features)):
+            features = np.where(np.isfinite(features), features, 0.0)
+            walker_failed, reason = True, reason or "non_finite"
+        if walker_failed:
+            self._needs_reset = True
+            self.falls += 1
+        errors = features - self.spec.targets
+        a = assess(errors, walker_failed, reason, self.spec)
+        self.cycle += 1
+        return PlantCycle(self.cycle, imp, features, errors, a.failed, walker_failed, a.reason,
+                          duration, time.process_time() - cpu0)
+
+    def close(self) -> None:
+        self._walker.close()
+
+    def __enter__(self) -> GaitPlant:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
