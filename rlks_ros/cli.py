@@ -172,7 +172,6 @@ def _dispatch(args: argparse.Namespace) -> int:
         from rlks_ros.experiments import prosthesis as pr
         from rlks_ros.experiments.common import METHODS
         from rlks_ros.experiments.runner import run_prosthesis
-
         from rlks_ros.tuning.learner import TunerConfig
 
         cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner))

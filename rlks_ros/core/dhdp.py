@@ -380,7 +380,9 @@ class DHDP:
         self._buf_n += 1
         n = min(self._buf_n, cap)
         W = self._np
-        passes = c.replay_passes if c.replay_budget <= 0 else min(c.replay_passes, max(1, c.replay_budget // n))
+        passes = c.replay_passes
+        if c.replay_budget > 0:
+            passes = min(passes, max(1, c.replay_budget // n))
         for _ in range(passes):
             order = self._replay_rng.permutation(n)
             for b in range(self.B):

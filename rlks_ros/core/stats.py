@@ -1,55 +1,110 @@
-"""Summary statistics for results tables: bootstrap confidence intervals, rates, paired ratios."""
+"""Summary statistics of the results tables: bootstrap intervals, success rates, paired ratios.
+
+Every estimate carries the number of runs or pairs it rests on, and no interval is given from
+fewer than `MIN_N` (5) of them: `Estimate.low`/`high` are NaN then, and `Estimate.fmt` prints
+"n/a (3 pairs)". Intervals come from `scipy.stats.bootstrap` (percentile method, a fixed seed, so
+a table is reproducible) and `scipy.stats.binomtest(...).proportion_ci` (Wilson score).
+"""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
+from scipy import stats as _st
 
-__all__ = ["bootstrap_ci", "rate_ci", "paired_ratio_ci"]
+__all__ = ["MIN_N", "Estimate", "bootstrap_ci", "rate_ci", "paired_ratio_ci"]
+
+MIN_N = 5
+"""Fewest runs or pairs an interval is computed from."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """A point estimate, its interval (NaN when n < MIN_N), and what it rests on."""
+
+    value: float
+    low: float
+    high: float
+    n: int
+    """Runs or pairs behind the estimate."""
+    unit: str = "runs"
+    """'runs' or 'pairs'."""
+
+    @property
+    def has_interval(self) -> bool:
+        return math.isfinite(self.low) and math.isfinite(self.high)
+
+    def counted(self) -> str:
+        return f"{self.n} {self.unit[:-1] if self.n == 1 else self.unit}"
+
+    def fmt(self, digits: int = 2, sign: bool = False, pct: bool = False, count: bool = True) -> str:
+        """'0.87 [0.68, 1.09] (50 pairs)', 'n/a (3 pairs)' below MIN_N, '-' without data."""
+        if self.n == 0 or not math.isfinite(self.value):
+            return "-" if self.n == 0 else f"n/a ({self.counted()})"
+
+        def f(v: float) -> str:
+            if pct:
+                return f"{v:+.0%}" if sign else f"{v:.0%}"
+            return f"{v:+,.{digits}f}" if sign else f"{v:,.{digits}f}"
+
+        tail = f" ({self.counted()})" if count else ""
+        if not self.has_interval:
+            return f"{f(self.value)}, interval n/a ({self.counted()})"
+        return f"{f(self.value)} [{f(self.low)}, {f(self.high)}]{tail}"
+
+    def as_list(self) -> list[float]:
+        """[value, low, high, n] for a JSON record."""
+        return [self.value, self.low, self.high, self.n]
 
 
 def bootstrap_ci(values: Sequence[float], level: float = 0.95, n_boot: int = 5000,
-                 seed: int = 0, statistic: str = "mean") -> tuple[float, float, float]:
-    """(statistic, low, high): percentile bootstrap interval of the mean (or median).
-
-    NaN for an empty sample; a single value gives a zero-width interval.
-    """
+                 seed: int = 0, statistic: str = "mean", unit: str = "runs") -> Estimate:
+    """The mean (or median) of the finite values with a percentile bootstrap interval."""
+    if statistic not in ("mean", "median"):
+        raise ValueError(f"statistic = {statistic!r} is not allowed: 'mean' or 'median'")
     x = np.asarray(values, dtype=np.float64)
     x = x[np.isfinite(x)]
+    nan = float("nan")
     if x.size == 0:
-        return float("nan"), float("nan"), float("nan")
+        return Estimate(nan, nan, nan, 0, unit)
     f = np.mean if statistic == "mean" else np.median
     est = float(f(x))
-    if x.size == 1:
-        return est, est, est
-    rng = np.random.default_rng(seed)
-    boots = f(x[rng.integers(0, x.size, size=(n_boot, x.size))], axis=1)
-    lo, hi = np.quantile(boots, [(1 - level) / 2, 1 - (1 - level) / 2])
-    return est, float(lo), float(hi)
+    if x.size < MIN_N:
+        return Estimate(est, nan, nan, int(x.size), unit)
+    if np.all(x == x[0]):  # no spread: the interval is the point
+        return Estimate(est, est, est, int(x.size), unit)
+    res = _st.bootstrap((x,), f, confidence_level=level, n_resamples=n_boot, method="percentile",
+                        vectorized=True, random_state=np.random.default_rng(seed))
+    ci = res.confidence_interval
+    return Estimate(est, float(ci.low), float(ci.high), int(x.size), unit)
 
 
-def rate_ci(successes: int, n: int, level: float = 0.95) -> tuple[float, float, float]:
-    """Success rate with a Wilson score interval."""
+def rate_ci(successes: int, n: int, level: float = 0.95) -> Estimate:
+    """Success rate with a Wilson score interval (`scipy.stats.binomtest`)."""
+    nan = float("nan")
     if n == 0:
-        return float("nan"), float("nan"), float("nan")
-    z = {0.9: 1.6449, 0.95: 1.96, 0.99: 2.5758}.get(level, 1.96)
+        return Estimate(nan, nan, nan, 0)
     p = successes / n
-    den = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return p, float(max(0.0, centre - half)), float(min(1.0, centre + half))
+    if n < MIN_N:
+        return Estimate(p, nan, nan, n)
+    ci = _st.binomtest(int(successes), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return Estimate(p, float(ci.low), float(ci.high), n)
 
 
 def paired_ratio_ci(a: Sequence[float], b: Sequence[float], level: float = 0.95, n_boot: int = 5000,
-                    seed: int = 0) -> tuple[float, float, float]:
+                    seed: int = 0) -> Estimate:
     """Geometric-mean ratio a/b over paired runs (same run seed), with a bootstrap interval.
 
-    Pairs where either value is missing (a failed run) are dropped.
+    Pairs where either value is missing (a failed run, NaN) or not positive are dropped; the
+    estimate says how many pairs remained.
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape:
+        raise ValueError(f"paired samples have {a.size} and {b.size} values")
     ok = np.isfinite(a) & np.isfinite(b) & (a > 0) & (b > 0)
-    d = np.log(a[ok]) - np.log(b[ok])
-    est, lo, hi = bootstrap_ci(d, level, n_boot, seed)
-    return float(np.exp(est)), float(np.exp(lo)), float(np.exp(hi))
+    d = bootstrap_ci(np.log(a[ok]) - np.log(b[ok]), level, n_boot, seed, unit="pairs")
+    return Estimate(float(np.exp(d.value)), float(np.exp(d.low)), float(np.exp(d.high)), d.n, "pairs")

@@ -70,7 +70,7 @@ def bench_cartpole(runs: int, seed: int, targets: list[float], out: Path, worker
         for r in rows:
             if r["target"] == t:
                 key = r["method"] if r["method"] != "rlks" else f"rlks_{r['alpha0']:g}"
-                entry[f"success_rate_{key}"] = r["success_rate"]
+                entry[f"success_rate_{key}"] = r["success"].value
         for a in (0.5, 0.8):
             entry[f"ratio_rlks_{a:g}_to_naive_median"] = median_ratio(records, "rlks", a, t)
         per_target.append(entry)

@@ -156,19 +156,19 @@ def _group(records: Iterable[dict[str, Any]], experiment: str | None) -> dict[tu
 
 def summary_rows(records: Sequence[dict[str, Any]], experiment: str | None = None,
                  value: str = "samples", baseline: str = "naive") -> list[dict[str, Any]]:
-    """One row per (target, method, alpha0): success rate, mean `value` over successful runs with
-    a 95 % bootstrap interval, median, and the paired geometric-mean ratio to `baseline`."""
+    """One row per (target, method, alpha0): success rate (`Estimate`, Wilson interval), the mean
+    `value` over successful runs with a bootstrap interval (`Estimate`), its median, and the paired
+    geometric-mean ratio to `baseline` over the pairs where both succeeded (`Estimate` of pairs).
+    Intervals need at least `stats.MIN_N` runs or pairs."""
     groups = _group(records, experiment)
     rows = []
     for (target, method, alpha0), recs in sorted(groups.items(), key=lambda kv: (
             kv[0][0], METHODS.index(kv[0][1]) if kv[0][1] in METHODS else 99, kv[0][2] or 0)):
         ok = [r for r in recs if r["success"]]
         vals = [float(r[value]) for r in ok]
-        mean, lo, hi = bootstrap_ci(vals)
-        rate, rlo, rhi = rate_ci(len(ok), len(recs))
         row = {"target": target, "method": method, "alpha0": alpha0, "runs": len(recs),
-               "successes": len(ok), "success_rate": rate, "success_ci": [rlo, rhi],
-               f"{value}_mean": mean, f"{value}_ci": [lo, hi],
+               "successes": len(ok), "success": rate_ci(len(ok), len(recs)),
+               value: bootstrap_ci(vals),
                f"{value}_median": float(np.median(vals)) if vals else float("nan")}
         base = groups.get((target, baseline, None))
         if base is not None and method != baseline:
@@ -176,35 +176,35 @@ def summary_rows(records: Sequence[dict[str, Any]], experiment: str | None = Non
             a = [float(r[value]) if r["success"] else np.nan for r in recs]
             b = [float(by_run[r["run"]][value]) if r["run"] in by_run and by_run[r["run"]]["success"]
                  else np.nan for r in recs]
-            row["ratio_to_" + baseline] = list(paired_ratio_ci(a, b))
+            row["ratio_to_" + baseline] = paired_ratio_ci(a, b)
         rows.append(row)
     return rows
 
 
-def _fmt(x: float, digits: int = 0) -> str:
-    return "-" if x is None or not np.isfinite(x) else f"{x:,.{digits}f}"
-
-
 def print_summary(rows: Sequence[dict[str, Any]], title: str, value: str = "samples",
                   console_: Console | None = None) -> Table:
-    """Print the summary rows as a table (mean with 95 % bootstrap interval, success rate)."""
+    """Print the summary rows as a table (mean with 95 % bootstrap interval over successful runs,
+    success count, paired ratio to naive with its number of pairs)."""
     table = Table(title=title)
-    for col in ("target", "method", "success", f"mean {value} [95% CI]", "median", "ratio to naive"):
+    for col in ("target", "method", "success", f"mean {value} [95% CI] (runs)", "median",
+                "ratio to naive [95% CI] (pairs)"):
         table.add_column(col, justify="right" if col != "method" else "left")
     for r in rows:
-        lo, hi = r[f"{value}_ci"]
         ratio = r.get("ratio_to_naive")
         table.add_row(
             f"{r['target']:g}" if isinstance(r["target"], float) else str(r["target"]),
             method_label(r["method"], r["alpha0"]),
             f"{r['successes']}/{r['runs']}",
-            f"{_fmt(r[f'{value}_mean'])} [{_fmt(lo)}, {_fmt(hi)}]",
+            r[value].fmt(0),
             _fmt(r[f"{value}_median"]),
-            "-" if ratio is None or not np.isfinite(ratio[0])
-            else f"{ratio[0]:.2f} [{ratio[1]:.2f}, {ratio[2]:.2f}]",
+            "-" if ratio is None else ratio.fmt(2),
         )
     (console_ or out_console).print(table)
     return table
+
+
+def _fmt(x: float, digits: int = 0) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:,.{digits}f}"
 
 
 class Timer:

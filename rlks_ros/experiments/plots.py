@@ -88,12 +88,13 @@ def cartpole_samples_figure(records: Sequence[dict[str, Any]], path: str | Path,
             if not group:
                 continue
             ok = [float(r[value]) for r in group if r["success"]]
-            mean, lo, hi = bootstrap_ci(ok)
+            est = bootstrap_ci(ok)
             x = i + (k - (len(labels) - 1) / 2) * width
             first = i == 0
-            if np.isfinite(mean):
-                ax.bar(x, mean, width, color=COLORS.get(lab), label=lab if first else None,
-                       yerr=[[mean - lo], [hi - mean]], capsize=2, error_kw={"lw": 0.8})
+            if np.isfinite(est.value):  # error bars only where the interval has >= 5 runs
+                yerr = [[est.value - est.low], [est.high - est.value]] if est.has_interval else None
+                ax.bar(x, est.value, width, color=COLORS.get(lab), label=lab if first else None,
+                       yerr=yerr, capsize=2, error_kw={"lw": 0.8})
             ax2.bar(x, len(ok) / len(group), width, color=COLORS.get(lab))
     ax.set_ylabel(ylabel or f"{value.replace('_', ' ')} to success\n(mean of successful runs, 95% CI)")
     ax.grid(axis="y", alpha=0.3)

@@ -120,6 +120,7 @@ def tune_subject(loop: TuningLoop, body_weight: float, rng: np.random.Generator,
            "final_impedance": out.final_impedance.tolist(), "final_errors": out.final_errors.tolist()}
     if record:
         rec["errors"] = out.errors
+        rec["commands"] = [c.tolist() for c in out.commands]
     return rec
 
 

@@ -8,7 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from .common import load_results, method_label, summary_rows
+from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci
+
+from .common import METHODS, load_results, method_label, summary_rows
 from .transfer_report import transfer_rows
 
 __all__ = ["markdown_summary", "markdown_transfer", "report"]
@@ -18,52 +20,51 @@ def _num(x: float, digits: int = 0) -> str:
     return "-" if x is None or not np.isfinite(x) else f"{x:,.{digits}f}"
 
 
+def _pct(x: float) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:+.0%}"
+
+
 def _target(t: Any) -> str:
     return f"{t:g}" if isinstance(t, float) else str(t)
 
 
 def markdown_summary(records: Sequence[dict[str, Any]], experiment: str, value: str = "samples",
                      label: str = "samples") -> str:
+    """Per target and method: successes, mean `value` over successful runs with its interval and
+    number of runs, median, and the paired ratio to naive with its number of pairs."""
     rows = summary_rows(records, experiment, value=value)
-    out = [f"| target | method | success | mean {label} [95% CI] | median | ratio to naive [95% CI] |",
+    out = [f"| target | method | success | mean {label} [95% CI] (runs) | median | "
+           "ratio to naive [95% CI] (pairs) |",
            "|---|---|---|---|---|---|"]
     for r in rows:
-        lo, hi = r[f"{value}_ci"]
         ratio = r.get("ratio_to_naive")
-        rs = "-" if ratio is None or not np.isfinite(ratio[0]) else \
-            f"{ratio[0]:.2f} [{ratio[1]:.2f}, {ratio[2]:.2f}]"
         out.append(f"| {_target(r['target'])} | {method_label(r['method'], r['alpha0'])} | "
-                   f"{r['successes']}/{r['runs']} | {_num(r[f'{value}_mean'])} [{_num(lo)}, {_num(hi)}] | "
-                   f"{_num(r[f'{value}_median'])} | {rs} |")
+                   f"{r['successes']}/{r['runs']} | {r[value].fmt(0)} | {_num(r[f'{value}_median'])} | "
+                   f"{'-' if ratio is None else ratio.fmt(2)} |")
     return "\n".join(out)
 
 
-def markdown_pooled(records: Sequence[dict[str, Any]], experiment: str, value: str = "samples",
-                    budget: float | None = None, label: str | None = None) -> str:
-    """All targets together: successes, mean `value` with failed runs counted at `budget` (when
-    given), and the paired geometric-mean ratio to naive over every pair where both succeeded."""
-    from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci
-
-    from .common import METHODS
-
+def pooled_rows(records: Sequence[dict[str, Any]], experiment: str, value: str = "samples",
+                budget: float | None = None) -> list[dict[str, Any]]:
+    """All targets together, per method: successes, the mean `value` with failed runs counted at
+    `budget` (when given), the paired geometric-mean ratio to naive over every pair where both
+    succeeded, and how many runs did better than their naive run."""
     recs = [r for r in records if r["experiment"] == experiment]
     naive = {(r["target"], r["run"]): r for r in recs if r["method"] == "naive"}
     groups: dict[tuple, list] = {}
     for r in recs:
         groups.setdefault((r["method"], r.get("alpha0")), []).append(r)
-    head = "| method | success | "
-    head += f"mean {label or value} (failures = {budget:g}) [95% CI] | " if budget is not None else ""
-    head += "paired ratio to naive [95% CI] | better than its naive run |"
-    out = [head, "|" + "---|" * (head.count("|") - 1)]
-    order = sorted(groups.items(), key=lambda kv: (METHODS.index(kv[0][0]), kv[0][1] or 0))
+    rows = []
+    order = sorted(groups.items(), key=lambda kv: (METHODS.index(kv[0][0]) if kv[0][0] in METHODS else 99,
+                                                   kv[0][1] or 0))
     for (method, alpha0), group in order:
-        line = f"| {method_label(method, alpha0)} | {sum(r['success'] for r in group)}/{len(group)} | "
+        row: dict[str, Any] = {"method": method, "alpha0": alpha0, "runs": len(group),
+                               "successes": sum(bool(r["success"]) for r in group)}
         if budget is not None:
-            m, lo, hi = bootstrap_ci([r[value] if r["success"] else budget for r in group])
-            line += f"{m:.0f} [{lo:.0f}, {hi:.0f}] | "
-        if method == "naive":
-            line += "- | - |"
-        else:
+            row["mean_budgeted"] = bootstrap_ci([r[value] if r["success"] else budget for r in group])
+        ok = [float(r[value]) for r in group if r["success"]]
+        row["median"] = float(np.median(ok)) if ok else float("nan")
+        if method != "naive":
             a, b, better = [], [], 0
             for r in group:
                 base = naive.get((r["target"], r["run"]))
@@ -72,8 +73,28 @@ def markdown_pooled(records: Sequence[dict[str, Any]], experiment: str, value: s
                 a.append(r[value] if r["success"] else np.nan)
                 b.append(base[value] if base["success"] else np.nan)
                 better += int(r["success"] and (not base["success"] or r[value] < base[value]))
-            ratio = paired_ratio_ci(a, b)
-            line += f"{ratio[0]:.2f} [{ratio[1]:.2f}, {ratio[2]:.2f}] | {better}/{len(a)} |"
+            row["ratio"] = paired_ratio_ci(a, b)
+            row["better"] = (better, len(a))
+        rows.append(row)
+    return rows
+
+
+def markdown_pooled(records: Sequence[dict[str, Any]], experiment: str, value: str = "samples",
+                    budget: float | None = None, label: str | None = None) -> str:
+    """`pooled_rows` as a markdown table."""
+    head = "| method | success | median of successes | "
+    head += f"mean {label or value} (failures = {budget:g}) [95% CI] (runs) | " if budget is not None else ""
+    head += "paired ratio to naive [95% CI] (pairs) | better than its naive run |"
+    out = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in pooled_rows(records, experiment, value, budget):
+        line = (f"| {method_label(r['method'], r['alpha0'])} | {r['successes']}/{r['runs']} | "
+                f"{_num(r['median'])} | ")
+        if budget is not None:
+            line += f"{r['mean_budgeted'].fmt(0)} | "
+        if r["method"] == "naive":
+            line += "- | - |"
+        else:
+            line += f"{r['ratio'].fmt(2)} | {r['better'][0]}/{r['better'][1]} |"
         out.append(line)
     return "\n".join(out)
 
@@ -82,7 +103,7 @@ def markdown_transfer(records: Sequence[dict[str, Any]], experiment: str, tau: f
     rows = transfer_rows(records, experiment, tau)
     has_c = any("C" in r for r in rows)
     has_d = any("D_max" in r for r in rows)
-    head = f"| target | method | jump-start ({curve}) [95% CI] | area vs naive (median) |"
+    head = f"| target | method | jump-start ({curve}) [95% CI] (pairs) | area vs naive (median) |"
     sep = "|---|---|---|---|"
     if has_c:
         head += " benefit C (eq. 69) | C > 0 |"
@@ -94,9 +115,10 @@ def markdown_transfer(records: Sequence[dict[str, Any]], experiment: str, tau: f
     for r in rows:
         js, tr = r["jump_start"], r["transfer_ratio"]
         line = (f"| {_target(r['target'])} | {method_label(r['method'], r['alpha0'])} | "
-                f"{js[0]:+.2f} [{js[1]:+.2f}, {js[2]:+.2f}] | {tr[0]:+.0%} |")
+                f"{js.fmt(2, sign=True)} | {_pct(tr.value)} |")
         if has_c:
-            line += (f" {r['C'][0]:+.3f} | {r['C_positive']}/{r['pairs']} |" if "C" in r else " - | - |")
+            line += (f" {r['C'].fmt(3, sign=True, count=False)} | {r['C_positive']}/{r['pairs']} |"
+                     if "C" in r else " - | - |")
         if has_d:
             line += (f" {r['D_max']:.2f} | {r['similar_runs']}/{r['pairs']} |" if "D_max" in r
                      else " - | - |")

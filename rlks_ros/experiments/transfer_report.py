@@ -72,9 +72,10 @@ def transfer_rows(records: Sequence[dict[str, Any]], experiment: str, tau: float
                     D.append(float(similarity(np.asarray(base["probe_q"][:n]),
                                               np.asarray(r["probe_q"][:n])).max()))
         row = {"target": target, "method": method, "alpha0": alpha0, "pairs": len(js),
-               "jump_start": bootstrap_ci(js), "transfer_ratio": bootstrap_ci(tr, statistic="median")}
+               "jump_start": bootstrap_ci(js, unit="pairs"),
+               "transfer_ratio": bootstrap_ci(tr, statistic="median", unit="pairs")}
         if C:
-            row["C"] = bootstrap_ci(C)
+            row["C"] = bootstrap_ci(C, unit="pairs")
             row["C_positive"] = int(np.sum(np.asarray(C) > 0))
         if D:
             row["D_max"] = float(np.max(D))
@@ -85,7 +86,7 @@ def transfer_rows(records: Sequence[dict[str, Any]], experiment: str, tau: float
 
 def print_transfer(rows: Sequence[dict[str, Any]], title: str, curve_name: str) -> Table:
     table = Table(title=title)
-    cols = ["target", "method", f"jump-start ({curve_name})", "area vs naive (median)"]
+    cols = ["target", "method", f"jump-start ({curve_name}) (pairs)", "area vs naive (median)"]
     has_c = any("C" in r for r in rows)
     has_d = any("D_max" in r for r in rows)
     if has_c:
@@ -98,10 +99,11 @@ def print_transfer(rows: Sequence[dict[str, Any]], title: str, curve_name: str) 
         js, trr = r["jump_start"], r["transfer_ratio"]
         cells = [f"{r['target']:g}" if isinstance(r["target"], float) else str(r["target"]),
                  method_label(r["method"], r["alpha0"]),
-                 f"{js[0]:+.2f} [{js[1]:+.2f}, {js[2]:+.2f}]", f"{trr[0]:+.0%}"]
+                 js.fmt(2, sign=True), "-" if not np.isfinite(trr.value) else f"{trr.value:+.0%}"]
         if has_c:
             c = r.get("C")
-            cells += [f"{c[0]:+.3f}" if c else "-", f"{r.get('C_positive', 0)}/{r['pairs']}" if c else "-"]
+            cells += [c.fmt(3, sign=True, count=False) if c else "-",
+                      f"{r.get('C_positive', 0)}/{r['pairs']}" if c else "-"]
         if has_d:
             cells += [f"{r['D_max']:.3f}" if "D_max" in r else "-",
                       f"{r.get('similar_runs', 0)}/{r['pairs']}" if "D_max" in r else "-"]
