@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -71,8 +72,17 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--no-trajectories", action="store_true", help="skip the Fig. 7 runs")
     pr.add_argument("--schedule", default=None, metavar="NAME[:PARAM]",
                     help="alpha schedule of rlks/pbrs, e.g. power (default) or exponential:50 (half-life)")
+    pr.add_argument("--knowledge-weight", type=float, default=None, metavar="W",
+                    help="w of Q' = w ||F_s||^2 (default: the stage cost's weight, 25; 1 = unweighted)")
     pr.add_argument("--learner", choices=["fixed", "paper"], default="fixed",
                     help="the learner's settings: fixed (default) or paper (the paper-literal dHDP)")
+
+    ab = esub.add_parser("ablation", help="the prosthesis learner from the paper's to the fixed one, "
+                         "one fix at a time, on the source and validation weights")
+    ab.add_argument("--runs", type=_positive, default=10, help="runs per variant and weight (default 10)")
+    ab.add_argument("--out", type=Path, default=Path("out/prosthesis_learner_ablation"))
+    ab.add_argument("--jobs", type=_positive, default=None)
+    ab.add_argument("--quick", action="store_true", help="a small, fast version (smoke test)")
 
     pl = sub.add_parser("plot", help="redraw the figures of a results.json")
     pl.add_argument("results", type=Path)
@@ -179,6 +189,10 @@ def _dispatch(args: argparse.Namespace) -> int:
             cfg = replace(cfg, max_cycles=30, source_samples=15)
         if args.max_cycles:
             cfg = replace(cfg, max_cycles=args.max_cycles)
+        if args.knowledge_weight is not None:
+            if not (math.isfinite(args.knowledge_weight) and args.knowledge_weight > 0):
+                raise ValueError(f"--knowledge-weight = {args.knowledge_weight!r} is not allowed: > 0")
+            cfg = replace(cfg, knowledge_weight=args.knowledge_weight)
         if args.schedule:
             from rlks_ros.core.shaping import SCHEDULES
 
@@ -195,6 +209,13 @@ def _dispatch(args: argparse.Namespace) -> int:
         runs = 1 if args.quick and args.runs == 10 else args.runs
         run_prosthesis(runs, args.seed, targets, args.out, args.jobs, parse_methods(args.methods, METHODS),
                        args.alphas, cfg, trajectories=not args.no_trajectories)
+        return 0
+    if args.command == "experiment" and args.experiment == "ablation":
+        from rlks_ros.experiments.common import default_workers
+        from rlks_ros.experiments.runner import run_ablation
+
+        run_ablation(1 if args.quick and args.runs == 10 else args.runs, args.out,
+                     args.jobs or default_workers(), quick=args.quick)
         return 0
     if args.command == "plot":
         from rlks_ros.experiments.common import console, load_results

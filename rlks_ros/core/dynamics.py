@@ -100,18 +100,44 @@ class LinearDynamics(DynamicsModel):
         self._c = weights[:, -1].copy()
 
     @classmethod
-    def fit(cls, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, ridge: float = 0.0) -> LinearDynamics:
-        """Least-squares fit of (eq. 22) on samples (x_k, u_k, x_{k+1})."""
+    def fit(cls, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, ridge: float = 0.0,
+            incremental: bool = False) -> LinearDynamics:
+        """Least-squares fit of (eq. 22) on samples (x_k, u_k, x_{k+1}).
+
+        ``incremental``: the state coefficient is held at the identity and only B and c are fitted,
+        x_hat = x + B u + c (a static plant under incremental actions, where the next state depends
+        on the state only through where the actions have brought it: 1 + m parameters per output
+        instead of 1 + n + m).
+        """
         x, u, x_next = _check_samples(x, u, x_next)
         n, m = x.shape[1], u.shape[1]
-        phi = np.hstack([x, u, np.ones((x.shape[0], 1))])
+        phi = np.hstack([u, np.ones((x.shape[0], 1))]) if incremental else \
+            np.hstack([x, u, np.ones((x.shape[0], 1))])
+        target = x_next - x if incremental else x_next
         if ridge > 0:
             reg = ridge * np.eye(phi.shape[1])
             reg[-1, -1] = 0.0  # never shrink the offset
-            w = np.linalg.solve(phi.T @ phi + reg, phi.T @ x_next).T
+            w = np.linalg.solve(phi.T @ phi + reg, phi.T @ target).T
         else:
-            w = np.linalg.lstsq(phi, x_next, rcond=None)[0].T
+            w = np.linalg.lstsq(phi, target, rcond=None)[0].T
+        if incremental:
+            w = np.hstack([np.eye(n), w])
         return cls(w, n, m)
+
+    @property
+    def A(self) -> np.ndarray:
+        """(n, n) state coefficient."""
+        return self.weights[:, :self.state_dim]
+
+    @property
+    def B(self) -> np.ndarray:
+        """(n, m) action coefficient."""
+        return self.weights[:, self.state_dim:self.state_dim + self.action_dim]
+
+    @property
+    def c(self) -> np.ndarray:
+        """(n,) offset."""
+        return self.weights[:, -1]
 
     def predict(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         x = _as_batch("x", x, self.state_dim)

@@ -171,7 +171,7 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     fixed = prescribed * cfg.initial_scale if cfg.initial_scale is not None else None
     out = tune_subject(loop, target, np.random.default_rng(env_seed), cfg.init_noise, cfg.max_cycles,
                        knowledge if method in ("rlks", "pbrs") else None, fixed,
-                       record=experiment != "prosthesis")
+                       record=experiment == "prosthesis_trajectories")
     rec = {"experiment": experiment, "method": method,
            "alpha0": alpha0 if method in ("rlks", "pbrs") else None, "target": float(target), "run": run,
            "seed": seed, "success": out["success"], "samples": out["samples"], "episodes": out["trials"],

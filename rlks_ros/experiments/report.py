@@ -142,6 +142,11 @@ def report(path: str | Path) -> str:
     parts = []
     for f in files:
         records = load_results(f)
+        if any(r.get("experiment") == "prosthesis_learner_ablation" for r in records):
+            from .learner_ablation import markdown_table
+
+            parts.append(f"#### prosthesis learner, one fix at a time ({f})\n\n" + markdown_table(records))
+            continue
         for exp in sorted({r["experiment"] for r in records} & set(TAUS)):
             recs = [r for r in records if r.get("knowledge", "source") == "source"]
             for value, label in VALUES[exp]:

@@ -12,12 +12,13 @@ import numpy as np
 
 from . import cartpole as cp
 from . import gridworld as gw
+from . import learner_ablation as la
 from . import prosthesis as pr
 from .common import Timer, console, print_summary, run_jobs, save_results, summary_rows
 from .plots import draw_all
 from .transfer_report import print_transfer, transfer_rows
 
-__all__ = ["run_gridworld", "run_cartpole"]
+__all__ = ["run_gridworld", "run_cartpole", "run_prosthesis", "run_ablation"]
 
 TAU_CARTPOLE = 25.0
 """The paper's similarity threshold for the cart-pole."""
@@ -124,5 +125,22 @@ def run_prosthesis(runs: int, seed: int, targets: list[float], out: Path, worker
                    "vs naive (paired runs)", "phases in tolerance")
     for p in draw_all(records, out):
         console.print(f"plot: {p}")
+    console.print(f"results: {path}  ({timer.seconds():.0f} s)")
+    return records
+
+
+def run_ablation(runs: int, out: Path, workers: int, quick: bool = False) -> list[dict[str, Any]]:
+    """`rlks experiment ablation`: the prosthesis learner from the paper's to the fixed one."""
+    timer = Timer()
+    cfg = pr.ProsthesisConfig()
+    targets = la.TARGETS
+    if quick:
+        cfg, targets = replace(cfg, max_cycles=20), la.TARGETS[:1]
+    records = run_jobs(la.run_one, la.build_jobs(runs, cfg, targets=targets), workers,
+                       "learner ablation runs")
+    meta = _meta("prosthesis_learner_ablation", {"runs": runs, "seed": la.SEED, "targets": list(targets)},
+                 cfg.to_dict(), timer.seconds())
+    path = save_results(records, out, meta)
+    print(la.markdown_table(records, float(cfg.max_cycles)))
     console.print(f"results: {path}  ({timer.seconds():.0f} s)")
     return records

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from rlks_ros.contract import N_PHASES, PHASE_NAMES, FeatureSpec
+from rlks_ros.contract import N_PHASES, PHASE_NAMES, FeatureSpec, validate_impedance
 from rlks_ros.core.knowledge import KnowledgeSource, values_by_agent
 from rlks_ros.safety import SafetyEnvelope, SafetyLimits
 
@@ -112,6 +112,18 @@ def features_from_msg(msg: Any) -> FeatureSample:
             raise ValueError(f"{name} out of range: {text} ({phases}: {arrays[name].tolist()})")
     errors = np.stack([arrays["peak_angle_error"], arrays["duration_error"]], axis=1)
     return FeatureSample(int(msg.cycle), errors, bool(msg.fell), str(msg.failure_reason))
+
+
+def _checked_errors(sample: FeatureSample) -> np.ndarray:
+    """The sample's errors as (4, 2), or ValueError naming the problem (the loop's boundary)."""
+    e = np.asarray(sample.errors, dtype=np.float64)
+    if e.size != 2 * N_PHASES:
+        raise ValueError(f"errors of cycle {sample.cycle} have {e.size} values: expected 4 phases x "
+                         "[peak_angle_error rad, duration_error s]")
+    e = e.reshape(N_PHASES, 2)
+    if not np.all(np.isfinite(e)):
+        raise ValueError(f"errors of cycle {sample.cycle} are not finite: {e.tolist()}")
+    return e
 
 
 class Mode(Enum):
@@ -219,9 +231,9 @@ class TuningLoop:
         """The device's impedance before the first command; True when it was taken (only once)."""
         if self.initial is not None:
             return False
-        imp = np.asarray(impedance, dtype=np.float64).reshape(N_PHASES, 3)
-        if not np.all(np.isfinite(imp)):
-            raise ValueError(f"initial impedance is not finite: {imp.tolist()}")
+        arr = np.asarray(impedance, dtype=np.float64)
+        imp = validate_impedance(arr.reshape(N_PHASES, 3) if arr.size == 12 else arr, "initial impedance")
+        # outside the safety bounds: the first command brings it inside (`SafetyEnvelope.apply`)
         self.initial = imp.copy()
         self.current = imp.copy()
         return True
@@ -240,7 +252,7 @@ class TuningLoop:
         """Begin handling a cycle; ``step.query`` is what to ask for knowledge (or None)."""
         if self.current is None:
             raise RuntimeError("TuningLoop.set_initial() was not called")
-        a = assess(sample.errors, sample.fell, sample.reason, self.spec)
+        a = assess(_checked_errors(sample), sample.fell, sample.reason, self.spec)
         success = self.window.add(a)
         kind = {Mode.IDLE: "start", Mode.RUNNING: "update", Mode.RETURNING: "return"}[self.mode]
         step = Step(sample, kind, a, success)
@@ -318,7 +330,7 @@ class TuningLoop:
 
     def hold(self, sample: FeatureSample, note: str = "paused") -> Decision:
         """Paused: no learning, the command stays at the current impedance."""
-        a = assess(sample.errors, sample.fell, sample.reason, self.spec)
+        a = assess(_checked_errors(sample), sample.fell, sample.reason, self.spec)
         success = self.window.add(a)
         cost = self.tuner.stage_cost(a.x, np.zeros((N_PHASES, 3)))
         return Decision(sample.cycle, self.current.copy(), np.zeros((N_PHASES, 3), dtype=bool), "hold",

@@ -76,6 +76,8 @@ def test_bench_cartpole_writes_its_numbers(tmp_path: Path) -> None:
     (("experiment", "cartpole", "--targets", "9.0"), "--targets"),
     (("experiment", "gridworld", "--targets", "moon"), "--targets"),
     (("experiment", "cartpole", "--methods", "magic"), "--methods"),
+    (("experiment", "prosthesis", "--knowledge-weight", "-1"), "--knowledge-weight"),
+    (("experiment", "prosthesis", "--learner", "clever"), "--learner"),
 ])
 def test_bad_options_are_rejected_with_the_field_named(args: tuple[str, ...], field: str) -> None:
     p = rlks(*args, "--out", "/nonexistent/never-written")
@@ -98,6 +100,24 @@ def test_prosthesis_experiment_smoke(tmp_path: Path) -> None:
     traj = [r for r in records if r["experiment"] == "prosthesis_trajectories"]
     assert traj and all(np.asarray(r["errors"]).shape[1:] == (4, 2) for r in traj)
     assert (out / "fig6_prosthesis_cycles.png").exists() and (out / "fig7_prosthesis_errors.png").exists()
+
+
+def test_prosthesis_paper_learner_and_ablation_smoke(tmp_path: Path) -> None:
+    out = tmp_path / "paper"
+    p = rlks("experiment", "prosthesis", "--quick", "--runs", "1", "--max-cycles", "5", "--jobs", "1",
+             "--methods", "naive", "--learner", "paper", "--no-trajectories", "--out", str(out), timeout=600)
+    assert p.returncode == 0, p.stderr
+    meta = json.loads((out / "results.meta.json").read_text())
+    assert meta["config"]["tuner"]["restart"] == "trial_start"
+    assert meta["config"]["tuner"]["dhdp"]["weight_limit_mode"] == "unit"
+    out = tmp_path / "ablation"
+    p = rlks("experiment", "ablation", "--quick", "--jobs", "1", "--out", str(out), timeout=600)
+    assert p.returncode == 0, p.stderr
+    records = json.loads((out / "results.json").read_text())
+    assert len({r["variant"] for r in records}) == 9 and all(r["samples"] <= 20 for r in records)
+    assert "| paper |" in p.stdout and "| +replay (fixed) |" in p.stdout
+    report = rlks("report", str(out))
+    assert report.returncode == 0 and "one fix at a time" in report.stdout
 
 
 def test_bench_gait_writes_speed(tmp_path: Path) -> None:

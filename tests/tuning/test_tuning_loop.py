@@ -325,3 +325,29 @@ def test_loop_config_round_trip() -> None:
     cfg = LoopConfig(learner=TunerConfig.preset("paper"), task=replace(TaskConfig(), success_count=6),
                      safety=SafetyLimits(band=0.3), seed=9)
     assert LoopConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_bad_input_to_the_loop_names_the_problem() -> None:
+    lp = TuningLoop(P, LoopConfig(learner=TunerConfig(alpha0=None)))
+    with pytest.raises(RuntimeError, match="set_initial"):
+        lp.observe(sample(0))
+    with pytest.raises(ValueError, match=r"initial impedance\[SWF, theta_e\] = nan"):
+        bad = P.copy()
+        bad[2, 2] = np.nan
+        lp.set_initial(bad)
+    with pytest.raises(ValueError, match=r"initial impedance\[STF, K\] = -1.0"):
+        neg = P.copy()
+        neg[0, 0] = -1.0
+        lp.set_initial(neg)
+    with pytest.raises(ValueError, match="shape"):
+        lp.set_initial(np.ones(5))
+    lp.set_initial(P.reshape(-1))  # 12 values phase-major are accepted
+    with pytest.raises(ValueError, match="errors of cycle 3 are not finite"):
+        lp.handle(FeatureSample(3, np.full((4, 2), np.nan), False, ""))
+    with pytest.raises(ValueError, match="errors of cycle 4 have 6 values"):
+        lp.handle(FeatureSample(4, np.zeros(6), False, ""))
+    # a device that starts outside the bounds is brought inside by the first command
+    out = TuningLoop(P, LoopConfig(learner=TunerConfig(alpha0=None)))
+    out.set_initial(P * 2.0)
+    d = out.handle(sample(0))
+    assert out.safety.contains(d.command) and "outside the bounds" in d.message
