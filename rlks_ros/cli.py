@@ -56,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--targets", default="wind,size", help="task changes: wind,size (default both)")
     g.add_argument("--episodes", type=_positive, default=None, help="episodes per run (default 200)")
     g.add_argument("--oracle", action="store_true", help="also run with the target's own Q* as knowledge")
+    g.add_argument("--wrong", action="store_true",
+                   help="also run with wrong knowledge (the source's goal moved), with and without the guard")
     c = esub.add_parser("cartpole", help="cart-pole with a changed pole length, Figs. 4-5")
     _common(c, "out/cartpole")
     c.add_argument("--targets", type=_floats, default=None, help="half pole lengths (m), default 0.3,...,0.7")
@@ -64,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--alpha-index", choices=["trial", "step"], default=None,
                    help="what i of alpha_i counts (default trial)")
     c.add_argument("--no-trajectories", action="store_true", help="skip the Fig. 5 runs")
+    c.add_argument("--flip-source-actions", action="store_true",
+                   help="deliberately wrong knowledge: F_s fitted to source actions logged with the "
+                        "opposite sign")
 
     pr = esub.add_parser("prosthesis", help="knee-prosthesis tuning across body weights, Figs. 6-7")
     _common(pr, "out/prosthesis")
@@ -76,6 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="w of Q' = w ||F_s||^2 (default: the stage cost's weight, 25; 1 = unweighted)")
     pr.add_argument("--learner", choices=["fixed", "paper"], default="fixed",
                     help="the learner's settings: fixed (default) or paper (the paper-literal dHDP)")
+    pr.add_argument("--source-weight", type=float, default=None,
+                    help="body weight of the source subject whose knowledge is used (default 0.10)")
 
     ab = esub.add_parser("ablation", help="the prosthesis learner from the paper's to the fixed one, "
                          "one fix at a time, on the source and validation weights")
@@ -83,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--out", type=Path, default=Path("out/prosthesis_learner_ablation"))
     ab.add_argument("--jobs", type=_positive, default=None)
     ab.add_argument("--quick", action="store_true", help="a small, fast version (smoke test)")
+    ab.add_argument("--modes", action="store_true",
+                    help="the knowledge modes (naive, rlks, ks-*, model) instead of the learner's fixes")
 
     pl = sub.add_parser("plot", help="redraw the figures of a results.json")
     pl.add_argument("results", type=Path)
@@ -104,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     bg.add_argument("--cycles", type=_positive, default=60)
     bg.add_argument("--sensitivity", action="store_true", help="also the +-20 %% sensitivity report")
     bg.add_argument("--out", type=Path, default=Path("out/bench"))
+    bs = bsub.add_parser("steps", help="agent step time per mode (cart-pole) and tuner decision time "
+                         "per mode (prosthesis), merged into bench_cartpole.json / bench_gait.json")
+    bs.add_argument("--out", type=Path, default=Path("out/bench"))
+    bs.add_argument("--quick", action="store_true")
 
     from rlks_ros.cli_ros import add_ros_commands
 
@@ -151,13 +164,14 @@ def _dispatch(args: argparse.Namespace) -> int:
         if bad:
             raise ValueError(f"--targets = {args.targets!r}: {bad} not allowed; "
                              f"choose from {gw.TASK_CHANGES}")
-        methods = parse_methods(args.methods, ("naive", "rlks", "pbrs", "qinit"))
+        methods = (list(gw.DEFAULT_METHODS) if args.methods is None
+                   else parse_methods(args.methods, gw.METHODS_GRIDWORLD))
         run_gridworld(3 if args.quick and args.runs == 10 else args.runs, args.seed, changes, args.out,
-                      args.jobs, methods, args.alphas, cfg, oracle=args.oracle)
+                      args.jobs, methods, args.alphas, cfg, oracle=args.oracle, wrong=args.wrong)
         return 0
     if args.command == "experiment" and args.experiment == "cartpole":
         from rlks_ros.experiments import cartpole as cp
-        from rlks_ros.experiments.common import METHODS
+        from rlks_ros.experiments.common import PAPER_METHODS
         from rlks_ros.experiments.runner import quick_cartpole, run_cartpole
 
         cfg = cp.CartPoleConfig()
@@ -174,13 +188,17 @@ def _dispatch(args: argparse.Namespace) -> int:
             if not 0.05 <= t <= 5.0:
                 raise ValueError(f"--targets: half pole length {t!r} m is not allowed: use 0.05 .. 5.0 m")
         runs = 2 if args.quick and args.runs == 10 else args.runs
-        run_cartpole(runs, args.seed, targets, args.out, args.jobs, parse_methods(args.methods, METHODS),
+        if args.flip_source_actions:
+            cfg = replace(cfg, source_action_sign=-1.0)
+        methods = parse_methods(args.methods, cp.ALLOWED_METHODS)
+        if args.methods is None:
+            methods = list(PAPER_METHODS)  # the knowledge modes: --methods naive,ks-init,...,model
+        run_cartpole(runs, args.seed, targets, args.out, args.jobs, methods,
                      args.alphas, cfg, trajectories=not args.no_trajectories,
                      trajectory_steps=1000 if args.quick else 5000)
         return 0
     if args.command == "experiment" and args.experiment == "prosthesis":
         from rlks_ros.experiments import prosthesis as pr
-        from rlks_ros.experiments.common import METHODS
         from rlks_ros.experiments.runner import run_prosthesis
         from rlks_ros.tuning.learner import TunerConfig
 
@@ -207,15 +225,24 @@ def _dispatch(args: argparse.Namespace) -> int:
             if not 0.05 <= t <= 0.15:
                 raise ValueError(f"--targets: body weight {t!r} is not allowed: use 0.05 .. 0.15")
         runs = 1 if args.quick and args.runs == 10 else args.runs
-        run_prosthesis(runs, args.seed, targets, args.out, args.jobs, parse_methods(args.methods, METHODS),
+        if args.source_weight is not None:
+            if not 0.05 <= args.source_weight <= 0.15:
+                raise ValueError(f"--source-weight = {args.source_weight!r} is not allowed: use 0.05 .. 0.15")
+            cfg = replace(cfg, source_weight=args.source_weight)
+        methods = (list(pr.PROSTHESIS_METHODS) if args.methods is None
+                   else parse_methods(args.methods, pr.ALLOWED_METHODS))
+        run_prosthesis(runs, args.seed, targets, args.out, args.jobs, methods,
                        args.alphas, cfg, trajectories=not args.no_trajectories)
         return 0
     if args.command == "experiment" and args.experiment == "ablation":
         from rlks_ros.experiments.common import default_workers
         from rlks_ros.experiments.runner import run_ablation
 
-        run_ablation(1 if args.quick and args.runs == 10 else args.runs, args.out,
-                     args.jobs or default_workers(), quick=args.quick)
+        out = args.out
+        if args.modes and out == Path("out/prosthesis_learner_ablation"):
+            out = Path("out/prosthesis_mode_validation")
+        run_ablation(1 if args.quick and args.runs == 10 else args.runs, out,
+                     args.jobs or default_workers(), quick=args.quick, modes=args.modes)
         return 0
     if args.command == "plot":
         from rlks_ros.experiments.common import console, load_results
@@ -234,6 +261,11 @@ def _dispatch(args: argparse.Namespace) -> int:
         from rlks_ros.experiments.bench import bench_gait
 
         bench_gait(args.out, args.cycles, args.sensitivity)
+        return 0
+    if args.command == "bench" and args.bench == "steps":
+        from rlks_ros.experiments.bench import bench_steps
+
+        bench_steps(args.out, quick=args.quick)
         return 0
     if args.command == "bench" and args.bench == "cartpole":
         from rlks_ros.experiments.bench import bench_cartpole

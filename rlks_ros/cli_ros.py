@@ -57,6 +57,9 @@ def add_ros_commands(sub: Any, bench_sub: Any) -> None:
     s.add_argument("--target-weight", type=_weight, default=0.08, help="target body weight (0.08)")
     s.add_argument("--source-weight", type=_weight, default=0.10,
                    help="source body weight of the simulated knowledge (0.10)")
+    s.add_argument("--mode", default=None, choices=["naive", "rlks", "ks-init", "ks-guided", "ks-init+guided",
+                                                    "model"],
+                   help="how the source knowledge is used (default: the product's, ks-init)")
     s.add_argument("--alpha0", type=_alpha, default=0.8, help="knowledge weight alpha0; 0 = naive (0.8)")
     s.add_argument("--cycles", type=_positive, default=200, help="cycle budget (200)")
     s.add_argument("--seed", type=int, default=0, help="seed of the plant noise, tuner and knowledge (0)")
@@ -103,8 +106,9 @@ def dispatch_ros(args: argparse.Namespace) -> int | None:
     if args.command == "session":
         from rlks_ros.session import SessionConfig, run_session
 
+        mode = {"mode": args.mode} if args.mode else {}
         cfg = SessionConfig(
-            target_weight=args.target_weight, source_weight=args.source_weight, alpha0=args.alpha0,
+            **mode, target_weight=args.target_weight, source_weight=args.source_weight, alpha0=args.alpha0,
             cycles=args.cycles, seed=args.seed, knowledge=args.knowledge,
             knowledge_samples=args.knowledge_samples, real_time_factor=args.real_time_factor,
             init_noise=args.init_noise, namespace=args.namespace, bag=args.bag, step=args.step,

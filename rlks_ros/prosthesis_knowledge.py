@@ -16,7 +16,8 @@ import numpy as np
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
 
-__all__ = ["collect_source_samples", "fit_phase_knowledge", "build_source_knowledge", "COST_WEIGHT"]
+__all__ = ["collect_source_samples", "fit_phase_knowledge", "fit_coupled_model", "coupled_knowledge",
+           "build_source_knowledge", "COST_WEIGHT"]
 
 COST_WEIGHT = 25.0
 """w of the tuner's stage cost w (x1^2 + x2^2 + 0.01 |u|^2) (`tuning.TunerConfig.cost_weight`)."""
@@ -75,9 +76,38 @@ def fit_phase_knowledge(X: np.ndarray, U: np.ndarray, Xn: np.ndarray,
     return PerAgentKnowledge(sources, meta={"samples": int(X.shape[0]), "fit_mse": mse, **(meta or {})})
 
 
+def fit_coupled_model(X: np.ndarray, U: np.ndarray, Xn: np.ndarray, ridge: float = 1e-3) -> LinearDynamics:
+    """The coupled F_s of all four phases together (`rlks_ros.tuning.model`): x' = x + J u, x (8)
+    the normalised errors, u (12) the steps as applied, by (slightly ridged) least squares. The
+    offset is held at 0: the plant is static, so without a step the errors do not change on average
+    (a fitted offset only learns the drift of the random walk the samples came from)."""
+    X, U, Xn = (np.asarray(a, dtype=np.float64) for a in (X, U, Xn))
+    if X.ndim != 3 or X.shape[1:] != (4, 2) or U.shape != (X.shape[0], 4, 3) or Xn.shape != X.shape:
+        raise ValueError(f"samples have shapes X {X.shape}, U {U.shape}, Xn {Xn.shape}: expected "
+                         "(n, 4, 2), (n, 4, 3), (n, 4, 2)")
+    n = X.shape[0]
+    if n < 13:
+        raise ValueError(f"{n} samples are too few for the coupled F_s (12 parameters per output): "
+                         "give at least 13")
+    return LinearDynamics.fit(X.reshape(n, 8), U.reshape(n, 12), Xn.reshape(n, 8), ridge=ridge,
+                              incremental=True, offset=False)
+
+
+def coupled_knowledge(X: np.ndarray, U: np.ndarray, Xn: np.ndarray, meta: dict[str, Any] | None = None,
+                      ridge: float = 1e-3) -> SquaredNextStateKnowledge:
+    """The coupled F_s (`fit_coupled_model`) as a knowledge source (Q' = w ||F_s(x, u)||^2 over all
+    phases) that saves, loads, fingerprints and travels in a bag like the per-phase one; the modes
+    that use the model (ks-*, model) take its ``model``."""
+    model = fit_coupled_model(X, U, Xn, ridge=ridge)
+    return SquaredNextStateKnowledge(model, -1.0, 1.0, weight=COST_WEIGHT,
+                                     meta={"coupled": True, "samples": int(np.shape(X)[0]), **(meta or {})})
+
+
 def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: int = 0,
-                           env_kwargs: dict[str, Any] | None = None) -> PerAgentKnowledge:
-    """Collect `samples` source cycles in simulation and fit the per-phase knowledge."""
+                           env_kwargs: dict[str, Any] | None = None,
+                           coupled: bool = False) -> PerAgentKnowledge | SquaredNextStateKnowledge:
+    """Collect `samples` source cycles in simulation and fit the per-phase knowledge (the paper's),
+    or with ``coupled`` the coupled F_s of the model modes, on the same cycles."""
     X, U, Xn = collect_source_samples(body_weight, samples, seed, env_kwargs)
-    return fit_phase_knowledge(X, U, Xn, meta={"source": "simulation", "body_weight": body_weight,
-                                               "seed": seed})
+    meta = {"source": "simulation", "body_weight": body_weight, "seed": seed}
+    return coupled_knowledge(X, U, Xn, meta) if coupled else fit_phase_knowledge(X, U, Xn, meta=meta)

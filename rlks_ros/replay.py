@@ -215,7 +215,14 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
     loop_cfg = LoopConfig.from_dict(json.loads(sess["loop"]))
     if loop_cfg != cfg.loop_config(loop_cfg.task):
         notes.append("the tuner's defaults changed since the recording: using the recorded settings")
-    loop = TuningLoop(cfg.prescribed(), loop_cfg, uses_knowledge=cfg.alpha0 > 0)
+    model = None
+    if cfg.uses_model:
+        if knowledge is None or getattr(knowledge, "model", None) is None:
+            raise ValueError(f"{path}: mode {cfg.mode} needs the coupled source model, and the bag "
+                             "holds none: pass it with --knowledge")
+        model = knowledge.model
+    loop = TuningLoop(cfg.prescribed(), loop_cfg, uses_knowledge=cfg.alpha0 > 0 and not cfg.uses_model,
+                      model=model)
     loop.set_initial(first_applied)
     retuned: dict[int, np.ndarray] = {}
     last_cycle = None
@@ -252,9 +259,11 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
                                      "holds none: pass it with --knowledge")
                 values = answer_query(knowledge, step)
                 k_cycles += 1
-            elif step.query is None and final.knowledge_available:
+            elif step.query is None and final.knowledge_available and not cfg.uses_model:
                 notes.append(f"cycle {sample.cycle}: recorded with knowledge, the retune asks none")
             decision = loop.finish(step, values)
+            if cfg.uses_model and decision.knowledge_used:
+                k_cycles += 1
             if "[rejected]" in messages:
                 decision = loop.reject(decision)
         retuned[sample.cycle] = decision.command

@@ -42,6 +42,9 @@ from typing import Any
 
 import numpy as np
 
+from rlks_ros.nodes.tuner import NODE_MODES
+from rlks_ros.tuning.learner import PRODUCT_MODE
+
 __all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path", "knowledge_to_metadata",
            "knowledge_from_metadata", "write_session_metadata", "bench_ros", "SESSION_TOPICS"]
 
@@ -59,6 +62,9 @@ class SessionConfig:
 
     target_weight: float = 0.08
     source_weight: float = 0.10
+    mode: str = PRODUCT_MODE
+    """How the knowledge is used (`tuning.learner.MODES`; default: the product's, chosen on the
+    source subject and the validation weight)."""
     alpha0: float = 0.8
     cycles: int = 200
     seed: int = 0
@@ -85,6 +91,8 @@ class SessionConfig:
                 raise ValueError(f"{name} = {v!r} is not allowed: use {lo} .. {hi}")
         if self.cycles < 1:
             raise ValueError(f"cycles = {self.cycles!r}: give at least 1")
+        if self.mode not in NODE_MODES:
+            raise ValueError(f"mode = {self.mode!r} is not allowed: one of {NODE_MODES}")
         if self.namespace and not self.namespace.startswith("/"):
             object.__setattr__(self, "namespace", "/" + self.namespace)
 
@@ -107,6 +115,8 @@ class SessionResult:
     """Cycles whose update used knowledge."""
     interrupted: bool = False
     message_counts: dict[str, int] = field(default_factory=dict)
+    mode: str = ""
+    """How the knowledge was used (the tuner's mode)."""
     sim_cpu_ms_per_cycle: float = float("nan")
     """CPU time of one gait cycle in the walker (the plant's share of a cycle)."""
 
@@ -367,21 +377,23 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     path = bag_path(cfg.bag)
     if cfg.step and approver is None:
         approver = terminal_approver
-    use_knowledge = cfg.alpha0 > 0
+    prescribed = prescribed_impedance()
+    tuner_cfg = TunerNodeConfig(mode=cfg.mode, alpha0=cfg.alpha0, seed=cfg.seed,
+                                knowledge_timeout=cfg.knowledge_timeout,
+                                safety_band=cfg.safety_band, max_step=cfg.max_step, step_mode=cfg.step,
+                                prescribed_impedance=tuple(float(v) for v in prescribed.reshape(-1)))
+    coupled = tuner_cfg.uses_model  # the knowledge lives in the tuner (ks-*, model) ...
+    use_knowledge = coupled or (cfg.alpha0 > 0 and cfg.mode != "naive")  # ... or in the server (rlks)
     if use_knowledge and knowledge is None:
         src = cfg.knowledge or f"simulation of the source subject ({cfg.source_weight}, " \
                               f"{cfg.knowledge_samples} cycles)"
-        out(f"knowledge: loading/building from {src} ...\n")
+        out(f"knowledge: loading/building {'the coupled F_s' if coupled else 'Q'} from {src} ...\n")
         t0 = time.monotonic()
-        knowledge = load_or_build(cfg.knowledge, "", cfg.source_weight, cfg.knowledge_samples, cfg.seed)
+        knowledge = load_or_build(cfg.knowledge, "", cfg.source_weight, cfg.knowledge_samples, cfg.seed,
+                                  coupled=coupled)
         out(f"knowledge: {knowledge.fingerprint()} ({describe_knowledge(knowledge)}) in "
             f"{time.monotonic() - t0:.1f} s\n")
     version = knowledge.fingerprint() if use_knowledge else ""
-
-    prescribed = prescribed_impedance()
-    tuner_cfg = TunerNodeConfig(alpha0=cfg.alpha0, seed=cfg.seed, knowledge_timeout=cfg.knowledge_timeout,
-                                safety_band=cfg.safety_band, max_step=cfg.max_step, step_mode=cfg.step,
-                                prescribed_impedance=tuple(float(v) for v in prescribed.reshape(-1)))
     gait_cfg = GaitSimConfig(body_weight=cfg.target_weight, seed=cfg.seed,
                              real_time_factor=cfg.real_time_factor, init_noise=cfg.init_noise,
                              autostart=False)
@@ -406,11 +418,11 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         write_session_metadata(recorder, tuner_cfg, knowledge if use_knowledge else None,
                                namespace=cfg.namespace, config=dataclasses.asdict(cfg),
                                gait_sim=dataclasses.asdict(gait_cfg))
-        if use_knowledge:
+        if use_knowledge and not coupled:
             server = KnowledgeServer(knowledge=knowledge, **kw)
             nodes.append(server)
             executor.add_node(server)
-        tuner = Tuner(tuner_cfg, **kw)
+        tuner = Tuner(tuner_cfg, knowledge=knowledge if coupled else None, **kw)
         nodes.append(tuner)
         executor.add_node(tuner)
         gait = GaitSim(gait_cfg, **kw)
@@ -424,13 +436,15 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         # the plant itself stops at the budget: the monitor sees a cycle's status only after the
         # plant may have taken that cycle's command (the executor's order between nodes is free)
         gait.limit_cycles(cfg.cycles)
-        out(f"session: target body weight {cfg.target_weight}, "
-            + (f"RL-KS alpha0 {cfg.alpha0}, knowledge {version}" if use_knowledge else "naive tuner")
+        out(f"session: target body weight {cfg.target_weight}, mode {cfg.mode}"
+            + (f" (alpha0 {cfg.alpha0}), knowledge {version}" if use_knowledge and cfg.mode != "model"
+               else f", knowledge {version}" if use_knowledge else ", no knowledge")
             + f", budget {cfg.cycles} cycles, recording to {path}\n")
         # The knowledge server answers get_knowledge_info on the executor: let the tuner see it
         # before the first cycle, so cycle 1 already uses knowledge.
         t_wait = time.monotonic()
-        while use_knowledge and not tuner.knowledge_version and time.monotonic() - t_wait < 3.0:
+        served = use_knowledge and not coupled
+        while served and not tuner.knowledge_version and time.monotonic() - t_wait < 3.0:
             executor.spin_once(timeout_sec=0.05)
         gait.start()
         t_start = time.monotonic()
@@ -478,13 +492,13 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         final_errors=final, wall_s=wall, cycles_per_s=(handled - 1) / wall if wall > 0 else 0.0,
         knowledge_version=version, trials=monitor.trials if monitor else 0,
         knowledge_cycles=monitor.knowledge_cycles if monitor else 0, interrupted=interrupted,
-        message_counts=counts, sim_cpu_ms_per_cycle=sim_ms)
+        message_counts=counts, sim_cpu_ms_per_cycle=sim_ms, mode=cfg.mode)
     out(format_summary(result, monitor.stop_reason if monitor else "not started"))
     return result
 
 
 def format_summary(r: SessionResult, reason: str = "") -> str:
-    lines = [f"session ended ({reason}): {r.cycles} gait cycles, {r.trials} trial(s), "
+    lines = [f"session ended ({reason}): mode {r.mode}, {r.cycles} gait cycles, {r.trials} trial(s), "
              f"{r.cycles_per_s:.1f} cycles/s"]
     if r.success:
         lines.append(f"  success after {r.cycles_to_success} cycles (7 of the last 10 in tolerance)")
@@ -496,7 +510,9 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
         parts = [f"{ph} {np.rad2deg(e[0]):+.2f} deg {1e3 * e[1]:+.0f} ms"
                  for ph, e in zip(PHASES, r.final_errors, strict=True)]
         lines.append("  final errors: " + ", ".join(parts))
-    lines.append(f"  knowledge: {r.knowledge_version or 'none'} (used in {r.knowledge_cycles} cycles)")
+    where = {"ks-init": "the initial actors and critics", "model": "every command"}.get(r.mode)
+    lines.append(f"  knowledge: {r.knowledge_version or 'none'} ("
+                 + (f"the coupled F_s in {where}" if where else f"used in {r.knowledge_cycles} cycles") + ")")
     lines.append(f"  bag: {r.bag} ({sum(r.message_counts.values())} messages)")
     return "\n".join(lines) + "\n"
 

@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["actor_forward", "critic_forward", "critic_cycles", "actor_cycles", "act_batch",
-           "q_batch"]
+__all__ = ["actor_forward", "critic_forward", "critic_cycles", "actor_cycles", "actor_cycles_guided",
+           "act_batch", "q_batch", "critic_step", "replay_sweep"]
 
 
 @njit(cache=True)
@@ -115,6 +115,17 @@ def actor_cycles(Wa1: np.ndarray, Wa2: np.ndarray, Wc1: np.ndarray, Wc2: np.ndar
     dE_a/du = Q dQ/du with dQ/du = sum_j Wc2_j f'_j Wc1[j, n:], back-propagated through the tanh
     output and the hidden layer of the actor. Stops before a step once E_a < tol.
     """
+    m = Wa2.shape[0]
+    return actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, x, lr, max_cycles, tol, limit,
+                               np.zeros((m, m)), np.zeros(m), 0.0)
+
+
+@njit(cache=True)
+def actor_cycles_guided(Wa1: np.ndarray, Wa2: np.ndarray, Wc1: np.ndarray, Wc2: np.ndarray,
+                        x: np.ndarray, lr: float, max_cycles: int, tol: float, limit: float,
+                        gH: np.ndarray, gh: np.ndarray, gw: float) -> int:
+    """`actor_cycles` on E_a = Q_hat^2 / 2 + gw Q'(u), Q' a quadratic in u with gradient
+    gH u + gh (the model-guided actor of mode ks-guided; gw = 0 is eq. 77 exactly)."""
     ha, n = Wa1.shape
     m = Wa2.shape[0]
     hc = Wc1.shape[0]
@@ -136,7 +147,13 @@ def actor_cycles(Wa1: np.ndarray, Wa2: np.ndarray, Wc1: np.ndarray, Wc2: np.ndar
             for j in range(hc):
                 s += Wc2[0, j] * 0.5 * (1.0 - h[j] * h[j]) * Wc1[j, n + k]
             dq_du[k] = s
-            d_out[k] = lr * q * s * (1.0 - u[k] * u[k])
+            if gw == 0.0:  # eq. 77 alone, in the exact arithmetic order of the unguided kernel
+                d_out[k] = lr * q * s * (1.0 - u[k] * u[k])
+            else:
+                t = gh[k]
+                for j in range(m):
+                    t += gH[k, j] * u[j]
+                d_out[k] = lr * (q * s + gw * t) * (1.0 - u[k] * u[k])
         for j in range(ha):
             s = 0.0
             for k in range(m):
@@ -200,10 +217,11 @@ def critic_step(Wc1: np.ndarray, Wc2: np.ndarray, x: np.ndarray, u: np.ndarray, 
 def replay_sweep(Wc1: np.ndarray, Wc2: np.ndarray, Wa1: np.ndarray, Wa2: np.ndarray,
                  X: np.ndarray, U: np.ndarray, C: np.ndarray, X1: np.ndarray, T: np.ndarray,
                  order: np.ndarray, gamma: float, lr_c: float, lr_a: float, actor_tol: float,
-                 limit: float) -> None:
+                 limit: float, gH: np.ndarray, G: np.ndarray, gw: float) -> None:
     """One pass over stored transitions in `order`: for each, one critic step toward
     C + gamma Q_hat(x1, pi(x1)) (no bootstrap when T), then one actor step (eq. 77) at x1
-    (at x when T). X, X1 normalised states (K, n); U (K, m); C, T (K,)."""
+    (at x when T). X, X1 normalised states (K, n); U (K, m); C, T (K,). With gw != 0 the actor
+    step is guided (`actor_cycles_guided`) with gradient gH u + G[r] at row r's actor state."""
     ha = Wa1.shape[0]
     m = Wa2.shape[0]
     hc = Wc1.shape[0]
@@ -217,6 +235,6 @@ def replay_sweep(Wc1: np.ndarray, Wc2: np.ndarray, Wa1: np.ndarray, Wa2: np.ndar
             target += gamma * critic_forward(Wc1, Wc2, X1[r], u1, h)
         critic_step(Wc1, Wc2, X[r], U[r], target, lr_c, limit)
         if T[r] == 0.0:
-            actor_cycles(Wa1, Wa2, Wc1, Wc2, X1[r], lr_a, 1, actor_tol, limit)
+            actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, X1[r], lr_a, 1, actor_tol, limit, gH, G[r], gw)
         else:
-            actor_cycles(Wa1, Wa2, Wc1, Wc2, X[r], lr_a, 1, actor_tol, limit)
+            actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, X[r], lr_a, 1, actor_tol, limit, gH, G[r], gw)

@@ -26,9 +26,11 @@ source run).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import torch
@@ -37,7 +39,7 @@ from . import _dhdp_kernels as K
 from .io import load_npz, save_npz
 from .shaping import Shaper
 
-__all__ = ["DHDPConfig", "DHDP"]
+__all__ = ["DHDPConfig", "DHDP", "ActorGuide"]
 
 Tensor = torch.Tensor
 
@@ -131,6 +133,32 @@ class DHDPConfig:
 _PARAMS = ("Wc1", "Wc2", "Wa1", "Wa2")
 
 
+@contextmanager
+def _one_thread() -> Iterator[None]:
+    """Torch on one thread for the duration (the networks are tiny: more threads only add
+    synchronisation, and on a busy machine a lot of it)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
+def _adam_fit(module: torch.nn.Module, loss_fn: Any, epochs: int, lr: float) -> float:
+    """Full-batch Adam on ``loss_fn()`` over the module's parameters (which share the agent's
+    weights); returns the last loss."""
+    opt = torch.optim.Adam(module.parameters(), lr=lr)
+    loss = torch.zeros(())
+    with _one_thread():
+        for _ in range(epochs):
+            opt.zero_grad()
+            loss = loss_fn()
+            loss.backward()
+            opt.step()
+    return float(loss.detach())
+
+
 def bipolar_sigmoid(v: Tensor) -> Tensor:
     """(1 - e^-v) / (1 + e^-v) = tanh(v / 2); its derivative is (1 - f^2) / 2."""
     return torch.tanh(0.5 * v)
@@ -160,6 +188,19 @@ class _TorchActor(torch.nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return torch.tanh(bipolar_sigmoid(x @ self.w1.T) @ self.w2.T)
+
+
+class ActorGuide(Protocol):
+    """A knowledge term Q'(x, u) the actor minimises besides Q_hat (mode ks-guided, the paper's
+    eq. 54 form Q_hat + Q'): E_a = Q_hat^2 / 2 + weight Q'(x, pi(x)), Q' quadratic in an agent's
+    own action. The gradient is taken through the source model, not learned."""
+
+    weight: float
+    """Weight of Q' in the actor's objective (alpha_i; 0 switches the guide off)."""
+
+    def terms(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For states (B, K, n) in physical units: H (B, m, m) and h (B, K, m) such that the
+        gradient of Q' w.r.t. agent b's action u at state k is H[b] u + h[b, k]."""
 
 
 @dataclass
@@ -296,13 +337,14 @@ class DHDP:
         return x, u, cost, x_next, terminal
 
     def step(self, x: np.ndarray, u: np.ndarray, cost: np.ndarray, x_next: np.ndarray,
-             terminal: np.ndarray, learn: bool = True) -> np.ndarray:
+             terminal: np.ndarray, learn: bool = True, guide: ActorGuide | None = None) -> np.ndarray:
         """One online dHDP iteration (module docstring); returns u_{k+1} for every agent.
 
         x, x_next (B, n); u (B, m); cost, terminal (B,). At a terminal x_{k+1} the returned
         action is meaningless (the caller resets the plant). With a shaper, R' is formed here
         (eqs. 9-10) with u_{k+1} = pi_i(x_{k+1}); callers that obtain the knowledge values
-        elsewhere (the ROS tuner asks a server) form R' themselves and call `update`.
+        elsewhere (the ROS tuner asks a server) form R' themselves and call `update`. `guide`:
+        see `update`.
         """
         x, u, cost, x_next, terminal = self._check(x, u, cost, x_next, terminal)
         u_pre = self.act(x_next)
@@ -313,15 +355,18 @@ class DHDP:
             alpha = float(self.shaper.alpha(i))
             if self.shaper.active(i):
                 shaped, r_f = self.shaper(cost, x, u, x_next, u_pre, terminal, i, self.policy)
-        return self.update(x, u, shaped, x_next, terminal, u_pre, learn=learn, shaping=r_f, alpha=alpha)
+        return self.update(x, u, shaped, x_next, terminal, u_pre, learn=learn, shaping=r_f, alpha=alpha,
+                           guide=guide)
 
     def update(self, x: np.ndarray, u: np.ndarray, shaped_cost: np.ndarray, x_next: np.ndarray,
                terminal: np.ndarray, u_pre: np.ndarray | None = None, learn: bool = True,
-               shaping: np.ndarray | None = None, alpha: float = 0.0) -> np.ndarray:
+               shaping: np.ndarray | None = None, alpha: float = 0.0,
+               guide: ActorGuide | None = None) -> np.ndarray:
         """Critic (eq. 75) and actor (eq. 77) cycles on a given cost R'; returns u_{k+1}.
 
         `u_pre` = pi_i(x_{k+1}) from before the update (computed if not given): the action of
-        the bootstrap term and of the knowledge term u_{k+1}.
+        the bootstrap term and of the knowledge term u_{k+1}. `guide`: a knowledge term the actor
+        minimises besides Q_hat (`ActorGuide`; None or weight 0: eq. 77 alone).
         """
         c = self.config
         B = self.B
@@ -337,6 +382,12 @@ class DHDP:
         u_next = u_pre.copy()
         cc = ac = 0
         h = np.empty(c.critic_hidden)
+        m = c.action_dim
+        gw = 0.0 if guide is None else float(guide.weight)
+        gH, g_next, g_now = np.zeros((B, m, m)), np.zeros((B, 1, m)), np.zeros((B, 1, m))
+        if learn and gw != 0.0:
+            gH, g_next = guide.terms(x_next[:, None, :])
+            _, g_now = guide.terms(x[:, None, :])
         for b in range(B):
             Wc1, Wc2, Wa1, Wa2 = W["Wc1"][b], W["Wc2"][b], W["Wa1"][b], W["Wa2"][b]
             q_next[b] = K.critic_forward(Wc1, Wc2, xn1[b], u_pre[b], h)
@@ -348,17 +399,17 @@ class DHDP:
             cc = max(cc, used)
             if terminal[b]:
                 if c.actor_at_failure:
-                    used = K.actor_cycles(Wa1, Wa2, Wc1, Wc2, xn[b], lr_a[b], c.actor_cycles,
-                                          c.actor_tol, limit)
+                    used = K.actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, xn[b], lr_a[b], c.actor_cycles,
+                                                 c.actor_tol, limit, gH[b], g_now[b, 0], gw)
                     ac = max(ac, used)
                 continue
-            used = K.actor_cycles(Wa1, Wa2, Wc1, Wc2, xn1[b], lr_a[b], c.actor_cycles,
-                                  c.actor_tol, limit)
+            used = K.actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, xn1[b], lr_a[b], c.actor_cycles,
+                                         c.actor_tol, limit, gH[b], g_next[b, 0], gw)
             ac = max(ac, used)
             if used:
                 u_next[b] = K.act_batch(Wa1, Wa2, x_next[b:b + 1], self._scale)[0]
         if learn and c.replay_passes:
-            self._replay(xn, u, shaped, xn1, terminal, lr_c, lr_a, limit)
+            self._replay(xn, u, shaped, xn1, terminal, lr_c, lr_a, limit, guide)
             for b in range(B):
                 if not terminal[b]:
                     u_next[b] = K.act_batch(W["Wa1"][b], W["Wa2"][b], x_next[b:b + 1], self._scale)[0]
@@ -370,7 +421,8 @@ class DHDP:
         return u_next
 
     def _replay(self, xn: np.ndarray, u: np.ndarray, cost: np.ndarray, xn1: np.ndarray,
-                terminal: np.ndarray, lr_c: np.ndarray, lr_a: np.ndarray, limit: float) -> None:
+                terminal: np.ndarray, lr_c: np.ndarray, lr_a: np.ndarray, limit: float,
+                guide: ActorGuide | None = None) -> None:
         """Store this step's transitions and run the replay passes (`replay_passes`)."""
         c, buf = self.config, self._buf
         cap = c.replay_capacity
@@ -380,6 +432,12 @@ class DHDP:
         self._buf_n += 1
         n = min(self._buf_n, cap)
         W = self._np
+        m = c.action_dim
+        gw = 0.0 if guide is None else float(guide.weight)
+        gH, G = np.zeros((self.B, m, m)), np.zeros((self.B, n, m))
+        if gw != 0.0:  # the guide's terms at each row's actor state (x_{k+1}; x_k when terminal)
+            xa = np.where(buf["t"][:, :n, None] > 0, buf["x"][:, :n], buf["x1"][:, :n]) * self._scale
+            gH, G = guide.terms(xa)
         passes = c.replay_passes
         if c.replay_budget > 0:
             passes = min(passes, max(1, c.replay_budget // n))
@@ -388,7 +446,7 @@ class DHDP:
             for b in range(self.B):
                 K.replay_sweep(W["Wc1"][b], W["Wc2"][b], W["Wa1"][b], W["Wa2"][b], buf["x"][b], buf["u"][b],
                                buf["c"][b], buf["x1"][b], buf["t"][b], order, c.gamma, lr_c[b], lr_a[b],
-                               c.actor_tol, limit)
+                               c.actor_tol, limit, gH[b], np.ascontiguousarray(G[b]), gw)
 
     def fit_critic(self, x: np.ndarray, u: np.ndarray, targets: np.ndarray, epochs: int = 500,
                    lr: float = 0.05, agent: int = 0) -> float:
@@ -402,20 +460,30 @@ class DHDP:
         xn = torch.from_numpy(x / self._scale)
         ut = torch.as_tensor(np.asarray(u, dtype=np.float64).reshape(x.shape[0], -1))
         critic = self.critic_module(agent)
-        opt = torch.optim.Adam(critic.parameters(), lr=lr)
-        loss = torch.zeros(())
-        for _ in range(epochs):
-            opt.zero_grad()
-            loss = torch.mean((critic(xn, ut) - targets) ** 2)
-            loss.backward()
-            opt.step()
+        loss = _adam_fit(critic, lambda: torch.mean((critic(xn, ut) - targets) ** 2), epochs, lr)
+        self._limit_weights(("Wc1", "Wc2"), agent)
+        return loss
+
+    def fit_actor(self, x: np.ndarray, u_targets: np.ndarray, epochs: int = 400, lr: float = 0.05,
+                  agent: int = 0) -> float:
+        """Supervised fit of one agent's actor to given actions (knowledge initialisation): full-batch
+        Adam on the mean squared action error through the torch actor module, which shares the
+        agent's weights; returns the final mean squared error."""
+        x = np.asarray(x, dtype=np.float64)
+        xn = torch.from_numpy(x / self._scale)
+        target = torch.as_tensor(np.asarray(u_targets, dtype=np.float64).reshape(x.shape[0], -1))
+        actor = self.actor_module(agent)
+        loss = _adam_fit(actor, lambda: torch.mean((actor(xn) - target) ** 2), epochs, lr)
+        self._limit_weights(("Wa1", "Wa2"), agent)
+        return loss
+
+    def _limit_weights(self, names: tuple[str, ...], agent: int) -> None:
         with torch.no_grad():
-            for k in ("Wc1", "Wc2"):
+            for k in names:
                 w = self._np[k][agent]
                 big = np.max(np.abs(w))
                 if big > self.config.weight_limit:
                     w *= (1.0 if self.config.weight_limit_mode == "unit" else self.config.weight_limit) / big
-        return float(loss.detach())
 
     # ------------------------------------------------------------------ weights
     def state_dict(self) -> dict[str, np.ndarray]:

@@ -87,12 +87,21 @@ class LinearDynamics(DynamicsModel):
 
     kind = "linear"
 
-    def __init__(self, weights: np.ndarray, state_dim: int, action_dim: int) -> None:
+    def __init__(self, weights: np.ndarray, state_dim: int, action_dim: int,
+                 prediction_variance: np.ndarray | None = None,
+                 change_moment: np.ndarray | None = None) -> None:
         weights = np.asarray(weights, dtype=np.float64)
         if weights.shape != (state_dim, state_dim + action_dim + 1):
             raise ValueError(f"weights have shape {weights.shape}, expected "
                              f"({state_dim}, {state_dim + action_dim + 1})")
         self.weights = weights
+        self.prediction_variance = (None if prediction_variance is None
+                                    else np.asarray(prediction_variance, dtype=np.float64).reshape(state_dim))
+        """(n,) expected squared one-step error of each output on new samples from the source:
+        RSS / (N - p) x (1 + p / N) of the fit (N samples, p parameters per output), or None."""
+        self.change_moment = (None if change_moment is None
+                              else np.asarray(change_moment, dtype=np.float64).reshape(state_dim))
+        """(n,) mean of (x' - x)^2 over the fitted samples: the size of a typical source step, or None."""
         self.state_dim = state_dim
         self.action_dim = action_dim
         self._wx = np.ascontiguousarray(weights[:, :state_dim].T)
@@ -101,28 +110,36 @@ class LinearDynamics(DynamicsModel):
 
     @classmethod
     def fit(cls, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, ridge: float = 0.0,
-            incremental: bool = False) -> LinearDynamics:
+            incremental: bool = False, offset: bool = True) -> LinearDynamics:
         """Least-squares fit of (eq. 22) on samples (x_k, u_k, x_{k+1}).
 
         ``incremental``: the state coefficient is held at the identity and only B and c are fitted,
         x_hat = x + B u + c (a static plant under incremental actions, where the next state depends
         on the state only through where the actions have brought it: 1 + m parameters per output
-        instead of 1 + n + m).
+        instead of 1 + n + m). ``offset`` False holds c at 0 (no change without an action).
         """
         x, u, x_next = _check_samples(x, u, x_next)
         n, m = x.shape[1], u.shape[1]
-        phi = np.hstack([u, np.ones((x.shape[0], 1))]) if incremental else \
-            np.hstack([x, u, np.ones((x.shape[0], 1))])
+        cols = ([] if incremental else [x]) + [u] + ([np.ones((x.shape[0], 1))] if offset else [])
+        phi = np.hstack(cols)
         target = x_next - x if incremental else x_next
         if ridge > 0:
             reg = ridge * np.eye(phi.shape[1])
-            reg[-1, -1] = 0.0  # never shrink the offset
+            if offset:
+                reg[-1, -1] = 0.0  # never shrink the offset
             w = np.linalg.solve(phi.T @ phi + reg, phi.T @ target).T
         else:
             w = np.linalg.lstsq(phi, target, rcond=None)[0].T
+        if not offset:
+            w = np.hstack([w, np.zeros((n, 1))])
         if incremental:
             w = np.hstack([np.eye(n), w])
-        return cls(w, n, m)
+        N, p = x.shape[0], phi.shape[1]
+        var = None
+        if N > p:
+            rss = np.sum((x_next - (x @ w[:, :n].T + u @ w[:, n:n + m].T + w[:, -1])) ** 2, axis=0)
+            var = rss / (N - p) * (1.0 + p / N)
+        return cls(w, n, m, var, np.mean((x_next - x) ** 2, axis=0))
 
     @property
     def A(self) -> np.ndarray:
@@ -149,11 +166,16 @@ class LinearDynamics(DynamicsModel):
         return x @ self._wx + u @ self._wu + self._c
 
     def to_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        return {"state_dim": self.state_dim, "action_dim": self.action_dim}, {"weights": self.weights}
+        arrays = {"weights": self.weights}
+        for k in ("prediction_variance", "change_moment"):
+            if getattr(self, k) is not None:
+                arrays[k] = getattr(self, k)
+        return {"state_dim": self.state_dim, "action_dim": self.action_dim}, arrays
 
     @classmethod
     def from_arrays(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> LinearDynamics:
-        return cls(arrays["weights"], int(meta["state_dim"]), int(meta["action_dim"]))
+        return cls(arrays["weights"], int(meta["state_dim"]), int(meta["action_dim"]),
+                   arrays.get("prediction_variance"), arrays.get("change_moment"))
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ __all__ = [
     "potential_shaped_cost",
     "KnowledgeShaper",
     "PotentialShaper",
+    "CostScaleShaper",
     "Shaper",
 ]
 
@@ -307,6 +308,23 @@ class PotentialShaper(_ScheduledShaper):
         return potential_shaped_cost(cost, phi[:n], phi[n:], self.gamma, terminal)
 
 
+class CostScaleShaper(_ScheduledShaper):
+    """A control, not a method: R' = (1 + alpha_i) R, no knowledge at all.
+
+    With Q' = Q* of the target and the greedy successor, RL-KS's R_f equals alpha_i R (see
+    `tests/core/test_core_theorems.py`), so this is what RL-KS reduces to when its knowledge is
+    exact; a gain that this control also shows is not a gain from the knowledge."""
+
+    name = "cost-scaled"
+
+    def __init__(self, schedule: AlphaSchedule, gamma: float) -> None:
+        super().__init__(None, gamma, schedule)  # type: ignore[arg-type]
+
+    def _shape(self, cost: np.ndarray, x: np.ndarray, u: np.ndarray, x_next: np.ndarray,
+               u_next: np.ndarray, terminal: np.ndarray, w: float, policy: object | None) -> np.ndarray:
+        return (1.0 + w) * np.asarray(cost, dtype=float)
+
+
 class KnowledgeLike(Protocol):
     """What a shaper needs of a knowledge source (see `knowledge.KnowledgeSource`)."""
 
@@ -315,4 +333,4 @@ class KnowledgeLike(Protocol):
     def state_value(self, x: np.ndarray, policy: object | None = None) -> np.ndarray: ...
 
 
-Shaper = KnowledgeShaper | PotentialShaper
+Shaper = KnowledgeShaper | PotentialShaper | CostScaleShaper

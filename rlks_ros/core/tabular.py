@@ -19,9 +19,11 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
+from .guard import NegativeTransferGuard
 from .shaping import AlphaSchedule, KnowledgeLike, Shaper, shaping_term
 
-__all__ = ["TabularMDP", "TabularConfig", "TabularAgent", "shaped_value_iteration", "greedy_policy"]
+__all__ = ["TabularMDP", "TabularConfig", "TabularAgent", "shaped_value_iteration", "greedy_policy",
+           "episode_residual", "knowledge_q_table"]
 
 
 @dataclass(frozen=True)
@@ -117,18 +119,45 @@ class TabularConfig:
 class TabularAgent:
     """epsilon-greedy Q-learning on R' (eq. 16); plain Q-learning (eq. 19) without a shaper.
 
-    `q_init` starts the table from a given array (the Q-value initialisation baseline).
+    Ways the source knowledge (a Q' table over the target's states) can enter, all optional:
+    - `shaper`: R' = R + R_f (eqs. 9-10, RL-KS) or another shaping of the cost;
+    - `q_init`: the table starts from a given array (Q_0 = alpha_0 Q', eq. 17 at i = 0, for
+      `ks-init`; Q_0 = Q' for the `qinit` baseline);
+    - `guide` with `guide_schedule`: the behaviour policy is epsilon-greedy in
+      Q_i + alpha_i Q' (`ks-guided`). Only the choice of action changes; the update is plain
+      off-policy Q-learning, so once alpha_i has decayed the learner ends at the target's own
+      optimum;
+    - `guard` with `guard_table`: a `NegativeTransferGuard` fed, after every episode, with how far
+      the episode's discounted cost from its start state was from what Q' predicts for that state
+      (`episode_residual`). A shadow table learns plain Q-learning from the same transitions; when
+      the guard trips, the agent continues from the shadow table with the knowledge off (no
+      shaping, no guide), as a naive learner that has seen the same data.
     """
 
     def __init__(self, n_states: int, n_actions: int, config: TabularConfig,
                  rng: np.random.Generator, shaper: Shaper | None = None,
-                 q_init: np.ndarray | None = None) -> None:
+                 q_init: np.ndarray | None = None, guide: np.ndarray | None = None,
+                 guide_schedule: AlphaSchedule | None = None,
+                 guard: NegativeTransferGuard | None = None,
+                 guard_table: np.ndarray | None = None) -> None:
         self.config = config
         self.rng = rng
         self.shaper = shaper
         self.Q = np.zeros((n_states, n_actions)) if q_init is None else np.array(q_init, dtype=float)
         if self.Q.shape != (n_states, n_actions):
             raise ValueError(f"q_init has shape {self.Q.shape}, expected {(n_states, n_actions)}")
+        for name, table in (("guide", guide), ("guard_table", guard_table)):
+            if table is not None and np.shape(table) != (n_states, n_actions):
+                raise ValueError(f"{name} has shape {np.shape(table)}, expected {(n_states, n_actions)}")
+        if (guide is None) != (guide_schedule is None):
+            raise ValueError("guide and guide_schedule go together: give both or neither")
+        if (guard is None) != (guard_table is None):
+            raise ValueError("guard and guard_table go together: give both or neither")
+        self.guide = None if guide is None else np.asarray(guide, dtype=float)
+        self.guide_schedule = guide_schedule
+        self.guard = guard
+        self.guard_table = None if guard_table is None else np.asarray(guard_table, dtype=float)
+        self.shadow = np.zeros((n_states, n_actions)) if guard is not None else None
         self.episode = 0
         self.steps = 0
 
@@ -137,9 +166,23 @@ class TabularAgent:
         """The index i of alpha_i."""
         return self.episode if self.config.alpha_index == "episode" else self.steps
 
-    def greedy(self, s: int) -> int:
-        """argmin_u Q(s, u) with ties broken at random (all-zero rows are common early on)."""
+    @property
+    def knowledge_on(self) -> bool:
+        """False once a guard has judged the knowledge wrong."""
+        return self.guard is None or not self.guard.tripped
+
+    def _behaviour_row(self, s: int) -> np.ndarray:
         row = self.Q[s]
+        if self.guide is not None and self.guide_schedule is not None and self.knowledge_on:
+            w = self.guide_schedule(self.iteration)
+            if w > 0.0:
+                return row + w * self.guide[s]
+        return row
+
+    def greedy(self, s: int) -> int:
+        """argmin_u of the behaviour values (Q, plus alpha_i Q' when guided), ties broken at
+        random (all-zero rows are common early on)."""
+        row = self._behaviour_row(s)
         best = np.flatnonzero(row == row.min())
         return int(best[0]) if best.size == 1 else int(self.rng.choice(best))
 
@@ -155,7 +198,7 @@ class TabularAgent:
         random, as `greedy` does; R' is linear in Q'(x_{k+1}, u_{k+1}), so its expectation over
         that choice is R' with the mean of Q' over the tied actions, which is what is used.
         """
-        if self.shaper is None or not self.shaper.active(self.iteration):
+        if self.shaper is None or not self.knowledge_on or not self.shaper.active(self.iteration):
             return cost
         row = self.Q[s_next]
         best = np.flatnonzero(row == row.min())
@@ -164,8 +207,23 @@ class TabularAgent:
                              best, np.full(n, terminal), self.iteration)
         return cost + float(np.mean(r_f))
 
+    def _shadow_update(self, s: int, a: int, cost: float, s_next: int, terminal: bool) -> None:
+        if self.shadow is not None:
+            target = cost if terminal else cost + self.config.gamma * self.shadow[s_next].min()
+            self.shadow[s, a] += self.config.lr * (target - self.shadow[s, a])
+
+    def watch_episode(self, s0: int, discounted_cost: float) -> None:
+        """Feed the guard with one episode's residual; switch to the shadow once it trips."""
+        if self.guard is None or self.guard.tripped:
+            return
+        assert self.guard_table is not None
+        if not self.guard.update(episode_residual(self.guard_table, s0, discounted_cost)):
+            assert self.shadow is not None
+            self.Q, self.shadow = self.shadow, None
+
     def update(self, s: int, a: int, cost: float, s_next: int, terminal: bool) -> float:
         """One sampled update of eq. 16; returns the TD error."""
+        self._shadow_update(s, a, cost, s_next, terminal)
         r = self.shaped(s, a, cost, s_next, terminal)
         target = r if terminal else r + self.config.gamma * self.Q[s_next].min()
         td = target - self.Q[s, a]
@@ -176,19 +234,35 @@ class TabularAgent:
     def run_episode(self, env: gym.Env, seed: int | None = None, learn: bool = True) -> dict[str, Any]:
         """One episode on a Gymnasium env with discrete observations; cost = -reward."""
         s, _ = env.reset(seed=seed)
-        total, n = 0.0, 0
+        s0 = int(s)
+        total, n, disc, g = 0.0, 0, 1.0, 0.0
         while True:
             a = self.act(int(s))
             s_next, reward, terminated, truncated, _ = env.step(a)
             total += float(reward)
+            g -= disc * float(reward)
+            disc *= self.config.gamma
             n += 1
             if learn:
                 self.update(int(s), a, -float(reward), int(s_next), bool(terminated))
             s = s_next
             if terminated or truncated:
                 break
+        if learn:
+            self.watch_episode(s0, g)
         self.episode += 1
-        return {"return": total, "steps": n, "reached": bool(terminated)}
+        return {"return": total, "steps": n, "reached": bool(terminated), "discounted_cost": g}
+
+
+def episode_residual(table: np.ndarray, s0: int, discounted_cost: float) -> float:
+    """|G_0 - min_u Q'(x_0, u)|: how far an episode's discounted cost from its start state x_0 was
+    from the Q' table's prediction for x_0; the negative-transfer guard's residual for tables.
+
+    It is the discounted sum of the one-step residuals c + gamma V'(x') - Q'(x, u) along the episode
+    (they telescope), so errors that cancel along the way (a wind that pushes one step the other
+    way) do not count, and a prediction that fails at the end (a goal that is not there) counts in
+    full."""
+    return abs(float(discounted_cost) - float(np.min(table[s0])))
 
 
 def knowledge_q_table(knowledge: KnowledgeLike, n_states: int, n_actions: int) -> np.ndarray:

@@ -9,30 +9,32 @@ from typing import Any
 
 import numpy as np
 
-from rlks_ros.core.dhdp import DHDP
-from rlks_ros.core.shaping import KnowledgeShaper, PowerSchedule
 from sim_nodes.cartpole import ContinuousCartPoleEnv
 
 from . import cartpole as cp
 from .common import Timer, console, default_workers, run_jobs, save_results, summary_rows
 from .runner import median_ratio, quick_cartpole
 
-__all__ = ["bench_cartpole", "agent_step_time"]
+__all__ = ["bench_cartpole", "agent_step_time", "tuner_step_times", "bench_steps", "STEP_MODES"]
 
 
-def agent_step_time(shaped: bool, steps: int = 5000, seed: int = 0) -> float:
-    """Mean wall time (us) of one agent step, act + learn (`DHDP.step`), on the cart-pole.
+STEP_MODES = ("naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model", "ks-init+guided+guard",
+              "model+guard")
+"""The cart-pole agents whose step is timed."""
 
-    The plant's own step is excluded. `shaped` times RL-KS with the knowledge active on every
-    step (alpha held above the skip threshold), i.e. including an N = 100 model rollout.
-    """
+
+def agent_step_time(mode: str, steps: int = 5000, seed: int = 0) -> float:
+    """Mean wall time (us) of one agent step, act + learn, on the cart-pole, for one mode's agent as
+    the experiment builds it (`cartpole.make_agent`); the plant's own step is excluded.
+
+    The knowledge is kept active on every step: alpha_i is held at alpha_0 (trials are not
+    counted), so RL-KS includes an N = 100 model rollout per step and ks-guided its guide term."""
+    from .common import split_guard
+
     cfg = cp.CartPoleConfig()
-    rng = np.random.default_rng(seed)
-    shaper = None
-    if shaped:
-        kn, _ = cp.source_knowledge(cfg, rng)
-        shaper = KnowledgeShaper(kn, PowerSchedule(0.8), cfg.dhdp.gamma)
-    agent = DHDP(cfg.dhdp, seed=seed, shaper=shaper)
+    base, guarded = split_guard(mode)
+    agent, _, _, _ = cp.make_agent(base, 0.8 if base == "rlks" else None, guarded, cfg, seed,
+                                   np.random.default_rng(seed))
     env = ContinuousCartPoleEnv(0.5)
     x, _ = env.reset(seed=seed)
     u = agent.start(x[None])
@@ -45,11 +47,47 @@ def agent_step_time(shaped: bool, steps: int = 5000, seed: int = 0) -> float:
         n += 1
         x, u = x_next, u_next
         if term or trunc:
-            if not shaped:  # keep alpha_0^(i+1) where it is for the shaped timing
-                agent.end_trial()
             x, _ = env.reset()
             u = agent.start(x[None])
     return 1e6 * spent / n
+
+
+def tuner_step_times(cycles: int = 40, seed: int = 0) -> dict[str, float]:
+    """Median wall time (ms) of one tuning-loop decision (features in, command out) per prosthesis
+    mode, on features recorded from the simulated subject (0.08) at random impedances."""
+    from rlks_ros.contract import prescribed_impedance
+    from rlks_ros.prosthesis_knowledge import collect_source_samples, fit_coupled_model, fit_phase_knowledge
+    from rlks_ros.tuning.learner import TunerConfig, mode_config
+    from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop
+    from sim_nodes.prosthesis.plant import GaitPlant
+
+    P = prescribed_impedance()
+    X, U, Xn = collect_source_samples(0.10, 50, seed)
+    per_phase = fit_phase_knowledge(X, U, Xn)
+    coupled = fit_coupled_model(X, U, Xn)
+    plant = GaitPlant(0.08)
+    rng = np.random.default_rng(seed)
+    samples = []
+    while len(samples) < cycles:
+        c = plant.run(P * (1 + rng.uniform(-0.1, 0.1, P.shape)))
+        if not c.fell:
+            samples.append(FeatureSample(len(samples), np.asarray(c.errors), False, ""))
+    out = {}
+    for mode in ("naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model", "ks-init+guard"):
+        base = mode.removesuffix("+guard")
+        cfg = LoopConfig(learner=mode_config(TunerConfig(), base), seed=seed, guard=mode.endswith("+guard"),
+                         fallback=mode_config(TunerConfig(), "naive") if mode.endswith("+guard") else None)
+        loop = TuningLoop(P, cfg, uses_knowledge=base == "rlks",
+                          model=coupled if base not in ("naive", "rlks") else None)
+        loop.warm_up()
+        loop.set_initial(P)
+        times = []
+        for smp in samples:
+            t0 = time.perf_counter()
+            loop.handle(smp, per_phase if base == "rlks" else None)
+            times.append(time.perf_counter() - t0)
+        out[mode] = 1e3 * float(np.median(times[1:]))
+    return out
 
 
 def bench_cartpole(runs: int, seed: int, targets: list[float], out: Path, workers: int | None,
@@ -78,8 +116,8 @@ def bench_cartpole(runs: int, seed: int, targets: list[float], out: Path, worker
     result = {
         "benchmark": "cartpole", "runs": runs, "seed": seed, "targets": targets, "workers": workers,
         "quick": quick, "per_target": per_target, "sweep_wall_time_s": sweep_s,
-        "agent_step_us_naive": agent_step_time(False, step_n, seed),
-        "agent_step_us_rlks_knowledge_active": agent_step_time(True, step_n // 4, seed),
+        "agent_step_us": {m: agent_step_time(m, step_n // 4 if m == "rlks" else step_n, seed)
+                          for m in STEP_MODES},
         "mean_step_us_in_sweep": float(np.mean([r["step_time_us"] for r in records])),
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -88,6 +126,27 @@ def bench_cartpole(runs: int, seed: int, targets: list[float], out: Path, worker
     path.write_text(json.dumps(result, indent=2) + "\n")
     console.print_json(json.dumps(result))
     console.print(f"benchmark written: {path}")
+    return result
+
+
+def bench_steps(out: Path, seed: int = 0, quick: bool = False) -> dict[str, Any]:
+    """`rlks bench steps`: the per-mode step times alone (cart-pole agent step, prosthesis loop
+    decision), merged into `bench_cartpole.json` and `bench_gait.json` in `out` (the other fields
+    of those files are kept)."""
+    out.mkdir(parents=True, exist_ok=True)
+    step_n = 2000 if quick else 20000
+    agent = {m: agent_step_time(m, step_n // 4 if m == "rlks" else step_n, seed) for m in STEP_MODES}
+    tuner = tuner_step_times(12 if quick else 40, seed)
+    for name, key, values in (("bench_cartpole.json", "agent_step_us", agent),
+                              ("bench_gait.json", "tuner_step_ms", tuner)):
+        path = out / name
+        data = json.loads(path.read_text()) if path.exists() else {}
+        data[key] = values
+        data[key + "_ratio_to_naive"] = {m: v / values["naive"] for m, v in values.items()}
+        path.write_text(json.dumps(data, indent=2) + "\n")
+    result = {"agent_step_us": agent, "tuner_step_ms": tuner}
+    console.print_json(json.dumps(result))
+    console.print(f"benchmark written: {out}")
     return result
 
 
@@ -102,7 +161,10 @@ def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False) -> dict[s
 
     out.mkdir(parents=True, exist_ok=True)
     speed = benchmark_speed(n_cycles=cycles)
-    (out / "bench_gait.json").write_text(json.dumps(speed, indent=2) + "\n")
+    tuner = tuner_step_times(seed=0)
+    (out / "bench_gait.json").write_text(json.dumps(
+        {**speed, "tuner_step_ms": tuner,
+         "tuner_step_ms_ratio_to_naive": {m: v / tuner["naive"] for m, v in tuner.items()}}, indent=2) + "\n")
     console.print(f"gait: {speed['cycles_per_second']:.1f} cycles/s on one core "
                   f"({speed['real_time_factor']:.1f} x real time, dt {speed['dt']:.4f} s, "
                   f"{speed['failed_cycles']} failed of {speed['n_cycles']})")

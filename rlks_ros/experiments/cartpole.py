@@ -12,6 +12,14 @@ Source task: half pole length 0.5 m. Targets: 0.3 .. 0.7 m. Per run and method:
                same F_s, the same schedule (alpha_0 = `pbrs_alpha0`).
 - qinit:       the critic is first fitted to Q' on the source samples' states with random
                actions (Q-value initialisation), then naive dHDP.
+- model:       no learning: the LQR of the same F_s (`core.lqr`, state weight diag(1 / scale^2),
+               action weight `lqr_action_weight`), box-constrained to [-1, 1]; the baseline without RL.
+- ks-init:     the actor fitted to that LQR policy u'(x) = argmin_u Q'(x, u) on the source samples'
+               states, the critic to alpha_0 Q'(x, u) of eq. 23 with the LQR as the rollout policy
+               around it (actions u'(x) + N(0, 0.3^2)), then naive dHDP.
+- ks-guided:   dHDP whose actor minimises Q_hat^2 / 2 + alpha_i Q_L(x, pi(x)), Q_L the LQR's
+               one-step Q-function x'Qx + u'Ru + x_+' P x_+ through F_s, in units of its value
+               at the failure angle; alpha_i = alpha_0^(i+1) over trials. ks-init+guided: both.
 A run is at most `max_trials` trials; it succeeds when a trial lasts `success_steps` steps.
 Samples = plant steps over all trials including the successful one; `samples_before` leaves
 that last trial out (a zero-shot success costs 6000 samples and 0 before).
@@ -27,12 +35,29 @@ import numpy as np
 
 from rlks_ros.core.dhdp import DHDP, DHDPConfig
 from rlks_ros.core.dynamics import LinearDynamics
+from rlks_ros.core.guard import (
+    MODEL_ALLOWANCE,
+    MODEL_CAP,
+    MODEL_THRESHOLD,
+    NegativeTransferGuard,
+    unexplained_share,
+)
 from rlks_ros.core.knowledge import FailureCost, ModelRolloutKnowledge
+from rlks_ros.core.lqr import LQRPolicy, lqr
 from rlks_ros.core.shaping import KnowledgeShaper, PotentialShaper, PowerSchedule
 from rlks_ros.core.transfer import n_step_return
 from sim_nodes.cartpole import FAILURE_BOUNDS, STATE_SCALE, ContinuousCartPoleEnv
 
-__all__ = ["CartPoleConfig", "run_one", "source_knowledge", "collect_source_samples", "build_jobs"]
+from .common import expand_jobs, run_seed, split_guard
+
+__all__ = ["CartPoleConfig", "run_one", "source_knowledge", "collect_source_samples", "build_jobs",
+           "source_lqr", "LQRGuide", "KNOWLEDGE_MODES", "ALLOWED_METHODS", "KnowledgeAgent"]
+
+KNOWLEDGE_MODES = ("ks-init", "ks-guided", "ks-init+guided", "model")
+"""The formulations in which the source model reaches the actor (and the baseline without RL)."""
+ALLOWED_METHODS = ("naive", "pretrained", "rlks", "pbrs", "qinit", *KNOWLEDGE_MODES,
+                   *(m + "+guard" for m in KNOWLEDGE_MODES))
+"""`--methods` of `rlks experiment cartpole` (the default: the paper's methods)."""
 
 TARGETS = (0.3, 0.4, 0.5, 0.6, 0.7)
 
@@ -57,6 +82,19 @@ class CartPoleConfig:
     """alpha_i below which Q' is not evaluated: |R_f| <= alpha_i (1 + gamma) < 0.2 % of the failure cost."""
     qinit_epochs: int = 300
     """Adam steps of the critic fit for the Q-value initialisation baseline."""
+    lqr_action_weight: float = 1.0
+    """R of the LQR (the state weight is diag(1 / STATE_SCALE^2)): the model baseline's only setting."""
+    ks_alpha0: float = 0.8
+    """alpha_0 of the knowledge modes (ks-init's critic target, ks-guided's alpha_i)."""
+    init_epochs: int = 400
+    """Adam steps of ks-init's actor and critic fits."""
+    guard_allowance: float = MODEL_ALLOWANCE
+    """The negative-transfer guard's reference m on F_s's `unexplained_share` of each step."""
+    guard_threshold: float = MODEL_THRESHOLD
+    """The guard's h."""
+    source_action_sign: float = 1.0
+    """-1: the source's actions are logged with the opposite sign (deliberately wrong knowledge, a
+    different plant as far as F_s can tell; for the guard's test)."""
     probe_trials: int = 30
     """Critic values on fixed probe pairs are recorded after each of the first trials (for D)."""
     trace_steps: int = 0
@@ -75,8 +113,10 @@ class CartPoleConfig:
         return cls(dhdp=DHDPConfig.from_dict(d.pop("dhdp")), **d)
 
 
-def collect_source_samples(length: float, n: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-    """n transitions (x, u, x') of the source plant under uniformly random actions."""
+def collect_source_samples(length: float, n: int, rng: np.random.Generator,
+                           action_sign: float = 1.0) -> tuple[np.ndarray, ...]:
+    """n transitions (x, u, x') of the source plant under uniformly random actions (logged as
+    ``action_sign`` x u)."""
     env = ContinuousCartPoleEnv(length)
     env.reset(seed=int(rng.integers(2**31)))
     X, U, Xn = [], [], []
@@ -85,7 +125,7 @@ def collect_source_samples(length: float, n: int, rng: np.random.Generator) -> t
         u = rng.uniform(-1.0, 1.0, size=1)
         xn, _, term, trunc, _ = env.step(u)
         X.append(x)
-        U.append(u)
+        U.append(action_sign * u)
         Xn.append(xn)
         x = env.reset()[0] if (term or trunc) else xn
     return np.array(X), np.array(U), np.array(Xn)
@@ -93,12 +133,111 @@ def collect_source_samples(length: float, n: int, rng: np.random.Generator) -> t
 
 def source_knowledge(cfg: CartPoleConfig, rng: np.random.Generator) -> tuple[ModelRolloutKnowledge, dict]:
     """F_s by least squares (eqs. 21-22) and the rollout knowledge of eq. 23."""
-    X, U, Xn = collect_source_samples(cfg.source_length, cfg.source_samples, rng)
+    X, U, Xn = collect_source_samples(cfg.source_length, cfg.source_samples, rng, cfg.source_action_sign)
     model = LinearDynamics.fit(X, U, Xn)
     info = {"source_length": cfg.source_length, "samples": cfg.source_samples,
             "fit_mse": model.loss(X, U, Xn)}
     kn = ModelRolloutKnowledge(model, FailureCost(FAILURE_BOUNDS), cfg.dhdp.gamma, cfg.horizon, meta=info)
-    return kn, {"X": X, "U": U, **info}
+    return kn, {"X": X, "U": U, "model": model, **info}
+
+
+def source_lqr(model: LinearDynamics, cfg: CartPoleConfig) -> LQRPolicy:
+    """The LQR of the fitted F_s (the model baseline and ks-init's teacher)."""
+    return lqr(model.A, model.B, np.diag(1.0 / np.square(STATE_SCALE)),
+               np.eye(model.action_dim) * cfg.lqr_action_weight, gamma=1.0)
+
+
+class LQRGuide:
+    """ks-guided's knowledge term (`core.dhdp.ActorGuide`): the LQR's one-step Q-function of F_s,
+    Q_L(x, u) = x'Qx + u'Ru + x_+' P x_+ with x_+ = A x + B u (the regulator's own undiscounted
+    problem, whose argmin over u is the LQR action -K x), divided by Q_L's value at rest with the
+    pole at the failure angle (so Q_L is about 1 where the failure cost is 1). Quadratic in u:
+    its gradient is H u + h."""
+
+    def __init__(self, model: LinearDynamics, policy: LQRPolicy, cfg: CartPoleConfig) -> None:
+        self.weight = 0.0
+        self._A, self._B = model.A, model.B
+        R = np.eye(model.action_dim) * cfg.lqr_action_weight
+        x_fail = np.zeros(model.state_dim)
+        x_fail[0] = FAILURE_BOUNDS[0]
+        Qx = np.diag(1.0 / np.square(STATE_SCALE))
+        xp = self._A @ x_fail
+        self._scale = float(x_fail @ Qx @ x_fail + xp @ policy.P @ xp)
+        self._P = policy.P / self._scale
+        self._H = 2.0 * (R / self._scale + self._B.T @ self._P @ self._B)
+
+    def terms(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        states = np.asarray(states, dtype=np.float64)  # (B, K, n)
+        h = 2.0 * (states @ self._A.T) @ self._P @ self._B  # (B, K, m)
+        return np.broadcast_to(self._H, (states.shape[0], *self._H.shape)), h
+
+
+class _FixedPolicy:
+    """The model baseline as an agent of `_train`: acts with a fixed policy, learns nothing."""
+
+    def __init__(self, policy: LQRPolicy) -> None:
+        self.policy = policy
+        self.trials = np.zeros(1, dtype=np.int64)
+
+    def start(self, x0: np.ndarray) -> np.ndarray:
+        return self.policy(x0)
+
+    def step(self, x: np.ndarray, u: np.ndarray, cost: np.ndarray, x_next: np.ndarray,
+             terminal: np.ndarray, guide: LQRGuide | None = None) -> np.ndarray:
+        return self.policy(x_next)
+
+    def end_trial(self) -> None:
+        self.trials += 1
+
+
+class KnowledgeAgent:
+    """The knowledge modes as one agent of `_train`: the learner (or the model baseline's fixed
+    policy), ks-guided's `LQRGuide` with alpha_i = alpha_0^(i+1) over trials, and optionally the
+    negative-transfer guard (`core.guard`) on F_s's one-step error, which on a trip replaces the
+    agent by ``fallback()`` (naive dHDP) with the knowledge off."""
+
+    def __init__(self, agent: DHDP | _FixedPolicy, cfg: CartPoleConfig, guide: LQRGuide | None = None,
+                 model: LinearDynamics | None = None, fallback: Any = None) -> None:
+        self.agent, self.cfg, self.guide = agent, cfg, guide
+        self.guard: NegativeTransferGuard | None = None
+        self._model, self._fallback = model, fallback
+        if fallback is not None:
+            if model is None or model.change_moment is None:
+                raise ValueError("the guard needs the fitted F_s with its source step size (change_moment)")
+            self._w = 1.0 / np.square(STATE_SCALE)  # in units of the state box, as the networks see it
+            self.guard = NegativeTransferGuard(cfg.guard_allowance, cfg.guard_threshold, MODEL_CAP)
+
+    @property
+    def trials(self) -> np.ndarray:
+        return self.agent.trials
+
+    @property
+    def info(self) -> Any:
+        return getattr(self.agent, "info", None)
+
+    def start(self, x0: np.ndarray) -> np.ndarray:
+        return self.agent.start(x0)
+
+    def step(self, x: np.ndarray, u: np.ndarray, cost: np.ndarray, x_next: np.ndarray,
+             terminal: np.ndarray) -> np.ndarray:
+        if self.guard is not None and not self.guard.tripped and not bool(terminal[0]):
+            assert self._model is not None
+            e = unexplained_share(x_next - self._model.predict_unchecked(x, u), self._model.change_moment,
+                                  self._w)
+            if not self.guard.update(e):
+                self.agent, self.guide = self._fallback(), None  # learns from this step on
+        if self.guide is not None:
+            self.guide.weight = self.cfg.ks_alpha0 ** (int(self.agent.trials[0]) + 1)
+            return self.agent.step(x, u, cost, x_next, terminal, guide=self.guide)
+        return self.agent.step(x, u, cost, x_next, terminal)
+
+    def end_trial(self) -> None:
+        self.agent.end_trial()
+
+    def q_value(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        if isinstance(self.agent, DHDP):
+            return self.agent.q_value(x, u)
+        return np.zeros((x.shape[0], x.shape[1]))
 
 
 class _Trace:
@@ -112,7 +251,7 @@ class _Trace:
             self.rows.append([float(x[0]), float(x[2]), float(u)])
 
 
-def _train(agent: DHDP, env: ContinuousCartPoleEnv, cfg: CartPoleConfig, max_trials: int,
+def _train(agent: DHDP | KnowledgeAgent, env: ContinuousCartPoleEnv, cfg: CartPoleConfig, max_trials: int,
            max_samples: int | None, rng_seed: int, trace: _Trace | None = None,
            probes: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
     """Run trials until a success, `max_trials`, or `max_samples` steps."""
@@ -137,7 +276,8 @@ def _train(agent: DHDP, env: ContinuousCartPoleEnv, cfg: CartPoleConfig, max_tri
             u_next = agent.step(x[None], u, np.array([-reward]), x_next[None], np.array([term]))
             if len(costs) < cfg.horizon:
                 costs.append(-reward)
-                shaped.append(float(agent.info.shaped_cost[0]))
+                info = agent.info
+                shaped.append(float(info.shaped_cost[0]) if info is not None else -reward)
             if trace is not None:
                 trace.add(x, float(u[0, 0]))
             x, u = x_next, u_next
@@ -163,17 +303,12 @@ def probe_pairs() -> tuple[np.ndarray, np.ndarray]:
     return x, rng.uniform(-1, 1, size=(16, 1))
 
 
-def run_one(method: str, alpha0: float | None, target: float, run: int, seed: int,
-            config: dict[str, Any]) -> dict[str, Any]:
-    """One run of one method on one target; returns its results record."""
-    cfg = CartPoleConfig.from_dict(config)
-    t0 = time.perf_counter()
-    rng = np.random.default_rng(seed)
-    agent_seed = int(rng.integers(2**31))
-    env_seed = int(rng.integers(2**31))
-    src_rng = np.random.default_rng(int(rng.integers(2**31)))
+def make_agent(method: str, alpha0: float | None, guarded: bool, cfg: CartPoleConfig, agent_seed: int,
+               src_rng: np.random.Generator) -> tuple[Any, Any, dict[str, Any], dict[str, Any]]:
+    """The agent of one method before it meets the target (the experiment and `rlks bench cartpole`
+    build it here): (agent, knowledge, source samples, record fields)."""
     knowledge, src = (None, {})
-    if method in ("rlks", "pbrs", "qinit"):
+    if method in ("rlks", "pbrs", "qinit", *KNOWLEDGE_MODES):
         knowledge, src = source_knowledge(cfg, src_rng)
     shaper = None
     if method == "rlks":
@@ -181,10 +316,45 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
             raise ValueError("method 'rlks' needs alpha0")
         shaper = KnowledgeShaper(knowledge, PowerSchedule(alpha0), cfg.dhdp.gamma, cfg.knowledge_skip_below)
     elif method == "pbrs":
-        alpha0 = cfg.pbrs_alpha0
-        shaper = PotentialShaper(knowledge, cfg.dhdp.gamma, PowerSchedule(alpha0), cfg.knowledge_skip_below)
-    agent = DHDP(cfg.dhdp, seed=agent_seed, shaper=shaper)
+        shaper = PotentialShaper(knowledge, cfg.dhdp.gamma, PowerSchedule(cfg.pbrs_alpha0),
+                                 cfg.knowledge_skip_below)
+    agent: DHDP | KnowledgeAgent = DHDP(cfg.dhdp, seed=agent_seed, shaper=shaper)
     extra: dict[str, Any] = {}
+    if method in KNOWLEDGE_MODES:
+        assert isinstance(agent, DHDP)
+        teacher = source_lqr(src["model"], cfg)
+        extra["lqr_gain"] = teacher.K.ravel().tolist()
+        if method in ("ks-init", "ks-init+guided"):
+            X = src["X"]
+            u_t = teacher(X)
+            U = np.clip(u_t + src_rng.normal(0.0, 0.3, size=u_t.shape), -1.0, 1.0)
+            q = cfg.ks_alpha0 * knowledge.value(X, U, teacher)
+            extra["init_actor_mse"] = agent.fit_actor(X, u_t, epochs=cfg.init_epochs)
+            extra["init_critic_mse"] = agent.fit_critic(X, U, q, epochs=cfg.init_epochs)
+        guide = LQRGuide(src["model"], teacher, cfg) if method in ("ks-guided", "ks-init+guided") else None
+        fallback_seed = agent_seed  # the naive run's initial weights: knowledge off = naive from here
+        agent = KnowledgeAgent(_FixedPolicy(teacher) if method == "model" else agent, cfg, guide,
+                               src["model"],
+                               (lambda: DHDP(cfg.dhdp, seed=fallback_seed)) if guarded else None)
+    return agent, knowledge, src, extra
+
+
+def run_one(method: str, alpha0: float | None, target: float, run: int, seed: int,
+            config: dict[str, Any]) -> dict[str, Any]:
+    """One run of one method on one target; returns its results record."""
+    cfg = CartPoleConfig.from_dict(config)
+    t0 = time.perf_counter()
+    name, (method, guarded) = method, split_guard(method)
+    if guarded and method not in KNOWLEDGE_MODES:
+        raise ValueError(f"method = {name!r} is not allowed: the guard watches F_s, so it goes with "
+                         f"{list(KNOWLEDGE_MODES)}")
+    rng = np.random.default_rng(seed)
+    agent_seed = int(rng.integers(2**31))
+    env_seed = int(rng.integers(2**31))
+    src_rng = np.random.default_rng(int(rng.integers(2**31)))
+    agent, knowledge, src, extra = make_agent(method, alpha0, guarded, cfg, agent_seed, src_rng)
+    if method == "pbrs":
+        alpha0 = cfg.pbrs_alpha0
     if method == "pretrained":
         src_env = ContinuousCartPoleEnv(cfg.source_length, cfg.success_steps)
         pre = _train(agent, src_env, replace(cfg, initial_angle=None), cfg.max_trials,
@@ -200,10 +370,13 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     trace = _Trace(cfg.trace_steps) if cfg.trace_steps else None
     t_learn = time.perf_counter()
     out = _train(agent, env, cfg, cfg.max_trials, None, env_seed, trace, probe_pairs())
+    if guarded:
+        assert isinstance(agent, KnowledgeAgent) and agent.guard is not None
+        extra["guard_tripped_at"] = agent.guard.tripped_at
     learn_s = time.perf_counter() - t_learn
     g = cfg.dhdp.gamma
     rec: dict[str, Any] = {
-        "experiment": "cartpole", "method": method,
+        "experiment": "cartpole", "method": name,
         "alpha0": alpha0 if method in ("rlks", "pbrs") else None,
         "target": float(target), "run": run, "seed": seed, "success": out["success"],
         "samples": out["samples"],
@@ -226,19 +399,15 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
 def build_jobs(methods: list[str], alphas: list[float], targets: list[float], runs: int, seed: int,
                cfg: CartPoleConfig) -> list[dict[str, Any]]:
     """One job per (method, alpha0, target, run); the run seed is shared across methods."""
-    from .common import expand_jobs
-
     jobs = expand_jobs(methods, alphas, targets, runs, seed, config=cfg.to_dict())
     # long jobs first keeps both workers busy to the end
     jobs.sort(key=lambda j: -j["target"])
     return jobs
 
 
-
 def trajectory_jobs(methods: list[str], alphas: list[float], seed: int, cfg: CartPoleConfig,
                     length: float = 0.6, steps: int = 5000) -> list[dict[str, Any]]:
     """Fig. 5: one run per method at l = 0.6 m, every trial from 5 deg, traces recorded."""
-    from .common import run_seed
 
     conf = replace(cfg, trace_steps=steps, initial_angle=float(np.radians(5.0))).to_dict()
     jobs = []

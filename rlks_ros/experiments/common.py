@@ -27,6 +27,10 @@ from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci, rate_ci
 
 __all__ = [
     "METHODS",
+    "ALPHA_METHODS",
+    "split_guard",
+    "method_rank",
+    "GUARD_SUFFIX",
     "run_seed",
     "expand_jobs",
     "method_label",
@@ -42,8 +46,28 @@ console = Console(stderr=True)
 out_console = Console(width=None if Console().is_terminal else 120)
 """Tables go to stdout; in a log (no terminal) they are laid out 120 columns wide."""
 
-METHODS = ("naive", "pretrained", "rlks", "pbrs", "qinit")
-"""Method names used in every output."""
+METHODS = ("naive", "pretrained", "rlks", "rlks-shuffled", "cost-scaled", "pbrs", "qinit", "ks-init",
+           "ks-guided", "ks-init+guided", "model")
+"""Method names used in every output, in table order. A knowledge method with the negative-transfer
+guard on is named with the suffix `+guard` (`ks-init+guard`) and listed after its method."""
+PAPER_METHODS = ("naive", "pretrained", "rlks", "pbrs", "qinit")
+"""The paper's methods and its baselines (every experiment runs these)."""
+ALPHA_METHODS = ("rlks", "rlks-shuffled", "cost-scaled")
+"""Methods run once per alpha_0 of `--alphas` (the others have one fixed weight or none)."""
+GUARD_SUFFIX = "+guard"
+
+
+def split_guard(method: str) -> tuple[str, bool]:
+    """'ks-init+guard' -> ('ks-init', True); 'ks-init' -> ('ks-init', False)."""
+    if method.endswith(GUARD_SUFFIX):
+        return method[: -len(GUARD_SUFFIX)], True
+    return method, False
+
+
+def method_rank(method: str) -> float:
+    """Table order of a method name (unknown names last; a guarded method after its method)."""
+    base, guarded = split_guard(method)
+    return (METHODS.index(base) if base in METHODS else 99) + (0.5 if guarded else 0.0)
 
 
 def run_seed(seed: int, run: int) -> int:
@@ -64,14 +88,17 @@ def expand_jobs(methods: Sequence[str], alphas: Sequence[float], targets: Sequen
         for run in range(runs):
             s = run_seed(seed, run)
             for method in methods:
-                for a in (alphas if method == "rlks" else [None]):
+                for a in (alphas if split_guard(method)[0] in ALPHA_METHODS else [None]):
                     jobs.append({"method": method, "alpha0": a, "target": target, "run": run, "seed": s,
                                  **fields})
     return jobs
 
 
 def method_label(method: str, alpha0: float | None) -> str:
-    return f"{method}(a0={alpha0:g})" if method == "rlks" and alpha0 is not None else method
+    base, guarded = split_guard(method)
+    if base in ALPHA_METHODS and alpha0 is not None:
+        return f"{base}(a0={alpha0:g})" + (GUARD_SUFFIX if guarded else "")
+    return method
 
 
 def parse_methods(spec: str | None, allowed: Sequence[str]) -> list[str]:
@@ -163,7 +190,7 @@ def summary_rows(records: Sequence[dict[str, Any]], experiment: str | None = Non
     groups = _group(records, experiment)
     rows = []
     for (target, method, alpha0), recs in sorted(groups.items(), key=lambda kv: (
-            kv[0][0], METHODS.index(kv[0][1]) if kv[0][1] in METHODS else 99, kv[0][2] or 0)):
+            kv[0][0], method_rank(kv[0][1]), kv[0][2] or 0)):
         ok = [r for r in recs if r["success"]]
         vals = [float(r[value]) for r in ok]
         row = {"target": target, "method": method, "alpha0": alpha0, "runs": len(recs),

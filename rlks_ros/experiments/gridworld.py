@@ -5,12 +5,24 @@ target tasks are drawn. Each source's knowledge is a Q-table learned by Q-learni
 19-20, `source_episodes` episodes). The similarity D (Definition 2) of every (source, target)
 pair is computed exactly by value iteration on the target with and without the knowledge, and
 the most similar pair (smallest max D over iterations, states and actions; ties broken by the
-smallest mean |D|) is used; whether it meets D < tau is recorded. Then, per run, on that target:
+smallest mean |D|) is used; whether it meets D < tau is recorded. Then, per run, on that target
+(`METHODS_GRIDWORLD`):
 - naive:  epsilon-greedy Q-learning from Q = 0 (the paper's tabular baseline),
 - rlks:   Q-learning on R' (eq. 16) with Q' = the source table (eq. 20), alpha_i = alpha_0^(i+1),
           i counting episodes,
-- pbrs:   potential-based shaping with Phi_i = alpha_i min_u Q'(x, u), the same schedule,
-- qinit:  Q-learning started from Q_0 = Q' (in the tabular case the same as a pretrained learner).
+- rlks-shuffled (control): rlks with the rows of Q' permuted over the states (knowledge with its
+          information destroyed, its values kept),
+- cost-scaled (control): R' = (1 + alpha_i) R, no knowledge (what rlks is with exact knowledge),
+- pbrs:   potential-based shaping with Phi = V'(x) = min_u Q'(x, u), constant weight 1 (Ng et al.;
+          policy-invariant, so it needs no decay),
+- qinit:  Q-learning started from Q_0 = Q' (in the tabular case the same as a pretrained learner),
+- ks-init: Q_0 = alpha_0 Q' (eq. 17 at i = 0), then Q-learning,
+- ks-guided: behaviour epsilon-greedy in Q_i + alpha_i Q', alpha_i = alpha_0^(i+1), Q-learning,
+- ks-init+guided: both,
+- model:  greedy on Q', no learning (the baseline without RL),
+and any knowledge method with the suffix `+guard`: the negative-transfer guard on
+(`core.guard`, fed after each episode with how far its discounted cost was from Q''s prediction
+for the start state, its reference level measured the same way on the source's own episodes).
 The grid-size change maps target cells to source cells by relative position.
 A run succeeds when the mean return of 10 consecutive episodes reaches `success_fraction` of
 the target's optimal return; samples / episodes count steps / episodes up to that point.
@@ -24,12 +36,14 @@ from typing import Any
 
 import numpy as np
 
+from rlks_ros.core.guard import NegativeTransferGuard
 from rlks_ros.core.knowledge import QTableKnowledge, q_learning_table
-from rlks_ros.core.shaping import KnowledgeShaper, PotentialShaper, PowerSchedule
+from rlks_ros.core.shaping import CostScaleShaper, KnowledgeShaper, PotentialShaper, PowerSchedule
 from rlks_ros.core.tabular import (
     TabularAgent,
     TabularConfig,
     TabularMDP,
+    episode_residual,
     knowledge_q_table,
     shaped_value_iteration,
 )
@@ -42,9 +56,19 @@ from sim_nodes.gridworld import (
     proportional_state_map,
 )
 
-__all__ = ["GridworldConfig", "select_pair", "run_one", "TASK_CHANGES", "build_jobs"]
+from .common import expand_jobs, split_guard
+
+__all__ = ["GridworldConfig", "select_pair", "run_one", "TASK_CHANGES", "build_jobs", "METHODS_GRIDWORLD",
+           "moved_goal_task"]
 
 TASK_CHANGES = ("wind", "size")
+KNOWLEDGE_METHODS = ("rlks", "rlks-shuffled", "pbrs", "qinit", "ks-init", "ks-guided", "ks-init+guided")
+"""The methods that learn with the knowledge (each also runs with `+guard`)."""
+METHODS_GRIDWORLD = ("naive", *KNOWLEDGE_METHODS, "cost-scaled", "model",
+                     *(m + "+guard" for m in KNOWLEDGE_METHODS))
+DEFAULT_METHODS = ("naive", *KNOWLEDGE_METHODS, "cost-scaled", "model",
+                   "ks-init+guard", "ks-guided+guard", "ks-init+guided+guard")
+"""What `rlks experiment gridworld` runs by default (every guarded variant runs with `--wrong`)."""
 
 
 @dataclass(frozen=True)
@@ -69,8 +93,14 @@ class GridworldConfig:
     """N of the benefit C (Definition 3) computed exactly at iteration 0."""
     dp_iterations: int = 100
     """Value-iteration sweeps for D (Definition 2)."""
-    pbrs_alpha0: float = 0.8
-    """alpha_0 of the potential-shaping baseline's schedule."""
+    ks_alpha0: float = 0.8
+    """alpha_0 of the knowledge modes (ks-init's Q_0 = alpha_0 Q', ks-guided's alpha_i)."""
+    guard_threshold: float = 3.0
+    """The guard's h in units of max |Q'| (the goal reward's scale): the knowledge is judged wrong
+    once its residual on the target exceeds its level on the source by that much in total."""
+    reference_episodes: int = 20
+    """Episodes of the source table on its own task (epsilon-greedy, no learning) that give the
+    guard's reference level m."""
     success_fraction: float = 0.9
     """A run succeeds when 10 consecutive episodes average this share of the optimal return."""
     window: int = 10
@@ -106,6 +136,29 @@ def learn_source(task: GridworldTask, cfg: GridworldConfig, seed: int) -> QTable
                             meta={"task": task.describe()})
 
 
+def residual_level(task: GridworldTask, table: np.ndarray, cfg: GridworldConfig, seed: int) -> float:
+    """Mean episode residual (`episode_residual`) of a source table over epsilon-greedy episodes of
+    that table on its own task, without learning: the guard's reference m, from the source alone."""
+    env = WindyGridworldEnv(task)
+    agent = TabularAgent(task.n_states, 4, cfg.tabular(), np.random.default_rng(seed), q_init=table)
+    env.reset(seed=seed)
+    res = []
+    for _ in range(cfg.reference_episodes):
+        out = agent.run_episode(env, learn=False)
+        res.append(episode_residual(table, task.index(task.start), out["discounted_cost"]))
+    return float(np.mean(res))
+
+
+def moved_goal_task(task: GridworldTask) -> GridworldTask:
+    """The same task with its goal reflected through the grid's centre (deliberately wrong
+    knowledge for the guard: a source whose goal is elsewhere)."""
+    r, c = task.rows - 1 - task.goal[0], task.cols - 1 - task.goal[1]
+    if (r, c) == task.start or (r, c) == task.goal:
+        r = (r + 1) % task.rows
+    return GridworldTask(task.rows, task.cols, task.start, (r, c), task.wind, task.max_steps,
+                         task.step_reward, task.goal_reward)
+
+
 def mapped(kn: QTableKnowledge, source: GridworldTask, target: GridworldTask) -> QTableKnowledge:
     if (source.rows, source.cols) == (target.rows, target.cols):
         return kn
@@ -138,12 +191,19 @@ def select_pair(change: str, cfg: GridworldConfig, alpha0: float, seed: int) -> 
     mdp = target_mdp(tgt)
     table = knowledge_q_table(kn, tgt.n_states, 4)
     C = exact_benefit(mdp, table, sched, cfg.gamma, 0, cfg.horizon)
+    reference = residual_level(src, kns[i].table, cfg, int(rng.integers(2**31)))
+    wrong_src = moved_goal_task(src)
+    wrong_kn = learn_source(wrong_src, cfg, int(rng.integers(2**31)))
+    wrong_reference = residual_level(wrong_src, wrong_kn.table, cfg, int(rng.integers(2**31)))
+    wrong_table = knowledge_q_table(mapped(wrong_kn, wrong_src, tgt), tgt.n_states, 4)
     s0 = tgt.index(tgt.start)
     optimal_value = shaped_value_iteration(mdp, cfg.gamma, cfg.dp_iterations)[-1][s0].min()
     return {"source": src.describe(), "target": tgt.describe(), "D": D.tolist(),
             "D_mean_abs": D_abs.tolist(),
             "pair": [int(i), int(j)], "D_min": float(D[i, j]), "similar": bool(D[i, j] < cfg.tau),
-            "benefit_C": float(C[s0].max()), "table": table.tolist(),
+            "benefit_C": float(C[s0].max()), "table": table.tolist(), "guard_reference": reference,
+            "wrong": {"source": wrong_src.describe(), "table": wrong_table.tolist(),
+                      "guard_reference": wrong_reference},
             "alpha0": alpha0, "optimal_value": float(optimal_value),
             "optimal_return": _optimal_return(tgt, mdp, cfg)}
 
@@ -169,36 +229,55 @@ def run_one(method: str, alpha0: float | None, target: str, run: int, seed: int,
     t0 = time.perf_counter()
     task = _task_from(pair["target"])
     table = np.asarray(pair["table"])
-    kn = QTableKnowledge(table)
+    base, guarded = split_guard(method)
+    if base not in METHODS_GRIDWORLD or (guarded and base not in KNOWLEDGE_METHODS):
+        raise ValueError(f"method = {method!r} is not allowed for the gridworld: choose one of "
+                         f"{list(METHODS_GRIDWORLD)}")
     tab = cfg.tabular()
     rng = np.random.default_rng(seed)
-    shaper, q_init = None, None
-    if method == "rlks":
-        shaper = KnowledgeShaper(kn, PowerSchedule(alpha0), cfg.gamma)
-    elif method == "pbrs":
-        alpha0 = cfg.pbrs_alpha0
-        shaper = PotentialShaper(kn, cfg.gamma, PowerSchedule(alpha0))
-    elif method == "qinit":
-        q_init = table
-    elif method != "naive":
-        raise ValueError(f"method = {method!r} is not allowed for the gridworld")
-    agent = TabularAgent(task.n_states, 4, tab, rng, shaper, q_init)
+    kw: dict[str, Any] = {}
+    ks = PowerSchedule(cfg.ks_alpha0)
+    if base == "rlks":
+        kw["shaper"] = KnowledgeShaper(QTableKnowledge(table), PowerSchedule(alpha0), cfg.gamma)
+    elif base == "rlks-shuffled":
+        perm = np.random.default_rng([seed, 1]).permutation(table.shape[0])
+        kw["shaper"] = KnowledgeShaper(QTableKnowledge(table[perm]), PowerSchedule(alpha0), cfg.gamma)
+    elif base == "cost-scaled":
+        kw["shaper"] = CostScaleShaper(PowerSchedule(alpha0), cfg.gamma)
+    elif base == "pbrs":
+        kw["shaper"] = PotentialShaper(QTableKnowledge(table), cfg.gamma)
+    elif base == "qinit":
+        kw["q_init"] = table
+    elif base in ("ks-init", "ks-init+guided"):
+        kw["q_init"] = cfg.ks_alpha0 * table
+    if base in ("ks-guided", "ks-init+guided"):
+        kw["guide"], kw["guide_schedule"] = table, ks
+    if base == "model":
+        kw["q_init"] = table
+        tab = TabularConfig(lr=cfg.lr, gamma=cfg.gamma, epsilon=0.0, alpha_index="episode")
+    if guarded:
+        kw["guard"] = NegativeTransferGuard(float(pair["guard_reference"]),
+                                            cfg.guard_threshold * float(np.abs(table).max()))
+        kw["guard_table"] = table
+    agent = TabularAgent(task.n_states, 4, tab, rng, **kw)
     env = WindyGridworldEnv(task)
     env.reset(seed=seed)
     returns, steps = [], []
     for _ in range(cfg.episodes):
-        out = agent.run_episode(env)
+        out = agent.run_episode(env, learn=base != "model")
         returns.append(out["return"])
         steps.append(out["steps"])
     threshold = cfg.success_fraction * pair["optimal_return"]
     hit = time_to_threshold(returns, threshold, cfg.window)
+    guard = agent.guard
     return {
         "experiment": "gridworld", "method": method,
-        "alpha0": alpha0 if method in ("rlks", "pbrs") else None, "target": target, "run": run,
-        "seed": seed, "success": hit is not None,
+        "alpha0": alpha0 if base in ("rlks", "rlks-shuffled", "cost-scaled") else None, "target": target,
+        "run": run, "seed": seed, "success": hit is not None,
         "samples": int(np.sum(steps[: hit + 1])) if hit is not None else int(np.sum(steps)),
         "episodes": hit + 1 if hit is not None else cfg.episodes,
         "curve": returns, "threshold": threshold, "wall_time": time.perf_counter() - t0,
+        "guard_tripped_at": None if guard is None else guard.tripped_at,
     }
 
 
@@ -209,10 +288,13 @@ def _task_from(d: dict[str, Any]) -> GridworldTask:
 
 def build_jobs(methods: list[str], alphas: list[float], changes: list[str], runs: int, seed: int,
                cfg: GridworldConfig, pairs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    from .common import expand_jobs
-
-    return [{**job, "pair": pairs[job["target"]]}
+    return [{**job, "pair": _pair_for_job(pairs[job["target"]])}
             for job in expand_jobs(methods, alphas, changes, runs, seed, config=asdict(cfg))]
+
+
+def _pair_for_job(pair: dict[str, Any]) -> dict[str, Any]:
+    """What a run needs of the selected pair (not the D matrices or the wrong knowledge)."""
+    return {k: pair[k] for k in ("target", "table", "guard_reference", "optimal_return")}
 
 
 def run_one_job(**job: Any) -> dict[str, Any]:
@@ -226,10 +308,32 @@ def oracle_jobs(methods: list[str], alphas: list[float], changes: list[str], run
     """Ablation: the same runs with the target's own optimal Q* as the knowledge table."""
     out = []
     for change in changes:
-        p = dict(pairs[change])
+        p = _pair_for_job(pairs[change])
         mdp = target_mdp(_task_from(p["target"]))
-        p["table"] = shaped_value_iteration(mdp, cfg.gamma, cfg.dp_iterations)[-1].tolist()
-        for job in build_jobs([m for m in methods if m != "naive"], alphas, [change], runs, seed, cfg,
-                              {change: p}):
+        q_star = shaped_value_iteration(mdp, cfg.gamma, cfg.dp_iterations)[-1]
+        p["table"] = q_star.tolist()
+        # the oracle's "source" is the target itself: its residual level under exploration there
+        p["guard_reference"] = residual_level(_task_from(p["target"]), q_star, cfg,
+                                              int(np.random.SeedSequence([seed, 7]).generate_state(1)[0]))
+        for job in build_jobs([m for m in methods if m not in ("naive", "cost-scaled")], alphas, [change],
+                              runs, seed, cfg, {change: p}):
             out.append({**job, "knowledge": "oracle"})
+    return out
+
+
+WRONG_METHODS = ("naive", *KNOWLEDGE_METHODS, "model", *(m + "+guard" for m in KNOWLEDGE_METHODS))
+"""What the wrong-knowledge ablation runs: every knowledge method with and without the guard."""
+
+
+def wrong_jobs(alphas: list[float], changes: list[str], runs: int, seed: int, cfg: GridworldConfig,
+               pairs: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Ablation: knowledge learned on the source with its goal moved (`moved_goal_task`)."""
+    out = []
+    for change in changes:
+        p = _pair_for_job(pairs[change])
+        p["table"] = pairs[change]["wrong"]["table"]
+        p["guard_reference"] = pairs[change]["wrong"]["guard_reference"]
+        for job in build_jobs([m for m in WRONG_METHODS if m != "naive"], alphas, [change], runs, seed, cfg,
+                              {change: p}):
+            out.append({**job, "knowledge": "wrong"})
     return out

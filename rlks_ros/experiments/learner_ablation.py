@@ -1,5 +1,6 @@
 """What each fix of the prosthesis learner buys: from the paper's learner to the fixed one, one
-change at a time (`rlks experiment ablation`).
+change at a time (`rlks experiment ablation`); and with ``--modes`` how each knowledge mode does on
+the same validation data (the product's default mode is chosen from that table).
 
 Naive tuning (no knowledge) on the source subject (0.10) and the validation weight 0.105 only, the
 data the fixed learner's settings were chosen on, with its own seed (100) so that no reported
@@ -19,7 +20,8 @@ from rlks_ros.tuning.learner import TunerConfig
 from . import prosthesis as pr
 from .common import run_seed
 
-__all__ = ["VARIANTS", "variant_configs", "build_jobs", "run_one", "markdown_table", "TARGETS", "SEED"]
+__all__ = ["VARIANTS", "MODE_VARIANTS", "variant_configs", "build_jobs", "build_mode_jobs", "run_one",
+           "run_mode_one", "markdown_table", "TARGETS", "SEED"]
 
 TARGETS = (0.10, 0.105)
 """The source subject and the validation weight."""
@@ -67,6 +69,32 @@ def variant_configs() -> list[tuple[str, str, TunerConfig]]:
     return out
 
 
+MODE_VARIANTS: tuple[tuple[str, str, float | None], ...] = (
+    ("naive", "no knowledge", None),
+    ("rlks", "the paper's shaping (eqs. 9-10), per-phase F_s, alpha_0 0.8", 0.8),
+    ("ks-init", "actors and critics initialised from the coupled F_s", 0.8),
+    ("ks-guided", "actors guided through the coupled F_s (alpha_i decaying)", 0.8),
+    ("ks-init+guided", "both", 0.8),
+    ("model", "Gauss-Newton on the coupled F_s, no learning", None),
+)
+"""The knowledge modes on the validation data (`--modes`)."""
+
+
+def build_mode_jobs(runs: int, cfg: pr.ProsthesisConfig, seed: int = SEED,
+                    targets: tuple[float, ...] = TARGETS) -> list[dict[str, Any]]:
+    conf = cfg.to_dict()
+    return [{"variant": name, "method": name, "alpha0": a0, "target": t, "run": r,
+             "seed": run_seed(seed, r), "config": conf}
+            for name, _, a0 in MODE_VARIANTS for t in targets for r in range(runs)]
+
+
+def run_mode_one(variant: str, method: str, alpha0: float | None, target: float, run: int, seed: int,
+                 config: dict[str, Any]) -> dict[str, Any]:
+    rec = pr.run_one(method, alpha0, target, run, seed, config, experiment="prosthesis_mode_validation")
+    rec["variant"] = variant
+    return rec
+
+
 def build_jobs(runs: int, cfg: pr.ProsthesisConfig, seed: int = SEED,
                targets: tuple[float, ...] = TARGETS) -> list[dict[str, Any]]:
     jobs = []
@@ -90,8 +118,9 @@ def markdown_table(records: list[dict[str, Any]], budget: float = 200.0) -> str:
     budget, failed trials per run."""
     from rlks_ros.core.stats import bootstrap_ci
 
-    texts = {n: t for n, t, _ in variant_configs()}
-    out = ["| learner | change | success | median cycles | mean cycles (failures = 200) [95% CI] (runs) | "
+    texts = {n: t for n, t, _ in variant_configs()} | {n: t for n, t, _ in MODE_VARIANTS}
+    first = "mode" if any(r.get("experiment") == "prosthesis_mode_validation" for r in records) else "learner"
+    out = [f"| {first} | change | success | median cycles | mean cycles (failures = 200) [95% CI] (runs) | "
            "failures per run |", "|---|---|---|---|---|---|"]
     for name in texts:
         group = [r for r in records if r.get("variant") == name]

@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 
 from rlks_ros.core.stats import bootstrap_ci  # noqa: E402
 
-from .common import METHODS, method_label  # noqa: E402
+from .common import GUARD_SUFFIX, method_label, method_rank  # noqa: E402
 
 __all__ = ["gridworld_figure", "cartpole_samples_figure", "trajectory_figure", "prosthesis_error_figure",
            "draw_all"]
@@ -29,9 +29,9 @@ def _label(r: dict[str, Any]) -> str:
 
 
 def _order(labels: Sequence[str]) -> list[str]:
-    def key(lab: str) -> tuple[int, str]:
-        base = lab.split("(")[0]
-        return (METHODS.index(base) if base in METHODS else 99, lab)
+    def key(lab: str) -> tuple[float, str]:
+        base = lab.split("(")[0] + (GUARD_SUFFIX if lab.endswith(GUARD_SUFFIX) else "")
+        return (method_rank(base), lab)
 
     return sorted(set(labels), key=key)
 

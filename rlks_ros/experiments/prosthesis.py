@@ -28,18 +28,23 @@ from typing import Any
 import numpy as np
 
 from rlks_ros.contract import N_PHASES, prescribed_impedance
-from rlks_ros.prosthesis_knowledge import collect_source_samples, fit_phase_knowledge
+from rlks_ros.prosthesis_knowledge import collect_source_samples, fit_coupled_model, fit_phase_knowledge
 from rlks_ros.safety import SafetyEnvelope, SafetyLimits
-from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig
+from rlks_ros.tuning.learner import MODEL_MODES, MODES, ImpedanceTuner, TunerConfig, mode_config
 from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop, run_tuning
 from rlks_ros.tuning.task import TaskConfig
 from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
 
-from .common import expand_jobs, run_seed
+from .common import expand_jobs, run_seed, split_guard
 
-__all__ = ["ProsthesisConfig", "run_one", "build_jobs", "TARGETS", "draw_start", "tune_subject"]
+__all__ = ["ProsthesisConfig", "run_one", "build_jobs", "TARGETS", "draw_start", "tune_subject",
+           "PROSTHESIS_METHODS", "ALLOWED_METHODS"]
 
 TARGETS = (0.08, 0.09, 0.10, 0.11, 0.12)
+PROSTHESIS_METHODS = ("naive", "pretrained", "rlks", "pbrs", "qinit", *MODEL_MODES)
+"""What `rlks experiment prosthesis` runs by default."""
+ALLOWED_METHODS = (*PROSTHESIS_METHODS, *(m + "+guard" for m in MODEL_MODES))
+"""Also the model modes with the negative-transfer guard on (`tuning.loop`)."""
 
 
 @dataclass(frozen=True)
@@ -57,6 +62,11 @@ class ProsthesisConfig:
     the lab's 10 % most stance phases of this plant would start inside tolerance."""
     pbrs_alpha0: float = 0.8
     """alpha_0 of the potential-shaping baseline's schedule."""
+    model_ridge: float = 1e-3
+    """Ridge penalty of the coupled F_s's least-squares fit (on the 12 step coefficients)."""
+    ks_alpha0: float = 0.8
+    """alpha_0 of the ks-* modes (the weight of the model's knowledge, decaying as alpha_0^(i+1)).
+    The model baseline uses the learner's `teacher_damping` as its lambda."""
     qinit_epochs: int = 300
     """Adam steps of each critic fit for the Q-value initialisation baseline."""
     knowledge_weight: float | None = None
@@ -129,29 +139,36 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     """One tuning run of one method on one target body weight; returns its results record."""
     cfg = ProsthesisConfig.from_dict(config)
     t0 = time.perf_counter()
+    name, (method, guarded) = method, split_guard(method)
+    if guarded and method not in MODEL_MODES:
+        raise ValueError(f"method = {name!r} is not allowed: the guard watches the coupled F_s, so it "
+                         f"goes with {list(MODEL_MODES)}")
     rng = np.random.default_rng(seed)
     agent_seed, env_seed, src_seed = (int(v) for v in rng.integers(2**31, size=3))
     tcfg = cfg.tuner
     prescribed = prescribed_impedance()
-    knowledge, src = None, None
-    if method in ("rlks", "pbrs", "qinit"):
+    knowledge, src, model = None, None, None
+    if method in ("rlks", "pbrs", "qinit") + MODEL_MODES:
         X, U, Xn = collect_source_samples(cfg.source_weight, cfg.source_samples, src_seed,
                                           {"init_noise": cfg.init_noise})
-        knowledge = fit_phase_knowledge(X, U, Xn, meta={"body_weight": cfg.source_weight},
-                                        weight=cfg.knowledge_weight if cfg.knowledge_weight is not None
-                                        else cfg.task.cost_weight)
+        if method in MODEL_MODES:
+            model = fit_coupled_model(X, U, Xn, ridge=cfg.model_ridge)
+        else:
+            knowledge = fit_phase_knowledge(X, U, Xn, meta={"body_weight": cfg.source_weight},
+                                            weight=cfg.knowledge_weight if cfg.knowledge_weight is not None
+                                            else cfg.task.cost_weight)
         src = (X, U)
-    if method == "rlks":
-        tcfg = replace(tcfg, alpha0=alpha0, shaping="rlks")
-    elif method == "pbrs":
+    if method == "pbrs":
         alpha0 = cfg.pbrs_alpha0
-        tcfg = replace(tcfg, alpha0=alpha0, shaping="pbrs")
-    else:
-        tcfg = replace(tcfg, alpha0=None)
-    loop_cfg = LoopConfig(learner=tcfg, task=cfg.task, safety=cfg.safety, seed=agent_seed)
-    tuner = ImpedanceTuner(prescribed, tcfg, knowledge is not None and method != "qinit",
-                           seed=agent_seed, task=cfg.task)
+    elif method in MODEL_MODES[:-1]:
+        alpha0 = cfg.ks_alpha0 if alpha0 is None else alpha0
+    tcfg = mode_config(tcfg, method if method in MODES else "naive", alpha0)
+    loop_cfg = LoopConfig(learner=tcfg, task=cfg.task, safety=cfg.safety, seed=agent_seed, guard=guarded,
+                          fallback=mode_config(cfg.tuner, "naive") if guarded else None)
+    tuner = None  # the loop builds the mode's tuner; two baselines prepare their own
     extra: dict[str, Any] = {}
+    if method in ("pretrained", "qinit"):
+        tuner = ImpedanceTuner(prescribed, tcfg, False, seed=agent_seed, task=cfg.task)
     if method == "pretrained":
         pre_loop = TuningLoop(prescribed, loop_cfg, tuner=tuner)
         pre = tune_subject(pre_loop, cfg.source_weight, np.random.default_rng(src_seed), cfg.init_noise,
@@ -167,13 +184,17 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
             q = knowledge.value_for(p, X[:, p], u)
             xs = np.hstack([X[:, p], np.zeros((X.shape[0], extra_dims))])
             tuner.agent.fit_critic(xs, u, q / tcfg.value_scale, epochs=cfg.qinit_epochs, agent=p)
-    loop = TuningLoop(prescribed, loop_cfg, tuner=tuner)
+    loop = TuningLoop(prescribed, loop_cfg, uses_knowledge=knowledge is not None and method != "qinit",
+                      tuner=tuner, model=model)
     fixed = prescribed * cfg.initial_scale if cfg.initial_scale is not None else None
     out = tune_subject(loop, target, np.random.default_rng(env_seed), cfg.init_noise, cfg.max_cycles,
                        knowledge if method in ("rlks", "pbrs") else None, fixed,
                        record=experiment == "prosthesis_trajectories")
-    rec = {"experiment": experiment, "method": method,
-           "alpha0": alpha0 if method in ("rlks", "pbrs") else None, "target": float(target), "run": run,
+    if guarded:
+        extra["guard_tripped_at"] = loop.guard.tripped_at if loop.guard is not None else None
+    rec = {"experiment": experiment, "method": name,
+           "alpha0": alpha0 if method in ("rlks", "pbrs") + MODEL_MODES[:-1] else None,
+           "target": float(target), "run": run,
            "seed": seed, "success": out["success"], "samples": out["samples"], "episodes": out["trials"],
            "source_samples": cfg.source_samples if method != "naive" else 0,
            "wall_time": time.perf_counter() - t0, **{k: v for k, v in out.items() if k not in (

@@ -10,7 +10,8 @@ import numpy as np
 
 from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci
 
-from .common import METHODS, load_results, method_label, summary_rows
+from .common import load_results, method_label, method_rank, summary_rows
+from .learner_ablation import markdown_table
 from .transfer_report import transfer_rows
 
 __all__ = ["markdown_summary", "markdown_transfer", "report"]
@@ -55,7 +56,7 @@ def pooled_rows(records: Sequence[dict[str, Any]], experiment: str, value: str =
     for r in recs:
         groups.setdefault((r["method"], r.get("alpha0")), []).append(r)
     rows = []
-    order = sorted(groups.items(), key=lambda kv: (METHODS.index(kv[0][0]) if kv[0][0] in METHODS else 99,
+    order = sorted(groups.items(), key=lambda kv: (method_rank(kv[0][0]),
                                                    kv[0][1] or 0))
     for (method, alpha0), group in order:
         row: dict[str, Any] = {"method": method, "alpha0": alpha0, "runs": len(group),
@@ -143,9 +144,11 @@ def report(path: str | Path) -> str:
     for f in files:
         records = load_results(f)
         if any(r.get("experiment") == "prosthesis_learner_ablation" for r in records):
-            from .learner_ablation import markdown_table
-
             parts.append(f"#### prosthesis learner, one fix at a time ({f})\n\n" + markdown_table(records))
+            continue
+        if any(r.get("experiment") == "prosthesis_mode_validation" for r in records):
+            parts.append(f"#### prosthesis knowledge modes on the validation data ({f})\n\n"
+                         + markdown_table(records))
             continue
         for exp in sorted({r["experiment"] for r in records} & set(TAUS)):
             recs = [r for r in records if r.get("knowledge", "source") == "source"]
@@ -155,10 +158,13 @@ def report(path: str | Path) -> str:
                          + markdown_pooled(recs, exp, VALUES[exp][0][0], BUDGETS.get(exp), VALUES[exp][0][1]))
             parts.append(f"#### {exp}: transfer measures vs naive ({f})\n\n"
                          + markdown_transfer(recs, exp, TAUS[exp], CURVES[exp]))
-            oracle = [r for r in records if r.get("knowledge") == "oracle" or
-                      (r["method"] == "naive" and r["experiment"] == exp)]
-            if any(r.get("knowledge") == "oracle" for r in oracle):
-                parts.append(f"#### {exp}, knowledge = the target's own Q* ({f})\n\n"
-                             + markdown_summary([dict(r, knowledge="source") for r in oracle], exp,
-                                                VALUES[exp][0][0], VALUES[exp][0][1]))
+            for kind, title in (("oracle", "knowledge = the target's own Q*"),
+                                ("wrong", "wrong knowledge (the source's goal moved)")):
+                sub = [r for r in records if r.get("knowledge") == kind or
+                       (r["method"] == "naive" and r["experiment"] == exp and
+                        r.get("knowledge", "source") == "source")]
+                if any(r.get("knowledge") == kind for r in sub):
+                    parts.append(f"#### {exp}, {title} ({f})\n\n"
+                                 + markdown_summary([dict(r, knowledge="source") for r in sub], exp,
+                                                    VALUES[exp][0][0], VALUES[exp][0][1]))
     return "\n\n".join(parts)

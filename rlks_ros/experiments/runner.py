@@ -34,7 +34,7 @@ def _meta(name: str, args: dict[str, Any], config: Any, seconds: float) -> dict[
 
 def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: int,
                   methods: list[str], alphas: list[float], cfg: gw.GridworldConfig,
-                  oracle: bool = False) -> list[dict[str, Any]]:
+                  oracle: bool = False, wrong: bool = False) -> list[dict[str, Any]]:
     timer = Timer()
     pairs = {}
     for change in changes:
@@ -47,10 +47,14 @@ def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: 
     jobs = gw.build_jobs(methods, alphas, changes, runs, seed, cfg, pairs)
     if oracle:
         jobs += gw.oracle_jobs(methods, alphas, changes, runs, seed, cfg, pairs)
+    if wrong:
+        jobs += gw.wrong_jobs(alphas, changes, runs, seed, cfg, pairs)
     records = run_jobs(gw.run_one_job, jobs, workers, "gridworld runs")
     meta = _meta("gridworld", {"runs": runs, "seed": seed, "changes": changes, "methods": methods,
-                               "alphas": alphas, "oracle": oracle}, asdict(cfg), timer.seconds())
-    meta["pairs"] = {k: {kk: v for kk, v in p.items() if kk != "table"} for k, p in pairs.items()}
+                               "alphas": alphas, "oracle": oracle, "wrong": wrong}, asdict(cfg),
+                 timer.seconds())
+    meta["pairs"] = {k: {kk: v for kk, v in p.items() if kk not in ("table", "wrong")}
+                     | {"wrong_source": p["wrong"]["source"]} for k, p in pairs.items()}
     path = save_results(records, out, meta)
     rows = summary_rows([r for r in records if r.get("knowledge", "source") == "source"], "gridworld",
                         value="episodes")
@@ -62,6 +66,11 @@ def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: 
         rows_o = summary_rows(oracle_recs, "gridworld",
                               value="episodes")
         print_summary(rows_o, "Ablation: knowledge = the target's own optimal Q*", value="episodes")
+    if wrong:
+        wrong_recs = [r for r in records if r.get("knowledge") == "wrong" or r["method"] == "naive"]
+        print_summary(summary_rows(wrong_recs, "gridworld", value="episodes"),
+                      "Ablation: wrong knowledge (the source's goal moved), with and without the guard",
+                      value="episodes")
     for p in draw_all(records, out):
         console.print(f"plot: {p}")
     console.print(f"results: {path}  ({timer.seconds():.0f} s)")
@@ -129,16 +138,23 @@ def run_prosthesis(runs: int, seed: int, targets: list[float], out: Path, worker
     return records
 
 
-def run_ablation(runs: int, out: Path, workers: int, quick: bool = False) -> list[dict[str, Any]]:
-    """`rlks experiment ablation`: the prosthesis learner from the paper's to the fixed one."""
+def run_ablation(runs: int, out: Path, workers: int, quick: bool = False,
+                 modes: bool = False) -> list[dict[str, Any]]:
+    """`rlks experiment ablation`: the prosthesis learner from the paper's to the fixed one; with
+    ``modes`` the knowledge modes instead, on the same validation data."""
     timer = Timer()
     cfg = pr.ProsthesisConfig()
     targets = la.TARGETS
     if quick:
-        cfg, targets = replace(cfg, max_cycles=20), la.TARGETS[:1]
-    records = run_jobs(la.run_one, la.build_jobs(runs, cfg, targets=targets), workers,
-                       "learner ablation runs")
-    meta = _meta("prosthesis_learner_ablation", {"runs": runs, "seed": la.SEED, "targets": list(targets)},
+        cfg, targets = replace(cfg, max_cycles=20, source_samples=15), la.TARGETS[:1]
+    if modes:
+        records = run_jobs(la.run_mode_one, la.build_mode_jobs(runs, cfg, targets=targets), workers,
+                           "mode validation runs")
+    else:
+        records = run_jobs(la.run_one, la.build_jobs(runs, cfg, targets=targets), workers,
+                           "learner ablation runs")
+    name = "prosthesis_mode_validation" if modes else "prosthesis_learner_ablation"
+    meta = _meta(name, {"runs": runs, "seed": la.SEED, "targets": list(targets)},
                  cfg.to_dict(), timer.seconds())
     path = save_results(records, out, meta)
     print(la.markdown_table(records, float(cfg.max_cycles)))

@@ -23,7 +23,7 @@ from rich.table import Table
 from rlks_ros.core.stats import bootstrap_ci
 from rlks_ros.core.transfer import benefit, jump_start, similarity, transfer_ratio
 
-from .common import METHODS, method_label, out_console
+from .common import method_label, method_rank, out_console
 
 __all__ = ["transfer_rows", "print_transfer"]
 
@@ -56,7 +56,7 @@ def transfer_rows(records: Sequence[dict[str, Any]], experiment: str, tau: float
             groups[(r["target"], r["method"], r.get("alpha0"))].append(r)
     rows = []
     for (target, method, alpha0), group in sorted(groups.items(), key=lambda kv: (
-            str(kv[0][0]), METHODS.index(kv[0][1]), kv[0][2] or 0)):
+            str(kv[0][0]), method_rank(kv[0][1]), kv[0][2] or 0)):
         C, D, js, tr = [], [], [], []
         for r in group:
             base = naive.get((target, r["run"]))

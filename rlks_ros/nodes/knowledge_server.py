@@ -165,31 +165,34 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
     return np.array(X), np.array(U), np.array(Xn)
 
 
-def knowledge_from_bag(path: str | Path, prescribed: np.ndarray | None = None) -> PerAgentKnowledge:
-    """Fit the per-phase knowledge to a recorded source session (module docstring)."""
-    from rlks_ros.prosthesis_knowledge import fit_phase_knowledge
+def knowledge_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
+                       coupled: bool = False) -> KnowledgeSource:
+    """Fit the per-phase knowledge (or the coupled F_s) to a recorded source session (module docstring)."""
+    from rlks_ros.prosthesis_knowledge import coupled_knowledge, fit_phase_knowledge
 
     X, U, Xn = transitions_from_bag(path, prescribed)
-    if X.shape[0] < 7:
+    need = 13 if coupled else 7
+    if X.shape[0] < need:
         raise ValueError(f"{path}: {X.shape[0]} usable transitions (consecutive cycles, the first "
-                         "not failed, with their impedances); at least 7 are needed")
-    return fit_phase_knowledge(X, U, Xn, meta={"source": "bag", "bag": str(path),
-                                               "transitions": int(X.shape[0])})
+                         f"not failed, with their impedances); at least {need} are needed")
+    meta = {"source": "bag", "bag": str(path), "transitions": int(X.shape[0])}
+    return coupled_knowledge(X, U, Xn, meta) if coupled else fit_phase_knowledge(X, U, Xn, meta=meta)
 
 
 def load_or_build(knowledge_file: str = "", source_bag: str = "", body_weight: float = 0.10,
-                  samples: int = 50, seed: int = 0) -> KnowledgeSource:
+                  samples: int = 50, seed: int = 0, coupled: bool = False) -> KnowledgeSource:
     """The knowledge from a file, else from a bag, else by simulation (module docstring). A
-    ``knowledge_file`` ending in ``.mcap`` is taken as a bag."""
+    ``knowledge_file`` ending in ``.mcap`` is taken as a bag. ``coupled``: the coupled F_s of the
+    model modes (from a bag or by simulation; a file holds whichever was saved)."""
     if knowledge_file and knowledge_file.endswith(".mcap"):
         knowledge_file, source_bag = "", knowledge_file
     if knowledge_file:
         return load_knowledge(knowledge_file)
     if source_bag:
-        return knowledge_from_bag(source_bag)
+        return knowledge_from_bag(source_bag, coupled=coupled)
     from rlks_ros.prosthesis_knowledge import build_source_knowledge
 
-    return build_source_knowledge(body_weight, samples, seed)
+    return build_source_knowledge(body_weight, samples, seed, coupled=coupled)
 
 
 def describe_knowledge(knowledge: KnowledgeSource) -> str:

@@ -51,6 +51,7 @@ from rlks_msgs.srv import GetKnowledgeInfo, QueryKnowledge
 from std_srvs.srv import Trigger
 
 from rlks_ros.contract import N_PHASES, prescribed_impedance
+from rlks_ros.core.knowledge import load_knowledge
 from rlks_ros.nodes.common import (
     APPLIED,
     COMMAND,
@@ -70,13 +71,15 @@ from rlks_ros.nodes.common import (
     spin_node,
 )
 from rlks_ros.safety import SafetyLimits
-from rlks_ros.tuning.learner import LEARNERS, TunerConfig
+from rlks_ros.tuning.learner import LEARNERS, MODEL_MODES, TunerConfig, mode_config
 from rlks_ros.tuning.loop import Decision, FeatureSample, LoopConfig, Step, TuningLoop, features_from_msg
 from rlks_ros.tuning.task import TaskConfig
 
 __all__ = ["TunerNodeConfig", "Tuner", "status_msg", "main"]
 
 STATE_DIM, ACTION_DIM = 2, 3
+NODE_MODES = ("naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model")
+"""The modes the node runs (potential shaping needs V', which the knowledge server does not serve)."""
 
 
 @dataclass(frozen=True)
@@ -86,6 +89,12 @@ class TunerNodeConfig:
     learner: str = field(default="fixed", metadata=param(
         "the learner's settings: 'fixed' (default) or 'paper' (the paper-literal dHDP)",
         additional_constraints="one of: " + ", ".join(LEARNERS)))
+    mode: str = field(default="rlks", metadata=param(
+        "how the source knowledge is used: naive, rlks (the paper's shaping, Q' from the knowledge "
+        "server), ks-init, ks-guided, ks-init+guided, model (these four use the coupled source "
+        "model F_s from knowledge_file)", additional_constraints="one of: " + ", ".join(NODE_MODES)))
+    knowledge_file: str = field(default="", metadata=param(
+        "npz of the coupled source model F_s for the modes that use it (ks-*, model)"))
     alpha0: float = field(default=0.8, metadata=param(
         "alpha_0 of the knowledge weight alpha_i (power schedule over gait cycles); 0 = the naive "
         "tuner (no knowledge queried)", floating_point_range=frange(0.0, 0.999)))
@@ -116,8 +125,16 @@ class TunerNodeConfig:
         "the shipped calibration"))
 
     def tuner_config(self) -> TunerConfig:
-        return TunerConfig.preset(self.learner, alpha0=self.alpha0 if self.alpha0 > 0 else None,
-                                  schedule=self.schedule)
+        if self.mode not in NODE_MODES:
+            raise ValueError(f"parameter mode = {self.mode!r} is not allowed: one of {NODE_MODES}")
+        base = TunerConfig.preset(self.learner, schedule=self.schedule)
+        mode = self.mode if self.alpha0 > 0 or self.mode == "model" else "naive"
+        return mode_config(base, mode, self.alpha0)
+
+    @property
+    def uses_model(self) -> bool:
+        """The mode needs the coupled source model F_s."""
+        return self.mode in MODEL_MODES and (self.alpha0 > 0 or self.mode == "model")
 
     def safety_limits(self) -> SafetyLimits:
         return SafetyLimits(band=self.safety_band, max_step=self.max_step)
@@ -185,14 +202,24 @@ class Tuner(Node):
     """The tuner node (module docstring). ``config`` gives the parameter defaults."""
 
     def __init__(self, config: TunerNodeConfig | None = None, *, node_name: str = "tuner",
-                 **node_kwargs: Any) -> None:
+                 knowledge: Any = None, **node_kwargs: Any) -> None:
+        """``knowledge``: the coupled source knowledge for the model modes, in process (else the
+        ``knowledge_file`` parameter)."""
         super().__init__(node_name, **node_kwargs)
         self.cfg: TunerNodeConfig = declare_config(self, config or TunerNodeConfig())
         if self.cfg.success_count > self.cfg.success_window:
             raise ValueError(f"success_count = {self.cfg.success_count} exceeds success_window = "
                              f"{self.cfg.success_window}")
+        model = None
+        if self.cfg.uses_model:
+            if knowledge is None and not self.cfg.knowledge_file:
+                raise ValueError(f"mode {self.cfg.mode} needs the coupled source model F_s: set the "
+                                 "parameter knowledge_file (or use mode rlks or naive)")
+            knowledge = knowledge if knowledge is not None else load_knowledge(self.cfg.knowledge_file)
+            model = getattr(knowledge, "model", None)
+        self.local_knowledge = knowledge if self.cfg.uses_model else None
         self.loop = TuningLoop(self.cfg.prescribed(), self.cfg.loop_config(),
-                               uses_knowledge=self.cfg.alpha0 > 0)
+                               uses_knowledge=self.cfg.alpha0 > 0 and not self.cfg.uses_model, model=model)
         self.loop.warm_up()
         self._step_mode = self.cfg.step_mode
         self._timeout = self.cfg.knowledge_timeout
@@ -228,7 +255,9 @@ class Tuner(Node):
             self._info_timer = self.create_timer(0.2, self._poll_info)
         self.add_on_set_parameters_callback(self._check_params)
         self.add_post_set_parameters_callback(self._apply_params)
-        mode = (f"RL-KS alpha0 {self.cfg.alpha0}" if self.loop.uses_knowledge else "naive (alpha0 0)")
+        mode = (f"RL-KS alpha0 {self.cfg.alpha0}" if self.loop.uses_knowledge else
+                f"{self.cfg.mode}" + (f" alpha0 {self.cfg.alpha0}" if self.cfg.mode.startswith("ks") else "")
+                if self.cfg.uses_model else "naive (alpha0 0)")
         self.get_logger().info(
             f"tuner ready: {mode}, seed {self.cfg.seed}, knowledge timeout {self._timeout} s, safety "
             f"+-{self.cfg.safety_band:.0%} / {self.cfg.max_step:.0%} per cycle"

@@ -34,14 +34,26 @@ import numpy as np
 
 from rlks_ros.contract import N_PHASES
 from rlks_ros.core.dhdp import DHDP, DHDPConfig
+from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.shaping import AlphaSchedule, make_schedule, potential_shaped_cost, shaped_cost
 
+from .model import check_coupled, gauss_newton, tolerance_weights
 from .task import RESTARTS, TaskConfig, adjust_impedance, stage_cost
 
 __all__ = ["TunerConfig", "ImpedanceTuner", "LEARNERS", "Query"]
 
 LEARNERS = ("fixed", "paper")
 """Named learner settings (`TunerConfig.preset`)."""
+KNOWLEDGE_USES = ("shaping", "init", "guided", "init+guided", "model")
+"""How knowledge reaches the learner (`TunerConfig.knowledge_use`)."""
+MODES = ("naive", "rlks", "pbrs", "ks-init", "ks-guided", "ks-init+guided", "model")
+"""The tuner's modes: no knowledge; the paper's shaping (rlks) and potential shaping (pbrs) with the
+per-phase F_s; knowledge from the coupled F_s into the learner (ks-*); the model-based baseline."""
+MODEL_MODES = ("ks-init", "ks-guided", "ks-init+guided", "model")
+"""Modes that use the coupled source model F_s."""
+PRODUCT_MODE = "ks-init"
+"""The default of `rlks session` (`make run`): the mode that did best on the source subject and the
+validation weight (`rlks experiment ablation --modes`, README), never chosen on reported targets."""
 
 
 def _paper_dhdp() -> DHDPConfig:
@@ -101,6 +113,24 @@ class TunerConfig:
     learner's state, so an actor can see the safety bounds it is pushing against."""
     offset_band: float = 0.5
     """Normalisation of the impedance offset in the state (the safety band)."""
+    knowledge_use: str = "shaping"
+    """How knowledge reaches the learner: 'shaping' (the cost, R' of eqs. 9-10 or potential
+    shaping: modes rlks and pbrs), or from the coupled source model F_s (`tuning.model`):
+    'init' (mode ks-init: actors fitted to the model's Gauss-Newton policy, critics to alpha_0 Q'),
+    'guided' (mode ks-guided: the actor minimises Q_hat^2 / 2 + alpha_i Q' through F_s), or
+    'init+guided' (both), or 'model' (mode model: no learner, the model-based tuner of
+    `tuning.model` acts; the loop builds it)."""
+    full_state: bool = False
+    """Every phase's agent sees all eight errors (the coupled model's state), not only its own two."""
+    teacher_damping: float = 0.3
+    """lambda of the Gauss-Newton policy the knowledge-initialised actor is fitted to (and of the
+    model baseline; chosen on the validation weight from 0.1, 0.3 and 1)."""
+    init_states: int = 400
+    """States drawn to fit the knowledge-initialised actor and critic."""
+    init_spread: float = 0.6
+    """They are drawn from U(-init_spread, init_spread) in every normalised error."""
+    init_epochs: int = 400
+    """Adam steps of each fit."""
 
     def __post_init__(self) -> None:
         if self.shaping not in ("rlks", "pbrs"):
@@ -109,10 +139,16 @@ class TunerConfig:
             raise ValueError(f"TunerConfig.alpha0 = {self.alpha0!r} is not allowed: None or in [0, 1)")
         if self.restart not in RESTARTS:
             raise ValueError(f"TunerConfig.restart = {self.restart!r} is not allowed: one of {RESTARTS}")
-        want = 5 if self.impedance_state else 2
+        if self.knowledge_use not in KNOWLEDGE_USES:
+            raise ValueError(f"TunerConfig.knowledge_use = {self.knowledge_use!r} is not allowed: one of "
+                             f"{KNOWLEDGE_USES}")
+        if self.impedance_state and self.full_state:
+            raise ValueError("TunerConfig: impedance_state and full_state cannot be combined")
+        want = 5 if self.impedance_state else 8 if self.full_state else 2
         if self.dhdp.state_dim != want:
             raise ValueError(f"TunerConfig.dhdp.state_dim = {self.dhdp.state_dim}: the learner's state "
-                             f"has {want} inputs (impedance_state = {self.impedance_state})")
+                             f"has {want} inputs (impedance_state = {self.impedance_state}, full_state = "
+                             f"{self.full_state})")
         if self.dhdp.action_dim != 3:
             raise ValueError(f"TunerConfig.dhdp.action_dim = {self.dhdp.action_dim}: must be 3 "
                              "(K, B, theta_e)")
@@ -181,19 +217,31 @@ class ImpedanceTuner:
     """
 
     def __init__(self, prescribed: np.ndarray, config: TunerConfig | None = None,
-                 uses_knowledge: bool = False, seed: int = 0, task: TaskConfig | None = None) -> None:
+                 uses_knowledge: bool = False, seed: int = 0, task: TaskConfig | None = None,
+                 model: LinearDynamics | None = None) -> None:
+        """``uses_knowledge``: shaping updates ask for Q' values (`query`); ``model``: the coupled
+        source model F_s, needed when the knowledge is used from the model (ks-init, ks-guided)."""
         self.config = config or TunerConfig()
         self.task = task or TaskConfig()
         self.prescribed = np.asarray(prescribed, dtype=np.float64).reshape(N_PHASES, 3)
         if not np.all(np.isfinite(self.prescribed)):
             raise ValueError("prescribed impedance contains non-finite values")
-        self.uses_knowledge = bool(uses_knowledge and self.config.alpha0)
+        if self.config.knowledge_use == "model":
+            raise ValueError("knowledge_use = 'model' has no learner: use tuning.model.ModelTuner")
+        from_model = self.config.knowledge_use != "shaping" and self.config.alpha0 is not None
+        if from_model and model is None:
+            raise ValueError(f"knowledge_use = {self.config.knowledge_use!r} needs the coupled source model")
+        self.model = check_coupled(model) if from_model else None
+        self.uses_knowledge = bool(uses_knowledge and self.config.alpha0 and not from_model)
         self.schedule: AlphaSchedule | None = None
-        if self.uses_knowledge:
+        if self.uses_knowledge or from_model:
             extra = _schedule_kwargs(self.config.schedule, self.config.schedule_param)
             self.schedule = make_schedule(self.config.schedule, self.config.alpha0, **extra)
         self.agent = DHDP(self.config.dhdp, n_agents=N_PHASES, seed=seed)
         self._noise = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+        self._qw = knowledge_weights(self.task)
+        if self.model is not None and "init" in self.config.knowledge_use:
+            self._init_from_model(np.random.default_rng(np.random.SeedSequence([seed, 13])))
         self._s: np.ndarray | None = None  # learner state of x_k
         self._x: np.ndarray | None = None  # task state of x_k
         self._u: np.ndarray | None = None
@@ -203,6 +251,16 @@ class ImpedanceTuner:
         self.last: dict[str, Any] = {}
 
     # ------------------------------------------------------------------ pieces
+    @property
+    def restart(self) -> str:
+        """Where the loop restarts a trial after a failure."""
+        return self.config.restart
+
+    @property
+    def query_kind(self) -> str:
+        """What `query` asks for: Q'(x, u) ('value') or, for potential shaping, V'(x)."""
+        return "state_value" if self.config.shaping == "pbrs" else "value"
+
     @property
     def iteration(self) -> int:
         return int(self.agent.iteration().min())
@@ -239,6 +297,8 @@ class ImpedanceTuner:
 
     def _learner_state(self, x: np.ndarray, impedance: np.ndarray | None) -> np.ndarray:
         x = self._check_state(x)
+        if self.config.full_state:
+            return np.tile(x.reshape(1, 2 * N_PHASES), (N_PHASES, 1))
         if not self.config.impedance_state:
             return x
         if impedance is None:
@@ -324,11 +384,15 @@ class ImpedanceTuner:
         learn_cost = np.asarray(shaped, dtype=np.float64)
         if c.failure_cost is not None:
             learn_cost = np.where(terminal, learn_cost + c.failure_cost, learn_cost)
+        guide = None
+        if self.model is not None and "guided" in c.knowledge_use:
+            alpha = self.alpha()
+            guide = _ModelGuide(self, alpha / c.value_scale)
         u_next = self.agent.update(self._s, self._u, learn_cost / c.value_scale, self._s_next, terminal,
                                    self._u_pre, shaping=(np.asarray(shaped) - cost) / c.value_scale,
-                                   alpha=alpha)
+                                   alpha=alpha, guide=guide)
         self.last = {"cost": cost, "shaped_cost": np.asarray(shaped, dtype=float), "alpha": alpha,
-                     "knowledge_used": knowledge_values is not None and alpha > 0.0,
+                     "knowledge_used": (knowledge_values is not None or guide is not None) and alpha > 0.0,
                      "critic_cycles": self.agent.info.critic_cycles,
                      "q": self.agent.info.q * c.value_scale}
         s_next = self._s_next
@@ -342,6 +406,34 @@ class ImpedanceTuner:
         self._f = self._factor(in_tolerance)
         return self._u.copy()
 
+    # ------------------------------------------------------------------ knowledge from F_s
+    def model_value(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Q'(x, u) of the coupled model for a batch: x (K, 8) normalised errors, u (K, 12)
+        steps as applied -> (K,): w ||W (x + J u + c)||^2 in the stage cost's units."""
+        r = np.asarray(x, dtype=np.float64) + np.asarray(u, dtype=np.float64) @ self.model.B.T + self.model.c
+        return self.task.cost_weight * np.sum((self._qw * r) ** 2, axis=1)
+
+    def teacher(self, x: np.ndarray) -> np.ndarray:
+        """u'(x) = the damped Gauss-Newton minimiser of Q'(x, .) in the action box, (K, 4, 3)."""
+        w = tolerance_weights(self.task.spec)
+        return np.stack([gauss_newton(self.model, xi, w, self.config.teacher_damping)
+                         for xi in np.asarray(x, dtype=np.float64).reshape(-1, 2 * N_PHASES)])
+
+    def _init_from_model(self, rng: np.random.Generator) -> None:
+        """ks-init: each actor fitted to the teacher u'(x), each critic to alpha_0 Q'(x, u) of its
+        own phase's next errors around it (the knowledge at i = 0, in the critic's value units)."""
+        c = self.config
+        S = rng.uniform(-c.init_spread, c.init_spread, size=(c.init_states, 2 * N_PHASES))
+        teach = self.teacher(S)  # (K, 4, 3)
+        U = np.clip(teach + rng.normal(0.0, 0.3, size=teach.shape), -1.0, 1.0)
+        r = S + U.reshape(len(S), -1) @ self.model.B.T + self.model.c
+        per_phase = (self._qw * r).reshape(len(S), N_PHASES, 2)
+        q = self.task.cost_weight * np.sum(per_phase**2, axis=2) * c.alpha0 / c.value_scale  # (K, 4)
+        for p in range(N_PHASES):
+            states = np.stack([self._learner_state(si.reshape(N_PHASES, 2), self.prescribed)[p] for si in S])
+            self.agent.fit_actor(states, teach[:, p], epochs=c.init_epochs, agent=p)
+            self.agent.fit_critic(states, U[:, p], q[:, p], epochs=c.init_epochs, agent=p)
+
     @staticmethod
     def _check_state(x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=np.float64)
@@ -351,3 +443,51 @@ class ImpedanceTuner:
         if not np.all(np.isfinite(x)):
             raise ValueError(f"state contains non-finite values: {x.tolist()}")
         return x
+
+
+def knowledge_weights(task: TaskConfig) -> np.ndarray:
+    """(8,) weights of the coupled knowledge Q' = w ||W r||^2: errors in tolerance units, scaled so
+    that the mean of W^2 is 1 (Q' stays in the stage cost's units)."""
+    w = tolerance_weights(task.spec)
+    return w / np.sqrt(np.mean(w**2))
+
+
+class _ModelGuide:
+    """The ks-guided term (`core.dhdp.ActorGuide`): Q'(x, u) of the coupled model over all phases,
+    differentiated in one agent's action with the other agents' actions at their actors' outputs."""
+
+    def __init__(self, tuner: ImpedanceTuner, weight: float) -> None:
+        self.weight = float(weight)
+        self._t = tuner
+        B, q = tuner.model.B, tuner._qw
+        self._cols = [q[:, None] * B[:, 3 * p:3 * p + 3] for p in range(N_PHASES)]  # W B_{:,p}
+        w2 = 2.0 * tuner.task.cost_weight
+        self._H = np.stack([w2 * cp.T @ cp for cp in self._cols])
+
+    def terms(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = self._t
+        states = np.asarray(states, dtype=np.float64)  # (4, K, n) learner states
+        u = t.agent.act(states)  # (4, K, 3): every agent's action at its own state
+        x = states[0][:, :2 * N_PHASES] if t.config.full_state else \
+            states[:, :, :2].transpose(1, 0, 2).reshape(states.shape[1], -1)
+        u_all = u.transpose(1, 0, 2).reshape(states.shape[1], -1)
+        r = t._qw * (x + u_all @ t.model.B.T + t.model.c)  # (K, 8), weighted residual
+        w2 = 2.0 * t.task.cost_weight
+        h = np.stack([w2 * (r - u[p] @ cp.T) @ cp for p, cp in enumerate(self._cols)])  # (4, K, 3)
+        return self._H, h
+
+
+def mode_config(base: TunerConfig, mode: str, alpha0: float | None = 0.8) -> TunerConfig:
+    """The learner settings of a mode on top of ``base`` (the experiment, the session and the node
+    all take them from here). ``model`` has no learner: the loop builds `tuning.model.ModelTuner`."""
+    if mode not in MODES:
+        raise ValueError(f"mode = {mode!r} is not allowed: one of {MODES}")
+    if mode == "model":
+        return replace(base, alpha0=None, knowledge_use="model")
+    if mode == "naive":
+        return replace(base, alpha0=None)
+    if mode in ("rlks", "pbrs"):
+        return replace(base, alpha0=alpha0, shaping=mode, knowledge_use="shaping")
+    use = mode.removeprefix("ks-")
+    dh = replace(base.dhdp, state_dim=2 * N_PHASES, state_scale=(1.0,) * (2 * N_PHASES))
+    return replace(base, alpha0=alpha0, knowledge_use=use, full_state=True, impedance_state=False, dhdp=dh)

@@ -15,7 +15,13 @@ Per gait cycle (``observe`` then ``finish``, or ``handle`` with local knowledge)
   the impedance of the last cycle that did not fail, or the initial impedance for the paper's
   learner), in rate-limited steps if the safety envelope requires, and starts a new trial on the
   features of the first cycle run there;
-- every proposal passes the safety envelope (:mod:`rlks_ros.safety`) before it becomes the command.
+- every proposal passes the safety envelope (:mod:`rlks_ros.safety`) before it becomes the command;
+- with ``LoopConfig.guard`` and a coupled source model, a negative-transfer guard
+  (`core.guard.NegativeTransferGuard`) compares each cycle's errors with what F_s predicted from
+  the previous cycle's errors and the step actually applied (`core.guard.unexplained_share`: the
+  miss in units of a typical source step); when it judges the knowledge wrong, the learner is
+  replaced by
+  ``LoopConfig.fallback`` (plain RL, no knowledge), which starts a new trial where the device is.
 
 ``current`` is the impedance the device applies after the last command; ``initial`` the
 impedance it had when the loop started (``set_initial``).
@@ -33,10 +39,18 @@ from typing import Any
 import numpy as np
 
 from rlks_ros.contract import N_PHASES, PHASE_NAMES, FeatureSpec, validate_impedance
+from rlks_ros.core.guard import (
+    MODEL_ALLOWANCE,
+    MODEL_CAP,
+    MODEL_THRESHOLD,
+    NegativeTransferGuard,
+    unexplained_share,
+)
 from rlks_ros.core.knowledge import KnowledgeSource, values_by_agent
 from rlks_ros.safety import SafetyEnvelope, SafetyLimits
 
-from .learner import ImpedanceTuner, Query, TunerConfig
+from .learner import ImpedanceTuner, Query, TunerConfig, knowledge_weights
+from .model import ModelTuner, ModelTunerConfig
 from .task import Assessment, SuccessWindow, TaskConfig, assess, restart_impedance
 
 __all__ = ["LoopConfig", "FeatureSample", "features_from_msg", "Step", "Decision", "Mode",
@@ -58,6 +72,18 @@ class LoopConfig:
     """Bounds and rate limit of every command."""
     seed: int = 0
     """Seed of the learner's initial weights and exploration noise."""
+    guard: bool = False
+    """Watch the coupled source model's one-step predictions (needs ``model`` and ``fallback``)."""
+    fallback: TunerConfig | None = None
+    """The learner that takes over when the guard judges the knowledge wrong (plain RL)."""
+    guard_allowance: float = MODEL_ALLOWANCE
+    """The guard's reference m on F_s's `core.guard.unexplained_share` of each cycle."""
+    guard_threshold: float = MODEL_THRESHOLD
+    """The guard's h."""
+
+    def __post_init__(self) -> None:
+        if self.guard and self.fallback is None:
+            raise ValueError("LoopConfig.guard needs a fallback learner (LoopConfig.fallback)")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -66,9 +92,12 @@ class LoopConfig:
     def from_dict(cls, d: dict[str, Any]) -> LoopConfig:
         task = dict(d["task"])
         spec = {k: tuple(v) if isinstance(v, list) else v for k, v in task.pop("spec").items()}
+        extra = {k: d[k] for k in ("guard", "guard_allowance", "guard_threshold") if k in d}
+        if d.get("fallback") is not None:
+            extra["fallback"] = TunerConfig.from_dict(d["fallback"])
         return cls(learner=TunerConfig.from_dict(d["learner"]),
                    task=TaskConfig(spec=FeatureSpec(**spec), **task),
-                   safety=SafetyLimits(**d["safety"]), seed=int(d["seed"]))
+                   safety=SafetyLimits(**d["safety"]), seed=int(d["seed"]), **extra)
 
 
 @dataclass(frozen=True)
@@ -190,29 +219,77 @@ class TuningLoop:
     """The cycle logic (module docstring)."""
 
     def __init__(self, prescribed: np.ndarray, config: LoopConfig | None = None, *,
-                 uses_knowledge: bool = False, tuner: ImpedanceTuner | None = None) -> None:
+                 uses_knowledge: bool = False, tuner: Any = None, model: Any = None) -> None:
         """``uses_knowledge``: updates ask for knowledge values (when the learner has an alpha0);
-        ``tuner``: start from this learner (e.g. pretrained) instead of a fresh one."""
+        ``tuner``: start from this learner (e.g. pretrained) instead of a fresh one; ``model``: the
+        coupled source model F_s for the modes that use it (ks-*, model)."""
         self.config = config or LoopConfig()
         self.prescribed = np.asarray(prescribed, dtype=np.float64).reshape(N_PHASES, 3)
         self.safety = SafetyEnvelope(self.prescribed, self.config.safety)
         self.task = self.config.task
         self.spec = self.task.spec
         self._uses_knowledge = bool(uses_knowledge)
+        self.model = model
         self.initial: np.ndarray | None = None
         self.current: np.ndarray | None = None
         self.last_safe: np.ndarray | None = None
         self.target: np.ndarray | None = None
         self.window = SuccessWindow(self.task.success_window, self.task.success_count)
+        self.guard: NegativeTransferGuard | None = None
+        self._guard_weights: np.ndarray | None = None
         self._new_tuner(tuner)
 
-    def _new_tuner(self, tuner: ImpedanceTuner | None = None) -> None:
-        self.tuner = tuner if tuner is not None else ImpedanceTuner(
-            self.prescribed, self.config.learner, self._uses_knowledge, seed=self.config.seed,
-            task=self.task)
+    def _new_tuner(self, tuner: Any = None) -> None:
+        learner = self.config.learner
+        if tuner is not None:
+            self.tuner = tuner
+        elif learner.knowledge_use == "model":
+            if self.model is None:
+                raise ValueError("mode model needs the coupled source model (model=...)")
+            cfg = ModelTunerConfig(damping=learner.teacher_damping, restart=learner.restart)
+            self.tuner = ModelTuner(self.prescribed, self.model, cfg, self.task,
+                                    bounds=(self.safety.lower, self.safety.upper))
+        else:
+            self.tuner = ImpedanceTuner(self.prescribed, learner, self._uses_knowledge, seed=self.config.seed,
+                                        task=self.task, model=self.model)
         self.trial = 1
         self.mode = Mode.IDLE
         self.window.clear()
+        self._arm_guard()
+
+    def _arm_guard(self) -> None:
+        self.guard, self._guard_weights, self._guard_prev = None, None, None
+        if not self.config.guard:
+            return
+        if self.model is None:
+            raise ValueError("LoopConfig.guard needs the coupled source model (model=...): it watches "
+                             "F_s's predictions, so it works with the modes that use F_s (ks-*, model)")
+        if getattr(self.model, "change_moment", None) is None:
+            raise ValueError("the guard needs the source model's step size (change_moment: a fitted model)")
+        self._guard_weights = knowledge_weights(self.task) ** 2
+        self.guard = NegativeTransferGuard(self.config.guard_allowance, self.config.guard_threshold,
+                                           MODEL_CAP)
+
+    def _watch(self, step: Step) -> str | None:
+        """Feed the guard with this cycle's prediction error; on a trip, switch to the fallback
+        learner (a new trial from where the device is) and return a note."""
+        prev, self._guard_prev = self._guard_prev, None
+        if self.guard is None or self.guard.tripped or prev is None or step.kind != "update":
+            return None
+        x, before, after = prev
+        width = self.task.action_scale * np.abs(self.prescribed)
+        u = np.divide(after - before, width, out=np.zeros_like(width), where=width > 0)
+        x_next = np.asarray(step.assessment.x, dtype=np.float64).reshape(-1)
+        r = x_next - self.model.predict(x.reshape(1, -1), u.reshape(1, -1))[0]
+        e = unexplained_share(r, self.model.change_moment, self._guard_weights)
+        if self.guard.update(e):
+            return None
+        assert self.config.fallback is not None
+        self.tuner = ImpedanceTuner(self.prescribed, self.config.fallback, False, seed=self.config.seed,
+                                    task=self.task)
+        self.mode = Mode.IDLE
+        return (f"guard: the source model's predictions are off ({self.guard.steps} cycles watched): "
+                "knowledge off, plain RL from here")
 
     @property
     def uses_knowledge(self) -> bool:
@@ -221,7 +298,7 @@ class TuningLoop:
     def warm_up(self) -> None:
         """Run the agents' compiled kernels once on a throwaway learner: their first call loads
         them (about 0.3 s), which would otherwise delay the first command."""
-        t = ImpedanceTuner(self.prescribed, self.tuner.config, False, seed=0, task=self.task)
+        t = ImpedanceTuner(self.prescribed, TunerConfig(alpha0=None), False, seed=0, task=self.task)
         x = np.zeros((N_PHASES, 2))
         t.start(x, self.prescribed)
         t.query(x, self.prescribed)
@@ -258,7 +335,7 @@ class TuningLoop:
         step = Step(sample, kind, a, success)
         if kind == "update":
             step.query = self.tuner.query(a.x, self.current, a.in_tolerance)
-            step.query_kind = "state_value" if self.tuner.config.shaping == "pbrs" else "value"
+            step.query_kind = self.tuner.query_kind
         return step
 
     def handle(self, sample: FeatureSample, knowledge: KnowledgeSource | None = None) -> Decision:
@@ -268,9 +345,9 @@ class TuningLoop:
         return self.finish(step, values)
 
     def _begin_return(self, notes: list[str], why: str) -> Any:
-        self.target = restart_impedance(self.tuner.config.restart, self.initial, self.last_safe)
+        self.target = restart_impedance(self.tuner.restart, self.initial, self.last_safe)
         self.mode = Mode.RETURNING
-        where = ("the last impedance that did not fail" if self.tuner.config.restart == "last_safe"
+        where = ("the last impedance that did not fail" if self.tuner.restart == "last_safe"
                  and self.last_safe is not None else "the initial impedance")
         notes.insert(0, f"{why}: trial ends, back to {where}")
         return self.safety.step_toward(self.current, self.target)
@@ -280,6 +357,12 @@ class TuningLoop:
         prev_current, prev_mode = self.current.copy(), self.mode
         notes = list(step.notes)
         a = step.assessment
+        note = self._watch(step) if not a.failed else None
+        if note is not None:
+            notes.append(note)
+            self.trial += 1
+            step = dataclasses.replace(step, kind="start")
+            self._guard_prev = None
         alpha, used = 0.0, False
         zero_u = np.zeros((N_PHASES, 3))
         cost = self.tuner.stage_cost(a.x, zero_u)
@@ -318,6 +401,9 @@ class TuningLoop:
             notes.insert(0, "returning to the restart impedance")
         if not a.failed and step.kind != "return":
             self.last_safe = self.current.copy()
+        if kind in ("start", "update") and self.guard is not None and not self.guard.tripped:
+            self._guard_prev = (np.asarray(a.x, dtype=np.float64).reshape(-1).copy(), self.current.copy(),
+                                result.command.copy())
         if kind in ("fail", "return") and self.safety.reached(result.command, self.target):
             self.mode = Mode.IDLE
             notes.append("restart impedance reached: next cycle starts a trial")

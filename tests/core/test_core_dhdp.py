@@ -80,6 +80,75 @@ def test_actor_cycle_is_a_gradient_step_on_eq_77() -> None:
     assert np.array_equal(a.state_dict()["Wc1"], wc["Wc1"])
 
 
+def test_guided_actor_cycle_is_a_gradient_step_on_eq_77_plus_the_knowledge_term() -> None:
+    """ks-guided: E_a = Q_hat^2 / 2 + w (u^T H u / 2 + h^T u), one step against autograd."""
+    a = DHDP(DHDPConfig(state_dim=4, action_dim=3, state_scale=STATE_SCALE, init_range=1.0,
+                        weight_limit=1e9), seed=6)
+    xn = np.array([0.3, -0.2, 0.5, 0.1])
+    rng = np.random.default_rng(0)
+    m = rng.normal(size=(3, 3))
+    H, h, w, lr = m @ m.T, rng.normal(size=3), 0.7, 0.2
+    actor, critic = a.actor_module(), a.critic_module()
+    x = torch.from_numpy(xn)[None]
+    u = actor(x)[0]
+    q = critic(x, u[None])[0]
+    Ht, ht = torch.from_numpy(H), torch.from_numpy(h)
+    e = 0.5 * q**2 + w * (0.5 * u @ Ht @ u + ht @ u)
+    g1, g2 = torch.autograd.grad(e, [actor.w1, actor.w2])
+    expect1 = a.Wa1[0].detach().numpy() - lr * g1.numpy()
+    expect2 = a.Wa2[0].detach().numpy() - lr * g2.numpy()
+    K.actor_cycles_guided(a._np["Wa1"][0], a._np["Wa2"][0], a._np["Wc1"][0], a._np["Wc2"][0], xn, lr,
+                          1, 0.0, 1e9, H, h, w)
+    assert np.allclose(a._np["Wa1"][0], expect1, atol=1e-12)
+    assert np.allclose(a._np["Wa2"][0], expect2, atol=1e-12)
+    # weight 0 is eq. 77 bit for bit
+    b, c = agent(5, init_range=1.0, weight_limit=1e9), agent(5, init_range=1.0, weight_limit=1e9)
+    K.actor_cycles(b._np["Wa1"][0], b._np["Wa2"][0], b._np["Wc1"][0], b._np["Wc2"][0], xn, lr, 3, 0.0, 1e9)
+    K.actor_cycles_guided(c._np["Wa1"][0], c._np["Wa2"][0], c._np["Wc1"][0], c._np["Wc2"][0], xn, lr, 3,
+                          0.0, 1e9, np.eye(1), np.ones(1), 0.0)
+    assert np.array_equal(b._np["Wa1"], c._np["Wa1"]) and np.array_equal(b._np["Wa2"], c._np["Wa2"])
+
+
+def test_weight_limit_modes() -> None:
+    """Si & Wang's rule divides a layer by its largest |weight| (back to 1); 'limit' scales it back
+    to the limit instead."""
+    for mode, expect in (("unit", 1.0), ("limit", 2.0)):
+        a = DHDP(DHDPConfig(state_scale=STATE_SCALE, weight_limit=2.0, weight_limit_mode=mode), seed=1)
+        K.critic_cycles(a._np["Wc1"][0], a._np["Wc2"][0], np.ones(4), np.ones(1), 500.0, 0.3, 50, 0.0,
+                        2.0 if mode == "unit" else -2.0)
+        assert max(np.abs(a._np["Wc2"][0]).max(), np.abs(a._np["Wc1"][0]).max()) == pytest.approx(expect)
+    with pytest.raises(ValueError, match="weight_limit_mode"):
+        DHDPConfig(weight_limit_mode="soft")
+
+
+def test_replay_learns_a_constant_cost_to_go_and_stays_reproducible() -> None:
+    """A steady stage cost c learned from replayed transitions: Q -> c / (1 - gamma), which the
+    online rule with T_c = 0.05 misses (the issue's cause 1)."""
+    cfg = DHDPConfig(state_dim=2, action_dim=1, state_scale=(1.0, 1.0), gamma=0.8, lr_critic=0.1,
+                     lr_decay=0.0, critic_cycles=1, actor_cycles=1, critic_tol=0.0, actor_tol=0.0,
+                     weight_limit=10.0, weight_limit_mode="limit", replay_passes=20)
+    runs = []
+    for _ in range(2):
+        a = DHDP(cfg, seed=3)
+        x = np.array([[0.5, -0.5]])
+        u = np.zeros((1, 1))
+        for _ in range(60):
+            u = a.update(x, u, np.array([0.2]), x, np.array([False]))
+        runs.append(a.q_value(x, u)[0])
+    assert runs[0] == runs[1]
+    assert runs[0] == pytest.approx(0.2 / (1 - 0.8), rel=0.1)
+
+
+def test_fit_actor_initialises_the_actor_to_given_actions() -> None:
+    a = DHDP(DHDPConfig(state_dim=2, action_dim=3, state_scale=(1.0, 1.0), weight_limit=10.0,
+                        weight_limit_mode="limit"), seed=0)
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-1, 1, (200, 2))
+    target = np.tanh(x @ np.array([[0.8, -0.5, 0.2], [0.3, 0.6, -0.9]]))
+    mse = a.fit_actor(x, target, epochs=600, agent=0)
+    assert mse < 1e-3 and np.allclose(a.act(x[None])[0], target, atol=0.1)
+
+
 def test_cycles_stop_at_their_thresholds_and_weights_are_rescaled() -> None:
     a = agent(0)
     xn = np.zeros(4)

@@ -280,3 +280,70 @@ def test_per_agent_knowledge_routes_rows_to_agents() -> None:
     assert np.allclose(kn.value_for(1, x[:1], u[:1]), [4.0])
     with pytest.raises(ValueError, match="phase"):
         kn.value_for(2, x[:1], u[:1])
+
+
+# --------------------------------------------------------------------------- LQR of a fitted model
+def test_lqr_matches_the_scalar_riccati_solution_and_clips_to_the_box() -> None:
+    from rlks_ros.core.lqr import lqr
+
+    pol = lqr(np.eye(1), np.eye(1), np.eye(1), np.eye(1))
+    phi = (1.0 + np.sqrt(5.0)) / 2.0  # P = 1 + P / (1 + P)  ->  the golden ratio
+    assert pol.P[0, 0] == pytest.approx(phi)
+    assert pol.K[0, 0] == pytest.approx(phi / (1.0 + phi))
+    assert pol(np.array([[0.5]]))[0, 0] == pytest.approx(-0.5 * phi / (1.0 + phi))
+    assert pol(np.array([[10.0]]))[0, 0] == -1.0  # box-constrained
+    disc = lqr(np.eye(1), np.eye(1), np.eye(1), np.eye(1), gamma=0.5)
+    p = disc.P[0, 0]  # the discounted Riccati equation P = 1 + g P - g^2 P^2 / (1 + g P)
+    assert p == pytest.approx(1.0 + 0.5 * p - 0.25 * p * p / (1.0 + 0.5 * p))
+    with pytest.raises(ValueError, match="action_weight"):
+        lqr(np.eye(1), np.eye(1), np.eye(1), -np.eye(1))
+    with pytest.raises(ValueError, match="gamma"):
+        lqr(np.eye(1), np.eye(1), np.eye(1), np.eye(1), gamma=0.0)
+
+
+def test_lqr_of_the_fitted_cartpole_model_balances_the_source() -> None:
+    from rlks_ros.experiments import cartpole as cp
+    from sim_nodes.cartpole import ContinuousCartPoleEnv
+
+    cfg = cp.CartPoleConfig()
+    X, U, Xn = cp.collect_source_samples(0.5, 200, np.random.default_rng(0))
+    pol = cp.source_lqr(LinearDynamics.fit(X, U, Xn), cfg)
+    env = ContinuousCartPoleEnv(0.5, 2000)
+    x, _ = env.reset(seed=0)
+    for _ in range(2000):
+        x, _, term, trunc, _ = env.step(pol(x))
+        assert not term
+        if trunc:
+            break
+    assert trunc
+
+
+def test_lqr_guide_gradient_is_the_derivative_of_its_q() -> None:
+    from rlks_ros.experiments import cartpole as cp
+
+    cfg = cp.CartPoleConfig()
+    X, U, Xn = cp.collect_source_samples(0.5, 200, np.random.default_rng(1))
+    model = LinearDynamics.fit(X, U, Xn)
+    pol = cp.source_lqr(model, cfg)
+    guide = cp.LQRGuide(model, pol, cfg)
+    rng = np.random.default_rng(2)
+    x = X[rng.integers(len(X), size=3)]
+    H, h = guide.terms(x[None])
+
+    def q(xs: np.ndarray, u: np.ndarray) -> np.ndarray:  # Q_L up to terms constant in u
+        xp = xs @ model.A.T + u @ model.B.T
+        return (cfg.lqr_action_weight * np.sum(u * u, axis=1) / _scale(guide)
+                + np.einsum("ki,ij,kj->k", xp, guide._P, xp))
+
+    u = rng.uniform(-1, 1, size=(3, 1))
+    eps = 1e-6
+    fd = (q(x, u + eps) - q(x, u - eps)) / (2 * eps)
+    assert np.allclose(H[0] @ u.T + h[0].T, fd[None], rtol=1e-5, atol=1e-8)
+    # the gradient vanishes at the unconstrained LQR action
+    u_star = -(x @ pol.K.T)
+    assert np.allclose(H[0] @ u_star.T + h[0].T, 0.0, atol=1e-6 * np.abs(h).max() + 1e-9)
+
+
+def _scale(guide: object) -> float:
+    """The guide's normalisation (P / scale): recovered from the stored P."""
+    return float(guide._scale)  # type: ignore[attr-defined]

@@ -211,3 +211,116 @@ def test_rlks_tabular_is_learning_from_minus_alpha_knowledge() -> None:
             agent.update(int(s), a, -r, int(s2), bool(term))
             assert np.allclose(agent.Q - alpha * knowledge, Qu, atol=1e-10)
             s, done = s2, term or trunc
+
+
+# --------------------------------------------------------------------------- knowledge modes and guard
+def test_guard_is_a_one_sided_cusum_that_trips_once_and_stays_tripped() -> None:
+    from rlks_ros.core.guard import NegativeTransferGuard
+
+    g = NegativeTransferGuard(reference=1.0, threshold=5.0)
+    assert all(g.update(r) for r in (0.5, 1.0, 0.0, 1.0))  # at or below the reference: S stays 0
+    assert g.statistic == 0.0 and not g.tripped
+    # an excess of 2 per step: S = 2, 4, 6 -> trips at the third
+    assert g.update(3.0) and g.update(3.0)
+    assert not g.update(3.0)
+    assert g.tripped and g.tripped_at == 7
+    assert not g.update(0.0) and g.tripped_at == 7  # stays tripped
+    nan = NegativeTransferGuard(reference=0.0, threshold=100.0)
+    assert not nan.update(float("nan"))  # a failed prediction counts as wrong knowledge
+    with pytest.raises(ValueError, match="threshold"):
+        NegativeTransferGuard(reference=0.0, threshold=0.0)
+    with pytest.raises(ValueError, match="reference"):
+        NegativeTransferGuard(reference=-1.0, threshold=1.0)
+    with pytest.raises(ValueError, match="residual"):
+        NegativeTransferGuard(reference=0.0, threshold=1.0).update(-0.5)
+
+
+def _q_star(task: GridworldTask, gamma: float = 0.9) -> tuple[TabularMDP, np.ndarray]:
+    mdp = TabularMDP(*task.model())
+    return mdp, shaped_value_iteration(mdp, gamma, 100)[-1]
+
+
+def test_episode_residual_is_zero_for_the_targets_own_q_star_and_large_for_a_moved_goal() -> None:
+    from rlks_ros.core.tabular import episode_residual
+    from rlks_ros.experiments.gridworld import moved_goal_task
+
+    task = base_task()
+    _, Q = _q_star(task)
+    cfg = TabularConfig(epsilon=0.0)
+    agent = TabularAgent(task.n_states, 4, cfg, np.random.default_rng(0), q_init=Q)
+    out = agent.run_episode(WindyGridworldEnv(task), seed=0, learn=False)
+    s0 = task.index(task.start)
+    assert out["reached"]
+    assert episode_residual(Q, s0, out["discounted_cost"]) == pytest.approx(0.0, abs=1e-9)
+    _, Q_wrong = _q_star(moved_goal_task(task))
+    lured = TabularAgent(task.n_states, 4, cfg, np.random.default_rng(0), q_init=Q_wrong)
+    out = lured.run_episode(WindyGridworldEnv(task), seed=0, learn=False)
+    assert episode_residual(Q_wrong, s0, out["discounted_cost"]) > 3.0
+
+
+def test_guided_behaviour_is_greedy_in_q_plus_alpha_knowledge_and_the_update_is_plain() -> None:
+    cfg = TabularConfig(epsilon=0.0)
+    guide = np.zeros((30, 4))
+    guide[0] = [0.0, 0.0, -5.0, 0.0]  # the knowledge prefers action 2 in state 0
+    q = np.zeros((30, 4))
+    q[0] = [-1.0, 0.0, 0.0, 0.0]  # the table prefers action 0
+    agent = TabularAgent(30, 4, cfg, np.random.default_rng(0), q_init=q, guide=guide,
+                         guide_schedule=PowerSchedule(0.5))
+    assert agent.greedy(0) == 2  # -1 vs 0.5 * -5
+    agent.episode = 5  # alpha_5 = 0.5^6 = 0.016: the knowledge has decayed
+    assert agent.greedy(0) == 0
+    plain = TabularAgent(30, 4, cfg, np.random.default_rng(0), q_init=q)
+    for ag in (agent, plain):
+        ag.update(0, 2, 0.1, 1, False)
+    assert np.array_equal(agent.Q, plain.Q)
+    with pytest.raises(ValueError, match="guide_schedule"):
+        TabularAgent(30, 4, cfg, np.random.default_rng(0), guide=guide)
+
+
+def test_a_tripped_guard_leaves_the_agent_with_plain_q_learning_on_the_same_transitions() -> None:
+    from rlks_ros.core.guard import NegativeTransferGuard
+
+    cfg = TabularConfig()
+    rng = np.random.default_rng(3)
+    wrong = rng.normal(-5.0, 2.0, size=(30, 4))
+    agent = TabularAgent(30, 4, cfg, np.random.default_rng(0), q_init=wrong,
+                         guard=NegativeTransferGuard(0.0, 1.0), guard_table=wrong)
+    plain = TabularAgent(30, 4, cfg, np.random.default_rng(0))
+    transitions = [(int(rng.integers(30)), int(rng.integers(4)), 0.1, int(rng.integers(30)), False)
+                   for _ in range(200)]
+    for t in transitions:
+        agent.update(*t)
+        plain.update(*t)
+    assert not np.allclose(agent.Q, plain.Q)  # learning from the wrong initial table so far
+    agent.watch_episode(0, 100.0)  # an episode far from what the table predicted
+    assert agent.guard is not None and agent.guard.tripped and not agent.knowledge_on
+    assert np.array_equal(agent.Q, plain.Q)
+    agent.update(*transitions[0])
+    plain.update(*transitions[0])
+    assert np.array_equal(agent.Q, plain.Q)
+
+
+def test_cost_scale_control_multiplies_the_cost_by_one_plus_alpha() -> None:
+    from rlks_ros.core.shaping import CostScaleShaper
+
+    sh = CostScaleShaper(PowerSchedule(0.5), 0.9)
+    shaped, diff = sh(np.array([0.1, -10.0]), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2),
+                      np.zeros(2, dtype=bool), 0)
+    assert np.allclose(shaped, [0.15, -15.0]) and np.allclose(diff, [0.05, -5.0])
+
+
+def test_a_capped_guard_needs_several_bad_steps() -> None:
+    from rlks_ros.core.guard import NegativeTransferGuard, unexplained_share
+
+    g = NegativeTransferGuard(reference=0.5, threshold=5.0, cap=2.5)
+    assert g.update(100.0)  # one outlier counts 2.0
+    assert all(g.update(0.1) for _ in range(5))  # and drains away
+    assert g.update(3.0) and g.update(3.0) and not g.update(3.0)  # three bad steps in a row trip it
+    with pytest.raises(ValueError, match="cap"):
+        NegativeTransferGuard(reference=0.5, threshold=5.0, cap=0.5)
+    # a model that predicts no change misses a typical step; the right model misses nothing
+    m = np.array([0.04, 0.01])
+    assert unexplained_share(np.sqrt(m), m, np.ones(2)) == pytest.approx(1.0)
+    assert unexplained_share(np.zeros(2), m, np.ones(2)) == 0.0
+    with pytest.raises(ValueError, match="change_moment"):
+        unexplained_share(np.zeros(2), np.zeros(2), np.ones(2))

@@ -101,3 +101,28 @@ def test_theorem1_holds_for_a_fixed_nonnegative_shaped_cost(seed: int) -> None:
     # the limit is the optimal value of the shaped cost (Theorem 2): check the fixed point
     fixed = shaped + GAMMA * (mdp.P @ Q[-1].min(axis=1))
     assert np.max(np.abs(fixed - Q[-1])) < 1e-6
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_shaping_with_the_targets_own_q_star_is_a_cost_scaling(seed: int) -> None:
+    """For a deterministic task with Q' = Q*: R_f = alpha [Q*(x, u) - gamma Q*(x', u')]
+    = alpha [R(x, u) - gamma A*(x', u')], A* = Q* - V* >= 0, so with the greedy successor u'
+    R_f = alpha R: the shaping rescales the cost and carries no knowledge (README, knowledge modes)."""
+    rng = np.random.default_rng(seed)
+    n, m, gamma, alpha = 7, 3, 0.9, 0.8
+    nxt = rng.integers(0, n, size=(n, m))  # deterministic successor
+    R = rng.uniform(0.1, 1.0, size=(n, m))
+    Q = np.zeros((n, m))
+    for _ in range(2000):
+        Q = R + gamma * Q.min(axis=1)[nxt]
+    V = Q.min(axis=1)
+    A = Q - V[:, None]
+    assert np.all(A >= -1e-12)
+    for x in range(n):
+        for u in range(m):
+            x1 = nxt[x, u]
+            for u1 in range(m):
+                rf = alpha * (Q[x, u] - gamma * Q[x1, u1])
+                assert rf == pytest.approx(alpha * (R[x, u] - gamma * A[x1, u1]), abs=1e-9)
+            greedy = int(np.argmin(Q[x1]))
+            assert alpha * (Q[x, u] - gamma * Q[x1, greedy]) == pytest.approx(alpha * R[x, u], abs=1e-9)

@@ -19,18 +19,27 @@ def rlks(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
 
 def test_gridworld_experiment_writes_records_and_plot(tmp_path: Path) -> None:
     out = tmp_path / "gw"
+    from rlks_ros.experiments import gridworld as gw
+
     p = rlks("experiment", "gridworld", "--quick", "--runs", "2", "--episodes", "30", "--jobs", "1",
-             "--out", str(out))
+             "--wrong", "--out", str(out))
     assert p.returncode == 0, p.stderr
     records = json.loads((out / "results.json").read_text())
-    assert {r["method"] for r in records} == {"naive", "rlks", "pbrs", "qinit"}
+    source = [r for r in records if r["knowledge"] == "source"]
+    wrong = [r for r in records if r["knowledge"] == "wrong"]
+    assert {r["method"] for r in source} == set(gw.DEFAULT_METHODS)
+    assert {r["method"] for r in wrong} == set(gw.WRONG_METHODS) - {"naive"}
     assert {r["target"] for r in records} == {"wind", "size"}
+    # the guard judged the moved goal's knowledge wrong in every guarded run
+    assert all(r["guard_tripped_at"] is not None for r in wrong if r["method"].endswith("+guard"))
+    assert all(r["guard_tripped_at"] is None for r in source if not r["method"].endswith("+guard"))
     for r in records:
         for key in ("experiment", "method", "alpha0", "target", "run", "seed", "success", "samples",
                     "episodes", "curve"):
             assert key in r
         assert len(r["curve"]) == 30
-    assert {r["alpha0"] for r in records if r["method"] == "rlks"} == {0.5, 0.8}
+    for m in ("rlks", "rlks-shuffled", "cost-scaled"):
+        assert {r["alpha0"] for r in source if r["method"] == m} == {0.5, 0.8}
     assert (out / "fig2_gridworld.png").stat().st_size > 10_000
     meta = json.loads((out / "results.meta.json").read_text())
     assert set(meta["pairs"]) == {"wind", "size"}
@@ -58,6 +67,20 @@ def test_cartpole_experiment_and_replot(tmp_path: Path) -> None:
     p = rlks("plot", str(out / "results.json"))
     assert p.returncode == 0, p.stderr
     assert (out / "fig4_cartpole_samples.png").exists() and (out / "fig5_cartpole_trajectories.png").exists()
+
+
+def test_cartpole_knowledge_modes_smoke(tmp_path: Path) -> None:
+    out = tmp_path / "cpm"
+    p = rlks("experiment", "cartpole", "--runs", "1", "--targets", "0.7", "--max-trials", "3",
+             "--success-steps", "300", "--jobs", "1", "--no-trajectories", "--out", str(out),
+             "--methods", "naive,model,ks-init,ks-guided,ks-init+guided")
+    assert p.returncode == 0, p.stderr
+    runs = {r["method"]: r for r in json.loads((out / "results.json").read_text())}
+    assert set(runs) == {"naive", "model", "ks-init", "ks-guided", "ks-init+guided"}
+    # the LQR of the source model balances the longer pole in its first trial, without learning
+    assert runs["model"]["success"] and runs["model"]["episodes"] == 1
+    assert runs["model"]["source_samples"] == 200 and len(runs["model"]["lqr_gain"]) == 4
+    assert runs["ks-init"]["init_actor_mse"] < 0.05
 
 
 def test_bench_cartpole_writes_its_numbers(tmp_path: Path) -> None:
@@ -88,11 +111,11 @@ def test_bad_options_are_rejected_with_the_field_named(args: tuple[str, ...], fi
 def test_prosthesis_experiment_smoke(tmp_path: Path) -> None:
     out = tmp_path / "pr"
     p = rlks("experiment", "prosthesis", "--quick", "--runs", "1", "--max-cycles", "6", "--jobs", "1",
-             "--methods", "naive,rlks,pbrs", "--alphas", "0.8", "--out", str(out), timeout=600)
+             "--methods", "naive,rlks,pbrs,ks-init,model", "--alphas", "0.8", "--out", str(out), timeout=600)
     assert p.returncode == 0, p.stderr
     records = json.loads((out / "results.json").read_text())
     main = [r for r in records if r["experiment"] == "prosthesis"]
-    assert sorted(r["method"] for r in main) == ["naive", "pbrs", "rlks"]
+    assert sorted(r["method"] for r in main) == ["ks-init", "model", "naive", "pbrs", "rlks"]
     for r in main:
         assert 1 <= r["samples"] <= 6
         assert len(r["in_tolerance_phases"]) == r["samples"]
@@ -118,6 +141,13 @@ def test_prosthesis_paper_learner_and_ablation_smoke(tmp_path: Path) -> None:
     assert "| paper |" in p.stdout and "| +replay (fixed) |" in p.stdout
     report = rlks("report", str(out))
     assert report.returncode == 0 and "one fix at a time" in report.stdout
+    out = tmp_path / "modes"
+    p = rlks("experiment", "ablation", "--modes", "--quick", "--jobs", "1", "--out", str(out), timeout=600)
+    assert p.returncode == 0, p.stderr
+    records = json.loads((out / "results.json").read_text())
+    modes = {"naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model"}
+    assert {r["variant"] for r in records} == modes
+    assert "| mode |" in p.stdout
 
 
 def test_bench_gait_writes_speed(tmp_path: Path) -> None:

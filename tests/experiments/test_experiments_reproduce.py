@@ -37,11 +37,23 @@ def test_cartpole_runs_reproduce(method: str) -> None:
     assert np.allclose(again["probe_q"], rec["probe_q"], rtol=0, atol=1e-12)
 
 
-def test_prosthesis_run_reproduces() -> None:
+@pytest.mark.parametrize("method", ["ks-init+guided", "model+guard"])
+def test_cartpole_knowledge_mode_runs_reproduce(method: str) -> None:
+    from rlks_ros.experiments.cartpole import run_one
+
+    records, meta = _load("cartpole_modes")
+    rec = _shortest(records, "cartpole", method)
+    again = run_one(rec["method"], rec["alpha0"], rec["target"], rec["run"], rec["seed"], meta["config"])
+    assert again["trial_lengths"] == rec["trial_lengths"]
+    assert again.get("guard_tripped_at") == rec.get("guard_tripped_at")
+
+
+@pytest.mark.parametrize("method", ["rlks", "ks-init", "model"])
+def test_prosthesis_run_reproduces(method: str) -> None:
     from rlks_ros.experiments.prosthesis import run_one
 
     records, meta = _load("prosthesis")
-    rec = _shortest(records, "prosthesis", "rlks")
+    rec = _shortest(records, "prosthesis", method)
     again = run_one(rec["method"], rec["alpha0"], rec["target"], rec["run"], rec["seed"], meta["config"])
     assert again["samples"] == rec["samples"]
     assert again["in_tolerance_phases"] == rec["in_tolerance_phases"]
@@ -52,9 +64,16 @@ def test_gridworld_run_reproduces() -> None:
     from rlks_ros.experiments import gridworld as gw
 
     records, meta = _load("gridworld")
-    rec = next(r for r in records if r["method"] == "rlks" and r["target"] == "wind")
-    pair = gw.select_pair("wind", gw.GridworldConfig(**meta["config"]), max(meta["args"]["alphas"]),
+    pair = gw.select_pair("size", gw.GridworldConfig(**meta["config"]), max(meta["args"]["alphas"]),
                           meta["args"]["seed"])
-    again = gw.run_one(rec["method"], rec["alpha0"], rec["target"], rec["run"], rec["seed"], meta["config"],
-                       pair)
-    assert again["curve"] == rec["curve"]
+    wrong = gw.wrong_jobs(meta["args"]["alphas"], ["size"], 1, meta["args"]["seed"],
+                          gw.GridworldConfig(**meta["config"]), {"size": pair})
+    for method, knowledge, job_pair in (("rlks", "source", gw._pair_for_job(pair)),
+                                        ("ks-guided", "source", gw._pair_for_job(pair)),
+                                        ("ks-init+guard", "wrong", wrong[0]["pair"])):
+        rec = next(r for r in records if r["method"] == method and r["target"] == "size"
+                   and r["knowledge"] == knowledge)
+        again = gw.run_one(rec["method"], rec["alpha0"], rec["target"], rec["run"], rec["seed"],
+                           meta["config"], job_pair)
+        assert again["curve"] == rec["curve"]
+        assert again["guard_tripped_at"] == rec["guard_tripped_at"]

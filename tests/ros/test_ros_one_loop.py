@@ -21,7 +21,7 @@ def test_experiment_path_and_node_path_send_identical_commands(tmp_path):
     kn = synthetic_knowledge(5)
     path = tmp_path / "node_path.mcap"
     cycles = 40
-    cfg = SessionConfig(target_weight=0.09, cycles=cycles, seed=3, init_noise=0.2, bag=str(path),
+    cfg = SessionConfig(mode="rlks", target_weight=0.09, cycles=cycles, seed=3, init_noise=0.2, bag=str(path),
                         stop_on_success=False, knowledge_timeout=10.0)
     run_session(cfg, domain_id=domain_id(), knowledge=kn, out=io.StringIO().write, progress=False)
     applied = [impedance_from_msg(m.message) for m in bag.read_messages(path, "/applied_impedance")]

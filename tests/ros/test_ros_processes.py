@@ -98,7 +98,8 @@ def test_gait_sim_and_tuner_as_separate_processes_in_a_namespace(processes, ros_
 def test_a_killed_session_leaves_a_readable_bag(processes, tmp_path):
     kn = synthetic_knowledge(5).save(tmp_path / "k.npz")
     path = tmp_path / "killed.mcap"
-    p = processes([sys.executable, "-m", "rlks_ros.cli", "session", "--cycles", "100000", "--knowledge",
+    p = processes([sys.executable, "-m", "rlks_ros.cli", "session", "--mode", "rlks", "--cycles", "100000",
+                   "--knowledge",
                    str(kn), "--bag", str(path), "--quiet", "--no-stop-on-success"], "session")
     deadline = time.monotonic() + 40
     seen = 0

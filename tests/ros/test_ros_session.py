@@ -22,6 +22,7 @@ from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
 from rlks_ros.replay import read_metadata, replay, retune
 from rlks_ros.safety import SafetyEnvelope
 from rlks_ros.session import SESSION_TOPICS, SessionConfig, bag_path, run_session
+from rlks_ros.tuning.learner import PRODUCT_MODE
 from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
 CYCLES = 15
@@ -37,8 +38,8 @@ def session_bag(tmp_path_factory, knowledge_file):
     """One recorded session for the tests below (its own context, as `rlks session` runs)."""
     path = tmp_path_factory.mktemp("session") / "s.mcap"
     out = io.StringIO()
-    result = run_session(SessionConfig(cycles=CYCLES, knowledge=str(knowledge_file), bag=str(path),
-                                       stop_on_success=False, seed=1),
+    result = run_session(SessionConfig(mode="rlks", cycles=CYCLES, knowledge=str(knowledge_file),
+                                       bag=str(path), stop_on_success=False, seed=1),
                          domain_id=domain_id(), out=out.write)
     return path, result, out.getvalue()
 
@@ -121,7 +122,8 @@ def test_step_mode_with_an_operator(tmp_path, knowledge_file):
         return len(answers) % 3 != 0  # reject every third command
 
     path = tmp_path / "step.mcap"
-    result = run_session(SessionConfig(cycles=7, knowledge=str(knowledge_file), bag=str(path), step=True,
+    result = run_session(SessionConfig(mode="rlks", cycles=7, knowledge=str(knowledge_file), bag=str(path),
+                                       step=True,
                                        stop_on_success=False), domain_id=domain_id(), approver=operator,
                          out=io.StringIO().write)
     assert result.cycles == 7 and len(answers) >= 7
@@ -170,16 +172,20 @@ def test_bag_names():
 
 
 def test_the_embedded_default_session_reaches_success(tmp_path):
-    """`make run`: the default session (knowledge simulated from the 0.10 source subject, target
-    0.08, RL-KS alpha0 0.8, seed 0) tunes all four phases into tolerance and leaves a readable bag."""
+    """`make run`: the default session (the coupled F_s from 50 simulated cycles of the 0.10 source
+    subject, target 0.08, the product's mode, seed 0) tunes all four phases into tolerance, leaves a
+    readable bag, and a retune of it sends the same commands."""
     path = tmp_path / "default.mcap"
     out = io.StringIO()
     result = run_session(SessionConfig(bag=str(path)), domain_id=domain_id(), out=out.write)
     assert result.success, out.getvalue()[-2000:]
+    assert result.mode == PRODUCT_MODE and f"mode {PRODUCT_MODE}" in out.getvalue()
+    report = retune(path)
+    assert report.identical, report.format()
     assert result.cycles_to_success is not None and result.cycles_to_success <= 200
     # success needs 7 of the last 10 cycles in tolerance, so the last one is at least near it
     assert np.all(np.abs(result.final_errors) < [np.radians(2.0), 0.04])
-    assert result.knowledge_cycles > 0
+    assert result.knowledge_version  # ks-init: the knowledge is in the initial weights, not in queries
     summary = bag.info(path)
     counts = {t["topic"]: t["message_count"] for t in summary["topics"]}
     assert counts["/gait_features"] >= result.cycles

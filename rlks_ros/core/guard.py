@@ -1,0 +1,109 @@
+"""A negative-transfer guard: a sequential test of whether the source knowledge fits the target.
+
+The knowledge makes a prediction about every transition the learner sees on the target: a
+Q-table predicts its own Bellman residual (zero for the task it was learned on, up to its
+convergence), a dynamics model F_s predicts the next state. The guard accumulates how much
+worse that prediction is on the target than on the source (one-sided CUSUM, Page 1954):
+
+    S_k = max(0, S_{k-1} + e_k - m),    knowledge judged wrong once S_k > h,
+
+with e_k the target's residual at step k, m the residual's mean on the source's own data (the
+level at which the knowledge is "as right as it ever was"), and h the evidence needed, in the
+residual's units. Once tripped it stays tripped: the learner turns its knowledge off (alpha_i =
+0) and continues as plain RL. With knowledge that fits, S_k stays near 0; with wrong knowledge it
+grows by about (e - m) per step and trips after h / (e - m) steps.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["NegativeTransferGuard", "unexplained_share", "MODEL_ALLOWANCE", "MODEL_THRESHOLD", "MODEL_CAP"]
+
+MODEL_ALLOWANCE = 0.5
+"""m for a dynamics model's `unexplained_share`: a step counts as evidence against F_s once F_s
+misses more than half of a typical source step."""
+MODEL_THRESHOLD = 5.0
+"""h for `unexplained_share`: ten steps' worth of that much excess."""
+MODEL_CAP = 2.5
+"""Largest `unexplained_share` one step counts with: a model whose effects are the wrong way round
+misses two to four typical steps and trips in three steps; a single stumble cannot trip it."""
+
+
+@dataclass
+class NegativeTransferGuard:
+    """One-sided CUSUM on the knowledge's residual on the target (see the module text)."""
+
+    reference: float
+    """m: the residual's mean on the source's own data."""
+    threshold: float
+    """h: accumulated excess residual at which the knowledge is judged wrong."""
+    cap: float | None = None
+    """Largest residual one step counts with (None: no limit): with a cap below m + h no single
+    outlier (a stumble, a sensor glitch) can trip the guard; it takes several bad steps in a row."""
+    statistic: float = field(default=0.0, init=False)
+    """S_k."""
+    steps: int = field(default=0, init=False)
+    """Residuals seen."""
+    tripped_at: int | None = field(default=None, init=False)
+    """The step at which S_k first exceeded h (None while the knowledge is trusted)."""
+
+    def __post_init__(self) -> None:
+        for name in ("reference", "threshold"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"NegativeTransferGuard.{name} = {v!r} is not allowed: "
+                                 "it must be finite and >= 0")
+        if self.threshold == 0.0:
+            raise ValueError("NegativeTransferGuard.threshold = 0 is not allowed: it must be > 0")
+        if self.cap is not None and not (math.isfinite(self.cap) and self.cap > self.reference):
+            raise ValueError(f"NegativeTransferGuard.cap = {self.cap!r} is not allowed: it must be finite "
+                             f"and above the reference {self.reference!r}")
+
+    @property
+    def tripped(self) -> bool:
+        return self.tripped_at is not None
+
+    def update(self, residual: float) -> bool:
+        """Add one residual e_k >= 0; returns True while the knowledge is still trusted.
+
+        A non-finite residual counts as wrong knowledge (the prediction failed outright)."""
+        if self.tripped:
+            return False
+        self.steps += 1
+        r = float(residual)
+        if not math.isfinite(r):
+            self.statistic = math.inf
+        else:
+            if r < 0.0:
+                raise ValueError(f"residual = {r!r} is not allowed: it must be >= 0 (a magnitude)")
+            if self.cap is not None:
+                r = min(r, self.cap)
+            self.statistic = max(0.0, self.statistic + r - self.reference)
+        if self.statistic > self.threshold:
+            self.tripped_at = self.steps
+            return False
+        return True
+
+
+def unexplained_share(residual: np.ndarray, change_moment: np.ndarray, weights: np.ndarray) -> float:
+    """How much of a typical source step a dynamics model F_s missed on one observed step:
+
+        e = sum_j w_j r_j^2 / sum_j w_j m_j
+
+    with r = x' - F_s(x, u) the residual of the step, m the mean of (x' - x)^2 over F_s's source
+    samples (`LinearDynamics.change_moment`) and w the weight of each state dimension. Averaged over
+    the source's own samples e is the fit's unexplained share 1 - R^2; a model that predicts no
+    change misses about 1, one whose effects are the wrong way round 2 to 4. The guard's residual
+    for dynamics models (cart-pole, prosthesis)."""
+    r = np.asarray(residual, dtype=np.float64).reshape(-1)
+    m = np.asarray(change_moment, dtype=np.float64).reshape(-1)
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+    den = float(np.sum(w * m))
+    num = float(np.sum(w * r * r))
+    if not den > 0.0:
+        raise ValueError(f"the typical source step has size {den!r}: the model's change_moment must be > 0")
+    return num / den

@@ -1,0 +1,175 @@
+"""The coupled source model of the prosthesis and the model-based tuner that uses it directly.
+
+Knowledge (eqs. 21-22 on the whole task): one least-squares F_s for all four phases together,
+
+    x_{k+1} = F_s(x_k, u_k) = x_k + J u_k,     x in R^8 (4 phases x 2 errors), u in R^12,
+
+fitted on the source subject's cycles under random adjustments (`rlks_ros.prosthesis_knowledge`).
+The state coefficient is held at the identity (`LinearDynamics.fit(incremental=True)`): the plant is
+static, so the next errors depend on the state only through where the adjustments have taken the
+impedance. Unlike the paper's per-phase F_s, J has the cross terms: a stance parameter moves a swing
+feature, a swing parameter the stance duration.
+
+`ModelTuner` (mode ``model``, the baseline without RL): damped Gauss-Newton on F_s each cycle,
+
+    u = clip(-(J_W^T J_W + lambda I)^-1 J_W^T W (x + c), -1, 1),  J_W = W J,
+
+with W the errors in units of their tolerance (failure bound / tolerance per feature), so every
+feature counts by how far it is from its tolerance. It has the learners' interface, so the one loop
+drives it with the same envelope, failure handling and success rule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from rlks_ros.contract import N_PHASES, FeatureSpec
+from rlks_ros.core.dynamics import LinearDynamics
+
+from .task import RESTARTS, TaskConfig, adjust_impedance, stage_cost
+
+__all__ = ["STATE_DIM", "ACTION_DIM", "tolerance_weights", "gauss_newton", "ModelTunerConfig",
+           "ModelTuner", "check_coupled"]
+
+STATE_DIM = 2 * N_PHASES
+ACTION_DIM = 3 * N_PHASES
+
+
+def check_coupled(model: Any) -> LinearDynamics:
+    """The model as a coupled (8 -> 8, 12 actions) linear F_s, or ValueError saying what it is."""
+    dims = (getattr(model, "state_dim", "?"), getattr(model, "action_dim", "?"))
+    if not isinstance(model, LinearDynamics) or dims != (STATE_DIM, ACTION_DIM):
+        raise ValueError(f"the coupled knowledge needs a linear F_s with state 8 and action 12, got "
+                         f"{type(model).__name__} with {dims}")
+    return model
+
+
+def tolerance_weights(spec: FeatureSpec) -> np.ndarray:
+    """(8,) factors that turn the normalised state into errors in units of their tolerance."""
+    return (spec.failure_bounds / spec.tolerances).reshape(-1)
+
+
+def gauss_newton(model: LinearDynamics, x: np.ndarray, weights: np.ndarray, damping: float,
+                 lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> np.ndarray:
+    """The damped Gauss-Newton adjustment (4, 3) that drives F_s(x, u) toward 0 (module docstring):
+    min ||W (x + J u + c)||^2 + lambda ||u||^2 over the box lower <= u <= upper (default [-1, 1];
+    the loop passes the box that also keeps the impedance inside the safety bounds), solved as a
+    bounded linear least-squares problem (`scipy.optimize.lsq_linear`)."""
+    e = np.asarray(x, dtype=np.float64).reshape(STATE_DIM)
+    jw = model.B * weights[:, None]
+    r = weights * (e + model.c)
+    lo = np.full(ACTION_DIM, -1.0) if lower is None else np.asarray(lower, dtype=np.float64).reshape(-1)
+    hi = np.full(ACTION_DIM, 1.0) if upper is None else np.asarray(upper, dtype=np.float64).reshape(-1)
+    lo, hi = np.minimum(lo, hi - 1e-12), np.maximum(hi, lo + 1e-12)  # a box with room
+    a = np.vstack([jw, np.sqrt(damping) * np.eye(ACTION_DIM)])
+    b = np.concatenate([-r, np.zeros(ACTION_DIM)])
+    u = lsq_linear(a, b, bounds=(lo, hi), method="bvls").x
+    return np.clip(u, lo, hi).reshape(N_PHASES, 3)
+
+
+@dataclass(frozen=True)
+class ModelTunerConfig:
+    """Settings of the model-based tuner."""
+
+    damping: float = 1.0
+    """lambda of the damped Gauss-Newton step (in squared tolerance units)."""
+    failure_damping: float = 4.0
+    """After a failed cycle lambda is multiplied by this, after a cycle that did not fail divided by
+    it again (down to `damping`): the Levenberg-Marquardt trust-region rule, so a step that failed
+    is not repeated as it was."""
+    restart: str = "last_safe"
+    """Where a trial restarts after a failure (`task.restart_impedance`)."""
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.damping) and self.damping > 0):
+            raise ValueError(f"ModelTunerConfig.damping = {self.damping!r} is not allowed: > 0")
+        if not (np.isfinite(self.failure_damping) and self.failure_damping >= 1):
+            raise ValueError(f"ModelTunerConfig.failure_damping = {self.failure_damping!r} is not "
+                             "allowed: >= 1")
+        if self.restart not in RESTARTS:
+            raise ValueError(f"ModelTunerConfig.restart = {self.restart!r} is not allowed: one of {RESTARTS}")
+
+
+class ModelTuner:
+    """Mode ``model``: Gauss-Newton on the coupled source model every cycle, no learning."""
+
+    mode = "model"
+    uses_knowledge = False
+    query_kind = "value"
+
+    def __init__(self, prescribed: np.ndarray, model: LinearDynamics, config: ModelTunerConfig | None = None,
+                 task: TaskConfig | None = None,
+                 bounds: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+        """``bounds``: (lower, upper) (4, 3) impedance bounds of the safety envelope, so a step is
+        never planned past them (None: only the action box)."""
+        self.config = config or ModelTunerConfig()
+        self.task = task or TaskConfig()
+        self.model = check_coupled(model)
+        self.prescribed = np.asarray(prescribed, dtype=np.float64).reshape(N_PHASES, 3)
+        self._w = tolerance_weights(self.task.spec)
+        self._steps = 0
+        self._in_trial = False
+        self.damping = self.config.damping
+        self.bounds = None if bounds is None else (np.asarray(bounds[0], dtype=np.float64),
+                                                   np.asarray(bounds[1], dtype=np.float64))
+        self.last: dict[str, Any] = {}
+
+    @property
+    def restart(self) -> str:
+        return self.config.restart
+
+    @property
+    def iteration(self) -> int:
+        return self._steps
+
+    @property
+    def in_trial(self) -> bool:
+        return self._in_trial
+
+    def stage_cost(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return stage_cost(x, u, self.task)
+
+    def adjust(self, impedance: np.ndarray, u: np.ndarray,
+               in_tolerance: np.ndarray | None = None) -> np.ndarray:
+        return adjust_impedance(impedance, u, self.prescribed, self.task.action_scale)
+
+    def _u(self, x: np.ndarray, impedance: np.ndarray | None) -> np.ndarray:
+        lo, hi = self._box(impedance)
+        self._u_last = gauss_newton(self.model, x, self._w, self.damping, lo, hi)
+        return self._u_last.copy()
+
+    def _box(self, impedance: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Steps that keep the impedance inside the safety bounds (within [-1, 1])."""
+        if impedance is None or self.bounds is None:
+            return np.full((N_PHASES, 3), -1.0), np.full((N_PHASES, 3), 1.0)
+        step = self.task.action_scale * np.abs(self.prescribed)
+        step[step == 0] = 1.0
+        imp = np.asarray(impedance, dtype=np.float64).reshape(N_PHASES, 3)
+        lower, upper = self.bounds
+        return (np.clip((lower - imp) / step, -1.0, 0.0), np.clip((upper - imp) / step, 0.0, 1.0))
+
+    def start(self, x0: np.ndarray, impedance: np.ndarray | None = None,
+              in_tolerance: np.ndarray | None = None) -> np.ndarray:
+        self._in_trial = True
+        return self._u(x0, impedance)
+
+    def query(self, x_next: np.ndarray, impedance: np.ndarray | None = None,
+              in_tolerance: np.ndarray | None = None) -> None:
+        return None
+
+    def complete(self, x_next: np.ndarray, failed: bool, knowledge_values: np.ndarray | None,
+                 failed_phases: np.ndarray | None = None, in_tolerance: np.ndarray | None = None,
+                 impedance: np.ndarray | None = None) -> np.ndarray:
+        self._steps += 1
+        cost = self.stage_cost(x_next, self._u_last)
+        self.last = {"cost": cost, "shaped_cost": cost, "alpha": 0.0, "knowledge_used": False}
+        f = self.config.failure_damping
+        self.damping = self.damping * f if failed else max(self.config.damping, self.damping / f)
+        if failed:
+            self._in_trial = False
+            return np.zeros((N_PHASES, 3))
+        return self._u(x_next, impedance)

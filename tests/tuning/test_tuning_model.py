@@ -1,0 +1,197 @@
+"""The coupled source model F_s, the model-based tuner, and the learner modes that use the model
+(ks-init, ks-guided), on toy linear plants (no simulator)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from rlks_ros.contract import FeatureSpec
+from rlks_ros.core.dynamics import LinearDynamics
+from rlks_ros.prosthesis_knowledge import fit_coupled_model
+from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig, _ModelGuide, mode_config
+from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop, run_tuning
+from rlks_ros.tuning.model import ModelTuner, check_coupled, gauss_newton, tolerance_weights
+
+P = np.array([[800.0, 5.0, 0.18], [800.0, 10.0, 0.17], [100.0, 3.0, 0.87], [110.0, 11.0, 0.17]])
+BOUNDS = FeatureSpec().failure_bounds
+FAST = {"init_states": 200, "init_epochs": 200}
+RNG = np.random.default_rng(0)
+J = 0.02 * RNG.normal(size=(8, 12))  # a step of 5 % moves an error by about 0.1 of its bound,
+for q in range(4):  # mostly through the phase's own parameters, as on the simulated subject
+    J[2 * q:2 * q + 2, 3 * q:3 * q + 3] += np.array([[-0.12, 0.03, 0.09], [0.03, -0.09, 0.0]])
+
+
+def true_model() -> LinearDynamics:
+    return LinearDynamics(np.hstack([np.eye(8), J, np.zeros((8, 1))]), 8, 12)
+
+
+def toy_plant(target: np.ndarray):
+    """Errors linear in the impedance offset from `target`, in steps of 5 % of |prescribed|."""
+    def plant(imp: np.ndarray) -> FeatureSample:
+        plant.k += 1
+        off = ((imp - target) / (0.05 * np.abs(P))).reshape(12)
+        return FeatureSample(plant.k, (off @ J.T).reshape(4, 2) * BOUNDS, False, "")
+    plant.k = 0
+    return plant
+
+
+def test_incremental_fit_recovers_the_coupled_model() -> None:
+    rng = np.random.default_rng(1)
+    X = rng.uniform(-0.5, 0.5, (60, 4, 2))
+    U = rng.uniform(-1, 1, (60, 4, 3))
+    Xn = X + (U.reshape(60, 12) @ J.T).reshape(60, 4, 2)
+    m = fit_coupled_model(X, U, Xn, ridge=0.0)
+    assert np.allclose(m.B, J, atol=1e-10) and np.array_equal(m.A, np.eye(8)) and not m.c.any()
+    assert check_coupled(m) is m
+    with pytest.raises(ValueError, match="too few"):
+        fit_coupled_model(X[:5], U[:5], Xn[:5])
+    with pytest.raises(ValueError, match="linear F_s with state 8"):
+        check_coupled(LinearDynamics(np.zeros((2, 6)), 2, 3))
+
+
+def test_gauss_newton_solves_the_model_inside_its_box() -> None:
+    m = true_model()
+    w = tolerance_weights(FeatureSpec())
+    u_true = np.random.default_rng(2).uniform(-0.5, 0.5, 12)
+    x = -(J @ u_true)  # errors that u_true (among others: 12 actions, 8 errors) cancels
+    u = gauss_newton(m, x, w, damping=1e-9).reshape(12)
+    assert np.allclose(x + J @ u, 0.0, atol=1e-6) and np.linalg.norm(u) <= np.linalg.norm(u_true)
+    lo, hi = np.full(12, -0.1), np.full(12, 0.2)
+    u = gauss_newton(m, x, w, damping=1e-3, lower=lo, upper=hi).reshape(12)
+    assert np.all(u >= lo - 1e-12) and np.all(u <= hi + 1e-12)
+
+
+def test_the_model_tuner_tunes_a_plant_its_model_describes() -> None:
+    loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model")), model=true_model())
+    tuner = loop.tuner
+    assert isinstance(tuner, ModelTuner) and tuner.bounds is not None
+    plant = toy_plant(P * 1.1)
+    loop.set_initial(P)
+    out = run_tuning(loop, plant, plant(P), max_cycles=60)
+    assert out.success and out.cycles <= 12 and out.trials == 1
+    assert tuner.last["knowledge_used"] is False and loop.uses_knowledge is False
+
+
+def test_mode_config() -> None:
+    base = TunerConfig()
+    assert mode_config(base, "naive").alpha0 is None
+    assert mode_config(base, "pbrs", 0.5).shaping == "pbrs"
+    ks = mode_config(base, "ks-init+guided", 0.8)
+    assert ks.knowledge_use == "init+guided" and ks.full_state and ks.dhdp.state_dim == 8
+    assert mode_config(base, "model").knowledge_use == "model"
+    with pytest.raises(ValueError, match="mode = 'magic' is not allowed"):
+        mode_config(base, "magic")
+    with pytest.raises(ValueError, match="no learner"):
+        ImpedanceTuner(P, mode_config(base, "model"), seed=0)
+    with pytest.raises(ValueError, match="needs the coupled source model"):
+        TuningLoop(P, LoopConfig(learner=mode_config(base, "model")))
+    with pytest.raises(ValueError, match="coupled source model"):
+        ImpedanceTuner(P, mode_config(base, "ks-guided"), seed=0)
+
+
+def test_ks_init_starts_the_actors_at_the_models_policy() -> None:
+    cfg = replace(mode_config(TunerConfig(), "ks-init", 0.8), exploration=0.0, **FAST)
+    t = ImpedanceTuner(P, cfg, seed=0, model=true_model())
+    x = np.random.default_rng(3).uniform(-0.3, 0.3, (20, 8))
+    teach = t.teacher(x)
+    acts = np.stack([t.start(xi.reshape(4, 2), P) for xi in x])
+    assert not t.uses_knowledge  # no server queries: the knowledge is in the weights
+    naive = ImpedanceTuner(P, replace(cfg, alpha0=None), seed=0)
+    naive_err = np.mean(np.abs(np.stack([naive.start(xi.reshape(4, 2), P) for xi in x]) - teach))
+    assert np.mean(np.abs(acts - teach)) < 0.35 * naive_err
+
+
+def test_the_guide_is_the_gradient_of_the_models_knowledge() -> None:
+    cfg = mode_config(TunerConfig(), "ks-guided", 0.8)
+    t = ImpedanceTuner(P, cfg, seed=1, model=true_model())
+    guide = _ModelGuide(t, 1.0)
+    x = np.random.default_rng(4).uniform(-0.4, 0.4, (3, 8))
+    states = np.tile(x[None], (4, 1, 1))
+    H, h = guide.terms(states)
+    u = t.agent.act(states)  # (4, 3, 3)
+    u_all = u.transpose(1, 0, 2).reshape(3, 12)
+    eps = 1e-6
+    for p in range(4):
+        grad = H[p] @ u[p].T + h[p].T  # (3 actions, 3 states)
+        for j in range(3):
+            du = np.zeros(12)
+            du[3 * p + j] = eps
+            num = (t.model_value(x, u_all + du) - t.model_value(x, u_all - du)) / (2 * eps)
+            assert np.allclose(grad[j], num, rtol=1e-5, atol=1e-7)
+
+
+def test_a_ks_guided_learner_tunes_the_toy_plant() -> None:
+    cfg = replace(mode_config(TunerConfig(), "ks-init+guided", 0.8), **FAST)
+    t = ImpedanceTuner(P, cfg, seed=2, model=true_model())
+    loop = TuningLoop(P, LoopConfig(learner=cfg, seed=2), tuner=t)
+    plant = toy_plant(P * 1.1)
+    loop.set_initial(P)
+    out = run_tuning(loop, plant, plant(P), max_cycles=100)
+    assert out.success and out.cycles <= 40
+
+
+# --------------------------------------------------------------------------- negative-transfer guard
+def _guarded(model: LinearDynamics, mode: str = "model") -> TuningLoop:
+    cfg = LoopConfig(learner=mode_config(TunerConfig(**FAST), mode), guard=True,
+                     fallback=mode_config(TunerConfig(), "naive"))
+    return TuningLoop(P, cfg, model=model)
+
+
+def test_the_guard_keeps_a_model_that_predicts_the_plant() -> None:
+    model = LinearDynamics(true_model().weights, 8, 12, change_moment=np.full(8, 0.01))
+    loop = _guarded(model)
+    plant = toy_plant(P * 1.1)
+    loop.set_initial(P)
+    out = run_tuning(loop, plant, plant(P), max_cycles=60)
+    assert out.success and isinstance(loop.tuner, ModelTuner)
+    assert loop.guard is not None and not loop.guard.tripped and loop.guard.steps >= 5
+
+
+@pytest.mark.parametrize("mode", ["model", "ks-init"])
+def test_the_guard_drops_a_model_whose_predictions_fail(mode: str) -> None:
+    wrong = LinearDynamics(np.hstack([np.eye(8), -J, np.zeros((8, 1))]), 8, 12,
+                           change_moment=np.full(8, 0.01))  # every effect the wrong way round
+    loop = _guarded(wrong, mode)
+    plant = toy_plant(P * 1.1)
+    sample = plant(P)
+    loop.set_initial(P)
+    notes = []
+    for _ in range(15):
+        d = loop.handle(sample)
+        notes.append(d.message)
+        assert np.all(d.command >= loop.safety.lower - 1e-9) and np.all(d.command <= loop.safety.upper + 1e-9)
+        sample = plant(d.command)
+    assert loop.guard is not None and loop.guard.tripped and loop.guard.tripped_at <= 3
+    assert isinstance(loop.tuner, ImpedanceTuner) and loop.tuner.model is None
+    assert loop.tuner.config == loop.config.fallback
+    assert any("guard" in n for n in notes) and loop.trial == 2
+
+
+def test_the_guard_needs_a_fallback_and_the_coupled_model() -> None:
+    with pytest.raises(ValueError, match="fallback"):
+        LoopConfig(guard=True)
+    cfg = LoopConfig(learner=mode_config(TunerConfig(), "rlks"), guard=True,
+                     fallback=mode_config(TunerConfig(), "naive"))
+    with pytest.raises(ValueError, match="coupled source model"):
+        TuningLoop(P, cfg)
+    noiseless = LinearDynamics(true_model().weights, 8, 12)
+    with pytest.raises(ValueError, match="change_moment"):
+        _guarded(noiseless)
+
+
+def test_fit_records_the_prediction_variance_and_the_step_size() -> None:
+    rng = np.random.default_rng(5)
+    X = rng.uniform(-0.5, 0.5, (200, 4, 2))
+    U = rng.uniform(-1, 1, (200, 4, 3))
+    Xn = X + (U.reshape(200, 12) @ J.T).reshape(200, 4, 2) + rng.normal(0, 0.01, (200, 4, 2))
+    m = fit_coupled_model(X, U, Xn)
+    assert m.prediction_variance is not None and m.change_moment is not None
+    assert np.allclose(m.prediction_variance, 1e-4, rtol=0.35)
+    assert np.allclose(m.change_moment, np.mean((Xn - X).reshape(200, 8) ** 2, axis=0))
+    meta, arrays = m.to_arrays()
+    again = LinearDynamics.from_arrays(meta, arrays)
+    assert np.array_equal(again.prediction_variance, m.prediction_variance)
+    assert np.array_equal(again.change_moment, m.change_moment)
