@@ -137,8 +137,10 @@ def learn_source(task: GridworldTask, cfg: GridworldConfig, seed: int) -> QTable
 
 
 def residual_level(task: GridworldTask, table: np.ndarray, cfg: GridworldConfig, seed: int) -> float:
-    """Mean episode residual (`episode_residual`) of a source table over epsilon-greedy episodes of
-    that table on its own task, without learning: the guard's reference m, from the source alone."""
+    """The guard's reference m, from the source alone: mean + one standard deviation of the episode
+    residual (`episode_residual`) of a source table over epsilon-greedy episodes of that table on
+    its own task, without learning. (A reference at the mean alone lets the CUSUM of knowledge that
+    fits random-walk up to any threshold; one standard deviation above it, it stays near 0.)"""
     env = WindyGridworldEnv(task)
     agent = TabularAgent(task.n_states, 4, cfg.tabular(), np.random.default_rng(seed), q_init=table)
     env.reset(seed=seed)
@@ -146,7 +148,7 @@ def residual_level(task: GridworldTask, table: np.ndarray, cfg: GridworldConfig,
     for _ in range(cfg.reference_episodes):
         out = agent.run_episode(env, learn=False)
         res.append(episode_residual(table, task.index(task.start), out["discounted_cost"]))
-    return float(np.mean(res))
+    return float(np.mean(res) + np.std(res))
 
 
 def moved_goal_task(task: GridworldTask) -> GridworldTask:

@@ -90,9 +90,18 @@ def test_bench_cartpole_writes_its_numbers(tmp_path: Path) -> None:
     assert p.returncode == 0, p.stderr
     res = json.loads((out / "bench_cartpole.json").read_text())
     assert res["targets"] == [0.5]
-    assert res["agent_step_us_naive"] > 0 and res["agent_step_us_rlks_knowledge_active"] > 0
+    from rlks_ros.experiments.bench import STEP_MODES
+
+    assert set(res["agent_step_us"]) == set(STEP_MODES) and min(res["agent_step_us"].values()) > 0
     entry = res["per_target"][0]
     assert "ratio_rlks_0.8_to_naive_median" in entry and "success_rate_naive" in entry
+    # `bench steps` merges the per-mode times into the files and keeps what was there
+    p = rlks("bench", "steps", "--quick", "--out", str(out), timeout=600)
+    assert p.returncode == 0, p.stderr
+    res2 = json.loads((out / "bench_cartpole.json").read_text())
+    assert res2["per_target"] == res["per_target"] and res2["agent_step_us_ratio_to_naive"]["naive"] == 1.0
+    gait = json.loads((out / "bench_gait.json").read_text())
+    assert gait["tuner_step_ms"]["model"] > 0 and set(gait["tuner_step_ms"]) >= {"naive", "rlks", "ks-init"}
 
 
 @pytest.mark.parametrize("args, field", [
