@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["NegativeTransferGuard", "unexplained_share", "MODEL_ALLOWANCE", "MODEL_THRESHOLD", "MODEL_CAP"]
+__all__ = ["NegativeTransferGuard", "UnexplainedShare", "unexplained_share", "MODEL_ALLOWANCE",
+           "MODEL_THRESHOLD", "MODEL_CAP"]
 
 MODEL_ALLOWANCE = 0.5
 """m for a dynamics model's `unexplained_share`: a step counts as evidence against F_s once F_s
@@ -89,7 +90,7 @@ class NegativeTransferGuard:
         return True
 
 
-def unexplained_share(residual: np.ndarray, change_moment: np.ndarray, weights: np.ndarray) -> float:
+class UnexplainedShare:
     """How much of a typical source step a dynamics model F_s missed on one observed step:
 
         e = sum_j w_j r_j^2 / sum_j w_j m_j
@@ -98,12 +99,23 @@ def unexplained_share(residual: np.ndarray, change_moment: np.ndarray, weights: 
     samples (`LinearDynamics.change_moment`) and w the weight of each state dimension. Averaged over
     the source's own samples e is the fit's unexplained share 1 - R^2; a model that predicts no
     change misses about 1, one whose effects are the wrong way round 2 to 4. The guard's residual
-    for dynamics models (cart-pole, prosthesis)."""
-    r = np.asarray(residual, dtype=np.float64).reshape(-1)
-    m = np.asarray(change_moment, dtype=np.float64).reshape(-1)
-    w = np.asarray(weights, dtype=np.float64).reshape(-1)
-    den = float(np.sum(w * m))
-    num = float(np.sum(w * r * r))
-    if not den > 0.0:
-        raise ValueError(f"the typical source step has size {den!r}: the model's change_moment must be > 0")
-    return num / den
+    for dynamics models (cart-pole, prosthesis). The denominator is fixed at construction, so a
+    call costs one dot product (the cart-pole checks every 20 ms step)."""
+
+    def __init__(self, change_moment: np.ndarray, weights: np.ndarray) -> None:
+        m = np.asarray(change_moment, dtype=np.float64).reshape(-1)
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)
+        den = float(np.sum(w * m))
+        if not den > 0.0:
+            raise ValueError(f"the typical source step has size {den!r}: the model's change_moment "
+                             "must be > 0")
+        self._v = w / den
+
+    def __call__(self, residual: np.ndarray) -> float:
+        r = np.asarray(residual, dtype=np.float64).reshape(-1)
+        return float(self._v @ (r * r))
+
+
+def unexplained_share(residual: np.ndarray, change_moment: np.ndarray, weights: np.ndarray) -> float:
+    """`UnexplainedShare` for one step."""
+    return UnexplainedShare(change_moment, weights)(residual)

@@ -40,7 +40,7 @@ from rlks_ros.core.guard import (
     MODEL_CAP,
     MODEL_THRESHOLD,
     NegativeTransferGuard,
-    unexplained_share,
+    UnexplainedShare,
 )
 from rlks_ros.core.knowledge import FailureCost, ModelRolloutKnowledge
 from rlks_ros.core.lqr import LQRPolicy, lqr
@@ -204,7 +204,8 @@ class KnowledgeAgent:
         if fallback is not None:
             if model is None or model.change_moment is None:
                 raise ValueError("the guard needs the fitted F_s with its source step size (change_moment)")
-            self._w = 1.0 / np.square(STATE_SCALE)  # in units of the state box, as the networks see it
+            # errors in units of the state box, as the networks see them
+            self._share = UnexplainedShare(model.change_moment, 1.0 / np.square(STATE_SCALE))
             self.guard = NegativeTransferGuard(cfg.guard_allowance, cfg.guard_threshold, MODEL_CAP)
 
     @property
@@ -222,8 +223,7 @@ class KnowledgeAgent:
              terminal: np.ndarray) -> np.ndarray:
         if self.guard is not None and not self.guard.tripped and not bool(terminal[0]):
             assert self._model is not None
-            e = unexplained_share(x_next - self._model.predict_unchecked(x, u), self._model.change_moment,
-                                  self._w)
+            e = self._share(x_next - self._model.predict_unchecked(x, u))
             if not self.guard.update(e):
                 self.agent, self.guide = self._fallback(), None  # learns from this step on
         if self.guide is not None:

@@ -37,11 +37,13 @@ def test_cartpole_runs_reproduce(method: str) -> None:
     assert np.allclose(again["probe_q"], rec["probe_q"], rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("method", ["ks-init+guided", "model+guard"])
-def test_cartpole_knowledge_mode_runs_reproduce(method: str) -> None:
+@pytest.mark.parametrize("folder, method", [("cartpole_modes", "ks-init+guided"),
+                                            ("cartpole_modes", "model+guard"),
+                                            ("cartpole_wrong_knowledge", "model+guard")])
+def test_cartpole_knowledge_mode_runs_reproduce(folder: str, method: str) -> None:
     from rlks_ros.experiments.cartpole import run_one
 
-    records, meta = _load("cartpole_modes")
+    records, meta = _load(folder)
     rec = _shortest(records, "cartpole", method)
     again = run_one(rec["method"], rec["alpha0"], rec["target"], rec["run"], rec["seed"], meta["config"])
     assert again["trial_lengths"] == rec["trial_lengths"]
