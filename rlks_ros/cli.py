@@ -83,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the learner's settings: fixed (default) or paper (the paper-literal dHDP)")
     pr.add_argument("--source-weight", type=float, default=None,
                     help="body weight of the source subject whose knowledge is used (default 0.10)")
+    pr.add_argument("--shift-source-phases", type=int, default=0, metavar="N",
+                    help="deliberately wrong knowledge: the source's steps logged with their phases "
+                         "shifted by N")
 
     ab = esub.add_parser("ablation", help="the prosthesis learner from the paper's to the fixed one, "
                          "one fix at a time, on the source and validation weights")
@@ -225,6 +228,8 @@ def _dispatch(args: argparse.Namespace) -> int:
             if not 0.05 <= t <= 0.15:
                 raise ValueError(f"--targets: body weight {t!r} is not allowed: use 0.05 .. 0.15")
         runs = 1 if args.quick and args.runs == 10 else args.runs
+        if args.shift_source_phases % 4:
+            cfg = replace(cfg, source_phase_shift=int(args.shift_source_phases % 4))
         if args.source_weight is not None:
             if not 0.05 <= args.source_weight <= 0.15:
                 raise ValueError(f"--source-weight = {args.source_weight!r} is not allowed: use 0.05 .. 0.15")

@@ -64,6 +64,10 @@ class ProsthesisConfig:
     """alpha_0 of the potential-shaping baseline's schedule."""
     model_ridge: float = 1e-3
     """Ridge penalty of the coupled F_s's least-squares fit (on the 12 step coefficients)."""
+    source_phase_shift: int = 0
+    """Deliberately wrong knowledge, for the guard: the source's steps are logged with their phases
+    shifted by this many (phase p's adjustments recorded as phase p + shift's), as knowledge from a
+    device with another phase order would be. 0: the knowledge as it is."""
     ks_alpha0: float = 0.8
     """alpha_0 of the ks-* modes (the weight of the model's knowledge, decaying as alpha_0^(i+1)).
     The model baseline uses the learner's `teacher_damping` as its lambda."""
@@ -151,6 +155,8 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     if method in ("rlks", "pbrs", "qinit") + MODEL_MODES:
         X, U, Xn = collect_source_samples(cfg.source_weight, cfg.source_samples, src_seed,
                                           {"init_noise": cfg.init_noise})
+        if cfg.source_phase_shift:
+            U = np.roll(U, cfg.source_phase_shift, axis=1)
         if method in MODEL_MODES:
             model = fit_coupled_model(X, U, Xn, ridge=cfg.model_ridge)
         else:

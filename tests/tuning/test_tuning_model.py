@@ -195,3 +195,16 @@ def test_fit_records_the_prediction_variance_and_the_step_size() -> None:
     again = LinearDynamics.from_arrays(meta, arrays)
     assert np.array_equal(again.prediction_variance, m.prediction_variance)
     assert np.array_equal(again.change_moment, m.change_moment)
+
+
+def test_shifted_source_phases_give_the_same_model_with_its_phases_relabelled() -> None:
+    """The prosthesis experiment's deliberately wrong knowledge (`source_phase_shift`): the same
+    fit, with phase p's three step columns moved to phase p + 1."""
+    rng = np.random.default_rng(7)
+    X = rng.uniform(-0.5, 0.5, (40, 4, 2))
+    U = rng.uniform(-1, 1, (40, 4, 3))
+    Xn = X + (U.reshape(40, 12) @ J.T).reshape(40, 4, 2) + rng.normal(0, 0.01, (40, 4, 2))
+    right = fit_coupled_model(X, U, Xn)
+    wrong = fit_coupled_model(X, np.roll(U, 1, axis=1), Xn)
+    assert np.allclose(np.roll(wrong.B.reshape(8, 4, 3), -1, axis=1).reshape(8, 12), right.B, atol=1e-10)
+    assert not np.allclose(wrong.B, right.B, atol=1e-3)
