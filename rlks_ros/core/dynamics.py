@@ -134,12 +134,12 @@ class LinearDynamics(DynamicsModel):
             w = np.hstack([w, np.zeros((n, 1))])
         if incremental:
             w = np.hstack([np.eye(n), w])
+        model = cls(w, n, m, change_moment=np.mean((x_next - x) ** 2, axis=0))
         N, p = x.shape[0], phi.shape[1]
-        var = None
         if N > p:
-            rss = np.sum((x_next - (x @ w[:, :n].T + u @ w[:, n:n + m].T + w[:, -1])) ** 2, axis=0)
-            var = rss / (N - p) * (1.0 + p / N)
-        return cls(w, n, m, var, np.mean((x_next - x) ** 2, axis=0))
+            rss = np.sum((x_next - model.predict_unchecked(x, u)) ** 2, axis=0)
+            model.prediction_variance = rss / (N - p) * (1.0 + p / N)
+        return model
 
     @property
     def A(self) -> np.ndarray:

@@ -20,10 +20,13 @@ __all__ = ["LQRPolicy", "lqr"]
 
 @dataclass(frozen=True)
 class LQRPolicy:
-    """u = clip(-K x, low, high) with the Riccati solution P (the quadratic cost-to-go x' P x)."""
+    """u = clip(-K x, low, high) with the Riccati solution P (the quadratic cost-to-go x' P x) of the
+    weights Q (state) and R (action) it was solved for."""
 
     K: np.ndarray
     P: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
     low: float = -1.0
     high: float = 1.0
 
@@ -54,4 +57,4 @@ def lqr(A: np.ndarray, B: np.ndarray, state_weight: np.ndarray, action_weight: n
     g = np.sqrt(gamma)
     P = scipy.linalg.solve_discrete_are(g * A, g * B, Q, R)
     K = gamma * np.linalg.solve(R + gamma * B.T @ P @ B, B.T @ P @ A)
-    return LQRPolicy(K=K, P=P, low=float(low), high=float(high))
+    return LQRPolicy(K=K, P=P, Q=Q, R=R, low=float(low), high=float(high))

@@ -12,7 +12,7 @@ import numpy as np
 from sim_nodes.cartpole import ContinuousCartPoleEnv
 
 from . import cartpole as cp
-from .common import Timer, console, default_workers, run_jobs, save_results, summary_rows
+from .common import Timer, console, default_workers, run_jobs, save_results, split_guard, summary_rows
 from .runner import median_ratio, quick_cartpole
 
 __all__ = ["bench_cartpole", "agent_step_time", "tuner_step_times", "bench_steps", "STEP_MODES"]
@@ -29,8 +29,6 @@ def agent_step_time(mode: str, steps: int = 5000, seed: int = 0) -> float:
 
     The knowledge is kept active on every step: alpha_i is held at alpha_0 (trials are not
     counted), so RL-KS includes an N = 100 model rollout per step and ks-guided its guide term."""
-    from .common import split_guard
-
     cfg = cp.CartPoleConfig()
     base, guarded = split_guard(mode)
     agent, _, _, _ = cp.make_agent(base, 0.8 if base == "rlks" else None, guarded, cfg, seed,
@@ -50,6 +48,15 @@ def agent_step_time(mode: str, steps: int = 5000, seed: int = 0) -> float:
             x, _ = env.reset()
             u = agent.start(x[None])
     return 1e6 * spent / n
+
+
+def agent_step_times(steps: int, seed: int = 0) -> dict[str, float]:
+    """`agent_step_time` of every mode in `STEP_MODES` (RL-KS, 25 x slower, over a quarter of the steps)."""
+    return {m: agent_step_time(m, steps // 4 if m == "rlks" else steps, seed) for m in STEP_MODES}
+
+
+def _ratios_to_naive(values: dict[str, float]) -> dict[str, float]:
+    return {m: v / values["naive"] for m, v in values.items()}
 
 
 def tuner_step_times(cycles: int = 40, seed: int = 0) -> dict[str, float]:
@@ -74,9 +81,9 @@ def tuner_step_times(cycles: int = 40, seed: int = 0) -> dict[str, float]:
             samples.append(FeatureSample(len(samples), np.asarray(c.errors), False, ""))
     out = {}
     for mode in ("naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model", "ks-init+guard"):
-        base = mode.removesuffix("+guard")
-        cfg = LoopConfig(learner=mode_config(TunerConfig(), base), seed=seed, guard=mode.endswith("+guard"),
-                         fallback=mode_config(TunerConfig(), "naive") if mode.endswith("+guard") else None)
+        base, guarded = split_guard(mode)
+        cfg = LoopConfig(learner=mode_config(TunerConfig(), base), seed=seed, guard=guarded,
+                         fallback=mode_config(TunerConfig(), "naive") if guarded else None)
         loop = TuningLoop(P, cfg, uses_knowledge=base == "rlks",
                           model=coupled if base not in ("naive", "rlks") else None)
         loop.warm_up()
@@ -116,8 +123,7 @@ def bench_cartpole(runs: int, seed: int, targets: list[float], out: Path, worker
     result = {
         "benchmark": "cartpole", "runs": runs, "seed": seed, "targets": targets, "workers": workers,
         "quick": quick, "per_target": per_target, "sweep_wall_time_s": sweep_s,
-        "agent_step_us": {m: agent_step_time(m, step_n // 4 if m == "rlks" else step_n, seed)
-                          for m in STEP_MODES},
+        "agent_step_us": agent_step_times(step_n, seed),
         "mean_step_us_in_sweep": float(np.mean([r["step_time_us"] for r in records])),
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -135,14 +141,14 @@ def bench_steps(out: Path, seed: int = 0, quick: bool = False) -> dict[str, Any]
     of those files are kept)."""
     out.mkdir(parents=True, exist_ok=True)
     step_n = 2000 if quick else 20000
-    agent = {m: agent_step_time(m, step_n // 4 if m == "rlks" else step_n, seed) for m in STEP_MODES}
+    agent = agent_step_times(step_n, seed)
     tuner = tuner_step_times(12 if quick else 40, seed)
     for name, key, values in (("bench_cartpole.json", "agent_step_us", agent),
                               ("bench_gait.json", "tuner_step_ms", tuner)):
         path = out / name
         data = json.loads(path.read_text()) if path.exists() else {}
         data[key] = values
-        data[key + "_ratio_to_naive"] = {m: v / values["naive"] for m, v in values.items()}
+        data[key + "_ratio_to_naive"] = _ratios_to_naive(values)
         path.write_text(json.dumps(data, indent=2) + "\n")
     result = {"agent_step_us": agent, "tuner_step_ms": tuner}
     console.print_json(json.dumps(result))
@@ -164,7 +170,7 @@ def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False) -> dict[s
     tuner = tuner_step_times(seed=0)
     (out / "bench_gait.json").write_text(json.dumps(
         {**speed, "tuner_step_ms": tuner,
-         "tuner_step_ms_ratio_to_naive": {m: v / tuner["naive"] for m, v in tuner.items()}}, indent=2) + "\n")
+         "tuner_step_ms_ratio_to_naive": _ratios_to_naive(tuner)}, indent=2) + "\n")
     console.print(f"gait: {speed['cycles_per_second']:.1f} cycles/s on one core "
                   f"({speed['real_time_factor']:.1f} x real time, dt {speed['dt']:.4f} s, "
                   f"{speed['failed_cycles']} failed of {speed['n_cycles']})")

@@ -154,17 +154,15 @@ class LQRGuide:
     pole at the failure angle (so Q_L is about 1 where the failure cost is 1). Quadratic in u:
     its gradient is H u + h."""
 
-    def __init__(self, model: LinearDynamics, policy: LQRPolicy, cfg: CartPoleConfig) -> None:
+    def __init__(self, model: LinearDynamics, policy: LQRPolicy) -> None:
         self.weight = 0.0
         self._A, self._B = model.A, model.B
-        R = np.eye(model.action_dim) * cfg.lqr_action_weight
         x_fail = np.zeros(model.state_dim)
         x_fail[0] = FAILURE_BOUNDS[0]
-        Qx = np.diag(1.0 / np.square(STATE_SCALE))
         xp = self._A @ x_fail
-        self._scale = float(x_fail @ Qx @ x_fail + xp @ policy.P @ xp)
+        self._scale = float(x_fail @ policy.Q @ x_fail + xp @ policy.P @ xp)
         self._P = policy.P / self._scale
-        self._H = 2.0 * (R / self._scale + self._B.T @ self._P @ self._B)
+        self._H = 2.0 * (policy.R / self._scale + self._B.T @ self._P @ self._B)
 
     def terms(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         states = np.asarray(states, dtype=np.float64)  # (B, K, n)
@@ -183,7 +181,7 @@ class _FixedPolicy:
         return self.policy(x0)
 
     def step(self, x: np.ndarray, u: np.ndarray, cost: np.ndarray, x_next: np.ndarray,
-             terminal: np.ndarray, guide: LQRGuide | None = None) -> np.ndarray:
+             terminal: np.ndarray) -> np.ndarray:
         return self.policy(x_next)
 
     def end_trial(self) -> None:
@@ -331,7 +329,7 @@ def make_agent(method: str, alpha0: float | None, guarded: bool, cfg: CartPoleCo
             q = cfg.ks_alpha0 * knowledge.value(X, U, teacher)
             extra["init_actor_mse"] = agent.fit_actor(X, u_t, epochs=cfg.init_epochs)
             extra["init_critic_mse"] = agent.fit_critic(X, U, q, epochs=cfg.init_epochs)
-        guide = LQRGuide(src["model"], teacher, cfg) if method in ("ks-guided", "ks-init+guided") else None
+        guide = LQRGuide(src["model"], teacher) if method in ("ks-guided", "ks-init+guided") else None
         fallback_seed = agent_seed  # the naive run's initial weights: knowledge off = naive from here
         agent = KnowledgeAgent(_FixedPolicy(teacher) if method == "model" else agent, cfg, guide,
                                src["model"],

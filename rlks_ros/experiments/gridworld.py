@@ -31,7 +31,7 @@ the target's optimal return; samples / episodes count steps / episodes up to tha
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -56,7 +56,7 @@ from sim_nodes.gridworld import (
     proportional_state_map,
 )
 
-from .common import expand_jobs, split_guard
+from .common import ALPHA_METHODS, expand_jobs, split_guard
 
 __all__ = ["GridworldConfig", "select_pair", "run_one", "TASK_CHANGES", "build_jobs", "METHODS_GRIDWORLD",
            "moved_goal_task"]
@@ -256,7 +256,7 @@ def run_one(method: str, alpha0: float | None, target: str, run: int, seed: int,
         kw["guide"], kw["guide_schedule"] = table, ks
     if base == "model":
         kw["q_init"] = table
-        tab = TabularConfig(lr=cfg.lr, gamma=cfg.gamma, epsilon=0.0, alpha_index="episode")
+        tab = replace(tab, epsilon=0.0)
     if guarded:
         kw["guard"] = NegativeTransferGuard(float(pair["guard_reference"]),
                                             cfg.guard_threshold * float(np.abs(table).max()))
@@ -274,7 +274,7 @@ def run_one(method: str, alpha0: float | None, target: str, run: int, seed: int,
     guard = agent.guard
     return {
         "experiment": "gridworld", "method": method,
-        "alpha0": alpha0 if base in ("rlks", "rlks-shuffled", "cost-scaled") else None, "target": target,
+        "alpha0": alpha0 if base in ALPHA_METHODS else None, "target": target,
         "run": run, "seed": seed, "success": hit is not None,
         "samples": int(np.sum(steps[: hit + 1])) if hit is not None else int(np.sum(steps)),
         "episodes": hit + 1 if hit is not None else cfg.episodes,

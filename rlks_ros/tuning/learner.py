@@ -240,6 +240,8 @@ class ImpedanceTuner:
         self.agent = DHDP(self.config.dhdp, n_agents=N_PHASES, seed=seed)
         self._noise = np.random.default_rng(np.random.SeedSequence([seed, 7]))
         self._qw = knowledge_weights(self.task)
+        guided = self.model is not None and "guided" in self.config.knowledge_use
+        self._guide = _ModelGuide(self, 0.0) if guided else None  # its weight follows alpha_i (`complete`)
         if self.model is not None and "init" in self.config.knowledge_use:
             self._init_from_model(np.random.default_rng(np.random.SeedSequence([seed, 13])))
         self._s: np.ndarray | None = None  # learner state of x_k
@@ -384,10 +386,10 @@ class ImpedanceTuner:
         learn_cost = np.asarray(shaped, dtype=np.float64)
         if c.failure_cost is not None:
             learn_cost = np.where(terminal, learn_cost + c.failure_cost, learn_cost)
-        guide = None
-        if self.model is not None and "guided" in c.knowledge_use:
+        guide = self._guide
+        if guide is not None:
             alpha = self.alpha()
-            guide = _ModelGuide(self, alpha / c.value_scale)
+            guide.weight = alpha / c.value_scale
         u_next = self.agent.update(self._s, self._u, learn_cost / c.value_scale, self._s_next, terminal,
                                    self._u_pre, shaping=(np.asarray(shaped) - cost) / c.value_scale,
                                    alpha=alpha, guide=guide)

@@ -362,7 +362,6 @@ class TuningLoop:
             notes.append(note)
             self.trial += 1
             step = dataclasses.replace(step, kind="start")
-            self._guard_prev = None
         alpha, used = 0.0, False
         zero_u = np.zeros((N_PHASES, 3))
         cost = self.tuner.stage_cost(a.x, zero_u)

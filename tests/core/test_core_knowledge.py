@@ -325,7 +325,7 @@ def test_lqr_guide_gradient_is_the_derivative_of_its_q() -> None:
     X, U, Xn = cp.collect_source_samples(0.5, 200, np.random.default_rng(1))
     model = LinearDynamics.fit(X, U, Xn)
     pol = cp.source_lqr(model, cfg)
-    guide = cp.LQRGuide(model, pol, cfg)
+    guide = cp.LQRGuide(model, pol)
     rng = np.random.default_rng(2)
     x = X[rng.integers(len(X), size=3)]
     H, h = guide.terms(x[None])
