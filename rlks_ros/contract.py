@@ -32,7 +32,25 @@ __all__ = [
     "Phase", "PHASE_NAMES", "N_PHASES", "IMPEDANCE_COLUMNS", "IMPEDANCE_UNITS", "FEATURE_COLUMNS",
     "FEATURE_UNITS", "FeatureSpec", "validate_impedance", "PrescribedImpedance", "load_prescribed",
     "prescribed_impedance", "PRESCRIBED_PATH", "impedance_names",
+    "FEATURES", "APPLIED", "COMMAND", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
 ]
+
+# Topic and service names, relative (a namespace, e.g. ``-r __ns:=/subject1``, moves a subject).
+FEATURES = "gait_features"
+"""rlks_msgs/GaitFeatures, device -> tuner, once per gait cycle, after that cycle's APPLIED."""
+APPLIED = "applied_impedance"
+"""rlks_msgs/ImpedanceCommand, device -> tuner: the impedance the device ran the cycle with."""
+COMMAND = "impedance_command"
+"""rlks_msgs/ImpedanceCommand, tuner -> device: apply from the next gait cycle on."""
+STATUS = "tuner_status"
+"""rlks_msgs/TunerStatus, tuner -> anyone watching, once per handled cycle."""
+QUERY = "query_knowledge"
+"""rlks_msgs/QueryKnowledge service of the knowledge server."""
+INFO = "get_knowledge_info"
+"""rlks_msgs/GetKnowledgeInfo service of the knowledge server."""
+LATCHED_TOPICS = (FEATURES, APPLIED)
+"""Published transient_local (the last message kept) by the simulated plant; a device may publish
+them with the rclpy default QoS instead (reliable, volatile)."""
 
 
 class Phase(IntEnum):

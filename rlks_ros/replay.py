@@ -12,9 +12,9 @@ commands with the recorded impedance_command messages. Determinism: the loop is 
 node's own; knowledge answers come from the knowledge file embedded in the bag
 (``rlks_knowledge``) through the server's own function (``values_by_agent``), and only for the
 cycles whose recorded tuner_status says knowledge was used (an answer that was late or missing in
-the session is missing in the replay too); ``paused`` flags and the ``[reset]``/``[rejected]``
-tags of the status messages replay the operator's actions, ``[device]`` a resynchronisation to
-the device's applied impedance. Same bag => bit-identical commands; otherwise the report names
+the session is missing in the replay too); the status messages' ``events`` bits replay the
+operator's actions (EVENT_RESET, EVENT_PAUSED, EVENT_REJECTED) and EVENT_DEVICE_OVERRIDE a
+resynchronisation to the device's applied impedance. Same bag => bit-identical commands; otherwise the report names
 the first differing cycle.
 """
 
@@ -241,14 +241,16 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
             continue  # the tuner did not handle this cycle (dropped, or the session ended)
         last_cycle = sample.cycle
         final = sts[-1]
-        messages = " ".join(s.message for s in statuses.get(sample.cycle, []))
+        events = 0
+        for s in statuses.get(sample.cycle, []):
+            events |= int(s.events)
         nth = seen.get(sample.cycle, 0)
         seen[sample.cycle] = nth + 1
-        if "[device]" in messages and nth < len(device.get(sample.cycle, [])):
+        if events & TunerStatus.EVENT_DEVICE_OVERRIDE and nth < len(device.get(sample.cycle, [])):
             loop.current = device[sample.cycle][nth].copy()
-        if "[reset]" in messages:
+        if events & TunerStatus.EVENT_RESET:
             loop.reset()
-        if final.paused and "[paused]" in final.message:
+        if final.events & TunerStatus.EVENT_PAUSED:
             decision = loop.hold(sample)
         else:
             step = loop.observe(sample)
@@ -264,7 +266,7 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
             decision = loop.finish(step, values)
             if cfg.uses_model and decision.knowledge_used:
                 k_cycles += 1
-            if "[rejected]" in messages:
+            if events & TunerStatus.EVENT_REJECTED:
                 decision = loop.reject(decision)
         retuned[sample.cycle] = decision.command
 

@@ -2,6 +2,24 @@
 # (or a dashboard) to watch. Phase-indexed arrays have 4 entries in the fixed order
 # STF, STE, SWF, SWE (one learning agent per phase).
 
+# Bits of `events`: what happened at this cycle besides the learning update (0 = nothing).
+uint16 EVENT_NONE=0
+# A reset (service ~/reset) took effect: a new tuner, back to the initial impedance.
+uint16 EVENT_RESET=1
+# The operator rejected the command awaiting approval: the impedance is held.
+uint16 EVENT_REJECTED=2
+# Learning is paused: the command repeats the last one.
+uint16 EVENT_PAUSED=4
+# applied_impedance showed the device ran this cycle with another impedance than the last
+# command (lost command, restarted plant): the tuner continued from the device's impedance.
+uint16 EVENT_DEVICE_OVERRIDE=8
+# The operator approved the command awaiting approval (step mode).
+uint16 EVENT_APPROVED=16
+# The update wanted knowledge and got none (server absent, slow or failing): alpha treated as 0.
+uint16 EVENT_KNOWLEDGE_MISSING=32
+# The cycle failed (fall or failure bound): the trial restarts.
+uint16 EVENT_FAILURE=64
+
 # header.stamp: time the status was produced (tuner clock).
 std_msgs/Header header
 
@@ -21,17 +39,6 @@ float64 alpha
 # Stage cost of this cycle, per phase (dimensionless).
 float64[4] cost
 
-# Task similarity D (Definition 2 of the RL-KS paper) at the current (x, u), per phase
-# (same units as the cost-to-go, dimensionless); NaN when it cannot be computed.
-float64[4] similarity
-
-# Similarity threshold tau against which similarity is compared (dimensionless).
-float64 similarity_threshold
-
-# Jump-start benefit C of the transfer (eq. 69), one value for the run (dimensionless);
-# NaN until enough cycles have been seen to compute it.
-float64 benefit
-
 # Phase in tolerance this cycle: |peak_angle_error| and |duration_error| within bounds.
 bool[4] in_tolerance
 
@@ -50,6 +57,9 @@ bool paused
 
 # The next command waits for a person's approval before it is sent.
 bool awaiting_approval
+
+# What happened at this cycle: a sum of EVENT_* bits (0 = EVENT_NONE).
+uint16 events
 
 # Free-text note for a person (e.g. why the tuner is paused); may be empty.
 string message

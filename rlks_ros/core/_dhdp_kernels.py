@@ -117,15 +117,21 @@ def actor_cycles(Wa1: np.ndarray, Wa2: np.ndarray, Wc1: np.ndarray, Wc2: np.ndar
     """
     m = Wa2.shape[0]
     return actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, x, lr, max_cycles, tol, limit,
-                               np.zeros((m, m)), np.zeros(m), 0.0)
+                               np.zeros((m, m)), np.zeros(m), 0.0, 0, 0.0)
 
 
 @njit(cache=True)
 def actor_cycles_guided(Wa1: np.ndarray, Wa2: np.ndarray, Wc1: np.ndarray, Wc2: np.ndarray,
                         x: np.ndarray, lr: float, max_cycles: int, tol: float, limit: float,
-                        gH: np.ndarray, gh: np.ndarray, gw: float) -> int:
-    """`actor_cycles` on E_a = Q_hat^2 / 2 + gw Q'(u), Q' a quadratic in u with gradient
-    gH u + gh (the model-guided actor of mode ks-guided; gw = 0 is eq. 77 exactly)."""
+                        gH: np.ndarray, gh: np.ndarray, gw: float, objective: int, uc: float) -> int:
+    """`actor_cycles` on E_a = (Q_hat - U_c)^2 / 2 + gw Q'(u), Q' a quadratic in u with gradient
+    gH u + gh (the model-guided actor of mode ks-guided; gw = 0 and U_c = `uc` = 0 is eq. 77
+    exactly). Potential-based shaping shifts the critic's zero to U_c = -Phi(x).
+
+    objective 1 replaces Q_hat^2 / 2 by Q_hat itself (`DHDPConfig.actor_objective = 'value'`):
+    the actor minimises the cost-to-go, which potential shaping can make negative, where
+    eq. 77 would drive it up toward 0. Its cycles stop once |dQ_hat/du|^2 / 2 < tol.
+    """
     ha, n = Wa1.shape
     m = Wa2.shape[0]
     hc = Wc1.shape[0]
@@ -138,15 +144,24 @@ def actor_cycles_guided(Wa1: np.ndarray, Wa2: np.ndarray, Wc1: np.ndarray, Wc2: 
     used = 0
     for _ in range(max_cycles):
         actor_forward(Wa1, Wa2, x, g, u)
-        q = critic_forward(Wc1, Wc2, x, u, h)
-        if 0.5 * q * q <= tol:
+        q = critic_forward(Wc1, Wc2, x, u, h) - uc
+        if objective == 0 and 0.5 * q * q <= tol:
             break
-        used += 1
         for k in range(m):
             s = 0.0
             for j in range(hc):
                 s += Wc2[0, j] * 0.5 * (1.0 - h[j] * h[j]) * Wc1[j, n + k]
             dq_du[k] = s
+        if objective == 1:
+            s = 0.0
+            for k in range(m):
+                s += dq_du[k] * dq_du[k]
+            if 0.5 * s <= tol:
+                break
+            q = 1.0  # dE_a/du = dQ/du: the chain below with the factor q set to 1
+        used += 1
+        for k in range(m):
+            s = dq_du[k]
             if gw == 0.0:  # eq. 77 alone, in the exact arithmetic order of the unguided kernel
                 d_out[k] = lr * q * s * (1.0 - u[k] * u[k])
             else:
@@ -217,11 +232,13 @@ def critic_step(Wc1: np.ndarray, Wc2: np.ndarray, x: np.ndarray, u: np.ndarray, 
 def replay_sweep(Wc1: np.ndarray, Wc2: np.ndarray, Wa1: np.ndarray, Wa2: np.ndarray,
                  X: np.ndarray, U: np.ndarray, C: np.ndarray, X1: np.ndarray, T: np.ndarray,
                  order: np.ndarray, gamma: float, lr_c: float, lr_a: float, actor_tol: float,
-                 limit: float, gH: np.ndarray, G: np.ndarray, gw: float) -> None:
+                 limit: float, gH: np.ndarray, G: np.ndarray, gw: float, objective: int,
+                 UC: np.ndarray) -> None:
     """One pass over stored transitions in `order`: for each, one critic step toward
     C + gamma Q_hat(x1, pi(x1)) (no bootstrap when T), then one actor step (eq. 77) at x1
     (at x when T). X, X1 normalised states (K, n); U (K, m); C, T (K,). With gw != 0 the actor
-    step is guided (`actor_cycles_guided`) with gradient gH u + G[r] at row r's actor state."""
+    step is guided (`actor_cycles_guided`) with gradient gH u + G[r] at row r's actor state;
+    `objective` as in `actor_cycles_guided`, UC (K,) each row's U_c."""
     ha = Wa1.shape[0]
     m = Wa2.shape[0]
     hc = Wc1.shape[0]
@@ -235,6 +252,8 @@ def replay_sweep(Wc1: np.ndarray, Wc2: np.ndarray, Wa1: np.ndarray, Wa2: np.ndar
             target += gamma * critic_forward(Wc1, Wc2, X1[r], u1, h)
         critic_step(Wc1, Wc2, X[r], U[r], target, lr_c, limit)
         if T[r] == 0.0:
-            actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, X1[r], lr_a, 1, actor_tol, limit, gH, G[r], gw)
+            actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, X1[r], lr_a, 1, actor_tol, limit, gH, G[r], gw,
+                                objective, UC[r])
         else:
-            actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, X[r], lr_a, 1, actor_tol, limit, gH, G[r], gw)
+            actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, X[r], lr_a, 1, actor_tol, limit, gH, G[r], gw,
+                                objective, UC[r])

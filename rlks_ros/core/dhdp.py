@@ -37,11 +37,15 @@ import torch
 
 from . import _dhdp_kernels as K
 from .io import load_npz, save_npz
-from .shaping import Shaper
+from .shaping import PotentialShaper, Shaper
 
 __all__ = ["DHDPConfig", "DHDP", "ActorGuide"]
 
 Tensor = torch.Tensor
+
+
+_OBJECTIVES = {"squared": 0, "value": 1}
+"""`DHDPConfig.actor_objective` -> the kernels' objective code."""
 
 
 @dataclass(frozen=True)
@@ -97,6 +101,11 @@ class DHDPConfig:
     step (eq. 77). 0 = dHDP as Si & Wang (learns from the latest transition only)."""
     replay_capacity: int = 1000
     """Most transitions kept for replay (oldest dropped)."""
+    actor_objective: Literal["squared", "value"] = "squared"
+    """What the actor minimises: 'squared' is eq. 77, E_a = Q_hat^2 / 2 (U_c = 0, for costs >= 0);
+    'value' is Q_hat itself, for a cost that shaping can make negative (potential-based shaping
+    shifts Q by -Phi(x), and eq. 77 would then push Q_hat up toward 0); its cycles stop once
+    |dQ_hat/du|^2 / 2 < actor_tol."""
     replay_budget: int = 0
     """When > 0, at most this many replayed transitions per agent and iteration: the passes drop
     to max(1, replay_budget // stored) as the memory fills (bounds the time of an update)."""
@@ -120,6 +129,8 @@ class DHDPConfig:
             raise ValueError(f"weight_limit_mode = {self.weight_limit_mode!r}: choose 'unit' or 'limit'")
         if not (np.isfinite(self.weight_limit) and self.weight_limit > 0):
             raise ValueError(f"weight_limit = {self.weight_limit!r} must be > 0")
+        if self.actor_objective not in _OBJECTIVES:
+            raise ValueError(f"actor_objective = {self.actor_objective!r}: choose 'squared' or 'value'")
         if self.alpha_index not in ("trial", "step"):
             raise ValueError(f"alpha_index = {self.alpha_index!r}: choose 'trial' or 'step'")
         if self.replay_passes < 0 or self.replay_capacity < 1 or self.replay_budget < 0:
@@ -248,7 +259,7 @@ class DHDP:
         cap = config.replay_capacity if config.replay_passes else 0
         self._buf = {"x": np.zeros((n_agents, cap, n)), "u": np.zeros((n_agents, cap, m)),
                      "c": np.zeros((n_agents, cap)), "x1": np.zeros((n_agents, cap, n)),
-                     "t": np.zeros((n_agents, cap))}
+                     "t": np.zeros((n_agents, cap)), "uc": np.zeros((n_agents, cap))}
         self._buf_n = 0
         self._replay_rng = np.random.default_rng(
             np.random.SeedSequence([0 if seed is None else int(seed), 11]))
@@ -350,23 +361,30 @@ class DHDP:
         u_pre = self.act(x_next)
         shaped, r_f = cost, np.zeros(self.B)
         alpha = 0.0
+        actor_target = None
         if self.shaper is not None:
             i = int(self.iteration().min())
             alpha = float(self.shaper.alpha(i))
             if self.shaper.active(i):
                 shaped, r_f = self.shaper(cost, x, u, x_next, u_pre, terminal, i, self.policy)
+                if isinstance(self.shaper, PotentialShaper):  # the shaped Q is Q - Phi(x)
+                    actor_target = -self.shaper.potential(np.where(terminal[:, None], x, x_next), i,
+                                                          self.policy)
         return self.update(x, u, shaped, x_next, terminal, u_pre, learn=learn, shaping=r_f, alpha=alpha,
-                           guide=guide)
+                           guide=guide, actor_target=actor_target)
 
     def update(self, x: np.ndarray, u: np.ndarray, shaped_cost: np.ndarray, x_next: np.ndarray,
                terminal: np.ndarray, u_pre: np.ndarray | None = None, learn: bool = True,
                shaping: np.ndarray | None = None, alpha: float = 0.0,
-               guide: ActorGuide | None = None) -> np.ndarray:
+               guide: ActorGuide | None = None, actor_target: np.ndarray | None = None) -> np.ndarray:
         """Critic (eq. 75) and actor (eq. 77) cycles on a given cost R'; returns u_{k+1}.
 
         `u_pre` = pi_i(x_{k+1}) from before the update (computed if not given): the action of
         the bootstrap term and of the knowledge term u_{k+1}. `guide`: a knowledge term the actor
-        minimises besides Q_hat (`ActorGuide`; None or weight 0: eq. 77 alone).
+        minimises besides Q_hat (`ActorGuide`; None or weight 0: eq. 77 alone). `actor_target`
+        (B,): U_c of eq. 77 at each agent's actor state (x_{k+1}; x_k where terminal), default 0;
+        under potential-based shaping R + gamma Phi(x') - Phi(x) the critic's Q is shifted by
+        -Phi(x), so its U_c is -Phi(x) (`step` sets it).
         """
         c = self.config
         B = self.B
@@ -384,6 +402,8 @@ class DHDP:
         h = np.empty(c.critic_hidden)
         m = c.action_dim
         gw = 0.0 if guide is None else float(guide.weight)
+        obj = _OBJECTIVES[c.actor_objective]
+        uc = np.zeros(B) if actor_target is None else np.asarray(actor_target, dtype=np.float64).reshape(B)
         gH, g_next, g_now = np.zeros((B, m, m)), np.zeros((B, 1, m)), np.zeros((B, 1, m))
         if learn and gw != 0.0:
             gH, g_next = guide.terms(x_next[:, None, :])
@@ -400,16 +420,16 @@ class DHDP:
             if terminal[b]:
                 if c.actor_at_failure:
                     used = K.actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, xn[b], lr_a[b], c.actor_cycles,
-                                                 c.actor_tol, limit, gH[b], g_now[b, 0], gw)
+                                                 c.actor_tol, limit, gH[b], g_now[b, 0], gw, obj, uc[b])
                     ac = max(ac, used)
                 continue
             used = K.actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, xn1[b], lr_a[b], c.actor_cycles,
-                                         c.actor_tol, limit, gH[b], g_next[b, 0], gw)
+                                         c.actor_tol, limit, gH[b], g_next[b, 0], gw, obj, uc[b])
             ac = max(ac, used)
             if used:
                 u_next[b] = K.act_batch(Wa1, Wa2, x_next[b:b + 1], self._scale)[0]
         if learn and c.replay_passes:
-            self._replay(xn, u, shaped, xn1, terminal, lr_c, lr_a, limit, guide)
+            self._replay(xn, u, shaped, xn1, terminal, lr_c, lr_a, limit, guide, uc)
             for b in range(B):
                 if not terminal[b]:
                     u_next[b] = K.act_batch(W["Wa1"][b], W["Wa2"][b], x_next[b:b + 1], self._scale)[0]
@@ -422,13 +442,13 @@ class DHDP:
 
     def _replay(self, xn: np.ndarray, u: np.ndarray, cost: np.ndarray, xn1: np.ndarray,
                 terminal: np.ndarray, lr_c: np.ndarray, lr_a: np.ndarray, limit: float,
-                guide: ActorGuide | None = None) -> None:
+                guide: ActorGuide | None, uc: np.ndarray) -> None:
         """Store this step's transitions and run the replay passes (`replay_passes`)."""
         c, buf = self.config, self._buf
         cap = c.replay_capacity
         k = self._buf_n % cap
         buf["x"][:, k], buf["u"][:, k], buf["c"][:, k] = xn, u, cost
-        buf["x1"][:, k], buf["t"][:, k] = xn1, terminal.astype(np.float64)
+        buf["x1"][:, k], buf["t"][:, k], buf["uc"][:, k] = xn1, terminal.astype(np.float64), uc
         self._buf_n += 1
         n = min(self._buf_n, cap)
         W = self._np
@@ -446,7 +466,8 @@ class DHDP:
             for b in range(self.B):
                 K.replay_sweep(W["Wc1"][b], W["Wc2"][b], W["Wa1"][b], W["Wa2"][b], buf["x"][b], buf["u"][b],
                                buf["c"][b], buf["x1"][b], buf["t"][b], order, c.gamma, lr_c[b], lr_a[b],
-                               c.actor_tol, limit, gH[b], np.ascontiguousarray(G[b]), gw)
+                               c.actor_tol, limit, gH[b], np.ascontiguousarray(G[b]), gw,
+                               _OBJECTIVES[c.actor_objective], buf["uc"][b])
 
     def fit_critic(self, x: np.ndarray, u: np.ndarray, targets: np.ndarray, epochs: int = 500,
                    lr: float = 0.05, agent: int = 0) -> float:

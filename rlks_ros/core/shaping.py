@@ -128,12 +128,15 @@ class LinearSchedule:
 
 @dataclass(frozen=True)
 class ConstantSchedule:
-    """alpha_i = alpha_0 for all i. Breaks alpha_i -> 0 (so Theorem 3 does not apply): an ablation."""
+    """alpha_i = alpha_0 for all i, alpha_0 in [0, 1]. Breaks alpha_i -> 0 (so Theorem 3 does not
+    apply to RL-KS): an ablation there; potential-based shaping, being policy-invariant, uses it
+    with weight 1."""
 
     alpha0: float
 
     def __post_init__(self) -> None:
-        _check_alpha0(self.alpha0)
+        if not (math.isfinite(self.alpha0) and 0.0 <= self.alpha0 <= 1.0):
+            raise ValueError(f"alpha0 = {self.alpha0!r} is not allowed: it must lie in [0, 1]")
 
     def __call__(self, i: int) -> float:
         _check_index(i)
@@ -300,6 +303,10 @@ class PotentialShaper(_ScheduledShaper):
     def __init__(self, knowledge: KnowledgeLike, gamma: float,
                  schedule: AlphaSchedule | None = None, skip_below: float = 0.0) -> None:
         super().__init__(knowledge, gamma, schedule, skip_below)
+
+    def potential(self, x: np.ndarray, i: int, policy: object | None = None) -> np.ndarray:
+        """Phi_i(x) = w_i V'(x) for a batch of states."""
+        return self.alpha(i) * np.asarray(self.knowledge.state_value(np.asarray(x), policy), dtype=float)
 
     def _shape(self, cost: np.ndarray, x: np.ndarray, u: np.ndarray, x_next: np.ndarray,
                u_next: np.ndarray, terminal: np.ndarray, w: float, policy: object | None) -> np.ndarray:

@@ -8,8 +8,10 @@ Source task: half pole length 0.5 m. Targets: 0.3 .. 0.7 m. Per run and method:
                on `source_samples` source transitions under uniformly random actions (the
                exploratory policy of Section IV-B), rolled out N = 100 steps under the current
                actor with the source's failure cost; alpha_i = alpha_0^(i+1).
-- pbrs:        potential-based shaping with Phi_i = alpha_i V'(x), V'(x) = Q'(x, pi_i(x)) from the
-               same F_s, the same schedule (alpha_0 = `pbrs_alpha0`).
+- pbrs:        potential-based shaping (Ng et al.) with Phi = w V'(x), V'(x) = min_u Q_L(x, u) =
+               x'Px (in Q_L's units, below) from the LQR of the same F_s, a constant weight
+               1 (policy-invariant, so no decay). The shaped Q is Q - Phi(x), so the actor's eq. 77
+               targets U_c = -Phi(x) instead of 0 (`DHDP.update`'s actor_target).
 - qinit:       the critic is first fitted to Q' on the source samples' states with random
                actions (Q-value initialisation), then naive dHDP.
 - model:       no learning: the LQR of the same F_s (`core.lqr`, state weight diag(1 / scale^2),
@@ -76,8 +78,6 @@ class CartPoleConfig:
     """Source transitions for F_s, and source steps of the pretrained baseline."""
     horizon: int = 100
     """N of the model rollout (eq. 23)."""
-    pbrs_alpha0: float = 0.8
-    """alpha_0 of the potential-shaping baseline's schedule."""
     knowledge_skip_below: float = 1e-3
     """alpha_i below which Q' is not evaluated: |R_f| <= alpha_i (1 + gamma) < 0.2 % of the failure cost."""
     qinit_epochs: int = 300
@@ -110,6 +110,7 @@ class CartPoleConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> CartPoleConfig:
         d = dict(d)
+        d.pop("pbrs_alpha0", None)  # retired with the decaying potential; pbrs's weight is 1
         return cls(dhdp=DHDPConfig.from_dict(d.pop("dhdp")), **d)
 
 
@@ -148,21 +149,37 @@ def source_lqr(model: LinearDynamics, cfg: CartPoleConfig) -> LQRPolicy:
 
 
 class LQRGuide:
-    """ks-guided's knowledge term (`core.dhdp.ActorGuide`): the LQR's one-step Q-function of F_s,
-    Q_L(x, u) = x'Qx + u'Ru + x_+' P x_+ with x_+ = A x + B u (the regulator's own undiscounted
-    problem, whose argmin over u is the LQR action -K x), divided by Q_L's value at rest with the
-    pole at the failure angle (so Q_L is about 1 where the failure cost is 1). Quadratic in u:
-    its gradient is H u + h."""
+    """The LQR's one-step Q-function of F_s as knowledge: Q_L(x, u) = x'Qx + u'Ru + x_+' P x_+
+    with x_+ = A x + B u (the regulator's own undiscounted problem, whose argmin over u is the LQR
+    action -K x and whose minimum is V'(x) = x'Px), divided by Q_L's value at rest with the pole
+    at the failure angle (so Q_L is about 1 where the failure cost is 1).
 
-    def __init__(self, model: LinearDynamics, policy: LQRPolicy) -> None:
-        self.weight = 0.0
+    It is ks-guided's knowledge term (`core.dhdp.ActorGuide`; quadratic in u, gradient H u + h,
+    `weight` = alpha_i) and pbrs's potential (`state_value`, with `value` for the shaper's
+    protocol)."""
+
+    def __init__(self, model: LinearDynamics, policy: LQRPolicy, weight: float = 0.0) -> None:
+        self.weight = weight
         self._A, self._B = model.A, model.B
         x_fail = np.zeros(model.state_dim)
         x_fail[0] = FAILURE_BOUNDS[0]
         xp = self._A @ x_fail
         self._scale = float(x_fail @ policy.Q @ x_fail + xp @ policy.P @ xp)
+        self._Q, self._R = policy.Q / self._scale, policy.R / self._scale
         self._P = policy.P / self._scale
-        self._H = 2.0 * (policy.R / self._scale + self._B.T @ self._P @ self._B)
+        self._H = 2.0 * (self._R + self._B.T @ self._P @ self._B)
+
+    def value(self, x: np.ndarray, u: np.ndarray, policy: object | None = None) -> np.ndarray:
+        """Q_L(x, u) for a batch: (K, n), (K, m) -> (K,)."""
+        x, u = np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64)
+        xp = x @ self._A.T + u @ self._B.T
+        return (np.einsum("ki,ij,kj->k", x, self._Q, x) + np.einsum("ki,ij,kj->k", u, self._R, u)
+                + np.einsum("ki,ij,kj->k", xp, self._P, xp))
+
+    def state_value(self, x: np.ndarray, policy: object | None = None) -> np.ndarray:
+        """V'(x) = min_u Q_L(x, u) = x'Px (the unconstrained minimum): (K, n) -> (K,)."""
+        x = np.asarray(x, dtype=np.float64)
+        return np.einsum("ki,ij,kj->k", x, self._P, x)
 
     def terms(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         states = np.asarray(states, dtype=np.float64)  # (B, K, n)
@@ -313,9 +330,9 @@ def make_agent(method: str, alpha0: float | None, guarded: bool, cfg: CartPoleCo
         if alpha0 is None:
             raise ValueError("method 'rlks' needs alpha0")
         shaper = KnowledgeShaper(knowledge, PowerSchedule(alpha0), cfg.dhdp.gamma, cfg.knowledge_skip_below)
-    elif method == "pbrs":
-        shaper = PotentialShaper(knowledge, cfg.dhdp.gamma, PowerSchedule(cfg.pbrs_alpha0),
-                                 cfg.knowledge_skip_below)
+    if method == "pbrs":
+        potential = LQRGuide(src["model"], source_lqr(src["model"], cfg))
+        shaper = PotentialShaper(potential, cfg.dhdp.gamma)  # constant weight 1
     agent: DHDP | KnowledgeAgent = DHDP(cfg.dhdp, seed=agent_seed, shaper=shaper)
     extra: dict[str, Any] = {}
     if method in KNOWLEDGE_MODES:
@@ -351,8 +368,6 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     env_seed = int(rng.integers(2**31))
     src_rng = np.random.default_rng(int(rng.integers(2**31)))
     agent, knowledge, src, extra = make_agent(method, alpha0, guarded, cfg, agent_seed, src_rng)
-    if method == "pbrs":
-        alpha0 = cfg.pbrs_alpha0
     if method == "pretrained":
         src_env = ContinuousCartPoleEnv(cfg.source_length, cfg.success_steps)
         pre = _train(agent, src_env, replace(cfg, initial_angle=None), cfg.max_trials,
@@ -375,7 +390,7 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     g = cfg.dhdp.gamma
     rec: dict[str, Any] = {
         "experiment": "cartpole", "method": name,
-        "alpha0": alpha0 if method in ("rlks", "pbrs") else None,
+        "alpha0": alpha0 if method == "rlks" else None,
         "target": float(target), "run": run, "seed": seed, "success": out["success"],
         "samples": out["samples"],
         "samples_before": out["samples"] - (out["lengths"][-1] if out["success"] else 0),

@@ -10,7 +10,8 @@ prescribed x (1 + U(-noise, noise)), redrawn while its first cycle fails.
 - rlks:        R' with Q'(x, u) = 25 ||F_s(x, u)||^2 (the stage cost's units), F_s per phase
                by least squares on `source_samples` source cycles under random adjustments;
                alpha_i = alpha_0^(i+1), i = gait cycles.
-- pbrs:        potential shaping with Phi_i = alpha_i min_u ||F_s(x, u)||^2 (alpha_0 = `pbrs_alpha0`).
+- pbrs:        potential shaping with Phi = V'(x) = min_u w ||F_s(x, u)||^2 (w = the knowledge weight),
+               a constant weight 1, and eq. 77 aimed at U_c = -Phi(x_{k+1}) (`tuning.learner`).
 - qinit:       each phase's critic first fitted to Q' on the source samples' states with random
                adjustments, then naive tuning.
 The learner is `tuner` (default: the fixed learner; ``TunerConfig.preset('paper')`` for the
@@ -60,8 +61,6 @@ class ProsthesisConfig:
     init_noise: float = 0.20
     """Initial impedance = prescribed x (1 + U(-init_noise, init_noise)): the paper's "20 %"; with
     the lab's 10 % most stance phases of this plant would start inside tolerance."""
-    pbrs_alpha0: float = 0.8
-    """alpha_0 of the potential-shaping baseline's schedule."""
     model_ridge: float = 1e-3
     """Ridge penalty of the coupled F_s's least-squares fit (on the 12 step coefficients)."""
     source_phase_shift: int = 0
@@ -90,6 +89,7 @@ class ProsthesisConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ProsthesisConfig:
         d = dict(d)
+        d.pop("pbrs_alpha0", None)  # retired with the decaying potential; pbrs's weight is 1
         loop = LoopConfig.from_dict({"learner": d.pop("tuner"), "task": d.pop("task"),
                                      "safety": d.pop("safety"), "seed": 0})
         return cls(tuner=loop.learner, task=loop.task, safety=loop.safety, **d)
@@ -165,7 +165,7 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
                                             else cfg.task.cost_weight)
         src = (X, U)
     if method == "pbrs":
-        alpha0 = cfg.pbrs_alpha0
+        alpha0 = None  # constant weight 1 (`mode_config`)
     elif method in MODEL_MODES[:-1]:
         alpha0 = cfg.ks_alpha0 if alpha0 is None else alpha0
     tcfg = mode_config(tcfg, method if method in MODES else "naive", alpha0)
@@ -199,7 +199,7 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     if guarded:
         extra["guard_tripped_at"] = loop.guard.tripped_at if loop.guard is not None else None
     rec = {"experiment": experiment, "method": name,
-           "alpha0": alpha0 if method in ("rlks", "pbrs") + MODEL_MODES[:-1] else None,
+           "alpha0": alpha0 if method in ("rlks",) + MODEL_MODES[:-1] else None,
            "target": float(target), "run": run,
            "seed": seed, "success": out["success"], "samples": out["samples"], "episodes": out["trials"],
            "source_samples": cfg.source_samples if method != "naive" else 0,

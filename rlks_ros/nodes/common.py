@@ -18,10 +18,13 @@ approve reject      std_srvs/Trigger             services of the tuner (step mod
 
 The plant's two topics are latched (transient_local, last message kept): a tuner that starts
 after the plant, or restarts, still receives the plant's latest cycle and its impedance and
-carries on. A subscriber that asks for transient_local needs a transient_local publisher (a
-volatile one does not match; rclpy logs an incompatible-QoS warning): publish gait_features and
-applied_impedance with :data:`LATCHED_QOS`. Volatile subscribers (recorders, ``ros2 topic echo``)
-match either.
+carries on. A transient_local subscription matches only a transient_local publisher, so the tuner
+subscribes to each of the two topics twice (`subscribe_device_topic`): transient_local, for the
+latched message where the publisher offers it, and volatile, for a publisher with the rclpy
+default QoS (reliable, volatile, depth 10). A message that arrives through both is handled once.
+Either profile can be changed with the standard QoS-override parameters
+(``qos_overrides./<ns>/gait_features.subscription_latched.durability`` and
+``..._device.reliability``, ...).
 """
 
 from __future__ import annotations
@@ -38,21 +41,16 @@ from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos_overriding_options import QoSOverridingOptions
+
+from rlks_ros.contract import APPLIED, COMMAND, FEATURES, INFO, LATCHED_TOPICS, QUERY, STATUS
 
 __all__ = [
     "APPLIED", "COMMAND", "FEATURES", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
-    "LATCHED_QOS", "LATCHED_SUB_QOS", "STREAM_QOS",
+    "LATCHED_QOS", "LATCHED_SUB_QOS", "DEVICE_SUB_QOS", "STREAM_QOS", "subscribe_device_topic",
     "param", "frange", "irange", "declare_config", "config_from_overrides",
     "impedance_from_msg", "fill_impedance", "decode", "spin_node",
 ]
-
-FEATURES = "gait_features"
-APPLIED = "applied_impedance"
-COMMAND = "impedance_command"
-STATUS = "tuner_status"
-QUERY = "query_knowledge"
-INFO = "get_knowledge_info"
-LATCHED_TOPICS = (FEATURES, APPLIED)
 
 LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                          reliability=ReliabilityPolicy.RELIABLE,
@@ -62,10 +60,33 @@ LATCHED_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 """Subscription QoS for the latched topics: receives the publisher's last message on joining."""
+DEVICE_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
+"""The second subscription on each latched topic: reliable and volatile, so a publisher with the
+rclpy default QoS (``create_publisher(..., 10)``: reliable, volatile) is matched too."""
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 """QoS of impedance_command and tuner_status (publishers and subscriptions)."""
+
+
+def subscribe_device_topic(node: Node, msg_type: Any, topic: str, callback: Callable[[bytes], None]) -> None:
+    """Subscribe ``callback`` (raw CDR bytes) to a latched device topic with both profiles
+    (module docstring); a message delivered through both subscriptions reaches it once."""
+    recent: list[bytes] = []
+
+    def once(data: bytes) -> None:
+        if data in recent:
+            return
+        recent.append(data)
+        del recent[:-8]
+        callback(data)
+
+    for qos, entity in ((LATCHED_SUB_QOS, "latched"), (DEVICE_SUB_QOS, "device")):
+        node.create_subscription(msg_type, topic, once, qos, raw=True,
+                                 qos_overriding_options=QoSOverridingOptions.with_default_policies(
+                                     entity_id=entity))
 
 
 # --------------------------------------------------------------------------------------------

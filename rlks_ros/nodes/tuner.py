@@ -25,20 +25,22 @@ ROS-free; the experiment, the session and ``rlks replay --retune`` drive the sam
 - the command is published (or, in step mode, waits for ``approve``/``reject``); the status
   reports clipped flags, costs, alpha, whether knowledge was used, and success.
 
-TunerStatus.similarity (D, Definition 2) and benefit (C, eq. 69) are NaN: both compare the
-knowledge-shaped learner with a naive one on the same task, which an online tuner does not run.
+The paper's similarity D (Definition 2) and benefit C (eq. 69) are not in TunerStatus: both
+compare the knowledge-shaped learner with a naive one on the same task, which an online tuner does
+not run (the experiments report them).
 
-Events show in the status message as tags, so a replay can reproduce them: ``[reset]`` on the
-cycle a reset took effect, ``[rejected]`` on a rejected command, ``[paused]`` while held, and
-``[device]`` when applied_impedance showed that the device ran the cycle with another impedance than
-the tuner's last command (lost command, restarted plant): the tuner then continues, and rate-limits,
-from the device's impedance.
+Events are data: ``TunerStatus.events`` carries EVENT_* bits, so a replay can reproduce them:
+EVENT_RESET on the cycle a reset took effect, EVENT_REJECTED / EVENT_APPROVED on an operator's
+decision, EVENT_PAUSED while held, EVENT_KNOWLEDGE_MISSING when an update went on without the
+knowledge it asked for, EVENT_FAILURE on a failed cycle, and EVENT_DEVICE_OVERRIDE when
+applied_impedance showed that the device ran the cycle with another impedance than the tuner's
+last command (lost command, restarted plant): the tuner then continues, and rate-limits, from the
+device's impedance.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -57,7 +59,6 @@ from rlks_ros.nodes.common import (
     COMMAND,
     FEATURES,
     INFO,
-    LATCHED_SUB_QOS,
     QUERY,
     STATUS,
     STREAM_QOS,
@@ -69,6 +70,7 @@ from rlks_ros.nodes.common import (
     irange,
     param,
     spin_node,
+    subscribe_device_topic,
 )
 from rlks_ros.safety import SafetyLimits
 from rlks_ros.tuning.learner import LEARNERS, MODEL_MODES, TunerConfig, mode_config
@@ -168,8 +170,9 @@ def _stamp(node: Node, msg: Any) -> None:
 
 
 def status_msg(decision: Decision, *, knowledge: bool, paused: bool, awaiting: bool,
-               message: str, stamp: Any = None) -> TunerStatus:
-    """The TunerStatus of a decision (D and benefit NaN: see the module docstring)."""
+               message: str, events: int = 0, stamp: Any = None) -> TunerStatus:
+    """The TunerStatus of a decision; ``events``: EVENT_* bits (EVENT_FAILURE is added for a
+    failed cycle)."""
     st = TunerStatus()
     if stamp is not None:
         st.header.stamp = stamp
@@ -178,15 +181,13 @@ def status_msg(decision: Decision, *, knowledge: bool, paused: bool, awaiting: b
     st.trial = int(decision.trial)
     st.alpha = float(decision.alpha)
     st.cost = [float(c) for c in decision.cost]
-    st.similarity = [math.nan] * 4
-    st.similarity_threshold = math.nan
-    st.benefit = math.nan
     st.in_tolerance = [bool(v) for v in decision.in_tolerance]
     st.clipped = [bool(v) for v in decision.clipped.reshape(-1)]
     st.success = bool(decision.success)
     st.knowledge_available = bool(knowledge)
     st.paused = bool(paused)
     st.awaiting_approval = bool(awaiting)
+    st.events = int(events) | (TunerStatus.EVENT_FAILURE if decision.failed else 0)
     st.message = message
     return st
 
@@ -232,17 +233,19 @@ class Tuner(Node):
         self._pending: tuple[Decision, str] | None = None
         self._last_sent: Decision | None = None
         self._applied: dict[int, np.ndarray] = {}
+        self._events: dict[int, int] = {}  # EVENT_* bits of the cycles not yet fully reported
         self._knowledge_version = ""
         self._knowledge_problem = ""
         self._info_future = None
         self.dropped = 0
+        self.last_drop = ""
         self.handled = 0
 
         self._cmd_pub = self.create_publisher(ImpedanceCommand, COMMAND, STREAM_QOS)
         self._status_pub = self.create_publisher(TunerStatus, STATUS, STREAM_QOS)
         # applied_impedance first: when both are ready, the executor takes it before the features
-        self.create_subscription(ImpedanceCommand, APPLIED, self._on_applied, LATCHED_SUB_QOS, raw=True)
-        self.create_subscription(GaitFeatures, FEATURES, self._on_features, LATCHED_SUB_QOS, raw=True)
+        subscribe_device_topic(self, ImpedanceCommand, APPLIED, self._on_applied)
+        subscribe_device_topic(self, GaitFeatures, FEATURES, self._on_features)
         self._query = self.create_client(QueryKnowledge, QUERY)
         self._info = self.create_client(GetKnowledgeInfo, INFO)
         for name, cb in (("pause", self._srv_pause), ("resume", self._srv_resume),
@@ -343,7 +346,8 @@ class Tuner(Node):
 
     def _drop(self, what: str, reason: str) -> None:
         self.dropped += 1
-        self.get_logger().warning(f"{what} dropped: {reason}")
+        self.last_drop = f"{what} dropped: {reason}"
+        self.get_logger().warning(self.last_drop)
 
     def _on_applied(self, data: bytes) -> None:
         try:
@@ -394,7 +398,7 @@ class Tuner(Node):
 
     def _handle(self, sample: FeatureSample) -> None:
         self._last_cycle = sample.cycle
-        tags = []
+        events = 0
         device = self._applied.pop(sample.cycle, None)
         if device is not None and not np.array_equal(device, self.loop.current):
             # the device ran this cycle with another impedance than the tuner believes (a lost
@@ -403,17 +407,18 @@ class Tuner(Node):
                 f"cycle {sample.cycle}: the device applied {_format_impedance(device)}, not the "
                 f"commanded {_format_impedance(self.loop.current)}: continuing from the device's")
             self.loop.current = device.copy()
-            tags.append("[device]")
+            events |= TunerStatus.EVENT_DEVICE_OVERRIDE
         if self._reset_requested:
             self._reset_requested = False
             self.loop.reset()
-            tags.append("[reset]")
+            events |= TunerStatus.EVENT_RESET
+        self._events = {sample.cycle: events}
         if self._paused:
-            decision = self.loop.hold(sample, "[paused] commands held at their last value")
-            self._finish(decision, " ".join(tags + [decision.message]))
+            self._events[sample.cycle] |= TunerStatus.EVENT_PAUSED
+            decision = self.loop.hold(sample, "paused: commands held at their last value")
+            self._finish(decision, decision.message)
             return
         step = self.loop.observe(sample)
-        step.notes[:0] = tags
         if step.query is None:
             self._complete(step, None, "")
             return
@@ -466,6 +471,9 @@ class Tuner(Node):
                                    "alpha treated as 0")
 
     def _complete(self, step: Step, values: np.ndarray | None, note: str) -> None:
+        if note:  # every note here says the update went on without the knowledge it asked for
+            self._events[step.sample.cycle] = self._events.get(step.sample.cycle, 0) | \
+                TunerStatus.EVENT_KNOWLEDGE_MISSING
         decision = self.loop.finish(step, values)
         parts = [decision.message]
         if decision.knowledge_used:
@@ -486,7 +494,7 @@ class Tuner(Node):
             return
         self._send(decision, message)
 
-    def _send(self, decision: Decision, message: str) -> None:
+    def _send(self, decision: Decision, message: str, events: int = 0) -> None:
         cmd = ImpedanceCommand()
         _stamp(self, cmd)
         cmd.cycle = int(decision.cycle)
@@ -496,11 +504,12 @@ class Tuner(Node):
             return
         self._cmd_pub.publish(cmd)
         self._last_sent = decision
-        self._publish_status(decision, message, awaiting=False)
+        self._publish_status(decision, message, awaiting=False, events=events)
 
-    def _publish_status(self, decision: Decision, message: str, *, awaiting: bool) -> None:
+    def _publish_status(self, decision: Decision, message: str, *, awaiting: bool, events: int = 0) -> None:
+        events |= self._events.get(decision.cycle, 0)
         st = status_msg(decision, knowledge=decision.knowledge_used, paused=self._paused,
-                        awaiting=awaiting, message=message,
+                        awaiting=awaiting, message=message, events=events,
                         stamp=self.get_clock().now().to_msg())
         self._status_pub.publish(st)
 
@@ -528,7 +537,7 @@ class Tuner(Node):
             decision, _ = self._pending
             self._pending = None
             held = self.loop.reject(decision)
-            self._send(held, held.message + " (reset)")
+            self._send(held, held.message + " (reset)", TunerStatus.EVENT_REJECTED)
             text += f"; the command for cycle {decision.cycle} awaiting approval was rejected"
         response.success = True
         response.message = text
@@ -542,7 +551,7 @@ class Tuner(Node):
             return response
         decision, message = self._pending
         self._pending = None
-        self._send(decision, message + "; approved")
+        self._send(decision, message + "; approved", TunerStatus.EVENT_APPROVED)
         response.success = True
         response.message = f"command for cycle {decision.cycle} sent: {_format_impedance(decision.command)}"
         self._after_operator()
@@ -556,7 +565,7 @@ class Tuner(Node):
         decision, _ = self._pending
         self._pending = None
         held = self.loop.reject(decision)
-        self._send(held, held.message)
+        self._send(held, held.message, TunerStatus.EVENT_REJECTED)
         response.success = True
         response.message = f"command for cycle {decision.cycle} rejected; holding the impedance"
         self._after_operator()

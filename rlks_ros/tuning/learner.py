@@ -6,8 +6,9 @@ state), optionally followed by the phase's impedance offset (p - prescribed) / (
 (three more inputs); its action u in [-1, 1]^3 adjusts (K, B, theta_e) by the task's impedance
 step. The stage cost is the task's c = w (x1^2 + x2^2 + r |u|^2). With knowledge, R' = R +
 alpha_i [Q'(x_k, u_k) - gamma Q'(x_{k+1}, u_{k+1})] (eqs. 9-10), Q' = w ||F_s(x, u)||^2 of the
-phase, i = gait cycles; with potential shaping, R' = R + gamma Phi(x_{k+1}) - Phi(x_k),
-Phi = alpha_i min_u Q'.
+phase, i = gait cycles; with potential shaping (mode pbrs), R' = R + gamma Phi(x_{k+1}) - Phi(x_k),
+Phi = min_u Q' with a constant weight 1, and the actor's eq. 77 aimed at U_c = -Phi (the shaped
+Q is Q - Phi).
 
 Two named settings (`TunerConfig.preset`):
 
@@ -135,8 +136,10 @@ class TunerConfig:
     def __post_init__(self) -> None:
         if self.shaping not in ("rlks", "pbrs"):
             raise ValueError(f"TunerConfig.shaping = {self.shaping!r} is not allowed: 'rlks' or 'pbrs'")
-        if self.alpha0 is not None and not 0.0 <= self.alpha0 < 1.0:
-            raise ValueError(f"TunerConfig.alpha0 = {self.alpha0!r} is not allowed: None or in [0, 1)")
+        top_ok = self.schedule == "constant" and self.alpha0 == 1.0  # a constant weight 1 (pbrs)
+        if self.alpha0 is not None and not (0.0 <= self.alpha0 < 1.0 or top_ok):
+            raise ValueError(f"TunerConfig.alpha0 = {self.alpha0!r} is not allowed: None or in [0, 1) "
+                             "(1 only with the constant schedule)")
         if self.restart not in RESTARTS:
             raise ValueError(f"TunerConfig.restart = {self.restart!r} is not allowed: one of {RESTARTS}")
         if self.knowledge_use not in KNOWLEDGE_USES:
@@ -374,6 +377,7 @@ class ImpedanceTuner:
             terminal = np.full(N_PHASES, bool(failed))
         alpha = self.alpha() if knowledge_values is not None else 0.0
         shaped = cost
+        actor_target = None
         if knowledge_values is not None and alpha > 0.0:
             q = np.asarray(knowledge_values, dtype=np.float64).reshape(2 * N_PHASES)
             if not np.all(np.isfinite(q)):
@@ -383,6 +387,8 @@ class ImpedanceTuner:
                 shaped = shaped_cost(cost, alpha, q[:N_PHASES], q[N_PHASES:], g, terminal)
             else:  # potential-based: the values are V'(x_k), V'(x_{k+1})
                 shaped = potential_shaped_cost(cost, alpha * q[:N_PHASES], alpha * q[N_PHASES:], g, terminal)
+                # the shaped Q is Q - Phi(x): eq. 77's target at the actor's state is -Phi
+                actor_target = -alpha * np.where(terminal, q[:N_PHASES], q[N_PHASES:]) / c.value_scale
         learn_cost = np.asarray(shaped, dtype=np.float64)
         if c.failure_cost is not None:
             learn_cost = np.where(terminal, learn_cost + c.failure_cost, learn_cost)
@@ -392,7 +398,7 @@ class ImpedanceTuner:
             guide.weight = alpha / c.value_scale
         u_next = self.agent.update(self._s, self._u, learn_cost / c.value_scale, self._s_next, terminal,
                                    self._u_pre, shaping=(np.asarray(shaped) - cost) / c.value_scale,
-                                   alpha=alpha, guide=guide)
+                                   alpha=alpha, guide=guide, actor_target=actor_target)
         self.last = {"cost": cost, "shaped_cost": np.asarray(shaped, dtype=float), "alpha": alpha,
                      "knowledge_used": (knowledge_values is not None or guide is not None) and alpha > 0.0,
                      "critic_cycles": self.agent.info.critic_cycles,
@@ -488,8 +494,11 @@ def mode_config(base: TunerConfig, mode: str, alpha0: float | None = 0.8) -> Tun
         return replace(base, alpha0=None, knowledge_use="model")
     if mode == "naive":
         return replace(base, alpha0=None)
-    if mode in ("rlks", "pbrs"):
+    if mode == "rlks":
         return replace(base, alpha0=alpha0, shaping=mode, knowledge_use="shaping")
+    if mode == "pbrs":  # policy-invariant: a constant weight 1, no decay (``alpha0`` is not used)
+        return replace(base, alpha0=1.0, schedule="constant", schedule_param=None, shaping=mode,
+                       knowledge_use="shaping")
     use = mode.removeprefix("ks-")
     dh = replace(base.dhdp, state_dim=2 * N_PHASES, state_scale=(1.0,) * (2 * N_PHASES))
     return replace(base, alpha0=alpha0, knowledge_use=use, full_state=True, impedance_state=False, dhdp=dh)

@@ -98,15 +98,59 @@ def test_guided_actor_cycle_is_a_gradient_step_on_eq_77_plus_the_knowledge_term(
     expect1 = a.Wa1[0].detach().numpy() - lr * g1.numpy()
     expect2 = a.Wa2[0].detach().numpy() - lr * g2.numpy()
     K.actor_cycles_guided(a._np["Wa1"][0], a._np["Wa2"][0], a._np["Wc1"][0], a._np["Wc2"][0], xn, lr,
-                          1, 0.0, 1e9, H, h, w)
+                          1, 0.0, 1e9, H, h, w, 0, 0.0)
     assert np.allclose(a._np["Wa1"][0], expect1, atol=1e-12)
     assert np.allclose(a._np["Wa2"][0], expect2, atol=1e-12)
     # weight 0 is eq. 77 bit for bit
     b, c = agent(5, init_range=1.0, weight_limit=1e9), agent(5, init_range=1.0, weight_limit=1e9)
     K.actor_cycles(b._np["Wa1"][0], b._np["Wa2"][0], b._np["Wc1"][0], b._np["Wc2"][0], xn, lr, 3, 0.0, 1e9)
     K.actor_cycles_guided(c._np["Wa1"][0], c._np["Wa2"][0], c._np["Wc1"][0], c._np["Wc2"][0], xn, lr, 3,
-                          0.0, 1e9, np.eye(1), np.ones(1), 0.0)
+                          0.0, 1e9, np.eye(1), np.ones(1), 0.0, 0, 0.0)
     assert np.array_equal(b._np["Wa1"], c._np["Wa1"]) and np.array_equal(b._np["Wa2"], c._np["Wa2"])
+
+
+def test_value_objective_is_a_gradient_step_on_q_hat_itself() -> None:
+    """actor_objective 'value' (for potential-shaped costs): E_a = Q_hat, one step against autograd,
+    and a step lowers Q_hat even where it is negative (eq. 77 would raise it toward 0)."""
+    a = agent(5, init_range=1.0, weight_limit=1e9)
+    xn = np.array([0.3, -0.2, 0.5, 0.1])
+    lr = 0.05
+    actor, critic = a.actor_module(), a.critic_module()
+    x = torch.from_numpy(xn)[None]
+    q0 = critic(x, actor(x))[0]
+    g1, g2 = torch.autograd.grad(q0, [actor.w1, actor.w2])
+    expect1 = a.Wa1[0].detach().numpy() - lr * g1.numpy()
+    expect2 = a.Wa2[0].detach().numpy() - lr * g2.numpy()
+    m = a.config.action_dim
+    used = K.actor_cycles_guided(a._np["Wa1"][0], a._np["Wa2"][0], a._np["Wc1"][0], a._np["Wc2"][0], xn,
+                                 lr, 1, 0.0, 1e9, np.zeros((m, m)), np.zeros(m), 0.0, 1, 0.0)
+    assert used == 1
+    assert np.allclose(a._np["Wa1"][0], expect1, atol=1e-12)
+    assert np.allclose(a._np["Wa2"][0], expect2, atol=1e-12)
+    # where Q_hat < 0 (a potential-shaped cost), 'value' lowers it and 'squared' raises it
+    for objective, lower in ((1, True), (0, False)):
+        b = agent(5, init_range=1.0, weight_limit=1e9)
+        if float(b.critic_module()(x, b.actor_module()(x))[0].detach()) > 0:
+            b._np["Wc2"][0] *= -1.0  # the critic has no output bias: flipping Wc2 flips Q_hat
+        before = float(b.critic_module()(x, b.actor_module()(x))[0].detach())
+        assert before < 0
+        K.actor_cycles_guided(b._np["Wa1"][0], b._np["Wa2"][0], b._np["Wc1"][0], b._np["Wc2"][0], xn,
+                              0.05, 5, 0.0, 1e9, np.zeros((m, m)), np.zeros(m), 0.0, objective, 0.0)
+        after = float(b.critic_module()(x, b.actor_module()(x))[0].detach())
+        assert (after < before) == lower
+    # eq. 77 with a target U_c (potential shaping's -Phi(x)): a step on (Q_hat - U_c)^2 / 2
+    c = agent(5, init_range=1.0, weight_limit=1e9)
+    actor, critic = c.actor_module(), c.critic_module()
+    uc = -0.4
+    g1, g2 = torch.autograd.grad(0.5 * (critic(x, actor(x))[0] - uc) ** 2, [actor.w1, actor.w2])
+    expect1 = c.Wa1[0].detach().numpy() - lr * g1.numpy()
+    expect2 = c.Wa2[0].detach().numpy() - lr * g2.numpy()
+    K.actor_cycles_guided(c._np["Wa1"][0], c._np["Wa2"][0], c._np["Wc1"][0], c._np["Wc2"][0], xn, lr, 1,
+                          0.0, 1e9, np.zeros((m, m)), np.zeros(m), 0.0, 0, uc)
+    assert np.allclose(c._np["Wa1"][0], expect1, atol=1e-12)
+    assert np.allclose(c._np["Wa2"][0], expect2, atol=1e-12)
+    with pytest.raises(ValueError, match="actor_objective"):
+        DHDPConfig(actor_objective="abs")
 
 
 def test_weight_limit_modes() -> None:

@@ -47,8 +47,8 @@ def command(cycle: int) -> ImpedanceCommand:
 def status(cycle: int) -> TunerStatus:
     return TunerStatus(
         cycle=cycle, iteration=cycle // 2, trial=1, alpha=0.5 ** (cycle // 2),
-        cost=[0.1, 0.2, 0.3, 0.4], similarity=[1.0, 2.0, 3.0, 4.0], similarity_threshold=6.0,
-        benefit=0.25, in_tolerance=[True, False, True, False],
+        cost=[0.1, 0.2, 0.3, 0.4], events=TunerStatus.EVENT_PAUSED if cycle == 2 else 0,
+        in_tolerance=[True, False, True, False],
         clipped=[i % 5 == 0 for i in range(12)], success=False, knowledge_available=True,
         paused=False, awaiting_approval=cycle == 3, message=f"cycle {cycle}",
     )
@@ -92,12 +92,12 @@ def test_round_trip_decodes_equal(tmp_path):
 
 def test_nan_and_large_values_round_trip(tmp_path):
     path = tmp_path / "nan.mcap"
-    msg = TunerStatus(benefit=math.nan, similarity=[math.nan, math.inf, -1e300, 0.0])
+    msg = TunerStatus(alpha=math.nan, cost=[math.nan, math.inf, -1e300, 0.0])
     with bag.McapBagWriter(path, flush_period=None) as writer:
         writer.write("status", msg)
     (got,) = [m.message for m in bag.read_messages(path)]
-    assert math.isnan(got.benefit) and math.isnan(got.similarity[0])
-    assert list(got.similarity[1:]) == [math.inf, -1e300, 0.0]
+    assert math.isnan(got.alpha) and math.isnan(got.cost[0])
+    assert list(got.cost[1:]) == [math.inf, -1e300, 0.0]
 
 
 def test_ros2_profile_schema_and_channel_metadata(tmp_path):

@@ -72,11 +72,13 @@ class StubPlant:
     """A test node standing in for the plant: publishes (latched) features and the applied
     impedance, collects commands and statuses, calls the tuner's Trigger services."""
 
-    def __init__(self, context: Any, namespace: str | None = None, name: str = "stub_plant") -> None:
+    def __init__(self, context: Any, namespace: str | None = None, name: str = "stub_plant",
+                 qos: Any = LATCHED_QOS) -> None:
+        """``qos``: of the two publishers (10 = the rclpy default a device driver would use)."""
         kw = {"namespace": namespace} if namespace else {}
         self.node = Node(name, context=context, **kw)
-        self.features_pub = self.node.create_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
-        self.applied_pub = self.node.create_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
+        self.features_pub = self.node.create_publisher(GaitFeatures, FEATURES, qos)
+        self.applied_pub = self.node.create_publisher(ImpedanceCommand, APPLIED, qos)
         self.commands: list[ImpedanceCommand] = []
         self.statuses: list[TunerStatus] = []
         self.node.create_subscription(ImpedanceCommand, COMMAND, self.commands.append, STREAM_QOS)

@@ -29,7 +29,7 @@ def test_phase_constants_in_order():
         (GaitFeatures, {"peak_angle": 4, "duration": 4, "peak_angle_error": 4,
                         "duration_error": 4}),
         (ImpedanceCommand, {"stiffness": 4, "damping": 4, "equilibrium_angle": 4}),
-        (TunerStatus, {"cost": 4, "similarity": 4, "in_tolerance": 4, "clipped": 12}),
+        (TunerStatus, {"cost": 4, "in_tolerance": 4, "clipped": 12}),
     ],
 )
 def test_fixed_arrays_have_their_sizes_and_reject_others(cls, arrays):
@@ -60,11 +60,16 @@ def test_field_names_and_types():
     status = TunerStatus.get_fields_and_field_types()
     for name, kind in {
         "cycle": "uint32", "iteration": "uint32", "trial": "uint32", "alpha": "double",
-        "similarity_threshold": "double", "benefit": "double", "success": "boolean",
-        "knowledge_available": "boolean", "paused": "boolean", "awaiting_approval": "boolean",
-        "message": "string",
+        "success": "boolean", "knowledge_available": "boolean", "paused": "boolean",
+        "awaiting_approval": "boolean", "events": "uint16", "message": "string",
     }.items():
         assert status[name] == kind, name
+    # no field that an online tuner could only fill with NaN
+    assert not {"similarity", "similarity_threshold", "benefit"} & set(status)
+    bits = [TunerStatus.EVENT_RESET, TunerStatus.EVENT_REJECTED, TunerStatus.EVENT_PAUSED,
+            TunerStatus.EVENT_DEVICE_OVERRIDE, TunerStatus.EVENT_APPROVED,
+            TunerStatus.EVENT_KNOWLEDGE_MISSING, TunerStatus.EVENT_FAILURE]
+    assert TunerStatus.EVENT_NONE == 0 and sum(bits) == 127 and len(set(bits)) == len(bits)
 
 
 def test_query_knowledge_service():

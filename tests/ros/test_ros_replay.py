@@ -4,6 +4,7 @@ resynchronisation, a pause and a reset, recorded from the tuner node with a scri
 from __future__ import annotations
 
 import numpy as np
+from rlks_msgs.msg import TunerStatus
 from test_ros_helpers import PRESCRIBED, StubPlant, features, synthetic_knowledge
 
 from rlks_ros import bag
@@ -59,9 +60,14 @@ def test_retune_reproduces_failures_returns_pause_and_reset(tmp_path, ros_contex
 
     statuses = [m.message for m in bag.read_messages(path, "/tuner_status")]
     text = " | ".join(s.message for s in statuses)
-    for tag in ("[device]", "[paused]", "[reset]", "returning to the restart impedance", "failure (fall)",
-                "trial 3 starts"):
+    for tag in ("returning to the restart impedance", "failure (fall)", "trial 3 starts"):
         assert tag in text, tag
+    events = 0
+    for s in statuses:
+        events |= s.events
+    for bit in (TunerStatus.EVENT_DEVICE_OVERRIDE, TunerStatus.EVENT_PAUSED, TunerStatus.EVENT_RESET,
+                TunerStatus.EVENT_FAILURE):
+        assert events & bit, bit
     assert sum("returning" in s.message for s in statuses) >= 3  # rate-limited, several steps
     assert any(s.knowledge_available for s in statuses)
 

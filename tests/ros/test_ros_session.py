@@ -130,7 +130,8 @@ def test_step_mode_with_an_operator(tmp_path, knowledge_file):
     assert "awaiting approval" in answers[0] and "K=[" in answers[0]
     statuses = [m.message for m in bag.read_messages(path, "/tuner_status")]
     assert any(s.awaiting_approval for s in statuses)
-    assert any("[rejected]" in s.message for s in statuses)
+    assert any(s.events & s.EVENT_REJECTED for s in statuses)
+    assert any(s.events & s.EVENT_APPROVED for s in statuses)
     report = retune(path)
     assert report.identical, report.format()
 

@@ -23,6 +23,7 @@ import numpy as np
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rlks_msgs.msg import TunerStatus
 from rlks_msgs.srv import QueryKnowledge
 from test_ros_helpers import PRESCRIBED, StubPlant, features, synthetic_knowledge, wait, wrong_length_cdr
 
@@ -72,7 +73,7 @@ def test_without_knowledge_server_it_runs_and_says_so(ros_context, executor, spi
     st = plant.last_status(2)
     assert not st.knowledge_available and st.alpha == 0.0
     assert "no knowledge server" in st.message
-    assert math.isnan(st.benefit) and all(math.isnan(v) for v in st.similarity)
+    assert st.events & TunerStatus.EVENT_KNOWLEDGE_MISSING
 
 
 def test_with_knowledge_server_alpha_and_knowledge_use_are_reported(ros_context, executor, spin):
@@ -136,13 +137,13 @@ def test_pause_resume_and_reset_services(ros_context, executor, spin):
     assert plant.call(spin, "pause").success
     held = [plant.exchange(spin, k) for k in (4, 5)]
     assert np.array_equal(held[0], cmds[-1]) and np.array_equal(held[1], cmds[-1])
-    assert plant.last_status(5).paused and "[paused]" in plant.last_status(5).message
+    assert plant.last_status(5).paused and plant.last_status(5).events & TunerStatus.EVENT_PAUSED
     assert plant.call(spin, "resume").success
     assert plant.exchange(spin, 6) is not None and not plant.last_status(6).paused
     assert plant.call(spin, "reset").success
     cmd = plant.exchange(spin, 7)
     st = plant.last_status(7)
-    assert "[reset]" in st.message and st.trial == 1 and st.iteration == 0
+    assert st.events & TunerStatus.EVENT_RESET and st.trial == 1 and st.iteration == 0
     # back toward the initial impedance (the one the device had)
     assert np.abs(cmd - PRESCRIBED).max() <= np.abs(plant.command_for(6) - PRESCRIBED).max() + 1e-12
 
@@ -163,7 +164,7 @@ def test_step_mode_waits_for_approval(ros_context, executor, spin):
     assert plant.call(spin, "reject").success
     assert spin(lambda: plant.command_for(1) is not None)
     assert np.array_equal(plant.command_for(1), approved)  # held
-    assert "[rejected]" in plant.last_status(1).message
+    assert plant.last_status(1).events & TunerStatus.EVENT_REJECTED
     assert not plant.call(spin, "approve").success  # nothing pending
     # step mode off at run time: commands flow again
     assert tuner.set_parameters([Parameter("step_mode", value=False)])[0].successful
@@ -191,6 +192,42 @@ def test_commands_follow_the_impedance_the_device_reports(ros_context, executor,
     plant.publish_applied(device, cycle=1)
     wait(spin, 0.1)
     c1 = plant.exchange(spin, 1)
-    assert "[device]" in plant.last_status(1).message
+    assert plant.last_status(1).events & TunerStatus.EVENT_DEVICE_OVERRIDE
     assert np.all(np.abs(c1 - device) <= envelope.max_delta + 1e-9)
     assert np.abs(c1 - c0).max() > envelope.max_delta.max()  # relative to the device, not to c0
+
+
+def test_a_default_qos_device_gets_one_command_per_valid_cycle(ros_context, executor, spin):
+    """A driver that publishes the rclpy way, ``create_publisher(T, topic, 10)`` (reliable,
+    volatile), is matched; a NaN cycle gets no command and a reason naming the field."""
+    tuner = Tuner(TunerNodeConfig(alpha0=0.0), context=ros_context)
+    plant = StubPlant(ros_context, qos=10)
+    executor.add_node(tuner)
+    executor.add_node(plant.node)
+    assert spin(lambda: plant.features_pub.get_subscription_count() >= 1, timeout=5.0)
+    assert spin(lambda: plant.applied_pub.get_subscription_count() >= 1, timeout=5.0)
+    plant.publish_applied(PRESCRIBED)
+    valid = 0
+    for k in range(6):
+        if k == 3:
+            plant.features_pub.publish(features(k, peak_angle=[0.28, math.nan, 1.08, 0.07]))
+            assert spin(lambda: tuner.dropped == 1, timeout=3.0)
+            assert "peak_angle" in tuner.last_drop
+            continue
+        cmd = plant.exchange(spin, k)
+        assert cmd is not None and np.all(np.isfinite(cmd)), f"cycle {k}: no finite command"
+        valid += 1
+    wait(spin, 0.2)
+    assert sorted(c.cycle for c in plant.commands) == [0, 1, 2, 4, 5] and valid == 5
+    assert tuner.dropped == 1
+
+
+def test_a_latched_device_message_is_handled_once(ros_context, executor, spin):
+    """The latched publisher matches both of the tuner's subscriptions: each cycle still gives one
+    command and no duplicate is reported."""
+    tuner, plant = setup(ros_context, executor, alpha0=0.0)
+    for k in range(4):
+        assert plant.exchange(spin, k) is not None
+    wait(spin, 0.3)
+    assert sorted(c.cycle for c in plant.commands) == [0, 1, 2, 3]
+    assert tuner.dropped == 0 and tuner.handled == 4

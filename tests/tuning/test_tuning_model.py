@@ -208,3 +208,29 @@ def test_shifted_source_phases_give_the_same_model_with_its_phases_relabelled() 
     wrong = fit_coupled_model(X, np.roll(U, 1, axis=1), Xn)
     assert np.allclose(np.roll(wrong.B.reshape(8, 4, 3), -1, axis=1).reshape(8, 12), right.B, atol=1e-10)
     assert not np.allclose(wrong.B, right.B, atol=1e-3)
+
+
+def test_pbrs_has_a_constant_weight_and_aims_the_actor_at_minus_the_potential() -> None:
+    """pbrs: R' = R + gamma Phi(x') - Phi(x) with Phi = V' at weight 1 in every cycle, and the
+    actor's eq. 77 target U_c = -Phi(x_{k+1}) (the shaped Q is Q - Phi)."""
+    cfg = mode_config(TunerConfig(), "pbrs", 0.5)
+    assert cfg.shaping == "pbrs" and cfg.schedule == "constant" and cfg.alpha0 == 1.0
+    tuner = ImpedanceTuner(P, cfg, uses_knowledge=True, seed=0)
+    seen = {}
+    update = tuner.agent.update
+
+    def spy(*args, **kw):
+        seen.update(kw)
+        return update(*args, **kw)
+
+    tuner.agent.update = spy
+    x = np.full((4, 2), 0.2)
+    tuner.start(x)
+    v = np.array([1.0, 2.0, 3.0, 4.0, 0.5, 0.6, 0.7, 0.8])
+    for cycle in range(3):
+        assert tuner.query(x) is not None and tuner.alpha() == 1.0
+        tuner.complete(x, False, v)
+        cost = tuner.last["cost"]
+        expect = cost + cfg.dhdp.gamma * v[4:] - v[:4]
+        assert np.allclose(tuner.last["shaped_cost"], expect)
+        assert np.allclose(seen["actor_target"], -v[4:] / cfg.value_scale)

@@ -1,0 +1,34 @@
+"""The device contract from the outside: the example driver, started as its own process with
+the rclpy default QoS, gets a command for every cycle from a tuner it has never heard of."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from rclpy.executors import SingleThreadedExecutor
+
+from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
+
+
+def test_the_example_driver_gets_one_command_per_cycle(ros_context, executor: SingleThreadedExecutor,
+                                                       spin, tmp_path) -> None:
+    from conftest import DOMAIN_ID
+
+    tuner = Tuner(TunerNodeConfig(alpha0=0.0), context=ros_context)
+    executor.add_node(tuner)
+    env = {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN_ID)}
+    log = open(tmp_path / "driver.log", "w")
+    p = subprocess.Popen([sys.executable, "-m", "sim_nodes.example_driver", "--cycles", "12"],
+                         stdout=log, stderr=subprocess.STDOUT, env=env)
+    try:
+        assert spin(lambda: p.poll() is not None, timeout=60.0), "the driver did not finish"
+    finally:
+        if p.poll() is None:
+            p.kill()
+        log.close()
+    out = (tmp_path / "driver.log").read_text()
+    assert p.returncode == 0, out
+    assert "12 cycles published, 12 commands applied" in out, out
+    assert tuner.handled == 12 and tuner.dropped == 0
