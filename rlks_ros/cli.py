@@ -8,6 +8,8 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
+from rlks_ros.entry import install_sigterm, interrupted, stop_requested
+
 __all__ = ["main"]
 
 
@@ -128,12 +130,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    """SIGTERM, like Ctrl-C, ends any command cleanly (exit 0), also while it is still importing;
+    a session closes its bag and prints its summary first."""
+    install_sigterm()
     try:
-        return _dispatch(args)
+        return _dispatch(build_parser().parse_args(argv))
     except ValueError as e:
         print(f"rlks: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return interrupted()
+    except Exception:
+        if not stop_requested():
+            raise
+        return interrupted()  # e.g. an import cut short by the signal
 
 
 def _dispatch(args: argparse.Namespace) -> int:
@@ -147,7 +157,7 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "run":
         from rlks_ros.session import SessionConfig, run_session
 
-        return 130 if run_session(SessionConfig(), progress=True).interrupted else 0
+        return interrupted() if run_session(SessionConfig(), progress=True).interrupted else 0
     if args.command == "demo":
         from rlks_ros.experiments.demo import cartpole_demo
 

@@ -17,6 +17,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rlks_ros.entry import interrupted
+
 __all__ = ["add_ros_commands", "dispatch_ros"]
 
 
@@ -77,6 +79,10 @@ def add_ros_commands(sub: Any, bench_sub: Any) -> None:
     s.add_argument("--knowledge-timeout", type=float, default=0.2, help="query timeout, s (0.2)")
     s.add_argument("--no-stop-on-success", action="store_true", help="run the whole cycle budget")
     s.add_argument("--quiet", action="store_true", help="no progress line")
+    s.add_argument("--discovery", choices=DISCOVERY_RANGES, default="localhost",
+                   help="ROS discovery range: localhost (default: only this machine's processes can "
+                        "reach the session) or subnet (any host on the network segment and domain can "
+                        "publish features or call the tuner's services: see the README)")
 
     r = sub.add_parser("replay", help="republish a bag, or re-tune its recorded features (--retune)")
     r.add_argument("bag", type=Path)
@@ -101,6 +107,9 @@ def add_ros_commands(sub: Any, bench_sub: Any) -> None:
     br.add_argument("--out", type=Path, default=Path("out/bench"))
 
 
+DISCOVERY_RANGES = ("localhost", "subnet")
+
+
 def dispatch_ros(args: argparse.Namespace) -> int | None:
     """Run a ROS subcommand; None when `args` is not one of them."""
     if args.command == "session":
@@ -112,9 +121,11 @@ def dispatch_ros(args: argparse.Namespace) -> int | None:
             cycles=args.cycles, seed=args.seed, knowledge=args.knowledge,
             knowledge_samples=args.knowledge_samples, real_time_factor=args.real_time_factor,
             init_noise=args.init_noise, namespace=args.namespace, bag=args.bag, step=args.step,
-            knowledge_timeout=args.knowledge_timeout, stop_on_success=not args.no_stop_on_success)
+            knowledge_timeout=args.knowledge_timeout, stop_on_success=not args.no_stop_on_success,
+            discovery=args.discovery)
         result = run_session(cfg, progress=not args.quiet)
-        return 130 if result.interrupted else 0
+        # an interrupted session (Ctrl-C, SIGTERM) is a clean exit too: bag closed, summary shown
+        return interrupted() if result.interrupted else 0
     if args.command == "replay":
         if not args.bag.is_file():
             raise ValueError(f"bag {str(args.bag)!r} does not exist")

@@ -14,8 +14,8 @@ node's own; knowledge answers come from the knowledge file embedded in the bag
 cycles whose recorded tuner_status says knowledge was used (an answer that was late or missing in
 the session is missing in the replay too); the status messages' ``events`` bits replay the
 operator's actions (EVENT_RESET, EVENT_PAUSED, EVENT_REJECTED) and EVENT_DEVICE_OVERRIDE a
-resynchronisation to the device's applied impedance. Same bag => bit-identical commands; otherwise the report names
-the first differing cycle.
+resynchronisation to the device's applied impedance. Same bag => bit-identical commands;
+otherwise the report names the first differing cycle.
 """
 
 from __future__ import annotations

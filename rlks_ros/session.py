@@ -29,8 +29,8 @@ import dataclasses
 import datetime as _dt
 import io
 import json
+import os
 import queue
-import signal
 import sys
 import tempfile
 import threading
@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from rlks_ros.entry import install_sigterm, stop_requested
 from rlks_ros.nodes.tuner import NODE_MODES
 from rlks_ros.tuning.learner import PRODUCT_MODE
 
@@ -54,6 +55,18 @@ SESSION_TOPICS = (  # in the order the plant and the tuner publish them per cycl
     ("impedance_command", "rlks_msgs/msg/ImpedanceCommand"),
     ("tuner_status", "rlks_msgs/msg/TunerStatus"),
 )
+
+
+DISCOVERY = {"localhost": "LOCALHOST", "subnet": "SUBNET"}
+"""Session discovery ranges -> ROS_AUTOMATIC_DISCOVERY_RANGE."""
+
+
+def set_discovery(discovery: str) -> None:
+    """Set the discovery range for the rclpy contexts initialised after this call (rcl reads
+    ROS_AUTOMATIC_DISCOVERY_RANGE at init); ROS_STATIC_PEERS is cleared for 'localhost'."""
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = DISCOVERY[discovery]
+    if discovery == "localhost":
+        os.environ.pop("ROS_STATIC_PEERS", None)
 
 
 @dataclass(frozen=True)
@@ -81,6 +94,9 @@ class SessionConfig:
     safety_band: float = 0.5
     max_step: float = 0.1
     stop_on_success: bool = True
+    discovery: str = "localhost"
+    """ROS discovery range of the session's own context: 'localhost' (only this machine) or
+    'subnet' (the network segment; anyone on the same domain can then publish into it)."""
 
     def __post_init__(self) -> None:
         for name, lo, hi in (("target_weight", 0.05, 0.15), ("source_weight", 0.05, 0.15),
@@ -93,6 +109,8 @@ class SessionConfig:
             raise ValueError(f"cycles = {self.cycles!r}: give at least 1")
         if self.mode not in NODE_MODES:
             raise ValueError(f"mode = {self.mode!r} is not allowed: one of {NODE_MODES}")
+        if self.discovery not in DISCOVERY:
+            raise ValueError(f"discovery = {self.discovery!r} is not allowed: one of {tuple(DISCOVERY)}")
         if self.namespace and not self.namespace.startswith("/"):
             object.__setattr__(self, "namespace", "/" + self.namespace)
 
@@ -338,19 +356,6 @@ def _write(text: str) -> None:
     sys.stdout.flush()
 
 
-def _stop_on_sigterm() -> Any:
-    """SIGTERM ends the session like Ctrl-C (bag closed, summary printed); returns a function that
-    puts the previous handler back (a no-op off the main thread, where none can be installed)."""
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    return lambda: signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
-
-
 def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain_id: int | None = None,
                 knowledge: Any = None, approver: Approver | None = None,
                 out: Callable[[str], None] = _write, progress: bool = True,
@@ -365,6 +370,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     from rlks_ros.contract import prescribed_impedance
     from rlks_ros.nodes.common import LATCHED_TOPICS
@@ -400,9 +406,12 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
 
     own_context = context is None
     if own_context:
+        set_discovery(cfg.discovery)
         context = Context()
-        rclpy.init(context=context, domain_id=domain_id)
-    restore_sigterm = _stop_on_sigterm()
+        # no rclpy signal handlers: Ctrl-C and SIGTERM raise KeyboardInterrupt here, which closes
+        # the bag and prints the summary (rclpy's would shut the context down under the nodes)
+        rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    restore_sigterm = install_sigterm()
     executor = SingleThreadedExecutor(context=context)
     nodes: list[Any] = []
     kw = {"context": context, "namespace": cfg.namespace or None}
@@ -450,6 +459,8 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         t_start = time.monotonic()
         while not monitor.done:
             executor.spin_once(timeout_sec=0.1)
+            if stop_requested() or not context.ok():
+                raise KeyboardInterrupt
             if max_wall_s is not None and time.monotonic() - t_start > max_wall_s:
                 monitor.stop_reason = f"wall-time limit {max_wall_s} s"
     except KeyboardInterrupt:

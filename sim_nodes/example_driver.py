@@ -72,7 +72,8 @@ class ExampleDriver(Node):
                                    damping=self.impedance[:, 1].tolist(),
                                    equilibrium_angle=self.impedance[:, 2].tolist())
         offset = (self.impedance - self.ideal) / np.abs(self.ideal)  # (4, 3)
-        err = np.einsum("pfj,pj->pf", self.gain, offset) + self.rng.normal(0, 0.02, (4, 2)) * self.spec.tolerances
+        noise = self.rng.normal(0.0, 0.02, (4, 2)) * self.spec.tolerances
+        err = np.einsum("pfj,pj->pf", self.gain, offset) + noise
         feat = self.spec.targets + err
         msg = GaitFeatures(cycle=k, peak_angle=feat[:, 0].tolist(), duration=feat[:, 1].tolist(),
                            peak_angle_error=err[:, 0].tolist(), duration_error=err[:, 1].tolist(),

@@ -238,6 +238,11 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> Non
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # a signal shut the context down while the node was being built: what failed then
+        # (a timer or client on the invalid context) is the shutdown itself, not an error
     finally:
         executor.shutdown()
         if node is not None:

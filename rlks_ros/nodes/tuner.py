@@ -306,6 +306,8 @@ class Tuner(Node):
     # -- knowledge server
 
     def _poll_info(self) -> None:
+        if not self.context.ok():
+            return  # shutting down (SIGINT/SIGTERM): the clients are no longer valid
         if self._info_future is not None:
             future, asked = self._info_future
             if time.monotonic() - asked < 2.0:

@@ -124,3 +124,28 @@ def test_a_killed_session_leaves_a_readable_bag(processes, tmp_path):
     assert {"rlks_session", "rlks_knowledge"} <= set(read_metadata(path))
     report = retune(path)
     assert report.identical and report.cycles >= 25, report.format()
+
+
+def test_sigterm_at_random_moments_exits_cleanly(processes, tmp_path):
+    """SIGTERM, five times, to fresh processes (each node and a session) at random moments of their
+    start-up or work: exit code 0 and no traceback."""
+    import random
+
+    rng = random.Random(20261215)
+    kinds = [
+        (_command("rlks-tuner", "rlks_ros.nodes.tuner"), "tuner"),
+        (_command("rlks-gait-sim", "sim_nodes.gait_node"), "gait_sim"),
+        (_command("rlks-knowledge-server", "rlks_ros.nodes.knowledge_server"), "knowledge_server"),
+        ([sys.executable, "-m", "rlks_ros.cli", "session", "--mode", "naive", "--cycles", "100000",
+          "--no-stop-on-success", "--quiet", "--bag", str(tmp_path / "term.mcap")], "session"),
+    ]
+    order = [kinds[3], *rng.sample(kinds, 4)]  # the session always, and every node once
+    for i, (cmd, name) in enumerate(order):
+        delay = rng.uniform(0.5, 6.0)
+        p = processes(cmd, f"term{i}_{name}")
+        time.sleep(delay)
+        p.send_signal(signal.SIGTERM)
+        code = p.wait(timeout=20)
+        log = (tmp_path / f"term{i}_{name}.log").read_text()
+        assert code == 0, f"{name} after {delay:.1f} s: exit {code}\n{log[-2000:]}"
+        assert "Traceback" not in log and "RCLError" not in log, f"{name} after {delay:.1f} s:\n{log[-2000:]}"

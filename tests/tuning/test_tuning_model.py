@@ -227,7 +227,7 @@ def test_pbrs_has_a_constant_weight_and_aims_the_actor_at_minus_the_potential() 
     x = np.full((4, 2), 0.2)
     tuner.start(x)
     v = np.array([1.0, 2.0, 3.0, 4.0, 0.5, 0.6, 0.7, 0.8])
-    for cycle in range(3):
+    for _ in range(3):
         assert tuner.query(x) is not None and tuner.alpha() == 1.0
         tuner.complete(x, False, v)
         cost = tuner.last["cost"]
