@@ -99,6 +99,9 @@ def add_ros_commands(sub: Any, bench_sub: Any) -> None:
     bi = bs.add_parser("info", help="topics, types, counts, duration (like ros2 bag info)")
     bi.add_argument("bag", type=Path)
     bi.add_argument("--json", action="store_true")
+    bp = bs.add_parser("plot", help="per phase: errors with tolerance bands and impedance against cycle (PNG)")
+    bp.add_argument("bag", type=Path)
+    bp.add_argument("--out", type=Path, default=None, help="PNG path (default: the bag's, .png)")
 
     br = bench_sub.add_parser("ros", help="tuner latency (features in -> command out) and session cycles/s")
     br.add_argument("--cycles", type=_positive, default=1000, help="latency cycles (1000)")
@@ -143,6 +146,13 @@ def dispatch_ros(args: argparse.Namespace) -> int | None:
         from rlks_ros.replay import replay
 
         replay(args.bag, fast=args.fast, rate=args.rate, topics=args.topics, out=sys.stdout.write)
+        return 0
+    if args.command == "bag" and args.bag_command == "plot":
+        from rlks_ros.session_plot import plot_session
+
+        if not args.bag.is_file():
+            raise ValueError(f"bag {str(args.bag)!r} does not exist")
+        print(plot_session(args.bag, args.out))
         return 0
     if args.command == "bag" and args.bag_command == "info":
         from rlks_ros import bag

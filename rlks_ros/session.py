@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from rlks_ros.entry import install_sigterm, stop_requested
+from rlks_ros.session_plot import plot_session
 from rlks_ros.nodes.tuner import NODE_MODES
 from rlks_ros.tuning.learner import PRODUCT_MODE
 
@@ -94,6 +95,8 @@ class SessionConfig:
     safety_band: float = 0.5
     max_step: float = 0.1
     stop_on_success: bool = True
+    picture: bool = True
+    """Draw the session's PNG beside the bag at the end (`rlks bag plot` draws it from any bag)."""
     discovery: str = "localhost"
     """ROS discovery range of the session's own context: 'localhost' (only this machine) or
     'subnet' (the network segment; anyone on the same domain can then publish into it)."""
@@ -137,6 +140,8 @@ class SessionResult:
     """How the knowledge was used (the tuner's mode)."""
     sim_cpu_ms_per_cycle: float = float("nan")
     """CPU time of one gait cycle in the walker (the plant's share of a cycle)."""
+    picture: Path | None = None
+    """The session's PNG beside the bag (`session_plot.plot_session`), when drawn."""
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -504,6 +509,11 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         knowledge_version=version, trials=monitor.trials if monitor else 0,
         knowledge_cycles=monitor.knowledge_cycles if monitor else 0, interrupted=interrupted,
         message_counts=counts, sim_cpu_ms_per_cycle=sim_ms, mode=cfg.mode)
+    if handled and cfg.picture:
+        try:
+            result.picture = plot_session(path)
+        except Exception as exc:  # noqa: BLE001 - the bag is the record; a picture is a view of it
+            out(f"  (no picture: {type(exc).__name__}: {exc})\n")
     out(format_summary(result, monitor.stop_reason if monitor else "not started"))
     return result
 
@@ -525,6 +535,8 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
     lines.append(f"  knowledge: {r.knowledge_version or 'none'} ("
                  + (f"the coupled F_s in {where}" if where else f"used in {r.knowledge_cycles} cycles") + ")")
     lines.append(f"  bag: {r.bag} ({sum(r.message_counts.values())} messages)")
+    if r.picture is not None:
+        lines.append(f"  picture: {r.picture}")
     return "\n".join(lines) + "\n"
 
 

@@ -99,6 +99,29 @@ def test_bag_info_cli(session_bag):
     assert "/gait_features" in text and "rlks_msgs/msg/TunerStatus" in text and "Duration:" in text
 
 
+def test_every_session_leaves_a_picture_and_bag_plot_draws_one(session_bag, tmp_path):
+    """The session's PNG beside its bag, and `rlks bag plot` on the same bag: one panel row per
+    error and impedance parameter, the series read from the bag."""
+    from rlks_ros.session_plot import plot_session, read_trace
+
+    path, result, text = session_bag
+    assert result.picture == path.with_suffix(".png") and result.picture.stat().st_size > 10_000
+    assert f"picture: {result.picture}" in text
+    trace = read_trace(path)
+    assert trace.cycles == list(range(CYCLES)) and len(trace.commands) == CYCLES
+    assert trace.initial is not None and trace.initial.shape == (4, 3)
+    assert all(c.shape == (4, 3) and np.all(np.isfinite(c)) for c in trace.commands)
+    out = tmp_path / "again.png"
+    with redirect_stdout(io.StringIO()):
+        assert rlks_main(["bag", "plot", str(path), "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    empty = tmp_path / "empty.mcap"
+    with bag.McapBagWriter(empty, flush_period=None):
+        pass
+    with pytest.raises(ValueError, match="no gait_features"):
+        plot_session(empty)
+
+
 def test_replay_republishes_on_the_recorded_topics(session_bag, ros_context, executor, spin):
     path, _, _ = session_bag
     listener = Node("replay_listener", context=ros_context)
