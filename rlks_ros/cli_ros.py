@@ -94,6 +94,17 @@ def add_ros_commands(sub: Any, bench_sub: Any) -> None:
     r.add_argument("--knowledge", default="", help="knowledge npz for --retune of bags without one")
     r.add_argument("--json", action="store_true", help="print the --retune report as JSON")
 
+    la = sub.add_parser("launch", help="each subject's gait sim, tuner, knowledge server and recorder "
+                        "as separate processes, supervised")
+    la.add_argument("--namespace", action="append", default=None, metavar="NS",
+                    help="a subject's namespace (repeat for several; default /subject1)")
+    la.add_argument("--params-file", action="append", default=[], metavar="YAML",
+                    help="ROS parameters for every node, after the shipped ones (repeatable)")
+    la.add_argument("--cycles", type=int, default=0, help="gait cycles per subject (0 = until Ctrl-C)")
+    la.add_argument("--bag-dir", default="bags", help="bags/<subject>.mcap (default bags)")
+    la.add_argument("--discovery", choices=DISCOVERY_RANGES, default="localhost",
+                    help="ROS discovery range of the nodes (default localhost)")
+
     b = sub.add_parser("bag", help="MCAP bag tools")
     bs = b.add_subparsers(dest="bag_command", required=True)
     bi = bs.add_parser("info", help="topics, types, counts, duration (like ros2 bag info)")
@@ -147,6 +158,12 @@ def dispatch_ros(args: argparse.Namespace) -> int | None:
 
         replay(args.bag, fast=args.fast, rate=args.rate, topics=args.topics, out=sys.stdout.write)
         return 0
+    if args.command == "launch":
+        from rlks_ros.launch import LaunchConfig, launch
+
+        return launch(LaunchConfig(namespaces=tuple(args.namespace or ["/subject1"]),
+                                   params_files=tuple(args.params_file), cycles=args.cycles,
+                                   bag_dir=args.bag_dir, discovery=args.discovery))
     if args.command == "bag" and args.bag_command == "plot":
         from rlks_ros.session_plot import plot_session
 

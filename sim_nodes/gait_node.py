@@ -78,6 +78,10 @@ class GaitSimConfig:
         "prescribed with init_noise"))
     autostart: bool = field(default=True, metadata=param(
         "run the first cycle at start-up (false: when start() is called, e.g. by the session)"))
+    max_cycles: int = field(default=0, metadata=param(
+        "0: run until stopped; n > 0: after n gait cycles the node shuts its context down (1 s "
+        "later, so the last command and status are still recorded) and the process ends with "
+        "code 0; `rlks launch` then stops the other nodes", integer_range=irange(0, 10**9)))
 
 
 def initial_impedance(cfg: GaitSimConfig, prescribed: np.ndarray | None = None) -> np.ndarray:
@@ -107,7 +111,7 @@ class GaitSim(Node):
         self._pending: tuple[np.ndarray, int] | None = None
         self._next_due = 0.0
         self._stopped = False
-        self._limit: int | None = None
+        self._limit: int | None = self.cfg.max_cycles or None
         self.cycles = 0
         self.falls = 0
         self.refused = 0
@@ -226,6 +230,9 @@ class GaitSim(Node):
             self.get_logger().info(f"cycle {self._cycle}: walker failed ({reason}); it restarts")
         rtf = self.cfg.real_time_factor
         self._next_due = t0 + (res.duration_s if res.duration_s > 0 else 1.0) / rtf if rtf > 0 else 0.0
+        if self.cfg.max_cycles and self.cycles == self.cfg.max_cycles:
+            self.get_logger().info(f"{self.cycles} gait cycles run (max_cycles): shutting down in 1 s")
+            self.create_timer(1.0, self.context.try_shutdown)
 
     def destroy_node(self) -> None:
         self._stopped = True

@@ -27,9 +27,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -41,6 +39,7 @@ from rlks_ros.bag import (
     header_stamp_ns,
     type_name_of,
 )
+from rlks_ros.nodes.common import spin_node
 
 __all__ = ["Recorder", "RecorderConfig", "main"]
 
@@ -247,17 +246,8 @@ class Recorder(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = Recorder()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """``rlks-recorder --ros-args --params-file rlks_ros/params/recorder.yaml -p output_path:=b.mcap``"""
+    spin_node(Recorder, args)
 
 
 if __name__ == "__main__":

@@ -149,3 +149,38 @@ def test_sigterm_at_random_moments_exits_cleanly(processes, tmp_path):
         log = (tmp_path / f"term{i}_{name}.log").read_text()
         assert code == 0, f"{name} after {delay:.1f} s: exit {code}\n{log[-2000:]}"
         assert "Traceback" not in log and "RCLError" not in log, f"{name} after {delay:.1f} s:\n{log[-2000:]}"
+
+
+def test_launch_runs_two_subjects_as_processes_and_stops_cleanly(processes, tmp_path):
+    """`rlks launch` with two namespaces: eight processes, two readable bags, each tuner reaching
+    success (the product's mode, ks-init, from a coupled-model file given in a params file); a
+    launch stopped by SIGTERM exits 0 with its bag closed."""
+    from rlks_ros.prosthesis_knowledge import build_source_knowledge
+
+    bags = tmp_path / "bags"
+    model = build_source_knowledge(0.10, 50, 0, coupled=True).save(tmp_path / "coupled.npz")
+    params = tmp_path / "tuners.yaml"
+    params.write_text(f"/**/tuner:\n  ros__parameters:\n    mode: ks-init\n    knowledge_file: {model}\n")
+    p = processes([sys.executable, "-m", "rlks_ros.cli", "launch", "--namespace", "/s1", "--namespace", "/s2",
+                   "--cycles", "60", "--bag-dir", str(bags), "--params-file", str(params)], "launch")
+    code = p.wait(timeout=180)
+    log = (tmp_path / "launch.log").read_text()
+    assert code == 0, log[-3000:]
+    assert "s1: the gait sim has ended" in log and "s2: the gait sim has ended" in log
+    for s in ("s1", "s2"):
+        summary = bag.info(bags / f"{s}.mcap")
+        assert summary["complete"], s
+        counts = {t["topic"]: t["message_count"] for t in summary["topics"]}
+        assert counts[f"/{s}/gait_features"] == 60, counts
+        statuses = [m.message for m in bag.read_messages(bags / f"{s}.mcap", f"/{s}/tuner_status")]
+        assert any(st.success for st in statuses), f"{s}: no success in 60 cycles"
+    p = processes([sys.executable, "-m", "rlks_ros.cli", "launch", "--namespace", "/s3",
+                   "--bag-dir", str(bags)], "launch_term")
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (bags / "s3.mcap").exists():
+        time.sleep(0.2)
+    time.sleep(3.0)
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(timeout=30) == 0, (tmp_path / "launch_term.log").read_text()[-3000:]
+    assert bag.info(bags / "s3.mcap")["complete"]
+    assert "Traceback" not in (tmp_path / "launch_term.log").read_text()

@@ -1,0 +1,170 @@
+"""`rlks launch`: each subject's four nodes as separate processes, supervised.
+
+For every namespace: the recorder (started first, to ``<bag_dir>/<subject>.mcap``), the knowledge
+server, the tuner and the gait sim, each ``python -m rlks_ros.entry NODE --ros-args -r
+__ns:=NS --params-file rlks_ros/params/NODE.yaml [--params-file F ...] [-p ...]``. Their output
+is shown line by line behind ``[subject/node]``. Discovery is localhost-only unless
+``--discovery subnet`` (see the README, "Connect a real device").
+
+Supervision:
+- SIGINT or SIGTERM to the launcher is passed on: every node gets SIGINT (the gait sims first,
+  the recorders last, so each bag takes the last messages and is closed), then SIGTERM after
+  10 s, then SIGKILL after 5 s more.
+- A gait sim that ends by itself (its ``max_cycles``, `--cycles`) ends its subject: the other
+  three are stopped the same way.
+- Any other node that exits, or a gait sim that exits with an error, stops every subject.
+The launcher exits 0 when it was interrupted or every node ended with code 0, else 1.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rlks_ros.entry import install_sigterm
+from rlks_ros.session import DISCOVERY
+
+__all__ = ["LaunchConfig", "launch", "node_command", "START_ORDER"]
+
+PARAMS_DIR = Path(__file__).resolve().parent / "params"
+START_ORDER = ("recorder", "knowledge_server", "tuner", "gait_sim")
+"""Start order; nodes are stopped in the reverse order except the recorder, which goes last."""
+
+
+@dataclass(frozen=True)
+class LaunchConfig:
+    namespaces: tuple[str, ...] = ("/subject1",)
+    params_files: tuple[str, ...] = ()
+    """More ROS parameter files, given to every node after its shipped one (so they win)."""
+    cycles: int = 0
+    """The gait sims' max_cycles (0 = until stopped)."""
+    bag_dir: str = "bags"
+    discovery: str = "localhost"
+
+    def __post_init__(self) -> None:
+        if not self.namespaces:
+            raise ValueError("namespaces: give at least one")
+        for ns in self.namespaces:
+            if not ns.startswith("/") or ns == "/" or " " in ns:
+                raise ValueError(f"namespace = {ns!r} is not allowed: use /name (e.g. /subject1)")
+        if len(set(self.namespaces)) != len(self.namespaces):
+            raise ValueError(f"namespaces = {self.namespaces!r}: each subject needs its own")
+        if self.discovery not in DISCOVERY:
+            raise ValueError(f"discovery = {self.discovery!r} is not allowed: one of {tuple(DISCOVERY)}")
+        if self.cycles < 0:
+            raise ValueError(f"cycles = {self.cycles!r} must be >= 0")
+        for f in self.params_files:
+            if not Path(f).is_file():
+                raise ValueError(f"params file {f!r} does not exist")
+
+
+def subject_name(ns: str) -> str:
+    return ns.strip("/").replace("/", "_")
+
+
+def node_command(node: str, ns: str, cfg: LaunchConfig) -> list[str]:
+    """The command line of one node of subject ``ns``."""
+    cmd = [sys.executable, "-m", "rlks_ros.entry", node, "--ros-args", "-r", f"__ns:={ns}",
+           "--params-file", str(PARAMS_DIR / f"{node}.yaml")]
+    for f in cfg.params_files:
+        cmd += ["--params-file", str(f)]
+    if node == "recorder":
+        cmd += ["-p", f"output_path:={Path(cfg.bag_dir) / (subject_name(ns) + '.mcap')}"]
+    if node == "gait_sim" and cfg.cycles:
+        cmd += ["-p", f"max_cycles:={cfg.cycles}"]
+    return cmd
+
+
+@dataclass
+class _Node:
+    subject: str
+    name: str
+    proc: subprocess.Popen
+    reader: threading.Thread | None = None
+    stopping: bool = False
+    code: int | None = field(default=None)
+
+
+def _pump(node: _Node, out: Callable[[str], None]) -> None:
+    assert node.proc.stdout is not None
+    for line in node.proc.stdout:
+        out(f"[{node.subject}/{node.name}] {line.rstrip()}\n")
+
+
+def _stop(nodes: Sequence[_Node]) -> None:
+    """SIGINT in stop order, then SIGTERM, then SIGKILL, for the nodes still running."""
+    order = sorted(nodes, key=lambda n: (n.name == "recorder", -START_ORDER.index(n.name)))
+    for n in order:
+        if n.proc.poll() is None:
+            n.stopping = True
+            n.proc.send_signal(signal.SIGINT)
+            if n.name == "gait_sim":
+                time.sleep(0.3)  # let the tuner answer and the recorder take the last cycle
+    for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline and any(n.proc.poll() is None for n in nodes):
+            time.sleep(0.05)
+        for n in nodes:
+            if n.proc.poll() is None:
+                n.proc.send_signal(sig)
+    for n in nodes:
+        n.proc.wait()
+
+
+def launch(cfg: LaunchConfig, out: Callable[[str], None] = sys.stdout.write) -> int:
+    """Run the nodes of every subject until they end or the launcher is interrupted."""
+    Path(cfg.bag_dir).mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, PYTHONUNBUFFERED="1", ROS_AUTOMATIC_DISCOVERY_RANGE=DISCOVERY[cfg.discovery])
+    if cfg.discovery == "localhost":
+        env.pop("ROS_STATIC_PEERS", None)
+    restore = install_sigterm()
+    nodes: list[_Node] = []
+    interrupted = False
+    failed: list[str] = []
+    try:
+        for ns in cfg.namespaces:
+            for name in START_ORDER:
+                proc = subprocess.Popen(node_command(name, ns, cfg), env=env, stdout=subprocess.PIPE,
+                                        stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                        start_new_session=True)  # our Ctrl-C reaches them through us
+                node = _Node(subject_name(ns), name, proc)
+                node.reader = threading.Thread(target=_pump, args=(node, out), daemon=True)
+                node.reader.start()
+                nodes.append(node)
+        out(f"launch: {len(nodes)} nodes for {', '.join(cfg.namespaces)}; bags in {cfg.bag_dir}/\n")
+        while True:
+            time.sleep(0.1)
+            for n in nodes:
+                if n.code is None and n.proc.poll() is not None:
+                    n.code = n.proc.returncode
+                    if n.stopping:
+                        continue
+                    subject = [m for m in nodes if m.subject == n.subject]
+                    if n.name == "gait_sim" and n.code == 0:
+                        out(f"launch: {n.subject}: the gait sim has ended; stopping its nodes\n")
+                        _stop(subject)
+                    else:
+                        failed.append(f"{n.subject}/{n.name} (exit {n.code})")
+                        out(f"launch: {n.subject}/{n.name} exited with {n.code}; stopping every node\n")
+                        _stop(nodes)
+            if all(n.proc.poll() is not None for n in nodes):
+                break
+    except KeyboardInterrupt:
+        interrupted = True
+        out("launch: interrupted; stopping every node\n")
+        _stop(nodes)
+    finally:
+        restore()
+        for n in nodes:
+            if n.reader is not None:
+                n.reader.join(timeout=2.0)
+    for f in failed:
+        out(f"launch: failed: {f}\n")
+    return 0 if interrupted or not failed else 1
