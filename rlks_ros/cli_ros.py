@@ -110,7 +110,7 @@ def add_ros_commands(sub: Any, bench_sub: Any) -> None:
     bi = bs.add_parser("info", help="topics, types, counts, duration (like ros2 bag info)")
     bi.add_argument("bag", type=Path)
     bi.add_argument("--json", action="store_true")
-    bp = bs.add_parser("plot", help="per phase: errors with tolerance bands and impedance against cycle (PNG)")
+    bp = bs.add_parser("plot", help="per phase: errors with tolerance bands and impedance per cycle (PNG)")
     bp.add_argument("bag", type=Path)
     bp.add_argument("--out", type=Path, default=None, help="PNG path (default: the bag's, .png)")
 

@@ -43,8 +43,8 @@ from typing import Any
 import numpy as np
 
 from rlks_ros.entry import install_sigterm, stop_requested
-from rlks_ros.session_plot import plot_session
 from rlks_ros.nodes.tuner import NODE_MODES
+from rlks_ros.session_plot import plot_session
 from rlks_ros.tuning.learner import PRODUCT_MODE
 
 __all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path", "knowledge_to_metadata",
