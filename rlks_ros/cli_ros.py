@@ -79,6 +79,9 @@ def add_ros_commands(sub: Any, bench_sub: Any) -> None:
     s.add_argument("--knowledge-timeout", type=float, default=0.2, help="query timeout, s (0.2)")
     s.add_argument("--no-stop-on-success", action="store_true", help="run the whole cycle budget")
     s.add_argument("--quiet", action="store_true", help="no progress line")
+    s.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="stream the session to Foxglove over a WebSocket on 127.0.0.1:PORT (8765); "
+                        "watch only: viewers cannot publish or call services")
     s.add_argument("--discovery", choices=DISCOVERY_RANGES, default="localhost",
                    help="ROS discovery range: localhost (default: only this machine's processes can "
                         "reach the session) or subnet (any host on the network segment and domain can "
@@ -136,7 +139,7 @@ def dispatch_ros(args: argparse.Namespace) -> int | None:
             knowledge_samples=args.knowledge_samples, real_time_factor=args.real_time_factor,
             init_noise=args.init_noise, namespace=args.namespace, bag=args.bag, step=args.step,
             knowledge_timeout=args.knowledge_timeout, stop_on_success=not args.no_stop_on_success,
-            discovery=args.discovery)
+            discovery=args.discovery, live=args.live)
         result = run_session(cfg, progress=not args.quiet)
         # an interrupted session (Ctrl-C, SIGTERM) is a clean exit too: bag closed, summary shown
         return interrupted() if result.interrupted else 0

@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from rlks_ros.entry import install_sigterm, stop_requested
+from rlks_ros.live import LAYOUT_PATH, LiveView
 from rlks_ros.nodes.tuner import NODE_MODES
 from rlks_ros.session_plot import plot_session
 from rlks_ros.tuning.learner import PRODUCT_MODE
@@ -95,6 +96,8 @@ class SessionConfig:
     safety_band: float = 0.5
     max_step: float = 0.1
     stop_on_success: bool = True
+    live: int | None = None
+    """Port of the live view (`live.LiveView`, a Foxglove WebSocket server on 127.0.0.1); None: off."""
     picture: bool = True
     """Draw the session's PNG beside the bag at the end (`rlks bag plot` draws it from any bag)."""
     discovery: str = "localhost"
@@ -424,9 +427,14 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     recorder = gait = None
     monitor = None
     interrupted = False
+    live = None
     try:
+        if cfg.live is not None:
+            live = LiveView(cfg.live)
+            out(f"live view: {live.url} (Foxglove: open connection, Foxglove WebSocket; layout "
+                f"{LAYOUT_PATH.name})\n")
         recorder = Recorder(path, list(SESSION_TOPICS), config=RecorderConfig(
-            transient_local_topics=LATCHED_TOPICS), **kw)
+            transient_local_topics=LATCHED_TOPICS), tap=live.log if live is not None else None, **kw)
         nodes.append(recorder)
         executor.add_node(recorder)
         write_session_metadata(recorder, tuner_cfg, knowledge if use_knowledge else None,
@@ -494,6 +502,8 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
             node.destroy_node()
         if own_context:
             rclpy.try_shutdown(context=context)
+        if live is not None:
+            live.close()
         restore_sigterm()
 
     st = monitor.last_status if monitor else None

@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as _dt
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -121,9 +121,13 @@ class Recorder(Node):
         *,
         config: RecorderConfig | None = None,
         node_name: str = "recorder",
+        tap: Callable[[str, str, bytes, int], None] | None = None,
         **node_kwargs: Any,
     ) -> None:
+        """``tap(topic, type_name, cdr_bytes, log_time_ns)``: also called with every message
+        recorded (the session's live view)."""
         super().__init__(node_name, **node_kwargs)
+        self._tap = tap
         cfg = config or RecorderConfig()
         if output_path is not None:
             cfg = dataclasses.replace(cfg, output_path=os.fspath(output_path))
@@ -214,6 +218,8 @@ class Recorder(Node):
             publish_time_ns=stamp or info.get("source_timestamp") or log_time,
             sequence=info.get("publication_sequence_number") or 0,
         )
+        if self._tap is not None:
+            self._tap(topic.resolved, topic.type_name, data, log_time)
 
     @property
     def path(self) -> Path:
