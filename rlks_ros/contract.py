@@ -33,6 +33,8 @@ __all__ = [
     "FEATURE_UNITS", "FeatureSpec", "validate_impedance", "PrescribedImpedance", "load_prescribed",
     "prescribed_impedance", "PRESCRIBED_PATH", "impedance_names",
     "FEATURES", "APPLIED", "COMMAND", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
+    "QosSpec", "LATCHED", "LATCHED_SUBSCRIPTION", "DEVICE_SUBSCRIPTION", "STREAM",
+    "TUNER_SERVICES",
 ]
 
 # Topic and service names, relative (a namespace, e.g. ``-r __ns:=/subject1``, moves a subject).
@@ -51,6 +53,30 @@ INFO = "get_knowledge_info"
 LATCHED_TOPICS = (FEATURES, APPLIED)
 """Published transient_local (the last message kept) by the simulated plant; a device may publish
 them with the rclpy default QoS instead (reliable, volatile)."""
+TUNER_SERVICES = ("pause", "resume", "reset", "approve", "reject")
+"""std_srvs/Trigger services of the tuner, private to it (``~/pause`` = ``<ns>/tuner/pause``)."""
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A QoS profile as data (history keep-last; `rlks_ros.rosutil.qos` makes the rclpy one)."""
+
+    reliability: str
+    """'reliable' or 'best_effort'."""
+    durability: str
+    """'transient_local' (the last messages kept for late joiners) or 'volatile'."""
+    depth: int
+
+
+LATCHED = QosSpec("reliable", "transient_local", 1)
+"""The plant's publishers of FEATURES and APPLIED: the last cycle is latched."""
+LATCHED_SUBSCRIPTION = QosSpec("reliable", "transient_local", 10)
+"""The tuner's first subscription on each latched topic: gets the publisher's last message on joining."""
+DEVICE_SUBSCRIPTION = QosSpec("reliable", "volatile", 10)
+"""The tuner's second subscription on each latched topic: matches a publisher with the rclpy
+default QoS (``create_publisher(T, topic, 10)``: reliable, volatile)."""
+STREAM = QosSpec("reliable", "volatile", 10)
+"""COMMAND and STATUS, publishers and subscriptions."""
 
 
 class Phase(IntEnum):

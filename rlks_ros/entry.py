@@ -4,7 +4,7 @@ A process stopped while it is still importing (torch, rclpy and PyBullet take se
 otherwise die of the signal (exit -15) or print a KeyboardInterrupt traceback. Each entry point
 installs its SIGTERM handler before importing the node module, and an interrupt anywhere ends the
 process with code 0. Once rclpy is initialised its own handlers take over and the node's
-``main()`` shuts down (`nodes.common.spin_node`).
+``main()`` shuts down (`rosutil.spin_node`).
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from rlks_ros.entry import install_sigterm
-from rlks_ros.session import DISCOVERY
+from rlks_ros.rosutil import DISCOVERY
 
 __all__ = ["LaunchConfig", "launch", "node_command", "START_ORDER"]
 

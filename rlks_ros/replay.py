@@ -158,8 +158,8 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
     from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 
     from rlks_ros.bag import read_messages
-    from rlks_ros.nodes.common import APPLIED, COMMAND, FEATURES, STATUS, decode, impedance_from_msg
-    from rlks_ros.nodes.tuner import TunerNodeConfig
+    from rlks_ros.nodes.tuner_params import TunerNodeConfig
+    from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, STATUS, decode, impedance_from_msg
     from rlks_ros.session import knowledge_from_metadata
     from rlks_ros.tuning.loop import LoopConfig, TuningLoop, answer_query, features_from_msg
 

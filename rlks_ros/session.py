@@ -44,7 +44,8 @@ import numpy as np
 
 from rlks_ros.entry import install_sigterm, stop_requested
 from rlks_ros.live import LAYOUT_PATH, LiveView
-from rlks_ros.nodes.tuner import NODE_MODES
+from rlks_ros.nodes.tuner_params import NODE_MODES
+from rlks_ros.rosutil import DISCOVERY, set_discovery
 from rlks_ros.session_plot import plot_session
 from rlks_ros.tuning.learner import PRODUCT_MODE
 
@@ -57,18 +58,6 @@ SESSION_TOPICS = (  # in the order the plant and the tuner publish them per cycl
     ("impedance_command", "rlks_msgs/msg/ImpedanceCommand"),
     ("tuner_status", "rlks_msgs/msg/TunerStatus"),
 )
-
-
-DISCOVERY = {"localhost": "LOCALHOST", "subnet": "SUBNET"}
-"""Session discovery ranges -> ROS_AUTOMATIC_DISCOVERY_RANGE."""
-
-
-def set_discovery(discovery: str) -> None:
-    """Set the discovery range for the rclpy contexts initialised after this call (rcl reads
-    ROS_AUTOMATIC_DISCOVERY_RANGE at init); ROS_STATIC_PEERS is cleared for 'localhost'."""
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = DISCOVERY[discovery]
-    if discovery == "localhost":
-        os.environ.pop("ROS_STATIC_PEERS", None)
 
 
 @dataclass(frozen=True)
@@ -248,7 +237,7 @@ class _Monitor:
         from rlks_msgs.msg import GaitFeatures, TunerStatus
         from std_srvs.srv import Trigger
 
-        from rlks_ros.nodes.common import FEATURES, STATUS, STREAM_QOS
+        from rlks_ros.rosutil import FEATURES, STATUS, STREAM_QOS
 
         self.node, self.cfg, self.out, self.progress = node, cfg, out, progress
         self.tty = bool(getattr(sys.stdout, "isatty", lambda: False)())
@@ -268,8 +257,8 @@ class _Monitor:
         self._prompts: queue.Queue[str | None] = queue.Queue()
         self._answers: queue.Queue[bool | None] = queue.Queue()
         if approver is not None:
-            self._approve = node.create_client(Trigger, "approve")
-            self._reject = node.create_client(Trigger, "reject")
+            self._approve = node.create_client(Trigger, "tuner/approve")  # the tuner's ~/approve
+            self._reject = node.create_client(Trigger, "tuner/reject")
             self._thread = threading.Thread(target=self._ask_loop, daemon=True, name="step-prompt")
             self._thread.start()
             node.create_timer(0.05, self._poll_answers)
@@ -381,10 +370,10 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     from rclpy.signals import SignalHandlerOptions
 
     from rlks_ros.contract import prescribed_impedance
-    from rlks_ros.nodes.common import LATCHED_TOPICS
     from rlks_ros.nodes.knowledge_server import KnowledgeServer, describe_knowledge, load_or_build
     from rlks_ros.nodes.recorder import Recorder, RecorderConfig
     from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
+    from rlks_ros.rosutil import LATCHED_TOPICS
     from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
     cfg = cfg or SessionConfig()
@@ -468,7 +457,8 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         served = use_knowledge and not coupled
         while served and not tuner.knowledge_version and time.monotonic() - t_wait < 3.0:
             executor.spin_once(timeout_sec=0.05)
-        gait.start()
+        gait.trigger_configure()
+        gait.trigger_activate()  # runs the first cycle
         t_start = time.monotonic()
         while not monitor.done:
             executor.spin_once(timeout_sec=0.1)
@@ -578,7 +568,9 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
     from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 
     from rlks_ros.contract import FeatureSpec, prescribed_impedance
-    from rlks_ros.nodes.common import (
+    from rlks_ros.nodes.knowledge_server import KnowledgeServer
+    from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
+    from rlks_ros.rosutil import (
         APPLIED,
         COMMAND,
         FEATURES,
@@ -587,8 +579,6 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
         STREAM_QOS,
         fill_impedance,
     )
-    from rlks_ros.nodes.knowledge_server import KnowledgeServer
-    from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
 
     own = context is None
     if own:
@@ -669,7 +659,6 @@ def bench_ros(out_dir: str | Path = "out/bench", latency_cycles: int = 1000, ses
     """``rlks bench ros``: latency (:func:`measure_latency`) and a whole session's gait cycles per
     second at real_time_factor 0 (knowledge built by simulation, not counted); writes
     ``<out_dir>/bench_ros.json``."""
-    import os
     import platform
 
     out_dir = Path(out_dir)

@@ -1,6 +1,6 @@
 """Gait sim node: the PyBullet knee-prosthesis walker as a ROS 2 plant, one gait cycle per command.
 
-Topics (relative names; QoS in :mod:`rlks_ros.nodes.common`):
+Topics (relative names; QoS in :mod:`rlks_ros.rosutil`):
 
 - subscribes ``impedance_command`` (rlks_msgs/ImpedanceCommand): each command runs one gait
   cycle with the commanded impedance. A command whose ``cycle`` is not the last published
@@ -11,7 +11,9 @@ Topics (relative names; QoS in :mod:`rlks_ros.nodes.common`):
   angle, duration and their errors against ``FeatureSpec`` targets, fell + failure_reason,
   body weight, cycle counter from 0, header.stamp at the end of the cycle).
 
-On start-up it runs a first cycle at its initial impedance (``initial_impedance``, else the
+A lifecycle node: it walks only while active. With ``autostart`` (the default) it configures
+and activates itself at start-up; deactivated, it holds the next command until activated again.
+On activation it runs a first cycle at its initial impedance (``initial_impedance``, else the
 prescribed impedance x (1 + U(-init_noise, init_noise)) drawn with ``seed``) and publishes it.
 ``fell`` is true when the walker failed (fall, buckle, timeout, missing phase, ...) or a
 failure bound was crossed (``failure_reason`` "bound:STF.peak,..."). The plant is
@@ -34,11 +36,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 
 from rlks_ros.contract import prescribed_impedance, validate_impedance
-from rlks_ros.nodes.common import (
+from rlks_ros.rosutil import (
     APPLIED,
     COMMAND,
     FEATURES,
@@ -77,7 +79,8 @@ class GaitSimConfig:
         "initial impedance, 12 values phase-major [K, B, theta_e] x STF, STE, SWF, SWE; empty: "
         "prescribed with init_noise"))
     autostart: bool = field(default=True, metadata=param(
-        "run the first cycle at start-up (false: when start() is called, e.g. by the session)"))
+        "configure and activate the lifecycle node at start-up, which runs the first cycle (false: "
+        "a lifecycle manager, or the session, activates it)"))
     max_cycles: int = field(default=0, metadata=param(
         "0: run until stopped; n > 0: after n gait cycles the node shuts its context down (1 s "
         "later, so the last command and status are still recorded) and the process ends with "
@@ -97,8 +100,8 @@ def initial_impedance(cfg: GaitSimConfig, prescribed: np.ndarray | None = None) 
                               "initial impedance")
 
 
-class GaitSim(Node):
-    """The plant node (module docstring)."""
+class GaitSim(LifecycleNode):
+    """The plant node (module docstring): a lifecycle node that walks only while active."""
 
     def __init__(self, config: GaitSimConfig | None = None, *, node_name: str = "gait_sim",
                  **node_kwargs: Any) -> None:
@@ -116,18 +119,35 @@ class GaitSim(Node):
         self.falls = 0
         self.refused = 0
         self.cycle_cpu_s = 0.0
-        self._features_pub = self.create_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
-        self._applied_pub = self.create_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
+        self._features_pub = self.create_lifecycle_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
+        self._applied_pub = self.create_lifecycle_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
         self.create_subscription(ImpedanceCommand, COMMAND, self._on_command, STREAM_QOS, raw=True)
         self._timer = self.create_timer(0.0, self._on_timer, autostart=False)
         self._started = False
         if self.cfg.autostart:
-            self.start()
+            self.trigger_configure()
+            self.trigger_activate()
         self.get_logger().info(
             f"gait sim ready: body weight {self.cfg.body_weight}, real-time factor "
             f"{self.cfg.real_time_factor:g}, initial impedance "
             + ("given" if self.cfg.initial_impedance else
                f"prescribed x (1 +- {self.cfg.init_noise:g}), seed {self.cfg.seed}"))
+
+    # -- lifecycle: active = walking
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        result = super().on_activate(state)
+        if self._started:
+            self._stopped = False
+            if self._pending is not None:
+                self._arm(0.0)
+        else:
+            self.start()
+        return result
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.stop()
+        return super().on_deactivate(state)
 
     # -- control
 
@@ -140,7 +160,7 @@ class GaitSim(Node):
         self._arm(0.0)
 
     def stop(self) -> None:
-        """Ignore further commands (the session ends)."""
+        """Ignore further commands (deactivated, or the session ends)."""
         self._stopped = True
         self._timer.cancel()
 
@@ -155,9 +175,7 @@ class GaitSim(Node):
 
     # -- commands
 
-    def _on_command(self, data: bytes) -> None:
-        if self._stopped:
-            return
+    def _on_command(self, data: bytes) -> None:  # kept while inactive, run on activation
         try:
             msg = decode(data, ImpedanceCommand)
             imp = validate_impedance(impedance_from_msg(msg), "impedance_command")

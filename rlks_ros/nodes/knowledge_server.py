@@ -33,7 +33,7 @@ from rclpy.node import Node
 from rlks_msgs.srv import GetKnowledgeInfo, QueryKnowledge
 
 from rlks_ros.core.knowledge import KnowledgeSource, PerAgentKnowledge, load_knowledge, values_by_agent
-from rlks_ros.nodes.common import INFO, QUERY, declare_config, frange, irange, param, spin_node
+from rlks_ros.rosutil import INFO, QUERY, declare_config, frange, irange, param, spin_node
 
 __all__ = [
     "KnowledgeServerConfig", "KnowledgeServer", "check_query",
@@ -117,7 +117,7 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
 
     from rlks_ros.bag import read_messages
     from rlks_ros.contract import FeatureSpec
-    from rlks_ros.nodes.common import APPLIED, COMMAND, FEATURES, decode, impedance_from_msg
+    from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, decode, impedance_from_msg
     from rlks_ros.tuning.loop import features_from_msg
     from rlks_ros.tuning.task import assess
 

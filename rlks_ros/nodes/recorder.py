@@ -39,7 +39,7 @@ from rlks_ros.bag import (
     header_stamp_ns,
     type_name_of,
 )
-from rlks_ros.nodes.common import spin_node
+from rlks_ros.rosutil import spin_node
 
 __all__ = ["Recorder", "RecorderConfig", "main"]
 

@@ -12,7 +12,8 @@ from rclpy.executors import SingleThreadedExecutor
 from test_ros_helpers import PRESCRIBED, StubPlant, features
 
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
-from rlks_ros.session import SessionConfig, set_discovery
+from rlks_ros.rosutil import set_discovery
+from rlks_ros.session import SessionConfig
 
 
 def test_a_publisher_on_another_domain_reaches_no_tuner(ros_context, executor, spin):

@@ -12,7 +12,7 @@ from rclpy.parameter import Parameter
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 from test_ros_helpers import wait
 
-from rlks_ros.nodes.common import APPLIED, COMMAND, FEATURES, LATCHED_SUB_QOS, STREAM_QOS, fill_impedance
+from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, LATCHED_SUB_QOS, STREAM_QOS, fill_impedance
 from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
 

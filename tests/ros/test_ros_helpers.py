@@ -16,7 +16,7 @@ from std_srvs.srv import Trigger
 from rlks_ros.contract import prescribed_impedance
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
-from rlks_ros.nodes.common import (
+from rlks_ros.rosutil import (
     APPLIED,
     COMMAND,
     FEATURES,
@@ -105,10 +105,11 @@ class StubPlant:
              timeout=timeout)
         return self.command_for(cycle)
 
-    def call(self, spin: Callable[..., bool], service: str, timeout: float = 5.0) -> Any:
+    def call(self, spin: Callable[..., bool], service: str, timeout: float = 5.0, node: str = "tuner") -> Any:
+        """Call the tuner's private Trigger service ``~/<service>`` (``<ns>/<node>/<service>``)."""
         client = self._clients.get(service)
         if client is None:
-            client = self._clients[service] = self.node.create_client(Trigger, service)
+            client = self._clients[service] = self.node.create_client(Trigger, f"{node}/{service}")
         assert spin(client.service_is_ready, timeout=timeout), f"service {service} not available"
         future = client.call_async(Trigger.Request())
         assert spin(future.done, timeout=timeout)

@@ -13,12 +13,12 @@ from test_ros_helpers import PRESCRIBED, synthetic_knowledge
 from rlks_ros.bag import McapBagWriter
 from rlks_ros.contract import FeatureSpec
 from rlks_ros.core.knowledge import values_by_agent
-from rlks_ros.nodes.common import fill_impedance
 from rlks_ros.nodes.knowledge_server import (
     KnowledgeServer,
     KnowledgeServerConfig,
     knowledge_from_bag,
 )
+from rlks_ros.rosutil import fill_impedance
 
 
 def call(spin, client, request):

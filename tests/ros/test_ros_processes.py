@@ -18,8 +18,8 @@ from test_ros_helpers import domain_id, synthetic_knowledge
 
 import rlks_ros
 from rlks_ros import bag
-from rlks_ros.nodes.common import STREAM_QOS
 from rlks_ros.replay import read_metadata, retune
+from rlks_ros.rosutil import STREAM_QOS
 
 BIN = Path(sys.executable).parent
 PARAMS = Path(rlks_ros.__file__).parent / "params"

@@ -9,11 +9,11 @@ from test_ros_helpers import PRESCRIBED, StubPlant, features, synthetic_knowledg
 
 from rlks_ros import bag
 from rlks_ros.contract import FeatureSpec
-from rlks_ros.nodes.common import LATCHED_TOPICS
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.recorder import Recorder, RecorderConfig
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
 from rlks_ros.replay import retune
+from rlks_ros.rosutil import LATCHED_TOPICS
 from rlks_ros.session import SESSION_TOPICS, write_session_metadata
 
 

@@ -16,10 +16,10 @@ from test_ros_helpers import domain_id, synthetic_knowledge
 from rlks_ros import bag
 from rlks_ros.cli import main as rlks_main
 from rlks_ros.contract import prescribed_impedance
-from rlks_ros.nodes.common import STATUS, STREAM_QOS, impedance_from_msg
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
 from rlks_ros.replay import read_metadata, replay, retune
+from rlks_ros.rosutil import STATUS, STREAM_QOS, impedance_from_msg
 from rlks_ros.safety import SafetyEnvelope
 from rlks_ros.session import SESSION_TOPICS, SessionConfig, bag_path, run_session
 from rlks_ros.tuning.learner import PRODUCT_MODE

@@ -8,7 +8,7 @@ for NaN and lets inf through), so those messages are built normally. For the wro
 test serializes a valid message, inserts or removes doubles in the CDR bytes of peak_angle (a
 fixed-size array carries no length on the wire: the bytes behind it shift) and publishes the
 bytes with ``Publisher.publish(bytes)`` (rclpy's raw publish). The tuner subscribes raw and
-decodes itself (``nodes.common.decode``): undecodable data, or data whose size differs from the
+decodes itself (``rosutil.decode``): undecodable data, or data whose size differs from the
 decoded message's, is dropped with its reason; the decoded message is then checked for array
 lengths, finiteness and ranges.
 """
@@ -27,9 +27,9 @@ from rlks_msgs.msg import TunerStatus
 from rlks_msgs.srv import QueryKnowledge
 from test_ros_helpers import PRESCRIBED, StubPlant, features, synthetic_knowledge, wait, wrong_length_cdr
 
-from rlks_ros.nodes.common import QUERY
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
+from rlks_ros.rosutil import QUERY
 from rlks_ros.safety import SafetyEnvelope
 
 
@@ -112,7 +112,7 @@ def test_a_slow_knowledge_server_is_not_waited_for(ros_context, executor, spin):
     thread.start()
     try:
         tuner, plant = setup(ros_context, executor, alpha0=0.8, knowledge_timeout=0.05)
-        assert spin(tuner._query.service_is_ready, timeout=5.0)
+        assert spin(tuner.knowledge._query.service_is_ready, timeout=5.0)
         assert plant.exchange(spin, 0) is not None
         t0 = time.monotonic()
         assert plant.exchange(spin, 1) is not None
@@ -231,3 +231,26 @@ def test_a_latched_device_message_is_handled_once(ros_context, executor, spin):
     wait(spin, 0.3)
     assert sorted(c.cycle for c in plant.commands) == [0, 1, 2, 3]
     assert tuner.dropped == 0 and tuner.handled == 4
+
+
+def test_the_tuner_is_a_lifecycle_node_that_commands_only_while_active(ros_context, executor, spin):
+    """autostart false: unconfigured, then inactive, a cycle gets no command (and says why); once
+    active it does; deactivated, none again. The services are the node's own (~/pause, ...)."""
+    from rlks_ros.nodes.tuner import CycleState
+
+    tuner = Tuner(TunerNodeConfig(alpha0=0.0, autostart=False), context=ros_context)
+    plant = StubPlant(ros_context)
+    executor.add_node(tuner)
+    executor.add_node(plant.node)
+    plant.publish_applied(PRESCRIBED)
+    assert plant.exchange(spin, 0, timeout=1.0) is None and "not active" in tuner.last_drop
+    tuner.trigger_configure()
+    assert plant.exchange(spin, 1, timeout=1.0) is None
+    tuner.trigger_activate()
+    assert tuner.state is CycleState.READY
+    assert plant.exchange(spin, 2) is not None
+    tuner.trigger_deactivate()
+    assert plant.exchange(spin, 3, timeout=1.0) is None
+    names = {tuner.resolve_service_name(s.srv_name) for s in tuner.services}
+    assert {"/tuner/pause", "/tuner/resume", "/tuner/reset", "/tuner/approve", "/tuner/reject"} <= names
+    assert "/pause" not in names

@@ -1,5 +1,6 @@
-"""What the nodes of the tuning system share: topic names, QoS, parameters from a dataclass,
-message <-> array conversion, defensive decoding of raw CDR, and the ``main()`` pattern.
+"""The ROS plumbing every node shares (the tuner's, the plant's, the recorder): the contract's
+topic names and QoS as rclpy profiles, the discovery range, parameters from a dataclass, message
+<-> array conversion, defensive decoding of raw CDR, and the ``main()`` pattern.
 
 Names are relative, so ``--ros-args -r __ns:=/subject1`` moves a whole subject:
 
@@ -12,8 +13,9 @@ impedance_command   rlks_msgs/ImpedanceCommand   reliable, volatile, depth 10
 tuner_status        rlks_msgs/TunerStatus        reliable, volatile, depth 10
 query_knowledge     rlks_msgs/QueryKnowledge     service
 get_knowledge_info  rlks_msgs/GetKnowledgeInfo   service
-pause resume reset  std_srvs/Trigger             services of the tuner
-approve reject      std_srvs/Trigger             services of the tuner (step mode)
+~/pause ~/resume    std_srvs/Trigger             private services of the tuner
+~/reset ~/approve   std_srvs/Trigger             (``<ns>/tuner/pause``, ...; approve and
+~/reject                                         reject in step mode)
 ==================  ===========================  ==========================================
 
 The plant's two topics are latched (transient_local, last message kept): a tuner that starts
@@ -30,6 +32,7 @@ Either profile can be changed with the standard QoS-override parameters
 from __future__ import annotations
 
 import dataclasses
+import os
 import types
 import typing
 from collections.abc import Callable
@@ -43,32 +46,53 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
 
-from rlks_ros.contract import APPLIED, COMMAND, FEATURES, INFO, LATCHED_TOPICS, QUERY, STATUS
+from rlks_ros.contract import (
+    APPLIED,
+    COMMAND,
+    DEVICE_SUBSCRIPTION,
+    FEATURES,
+    INFO,
+    LATCHED,
+    LATCHED_SUBSCRIPTION,
+    LATCHED_TOPICS,
+    QUERY,
+    STATUS,
+    STREAM,
+    QosSpec,
+)
 
 __all__ = [
     "APPLIED", "COMMAND", "FEATURES", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
-    "LATCHED_QOS", "LATCHED_SUB_QOS", "DEVICE_SUB_QOS", "STREAM_QOS", "subscribe_device_topic",
+    "LATCHED_QOS", "LATCHED_SUB_QOS", "DEVICE_SUB_QOS", "STREAM_QOS", "subscribe_device_topic", "qos",
+    "DISCOVERY", "set_discovery",
     "param", "frange", "irange", "declare_config", "config_from_overrides",
     "impedance_from_msg", "fill_impedance", "decode", "spin_node",
 ]
 
-LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
-"""Publisher QoS of gait_features and applied_impedance (the last cycle is latched)."""
-LATCHED_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
-"""Subscription QoS for the latched topics: receives the publisher's last message on joining."""
-DEVICE_SUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                            reliability=ReliabilityPolicy.RELIABLE,
-                            durability=DurabilityPolicy.VOLATILE)
-"""The second subscription on each latched topic: reliable and volatile, so a publisher with the
-rclpy default QoS (``create_publisher(..., 10)``: reliable, volatile) is matched too."""
-STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
-"""QoS of impedance_command and tuner_status (publishers and subscriptions)."""
+def qos(spec: QosSpec) -> QoSProfile:
+    """The rclpy profile of a contract QoS (keep-last history)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+                      reliability=ReliabilityPolicy[spec.reliability.upper()],
+                      durability=DurabilityPolicy[spec.durability.upper()])
+
+
+LATCHED_QOS = qos(LATCHED)
+LATCHED_SUB_QOS = qos(LATCHED_SUBSCRIPTION)
+DEVICE_SUB_QOS = qos(DEVICE_SUBSCRIPTION)
+STREAM_QOS = qos(STREAM)
+
+DISCOVERY = {"localhost": "LOCALHOST", "subnet": "SUBNET"}
+"""Discovery ranges of sessions and `rlks launch` -> ROS_AUTOMATIC_DISCOVERY_RANGE."""
+
+
+def set_discovery(discovery: str) -> None:
+    """Set the discovery range for the rclpy contexts initialised after this call (rcl reads
+    ROS_AUTOMATIC_DISCOVERY_RANGE at init); ROS_STATIC_PEERS is cleared for 'localhost'."""
+    if discovery not in DISCOVERY:
+        raise ValueError(f"discovery = {discovery!r} is not allowed: one of {tuple(DISCOVERY)}")
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = DISCOVERY[discovery]
+    if discovery == "localhost":
+        os.environ.pop("ROS_STATIC_PEERS", None)
 
 
 def subscribe_device_topic(node: Node, msg_type: Any, topic: str, callback: Callable[[bytes], None]) -> None:

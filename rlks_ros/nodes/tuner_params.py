@@ -1,0 +1,154 @@
+"""The tuner node's parameters (`TunerNodeConfig`, one ROS parameter per field) and its status
+message (`status_msg`): what `nodes.tuner` declares and publishes, kept apart from the node."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from rlks_msgs.msg import TunerStatus
+
+from rlks_ros.contract import prescribed_impedance
+from rlks_ros.core.knowledge import load_knowledge
+from rlks_ros.rosutil import frange, irange, param
+from rlks_ros.safety import SafetyLimits
+from rlks_ros.tuning.learner import LEARNERS, MODEL_MODES, TunerConfig, mode_config
+from rlks_ros.tuning.loop import Decision, LoopConfig
+from rlks_ros.tuning.task import TaskConfig
+
+__all__ = ["TunerNodeConfig", "NODE_MODES", "STATE_DIM", "ACTION_DIM", "status_msg", "format_impedance"]
+
+STATE_DIM, ACTION_DIM = 2, 3
+NODE_MODES = ("naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model")
+"""The modes the node runs (potential shaping needs V', which the knowledge server does not serve)."""
+
+
+@dataclass(frozen=True)
+class TunerNodeConfig:
+    """Defaults of the tuner node; each field is a ROS parameter of the same name."""
+
+    learner: str = field(default="fixed", metadata=param(
+        "the learner's settings: 'fixed' (default) or 'paper' (the paper-literal dHDP)",
+        additional_constraints="one of: " + ", ".join(LEARNERS)))
+    mode: str = field(default="rlks", metadata=param(
+        "how the source knowledge is used: naive, rlks (the paper's shaping, Q' from the knowledge "
+        "server), ks-init, ks-guided, ks-init+guided, model (these four use the coupled source "
+        "model F_s from knowledge_file)", additional_constraints="one of: " + ", ".join(NODE_MODES)))
+    knowledge_file: str = field(default="", metadata=param(
+        "npz of the coupled source model F_s for the modes that use it (ks-*, model)"))
+    alpha0: float = field(default=0.8, metadata=param(
+        "alpha_0 of the knowledge weight alpha_i (power schedule over gait cycles); 0 = the naive "
+        "tuner (no knowledge queried)", floating_point_range=frange(0.0, 0.999)))
+    seed: int = field(default=0, metadata=param(
+        "seed of the four dHDP agents' initial weights", integer_range=irange(0, 2**31 - 1)))
+    schedule: str = field(default="power", metadata=param(
+        "alpha schedule", additional_constraints="one of: power, exponential, harmonic, linear, "
+        "constant, zero"))
+    knowledge_timeout: float = field(default=0.2, metadata=param(
+        "longest wait for a QueryKnowledge answer before the update goes on without knowledge (s)",
+        read_only=False, floating_point_range=frange(0.001, 10.0)))
+    safety_band: float = field(default=0.5, metadata=param(
+        "safety bounds: prescribed +- this fraction of |prescribed| per parameter (K, B >= 0)",
+        floating_point_range=frange(0.0, 1.0)))
+    max_step: float = field(default=0.1, metadata=param(
+        "largest change of a parameter per gait cycle, fraction of |prescribed|",
+        floating_point_range=frange(0.001, 1.0)))
+    step_mode: bool = field(default=False, metadata=param(
+        "each new command waits for the 'approve' (publish) or 'reject' (hold) service",
+        read_only=False))
+    success_window: int = field(default=10, metadata=param(
+        "cycles looked back on for success", integer_range=irange(1, 1000)))
+    success_count: int = field(default=7, metadata=param(
+        "cycles with every phase in tolerance needed within the window for success",
+        integer_range=irange(1, 1000)))
+    autostart: bool = field(default=True, metadata=param(
+        "configure and activate the lifecycle node at start-up (false: a lifecycle manager does; "
+        "commands are sent only while active)"))
+    prescribed_impedance: tuple[float, ...] = field(default=(), metadata=param(
+        "prescribed impedance, 12 values phase-major [K, B, theta_e] x STF, STE, SWF, SWE; empty: "
+        "the shipped calibration"))
+
+    def tuner_config(self) -> TunerConfig:
+        if self.mode not in NODE_MODES:
+            raise ValueError(f"parameter mode = {self.mode!r} is not allowed: one of {NODE_MODES}")
+        base = TunerConfig.preset(self.learner, schedule=self.schedule)
+        mode = self.mode if self.alpha0 > 0 or self.mode == "model" else "naive"
+        return mode_config(base, mode, self.alpha0)
+
+    @property
+    def uses_model(self) -> bool:
+        """The mode needs the coupled source model F_s."""
+        return self.mode in MODEL_MODES and (self.alpha0 > 0 or self.mode == "model")
+
+    def coupled_knowledge(self, knowledge: Any = None) -> Any:
+        """The coupled source knowledge of the model modes (``knowledge`` given in process, else
+        loaded from ``knowledge_file``); None for the other modes."""
+        if not self.uses_model:
+            return None
+        if knowledge is None and not self.knowledge_file:
+            raise ValueError(f"mode {self.mode} needs the coupled source model F_s: set the "
+                             "parameter knowledge_file (or use mode rlks or naive)")
+        return knowledge if knowledge is not None else load_knowledge(self.knowledge_file)
+
+    def describe(self) -> str:
+        """One line for the log: the mode, seed, timeout, safety limits."""
+        mode = ("naive (alpha0 0)" if self.alpha0 <= 0 and self.mode != "model" else
+                f"RL-KS alpha0 {self.alpha0}" if self.mode == "rlks" else
+                self.mode + (f" alpha0 {self.alpha0}" if self.mode.startswith("ks") else ""))
+        return (f"{mode}, seed {self.seed}, knowledge timeout {self.knowledge_timeout} s, safety "
+                f"+-{self.safety_band:.0%} / {self.max_step:.0%} per cycle"
+                + (", step mode" if self.step_mode else ""))
+
+    def safety_limits(self) -> SafetyLimits:
+        return SafetyLimits(band=self.safety_band, max_step=self.max_step)
+
+    def loop_config(self, task: TaskConfig | None = None) -> LoopConfig:
+        """The loop's settings; ``task`` (e.g. a recorded one) supplies the feature spec."""
+        base = task or TaskConfig()
+        task = dataclasses.replace(base, success_window=self.success_window, success_count=self.success_count)
+        return LoopConfig(learner=self.tuner_config(), task=task, safety=self.safety_limits(), seed=self.seed)
+
+    def prescribed(self) -> np.ndarray:
+        if self.prescribed_impedance:
+            arr = np.asarray(self.prescribed_impedance, dtype=np.float64)
+            if arr.size != 12 or not np.all(np.isfinite(arr)):
+                raise ValueError("parameter prescribed_impedance: give 12 finite values (or none)")
+            return arr.reshape(4, 3)
+        return prescribed_impedance()
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["prescribed_impedance"] = list(self.prescribed_impedance)
+        return d
+
+
+def status_msg(decision: Decision, *, knowledge: bool, paused: bool, awaiting: bool,
+               message: str, events: int = 0, stamp: Any = None) -> TunerStatus:
+    """The TunerStatus of a decision; ``events``: EVENT_* bits (EVENT_FAILURE is added for a
+    failed cycle)."""
+    st = TunerStatus()
+    if stamp is not None:
+        st.header.stamp = stamp
+    st.cycle = int(decision.cycle)
+    st.iteration = int(decision.iteration)
+    st.trial = int(decision.trial)
+    st.alpha = float(decision.alpha)
+    st.cost = [float(c) for c in decision.cost]
+    st.in_tolerance = [bool(v) for v in decision.in_tolerance]
+    st.clipped = [bool(v) for v in decision.clipped.reshape(-1)]
+    st.success = bool(decision.success)
+    st.knowledge_available = bool(knowledge)
+    st.paused = bool(paused)
+    st.awaiting_approval = bool(awaiting)
+    st.events = int(events) | (TunerStatus.EVENT_FAILURE if decision.failed else 0)
+    st.message = message
+    return st
+
+
+def format_impedance(imp: np.ndarray) -> str:
+    imp = np.asarray(imp).reshape(4, 3)
+    return ("K=[" + ", ".join(f"{v:.1f}" for v in imp[:, 0]) + "] B=["
+            + ", ".join(f"{v:.3f}" for v in imp[:, 1]) + "] theta_e=["
+            + ", ".join(f"{v:.4f}" for v in imp[:, 2]) + "]")
