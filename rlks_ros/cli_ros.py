@@ -183,7 +183,7 @@ def dispatch_ros(args: argparse.Namespace) -> int | None:
         print(json.dumps(summary, indent=2) if args.json else bag.format_info(summary))
         return 0
     if args.command == "bench" and getattr(args, "bench", None) == "ros":
-        from rlks_ros.session import bench_ros
+        from rlks_ros.bench_ros import bench_ros
 
         bench_ros(args.out, latency_cycles=args.cycles, session_cycles=args.session_cycles, seed=args.seed)
         return 0

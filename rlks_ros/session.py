@@ -27,9 +27,7 @@ from __future__ import annotations
 import base64
 import dataclasses
 import datetime as _dt
-import io
 import json
-import os
 import queue
 import sys
 import tempfile
@@ -41,16 +39,31 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+from rlks_msgs.msg import GaitFeatures, TunerStatus
+from std_srvs.srv import Trigger
 
+from rlks_ros.contract import PHASE_NAMES, prescribed_impedance
+from rlks_ros.core.knowledge import load_knowledge
 from rlks_ros.entry import install_sigterm, stop_requested
 from rlks_ros.live import LAYOUT_PATH, LiveView
+from rlks_ros.nodes.knowledge_server import KnowledgeServer, describe_knowledge, load_or_build
+from rlks_ros.nodes.recorder import Recorder, RecorderConfig
+from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
 from rlks_ros.nodes.tuner_params import NODE_MODES
-from rlks_ros.rosutil import DISCOVERY, set_discovery
+from rlks_ros.rosutil import DISCOVERY, FEATURES, LATCHED_TOPICS, STATUS, STREAM_QOS, set_discovery
 from rlks_ros.session_plot import plot_session
 from rlks_ros.tuning.learner import PRODUCT_MODE
+from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
 __all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path", "knowledge_to_metadata",
-           "knowledge_from_metadata", "write_session_metadata", "bench_ros", "SESSION_TOPICS"]
+           "knowledge_from_metadata", "write_session_metadata", "SESSION_TOPICS"]
 
 SESSION_TOPICS = (  # in the order the plant and the tuner publish them per cycle
     ("applied_impedance", "rlks_msgs/msg/ImpedanceCommand"),
@@ -161,8 +174,6 @@ def knowledge_to_metadata(knowledge: Any) -> dict[str, str]:
 
 
 def knowledge_from_metadata(record: dict[str, str]) -> Any:
-    from rlks_ros.core.knowledge import load_knowledge
-
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "knowledge.npz"
         path.write_bytes(base64.b64decode(record["npz_base64"]))
@@ -228,19 +239,36 @@ def _progress_line(st: Any, feats: Any | None) -> str:
     return line
 
 
+def _progress_table(st: Any, feats: Any | None, cfg: SessionConfig) -> Table:
+    """The live progress on a terminal (rich): one row per phase, the run's state in the title."""
+    title = (f"cycle {st.cycle} of at most {cfg.cycles} | trial {st.trial} | alpha {st.alpha:.3f} | "
+             f"knowledge {'yes' if st.knowledge_available else 'no'}"
+             + (" | [bold green]SUCCESS[/]" if st.success else ""))
+    table = Table(title=title, title_justify="left")
+    for col in ("phase", "peak error (deg)", "duration error (ms)", "in tolerance", "cost"):
+        table.add_column(col, justify="right")
+    for p, name in enumerate(PHASE_NAMES):
+        pe = f"{np.rad2deg(feats.peak_angle_error[p]):+.2f}" if feats is not None else "-"
+        de = f"{1e3 * feats.duration_error[p]:+.0f}" if feats is not None else "-"
+        ok = "[green]yes[/]" if st.in_tolerance[p] else "[red]no[/]"
+        table.add_row(name, pe, de, ok, f"{st.cost[p]:.3f}")
+    return table
+
+
 class _Monitor:
     """Watches tuner_status and gait_features; decides when the session is done."""
 
     def __init__(self, node: Any, cfg: SessionConfig, out: Callable[[str], None],
                  progress: bool, approver: Approver | None,
                  on_done: Callable[[], None] | None = None) -> None:
-        from rlks_msgs.msg import GaitFeatures, TunerStatus
-        from std_srvs.srv import Trigger
-
-        from rlks_ros.rosutil import FEATURES, STATUS, STREAM_QOS
 
         self.node, self.cfg, self.out, self.progress = node, cfg, out, progress
         self.tty = bool(getattr(sys.stdout, "isatty", lambda: False)())
+        self._live = (Live(console=Console(), refresh_per_second=8, transient=True)
+                      if progress and self.tty and approver is None and out is _write else None)
+        self.live_used = self._live is not None
+        if self._live is not None:
+            self._live.start()
         self.features: dict[int, Any] = {}
         self.handled = 0
         self.knowledge_cycles = 0
@@ -300,8 +328,8 @@ class _Monitor:
             line = _progress_line(st, self.features.get(int(st.cycle)))
             if self.approver is not None:  # prompts interleave: one line per cycle
                 self.out("\n" + line + "\n")
-            elif self.tty:
-                self.out("\r" + line[:200] + "\x1b[K")
+            elif self._live is not None:
+                self._live.update(_progress_table(st, self.features.get(int(st.cycle)), self.cfg))
             elif st.cycle % 10 == 0 or st.success:
                 self.out(line + "\n")
         if self.success_cycle is not None and self.cfg.stop_on_success:
@@ -310,7 +338,7 @@ class _Monitor:
             self.stop_reason = "cycle budget spent"
 
     def _newline(self) -> None:
-        if self.progress and self.tty:
+        if self.progress and self.tty and self._live is None:
             self.out("\n")
 
     def _ask_loop(self) -> None:
@@ -321,7 +349,6 @@ class _Monitor:
             self._answers.put(self.approver(prompt))
 
     def _poll_answers(self) -> None:
-        from std_srvs.srv import Trigger
 
         try:
             answer = self._answers.get_nowait()
@@ -339,6 +366,9 @@ class _Monitor:
     def close(self) -> None:
         if self.approver is not None:
             self._prompts.put(None)
+        if self._live is not None:
+            self._live.stop()
+            self._live = None
 
     @property
     def done(self) -> bool:
@@ -364,17 +394,6 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     ``approver``: step mode's operator (default: ask at the terminal when ``cfg.step``).
     ``max_wall_s``: stop after this long regardless (tests).
     """
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    from rlks_ros.contract import prescribed_impedance
-    from rlks_ros.nodes.knowledge_server import KnowledgeServer, describe_knowledge, load_or_build
-    from rlks_ros.nodes.recorder import Recorder, RecorderConfig
-    from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
-    from rlks_ros.rosutil import LATCHED_TOPICS
-    from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
     cfg = cfg or SessionConfig()
     path = bag_path(cfg.bag)
@@ -475,7 +494,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
             gait.stop()
         if monitor is not None:
             monitor.close()
-            if monitor.progress and monitor.tty:
+            if monitor.progress and monitor.tty and not monitor.live_used:
                 out("\n")
         # let the recorder take what is still queued
         t_end = time.monotonic() + 0.2
@@ -526,10 +545,8 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
     else:
         lines.append("  no success within the run")
     if r.final_errors is not None:
-        from rlks_ros.contract import PHASE_NAMES as PHASES
-
         parts = [f"{ph} {np.rad2deg(e[0]):+.2f} deg {1e3 * e[1]:+.0f} ms"
-                 for ph, e in zip(PHASES, r.final_errors, strict=True)]
+                 for ph, e in zip(PHASE_NAMES, r.final_errors, strict=True)]
         lines.append("  final errors: " + ", ".join(parts))
     where = {"ks-init": "the initial actors and critics", "model": "every command"}.get(r.mode)
     lines.append(f"  knowledge: {r.knowledge_version or 'none'} ("
@@ -538,155 +555,3 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
     if r.picture is not None:
         lines.append(f"  picture: {r.picture}")
     return "\n".join(lines) + "\n"
-
-
-# --------------------------------------------------------------------------------------------
-# Benchmark
-
-
-def _synthetic_knowledge(seed: int = 0) -> Any:
-    from rlks_ros.core.dynamics import LinearDynamics
-    from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
-
-    rng = np.random.default_rng(seed)
-    sources = []
-    for p in range(4):
-        w = np.hstack([0.8 * np.eye(2), 0.2 * rng.standard_normal((2, 3)), np.zeros((2, 1))])
-        sources.append(SquaredNextStateKnowledge(LinearDynamics(w, 2, 3), meta={"phase": p}))
-    return PerAgentKnowledge(sources, meta={"source": "synthetic", "seed": seed})
-
-
-def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context: Any = None,
-                    domain_id: int | None = None, knowledge: Any = None,
-                    alpha0: float = 0.8) -> dict[str, Any]:
-    """Features-in to command-out latency of the tuner node, in process: a stub plant publishes
-    gait_features (small random errors, never failing) and the next one as soon as the command
-    arrives; the knowledge server answers every query (``alpha0`` 0: the naive tuner, no query)."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
-
-    from rlks_ros.contract import FeatureSpec, prescribed_impedance
-    from rlks_ros.nodes.knowledge_server import KnowledgeServer
-    from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
-    from rlks_ros.rosutil import (
-        APPLIED,
-        COMMAND,
-        FEATURES,
-        LATCHED_QOS,
-        STATUS,
-        STREAM_QOS,
-        fill_impedance,
-    )
-
-    own = context is None
-    if own:
-        context = Context()
-        rclpy.init(context=context, domain_id=domain_id)
-    ex = SingleThreadedExecutor(context=context)
-    rng = np.random.default_rng(seed)
-    bounds = FeatureSpec().failure_bounds
-    latencies: list[float] = []
-    used: list[bool] = []
-    state = {"cycle": 0, "t": 0.0}
-    nodes = []
-    try:
-        server = KnowledgeServer(knowledge=knowledge or _synthetic_knowledge(seed), context=context,
-                                 node_name="bench_knowledge")
-        tuner = Tuner(TunerNodeConfig(alpha0=alpha0, seed=seed, knowledge_timeout=1.0), context=context,
-                      node_name="bench_tuner")
-        plant = rclpy.create_node("bench_plant", context=context)
-        nodes = [server, tuner, plant]
-        fpub = plant.create_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
-        apub = plant.create_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
-
-        def publish_features() -> None:
-            msg = GaitFeatures()
-            msg.cycle = state["cycle"]
-            err = rng.uniform(-0.4, 0.4, size=(4, 2)) * bounds
-            msg.peak_angle_error = [float(v) for v in err[:, 0]]
-            msg.duration_error = [float(v) for v in err[:, 1]]
-            msg.peak_angle = [0.2, 0.1, 1.0, 0.1]
-            msg.duration = [0.12, 0.43, 0.16, 0.29]
-            msg.body_weight = 0.08
-            state["t"] = time.perf_counter()
-            fpub.publish(msg)
-
-        def on_command(msg: Any) -> None:
-            latencies.append(time.perf_counter() - state["t"])
-            state["cycle"] += 1
-            if state["cycle"] < cycles + warmup:
-                publish_features()
-
-        plant.create_subscription(ImpedanceCommand, COMMAND, on_command, STREAM_QOS)
-        plant.create_subscription(TunerStatus, STATUS, lambda st: used.append(st.knowledge_available),
-                                  STREAM_QOS)
-        for n in nodes:
-            ex.add_node(n)
-        applied = ImpedanceCommand()
-        fill_impedance(applied, prescribed_impedance())
-        apub.publish(applied)
-        t_wait = time.monotonic()
-        while alpha0 > 0 and not tuner.knowledge_version and time.monotonic() - t_wait < 5.0:
-            ex.spin_once(timeout_sec=0.05)
-        publish_features()
-        t0 = time.monotonic()
-        while len(latencies) < cycles + warmup and time.monotonic() - t0 < 120:
-            ex.spin_once(timeout_sec=0.1)
-        for _ in range(5):
-            ex.spin_once(timeout_sec=0.01)
-    finally:
-        ex.shutdown()
-        for n in nodes:
-            n.destroy_node()
-        if own:
-            rclpy.try_shutdown(context=context)
-    lat = np.asarray(latencies[warmup:]) * 1e3
-    k_used = used[warmup:]
-    return {
-        "cycles": int(lat.size),
-        "median_ms": float(np.median(lat)) if lat.size else float("nan"),
-        "p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
-        "max_ms": float(lat.max()) if lat.size else float("nan"),
-        "mean_ms": float(lat.mean()) if lat.size else float("nan"),
-        "knowledge_used_fraction": float(np.mean(k_used)) if k_used else 0.0,
-    }
-
-
-def bench_ros(out_dir: str | Path = "out/bench", latency_cycles: int = 1000, session_cycles: int = 100,
-              seed: int = 0, out: Callable[[str], None] = _write) -> dict[str, Any]:
-    """``rlks bench ros``: latency (:func:`measure_latency`) and a whole session's gait cycles per
-    second at real_time_factor 0 (knowledge built by simulation, not counted); writes
-    ``<out_dir>/bench_ros.json``."""
-    import platform
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    out(f"latency: {latency_cycles} cycles, stub plant, knowledge server present ...\n")
-    lat = measure_latency(latency_cycles, seed=seed)
-    out(f"  median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms "
-        f"(knowledge used in {lat['knowledge_used_fraction']:.0%} of the cycles)\n")
-    naive = measure_latency(latency_cycles, seed=seed, alpha0=0.0)
-    out(f"  naive tuner (no knowledge query): median {naive['median_ms']:.3f} ms, p99 "
-        f"{naive['p99_ms']:.3f} ms\n")
-    out(f"session: {session_cycles} cycles, real_time_factor 0 ...\n")
-    sink = io.StringIO()
-    res = run_session(SessionConfig(cycles=session_cycles, seed=seed, stop_on_success=False,
-                                    bag=str(out_dir / "bench_session.mcap")),
-                      out=sink.write, progress=False)
-    sess = {"cycles": res.cycles, "wall_s": res.wall_s, "cycles_per_s": res.cycles_per_s,
-            "trials": res.trials, "knowledge_cycles": res.knowledge_cycles, "bag": str(res.bag),
-            "sim_cpu_ms_per_cycle": res.sim_cpu_ms_per_cycle}
-    out(f"  {res.cycles} cycles in {res.wall_s:.2f} s: {res.cycles_per_s:.1f} gait cycles/s "
-        f"({res.trials} trial(s); the walker takes {res.sim_cpu_ms_per_cycle:.1f} ms CPU per cycle)\n")
-    result = {
-        "latency": lat, "latency_naive": naive, "session": sess,
-        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                    "platform": platform.platform()},
-        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-    }
-    path = out_dir / "bench_ros.json"
-    path.write_text(json.dumps(result, indent=2) + "\n")
-    out(f"written: {path}\n")
-    return result

@@ -1,0 +1,156 @@
+"""`rlks bench ros`: the tuner node's features-in to command-out latency, in process (a stub plant,
+the knowledge server answering every query), and the gait cycles per second of a whole session
+(real_time_factor 0); results to ``<out>/bench_ros.json`` with the session's bag beside it."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import io
+import json
+import os
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
+
+from rlks_ros.contract import FeatureSpec, prescribed_impedance
+from rlks_ros.core.dynamics import LinearDynamics
+from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
+from rlks_ros.nodes.knowledge_server import KnowledgeServer
+from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
+from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, LATCHED_QOS, STATUS, STREAM_QOS, fill_impedance
+from rlks_ros.session import SessionConfig, _write, run_session
+
+__all__ = ["measure_latency", "bench_ros"]
+
+
+def _synthetic_knowledge(seed: int = 0) -> Any:
+    rng = np.random.default_rng(seed)
+    sources = []
+    for p in range(4):
+        w = np.hstack([0.8 * np.eye(2), 0.2 * rng.standard_normal((2, 3)), np.zeros((2, 1))])
+        sources.append(SquaredNextStateKnowledge(LinearDynamics(w, 2, 3), meta={"phase": p}))
+    return PerAgentKnowledge(sources, meta={"source": "synthetic", "seed": seed})
+
+
+def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context: Any = None,
+                    domain_id: int | None = None, knowledge: Any = None,
+                    alpha0: float = 0.8) -> dict[str, Any]:
+    """Features-in to command-out latency of the tuner node, in process: a stub plant publishes
+    gait_features (small random errors, never failing) and the next one as soon as the command
+    arrives; the knowledge server answers every query (``alpha0`` 0: the naive tuner, no query)."""
+    own = context is None
+    if own:
+        context = Context()
+        rclpy.init(context=context, domain_id=domain_id)
+    ex = SingleThreadedExecutor(context=context)
+    rng = np.random.default_rng(seed)
+    bounds = FeatureSpec().failure_bounds
+    latencies: list[float] = []
+    used: list[bool] = []
+    state = {"cycle": 0, "t": 0.0}
+    nodes = []
+    try:
+        server = KnowledgeServer(knowledge=knowledge or _synthetic_knowledge(seed), context=context,
+                                 node_name="bench_knowledge")
+        tuner = Tuner(TunerNodeConfig(alpha0=alpha0, seed=seed, knowledge_timeout=1.0), context=context,
+                      node_name="bench_tuner")
+        plant = rclpy.create_node("bench_plant", context=context)
+        nodes = [server, tuner, plant]
+        fpub = plant.create_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
+        apub = plant.create_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
+
+        def publish_features() -> None:
+            msg = GaitFeatures()
+            msg.cycle = state["cycle"]
+            err = rng.uniform(-0.4, 0.4, size=(4, 2)) * bounds
+            msg.peak_angle_error = [float(v) for v in err[:, 0]]
+            msg.duration_error = [float(v) for v in err[:, 1]]
+            msg.peak_angle = [0.2, 0.1, 1.0, 0.1]
+            msg.duration = [0.12, 0.43, 0.16, 0.29]
+            msg.body_weight = 0.08
+            state["t"] = time.perf_counter()
+            fpub.publish(msg)
+
+        def on_command(msg: Any) -> None:
+            latencies.append(time.perf_counter() - state["t"])
+            state["cycle"] += 1
+            if state["cycle"] < cycles + warmup:
+                publish_features()
+
+        plant.create_subscription(ImpedanceCommand, COMMAND, on_command, STREAM_QOS)
+        plant.create_subscription(TunerStatus, STATUS, lambda st: used.append(st.knowledge_available),
+                                  STREAM_QOS)
+        for n in nodes:
+            ex.add_node(n)
+        applied = ImpedanceCommand()
+        fill_impedance(applied, prescribed_impedance())
+        apub.publish(applied)
+        t_wait = time.monotonic()
+        while alpha0 > 0 and not tuner.knowledge_version and time.monotonic() - t_wait < 5.0:
+            ex.spin_once(timeout_sec=0.05)
+        publish_features()
+        t0 = time.monotonic()
+        while len(latencies) < cycles + warmup and time.monotonic() - t0 < 120:
+            ex.spin_once(timeout_sec=0.1)
+        for _ in range(5):
+            ex.spin_once(timeout_sec=0.01)
+    finally:
+        ex.shutdown()
+        for n in nodes:
+            n.destroy_node()
+        if own:
+            rclpy.try_shutdown(context=context)
+    lat = np.asarray(latencies[warmup:]) * 1e3
+    k_used = used[warmup:]
+    return {
+        "cycles": int(lat.size),
+        "median_ms": float(np.median(lat)) if lat.size else float("nan"),
+        "p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
+        "max_ms": float(lat.max()) if lat.size else float("nan"),
+        "mean_ms": float(lat.mean()) if lat.size else float("nan"),
+        "knowledge_used_fraction": float(np.mean(k_used)) if k_used else 0.0,
+    }
+
+
+def bench_ros(out_dir: str | Path = "out/bench", latency_cycles: int = 1000, session_cycles: int = 100,
+              seed: int = 0, out: Callable[[str], None] = _write) -> dict[str, Any]:
+    """``rlks bench ros``: latency (:func:`measure_latency`) and a whole session's gait cycles per
+    second at real_time_factor 0 (knowledge built by simulation, not counted); writes
+    ``<out_dir>/bench_ros.json``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out(f"latency: {latency_cycles} cycles, stub plant, knowledge server present ...\n")
+    lat = measure_latency(latency_cycles, seed=seed)
+    out(f"  median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms "
+        f"(knowledge used in {lat['knowledge_used_fraction']:.0%} of the cycles)\n")
+    naive = measure_latency(latency_cycles, seed=seed, alpha0=0.0)
+    out(f"  naive tuner (no knowledge query): median {naive['median_ms']:.3f} ms, p99 "
+        f"{naive['p99_ms']:.3f} ms\n")
+    out(f"session: {session_cycles} cycles, real_time_factor 0 ...\n")
+    sink = io.StringIO()
+    res = run_session(SessionConfig(cycles=session_cycles, seed=seed, stop_on_success=False,
+                                    bag=str(out_dir / "bench_session.mcap")),
+                      out=sink.write, progress=False)
+    sess = {"cycles": res.cycles, "wall_s": res.wall_s, "cycles_per_s": res.cycles_per_s,
+            "trials": res.trials, "knowledge_cycles": res.knowledge_cycles, "bag": str(res.bag),
+            "sim_cpu_ms_per_cycle": res.sim_cpu_ms_per_cycle}
+    out(f"  {res.cycles} cycles in {res.wall_s:.2f} s: {res.cycles_per_s:.1f} gait cycles/s "
+        f"({res.trials} trial(s); the walker takes {res.sim_cpu_ms_per_cycle:.1f} ms CPU per cycle)\n")
+    result = {
+        "latency": lat, "latency_naive": naive, "session": sess,
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                    "platform": platform.platform()},
+        "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    }
+    path = out_dir / "bench_ros.json"
+    path.write_text(json.dumps(result, indent=2) + "\n")
+    out(f"written: {path}\n")
+    return result
