@@ -15,6 +15,7 @@ import numpy as np
 
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
+from sim_nodes.prosthesis.env import ProsthesisTuningEnv
 
 __all__ = ["collect_source_samples", "fit_phase_knowledge", "fit_coupled_model", "coupled_knowledge",
            "build_source_knowledge", "COST_WEIGHT"]
@@ -30,7 +31,6 @@ def collect_source_samples(body_weight: float, n: int, seed: int,
     A transition that crosses a trial restart (the environment reset the impedance after a
     failure) is not a response to u_k and is left out.
     """
-    from sim_nodes.prosthesis.env import ProsthesisTuningEnv
 
     rng = np.random.default_rng(seed)
     env = ProsthesisTuningEnv(body_weight=body_weight, **(env_kwargs or {}))

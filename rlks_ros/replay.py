@@ -9,8 +9,8 @@ transient_local again, so a tuner (whose plant subscriptions ask for transient_l
 :class:`~rlks_ros.tuning.loop.TuningLoop` built from the bag's ``rlks_session`` metadata (the
 loop's settings: learner, task, safety limits, seed; the prescribed impedance) and compares its
 commands with the recorded impedance_command messages. Determinism: the loop is the tuner
-node's own; knowledge answers come from the knowledge file embedded in the bag
-(``rlks_knowledge``) through the server's own function (``values_by_agent``), and only for the
+node's own; knowledge answers come from the knowledge file attached to the bag
+(``knowledge.npz``) through the server's own function (``values_by_agent``), and only for the
 cycles whose recorded tuner_status says knowledge was used (an answer that was late or missing in
 the session is missing in the replay too); the status messages' ``events`` bits replay the
 operator's actions (EVENT_RESET, EVENT_PAUSED, EVENT_REJECTED) and EVENT_DEVICE_OVERRIDE a
@@ -21,23 +21,31 @@ otherwise the report names the first differing cycle.
 from __future__ import annotations
 
 import json
-import re
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 
-from rlks_ros.bag import read_channels, read_metadata
+from rlks_ros.bag import get_message_class, offered_qos, read_channels, read_messages, read_metadata
+from rlks_ros.nodes.tuner_params import TunerNodeConfig
+from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, STATUS, decode, impedance_from_msg
+from rlks_ros.session import knowledge_from_bag
+from rlks_ros.tuning.loop import LoopConfig, TuningLoop, answer_query, features_from_msg
 
 __all__ = ["read_metadata", "read_channels", "replay", "retune", "RetuneReport"]
 
 
 def _durability(channel_meta: dict[str, str]) -> str:
-    m = re.search(r"durability: (\w+)", channel_meta.get("offered_qos_profiles", ""))
-    return m.group(1) if m else "volatile"
+    profiles = offered_qos(channel_meta.get("offered_qos_profiles", ""))
+    return str(profiles[0].get("durability", "volatile")) if profiles else "volatile"
 
 
 # --------------------------------------------------------------------------------------------
@@ -48,12 +56,7 @@ def replay(path: str | Path, *, fast: bool = False, rate: float = 1.0,
            topics: Iterable[str] | None = None, context: Any = None, domain_id: int | None = None,
            discovery_wait: float = 0.5, out: Callable[[str], None] | None = None) -> int:
     """Republish the bag's messages; returns how many were published."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
-    from rlks_ros.bag import get_message_class, read_messages
 
     if not rate > 0:
         raise ValueError(f"rate = {rate!r}: must be > 0")
@@ -128,7 +131,6 @@ class RetuneReport:
     notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
-        from dataclasses import asdict
 
         return asdict(self)
 
@@ -155,13 +157,7 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
 
     ``knowledge`` overrides the knowledge embedded in the bag (needed only for bags without it).
     """
-    from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 
-    from rlks_ros.bag import read_messages
-    from rlks_ros.nodes.tuner_params import TunerNodeConfig
-    from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, STATUS, decode, impedance_from_msg
-    from rlks_ros.session import knowledge_from_metadata
-    from rlks_ros.tuning.loop import LoopConfig, TuningLoop, answer_query, features_from_msg
 
     meta = read_metadata(path)
     if "rlks_session" not in meta:
@@ -172,8 +168,8 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
     cfg = TunerNodeConfig(**tcfg)
     ns = sess.get("namespace", "")
     notes: list[str] = []
-    if knowledge is None and "rlks_knowledge" in meta:
-        knowledge = knowledge_from_metadata(meta["rlks_knowledge"])
+    if knowledge is None:
+        knowledge = knowledge_from_bag(path, sess.get("knowledge_version", ""))
     version = knowledge.fingerprint() if knowledge is not None else ""
     if sess.get("knowledge_version") and version != sess["knowledge_version"]:
         notes.append(f"knowledge {version} differs from the session's {sess['knowledge_version']}")

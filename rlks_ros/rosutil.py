@@ -39,12 +39,15 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.qos_overriding_options import QoSOverridingOptions
+from rclpy.serialization import deserialize_message, serialize_message
 
 from rlks_ros.contract import (
     APPLIED,
@@ -226,7 +229,6 @@ def decode(data: bytes, cls: type) -> Any:
     """Deserialize CDR ``data`` into ``cls``; ValueError (with the reason) for data that does not
     decode, or whose size differs from the decoded message's by 4 bytes or more (extra or
     missing array elements shift the fields behind them; fixed-size arrays carry no length)."""
-    from rclpy.serialization import deserialize_message, serialize_message
 
     try:
         msg = deserialize_message(data, cls)
@@ -250,8 +252,6 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> Non
     """The ros2/demos (jazzy) ``main()``: init, build the node, spin, and on Ctrl-C or an external
     shutdown destroy the node and try_shutdown. The node takes ``--ros-args`` (``-p``,
     ``--params-file``, ``-r __ns:=/subject1``)."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=args)
     node = None

@@ -6,15 +6,15 @@ rclpy context. Embedded default: knowledge from the source subject (body weight 
 simulation), target subject 0.08, RL-KS with alpha0 0.8; it runs until the tuner reports success
 (7 of the last 10 cycles with every phase in tolerance) or the cycle budget (200) is spent, and
 records gait_features, impedance_command, applied_impedance and tuner_status to
-``bags/session_<UTC time>.mcap``. The bag also holds two metadata records, written before the
-first message (so a killed session's bag has them too):
+``bags/session_<UTC time>.mcap``. The bag also holds a metadata record and an attachment, written before
+the first message (so a killed session's bag has them too):
 
 - ``rlks_session``: ``config`` (the session), ``tuner`` (the tuner node's parameters, with the
   prescribed impedance written out), ``loop`` (the tuning loop's settings: the learner's networks,
   learning rates and exploration, the task's cost, success rule and feature spec, the safety
   limits, the seed), ``gait_sim``, ``namespace``, ``knowledge_version``, ``created``;
-- ``rlks_knowledge``: ``version`` and ``npz_base64``, the knowledge file itself, so
-  ``rlks replay --retune`` answers exactly what the server answered.
+- the attachment ``knowledge.npz``: the knowledge file itself, so ``rlks replay --retune``
+  answers exactly what the server answered.
 
 The recorder flushes every 0.5 s, so ``kill -9`` leaves a bag readable up to its last flush.
 
@@ -24,7 +24,6 @@ server present) and the gait cycles per second of a whole session (real_time_fac
 
 from __future__ import annotations
 
-import base64
 import dataclasses
 import datetime as _dt
 import json
@@ -49,6 +48,7 @@ from rich.table import Table
 from rlks_msgs.msg import GaitFeatures, TunerStatus
 from std_srvs.srv import Trigger
 
+from rlks_ros.bag import read_attachments
 from rlks_ros.contract import PHASE_NAMES, prescribed_impedance
 from rlks_ros.core.knowledge import load_knowledge
 from rlks_ros.entry import install_sigterm, stop_requested
@@ -62,8 +62,8 @@ from rlks_ros.session_plot import plot_session
 from rlks_ros.tuning.learner import PRODUCT_MODE
 from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
-__all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path", "knowledge_to_metadata",
-           "knowledge_from_metadata", "write_session_metadata", "SESSION_TOPICS"]
+__all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path", "knowledge_bytes",
+           "knowledge_from_bag", "KNOWLEDGE_ATTACHMENT", "write_session_metadata", "SESSION_TOPICS"]
 
 SESSION_TOPICS = (  # in the order the plant and the tuner publish them per cycle
     ("applied_impedance", "rlks_msgs/msg/ImpedanceCommand"),
@@ -165,30 +165,36 @@ def bag_path(name: str, folder: str | Path = "bags") -> Path:
     return p if (len(p.parts) > 1 or name.endswith(".mcap")) else Path(folder) / p
 
 
-def knowledge_to_metadata(knowledge: Any) -> dict[str, str]:
-    """The knowledge file as a metadata record: {version, npz_base64}."""
-    with tempfile.TemporaryDirectory() as tmp:
-        path = knowledge.save(Path(tmp) / "knowledge.npz")
-        data = path.read_bytes()
-    return {"version": knowledge.fingerprint(), "npz_base64": base64.b64encode(data).decode()}
+KNOWLEDGE_ATTACHMENT = "knowledge.npz"
+"""Name of the MCAP attachment holding the session's knowledge file."""
 
 
-def knowledge_from_metadata(record: dict[str, str]) -> Any:
+def knowledge_bytes(knowledge: Any) -> bytes:
+    """The knowledge file (npz) as bytes."""
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "knowledge.npz"
-        path.write_bytes(base64.b64decode(record["npz_base64"]))
-        kn = load_knowledge(path)
-    if record.get("version") and kn.fingerprint() != record["version"]:
-        raise ValueError(f"knowledge in the bag has version {kn.fingerprint()}, recorded as "
-                         f"{record['version']}")
+        return knowledge.save(Path(tmp) / KNOWLEDGE_ATTACHMENT).read_bytes()
+
+
+def knowledge_from_bag(path: str | Path, version: str = "") -> Any:
+    """The knowledge a session attached to its bag (None if it has none); ``version``: the
+    fingerprint the session recorded, checked."""
+    data = read_attachments(path).get(KNOWLEDGE_ATTACHMENT)
+    if data is None:
+        return None
+    with tempfile.TemporaryDirectory() as tmp:
+        file = Path(tmp) / KNOWLEDGE_ATTACHMENT
+        file.write_bytes(data)
+        kn = load_knowledge(file)
+    if version and kn.fingerprint() != version:
+        raise ValueError(f"knowledge in the bag has version {kn.fingerprint()}, recorded as {version}")
     return kn
 
 
 def write_session_metadata(recorder: Any, tuner_cfg: Any, knowledge: Any = None, *, namespace: str = "",
                            config: dict[str, Any] | None = None, gait_sim: dict[str, Any] | None = None,
                            task: Any = None) -> None:
-    """The ``rlks_session`` (and, with knowledge, ``rlks_knowledge``) metadata records that make a
-    bag re-tunable (module docstring); ``recorder`` is a Recorder node or an McapBagWriter."""
+    """The ``rlks_session`` metadata record and, with knowledge, the ``knowledge.npz`` attachment
+    that make a bag re-tunable (module docstring); ``recorder``: a Recorder node or an McapBagWriter."""
     recorder.add_metadata("rlks_session", {
         "config": json.dumps(config or {}, sort_keys=True),
         "tuner": json.dumps(tuner_cfg.to_dict(), sort_keys=True),
@@ -199,7 +205,7 @@ def write_session_metadata(recorder: Any, tuner_cfg: Any, knowledge: Any = None,
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     })
     if knowledge is not None:
-        recorder.add_metadata("rlks_knowledge", knowledge_to_metadata(knowledge))
+        recorder.add_attachment(KNOWLEDGE_ATTACHMENT, knowledge_bytes(knowledge), "application/x-npz")
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,11 +8,27 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rich.table import Table
 
+from rlks_ros.contract import prescribed_impedance
+from rlks_ros.prosthesis_knowledge import collect_source_samples, fit_coupled_model, fit_phase_knowledge
+from rlks_ros.tuning.learner import TunerConfig, mode_config
+from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop
 from sim_nodes.cartpole import ContinuousCartPoleEnv
+from sim_nodes.prosthesis.plant import GaitPlant
+from sim_nodes.prosthesis.sensitivity import benchmark_speed, sensitivity_report
 
 from . import cartpole as cp
-from .common import Timer, console, default_workers, run_jobs, save_results, split_guard, summary_rows
+from .common import (
+    Timer,
+    console,
+    default_workers,
+    out_console,
+    run_jobs,
+    save_results,
+    split_guard,
+    summary_rows,
+)
 from .runner import median_ratio, quick_cartpole
 
 __all__ = ["bench_cartpole", "agent_step_time", "tuner_step_times", "bench_steps", "STEP_MODES"]
@@ -62,11 +78,6 @@ def _ratios_to_naive(values: dict[str, float]) -> dict[str, float]:
 def tuner_step_times(cycles: int = 40, seed: int = 0) -> dict[str, float]:
     """Median wall time (ms) of one tuning-loop decision (features in, command out) per prosthesis
     mode, on features recorded from the simulated subject (0.08) at random impedances."""
-    from rlks_ros.contract import prescribed_impedance
-    from rlks_ros.prosthesis_knowledge import collect_source_samples, fit_coupled_model, fit_phase_knowledge
-    from rlks_ros.tuning.learner import TunerConfig, mode_config
-    from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop
-    from sim_nodes.prosthesis.plant import GaitPlant
 
     P = prescribed_impedance()
     X, U, Xn = collect_source_samples(0.10, 50, seed)
@@ -159,11 +170,8 @@ def bench_steps(out: Path, seed: int = 0, quick: bool = False) -> dict[str, Any]
 def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False) -> dict[str, Any]:
     """`rlks bench gait`: gait cycles per second in DIRECT mode and, optionally, the plant's
     sensitivity report (every phase's features against its own K, B, theta_e at +-20 %)."""
-    from rich.table import Table
 
-    from sim_nodes.prosthesis.sensitivity import benchmark_speed, sensitivity_report
 
-    from .common import out_console
 
     out.mkdir(parents=True, exist_ok=True)
     speed = benchmark_speed(n_cycles=cycles)

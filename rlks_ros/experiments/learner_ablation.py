@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from rlks_ros.core.stats import bootstrap_ci
 from rlks_ros.tuning.learner import TunerConfig
 
 from . import prosthesis as pr
@@ -116,7 +117,6 @@ def run_one(variant: str, target: float, run: int, seed: int, config: dict[str, 
 def markdown_table(records: list[dict[str, Any]], budget: float = 200.0) -> str:
     """Per variant: successes, median gait cycles of the successes, mean with failures at the
     budget, failed trials per run."""
-    from rlks_ros.core.stats import bootstrap_ci
 
     texts = {n: t for n, t, _ in variant_configs()} | {n: t for n, t, _ in MODE_VARIANTS}
     first = "mode" if any(r.get("experiment") == "prosthesis_mode_validation" for r in records) else "learner"

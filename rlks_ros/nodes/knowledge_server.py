@@ -30,10 +30,29 @@ from typing import Any
 
 import numpy as np
 from rclpy.node import Node
+from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 from rlks_msgs.srv import GetKnowledgeInfo, QueryKnowledge
 
+from rlks_ros.bag import read_messages
+from rlks_ros.contract import FeatureSpec, prescribed_impedance
 from rlks_ros.core.knowledge import KnowledgeSource, PerAgentKnowledge, load_knowledge, values_by_agent
-from rlks_ros.rosutil import INFO, QUERY, declare_config, frange, irange, param, spin_node
+from rlks_ros.prosthesis_knowledge import build_source_knowledge, coupled_knowledge, fit_phase_knowledge
+from rlks_ros.rosutil import (
+    APPLIED,
+    COMMAND,
+    FEATURES,
+    INFO,
+    QUERY,
+    declare_config,
+    decode,
+    frange,
+    impedance_from_msg,
+    irange,
+    param,
+    spin_node,
+)
+from rlks_ros.tuning.loop import features_from_msg
+from rlks_ros.tuning.task import assess
 
 __all__ = [
     "KnowledgeServerConfig", "KnowledgeServer", "check_query",
@@ -113,16 +132,9 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
                          action_scale: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-phase transitions (X (n, 4, 2), U (n, 4, 3), Xn (n, 4, 2)) of a recorded session
     (module docstring); undecodable or invalid feature messages are skipped."""
-    from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 
-    from rlks_ros.bag import read_messages
-    from rlks_ros.contract import FeatureSpec
-    from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, decode, impedance_from_msg
-    from rlks_ros.tuning.loop import features_from_msg
-    from rlks_ros.tuning.task import assess
 
     if prescribed is None:
-        from rlks_ros.contract import prescribed_impedance
 
         prescribed = prescribed_impedance()
     spec = FeatureSpec()
@@ -168,7 +180,6 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
 def knowledge_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
                        coupled: bool = False) -> KnowledgeSource:
     """Fit the per-phase knowledge (or the coupled F_s) to a recorded source session (module docstring)."""
-    from rlks_ros.prosthesis_knowledge import coupled_knowledge, fit_phase_knowledge
 
     X, U, Xn = transitions_from_bag(path, prescribed)
     need = 13 if coupled else 7
@@ -190,7 +201,6 @@ def load_or_build(knowledge_file: str = "", source_bag: str = "", body_weight: f
         return load_knowledge(knowledge_file)
     if source_bag:
         return knowledge_from_bag(source_bag, coupled=coupled)
-    from rlks_ros.prosthesis_knowledge import build_source_knowledge
 
     return build_source_knowledge(body_weight, samples, seed, coupled=coupled)
 

@@ -244,6 +244,10 @@ class Recorder(Node):
         """Write a key-value metadata record into the file (e.g. the run's configuration)."""
         self._writer.add_metadata(name, data)
 
+    def add_attachment(self, name: str, data: bytes, media_type: str = "application/octet-stream") -> None:
+        """Write a file into the bag as an MCAP attachment (e.g. the session's knowledge)."""
+        self._writer.add_attachment(name, data, media_type)
+
     def destroy_node(self) -> None:
         """Close the file (summary written), then destroy the node."""
         if self._writer is not None:

@@ -121,7 +121,7 @@ def test_a_killed_session_leaves_a_readable_bag(processes, tmp_path):
     assert topics == {"/gait_features", "/impedance_command", "/applied_impedance", "/tuner_status"}
     msgs = list(bag.read_messages(path))
     assert len(msgs) == summary["message_count"]
-    assert {"rlks_session", "rlks_knowledge"} <= set(read_metadata(path))
+    assert "rlks_session" in read_metadata(path) and "knowledge.npz" in bag.read_attachments(path)
     report = retune(path)
     assert report.identical and report.cycles >= 25, report.format()
 

@@ -54,7 +54,7 @@ def test_session_runs_end_to_end_and_records_every_topic(session_bag, knowledge_
     for name, _ in SESSION_TOPICS:
         assert counts[f"/{name}"] >= CYCLES, counts
     meta = read_metadata(path)
-    assert {"rlks_session", "rlks_knowledge"} <= set(meta)
+    assert "rlks_session" in meta and "knowledge.npz" in bag.read_attachments(path)
     version = synthetic_knowledge(2).fingerprint()
     assert meta["rlks_session"]["knowledge_version"] == version == result.knowledge_version
 
