@@ -8,6 +8,7 @@ from results.json, never from in-memory state, so a figure can be redrawn from a
 
 from __future__ import annotations
 
+import gzip
 import json
 import os
 import time
@@ -151,25 +152,57 @@ def default_workers() -> int:
     return max(1, min(os.cpu_count() or 1, 8))
 
 
+DETAIL_FIELDS = ("probe_q", "trace")
+"""Per-trial series kept out of results.json (critic values on the probe pairs, Fig. 5 traces):
+they go to the gzip side file ``results.detail.json.gz``, and `load_results` puts them back."""
+
+
+def _record_key(r: dict[str, Any]) -> list[Any]:
+    return [r.get(k) for k in ("experiment", "method", "alpha0", "target", "run", "knowledge")]
+
+
+def _detail_path(path: Path) -> Path:
+    return path.with_name(path.stem + ".detail.json.gz")
+
+
 def save_results(records: list[dict[str, Any]], out_dir: str | Path, meta: dict[str, Any] | None = None,
                  name: str = "results.json") -> Path:
-    """Write the records (a JSON list, one object per run) and a sidecar with the settings."""
+    """Write the records (a JSON list, one object per run), their `DETAIL_FIELDS` to the gzip
+    side file (when any record has them), and a sidecar with the settings."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     path = out / name
-    path.write_text(json.dumps(records, indent=None, separators=(",", ":")) + "\n")
+    main = [{k: v for k, v in r.items() if k not in DETAIL_FIELDS} for r in records]
+    detail = [{"index": i, "key": _record_key(r), **{k: r[k] for k in DETAIL_FIELDS if k in r}}
+              for i, r in enumerate(records) if any(k in r for k in DETAIL_FIELDS)]
+    path.write_text(json.dumps(main, indent=None, separators=(",", ":")) + "\n")
+    side = _detail_path(path)
+    if detail:
+        text = json.dumps(detail, separators=(",", ":")).encode()
+        side.write_bytes(gzip.compress(text, compresslevel=9, mtime=0))
+    elif side.exists():
+        side.unlink()
     if meta is not None:
         (out / (path.stem + ".meta.json")).write_text(json.dumps(meta, indent=2, default=str) + "\n")
     return path
 
 
 def load_results(path: str | Path) -> list[dict[str, Any]]:
+    """The records of a results.json, with their `DETAIL_FIELDS` from the side file if present."""
     p = Path(path)
     if p.is_dir():
         p = p / "results.json"
     data = json.loads(p.read_text())
     if not isinstance(data, list):
         raise ValueError(f"{str(p)!r} is not a results file: expected a JSON list of run records")
+    side = _detail_path(p)
+    if side.exists():
+        for d in json.loads(gzip.decompress(side.read_bytes())):
+            i = d.pop("index")
+            key = d.pop("key")
+            if i >= len(data) or _record_key(data[i]) != key:
+                raise ValueError(f"{str(side)!r} does not match {str(p)!r} at record {i}")
+            data[i].update(d)
     return data
 
 

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rlks_ros.experiments.common import load_results
+
 RLKS = [sys.executable, "-m", "rlks_ros.cli"]
 
 
@@ -24,7 +26,7 @@ def test_gridworld_experiment_writes_records_and_plot(tmp_path: Path) -> None:
     p = rlks("experiment", "gridworld", "--quick", "--runs", "2", "--episodes", "30", "--jobs", "1",
              "--wrong", "--out", str(out))
     assert p.returncode == 0, p.stderr
-    records = json.loads((out / "results.json").read_text())
+    records = load_results(out)
     source = [r for r in records if r["knowledge"] == "source"]
     wrong = [r for r in records if r["knowledge"] == "wrong"]
     assert {r["method"] for r in source} == set(gw.DEFAULT_METHODS)
@@ -50,7 +52,7 @@ def test_cartpole_experiment_and_replot(tmp_path: Path) -> None:
     p = rlks("experiment", "cartpole", "--runs", "1", "--targets", "0.5", "--max-trials", "4",
              "--success-steps", "200", "--jobs", "1", "--out", str(out), "--methods", "naive,rlks,qinit")
     assert p.returncode == 0, p.stderr
-    records = json.loads((out / "results.json").read_text())
+    records = load_results(out)
     runs = [r for r in records if r["experiment"] == "cartpole"]
     assert sorted((r["method"], r["alpha0"] or 0) for r in runs) == [
         ("naive", 0), ("qinit", 0), ("rlks", 0.5), ("rlks", 0.8)]
@@ -75,7 +77,7 @@ def test_cartpole_knowledge_modes_smoke(tmp_path: Path) -> None:
              "--success-steps", "300", "--jobs", "1", "--no-trajectories", "--out", str(out),
              "--methods", "naive,model,ks-init,ks-guided,ks-init+guided")
     assert p.returncode == 0, p.stderr
-    runs = {r["method"]: r for r in json.loads((out / "results.json").read_text())}
+    runs = {r["method"]: r for r in load_results(out)}
     assert set(runs) == {"naive", "model", "ks-init", "ks-guided", "ks-init+guided"}
     # the LQR of the source model balances the longer pole in its first trial, without learning
     assert runs["model"]["success"] and runs["model"]["episodes"] == 1
@@ -122,7 +124,7 @@ def test_prosthesis_experiment_smoke(tmp_path: Path) -> None:
     p = rlks("experiment", "prosthesis", "--quick", "--runs", "1", "--max-cycles", "6", "--jobs", "1",
              "--methods", "naive,rlks,pbrs,ks-init,model", "--alphas", "0.8", "--out", str(out), timeout=600)
     assert p.returncode == 0, p.stderr
-    records = json.loads((out / "results.json").read_text())
+    records = load_results(out)
     main = [r for r in records if r["experiment"] == "prosthesis"]
     assert sorted(r["method"] for r in main) == ["ks-init", "model", "naive", "pbrs", "rlks"]
     for r in main:
@@ -145,7 +147,7 @@ def test_prosthesis_paper_learner_and_ablation_smoke(tmp_path: Path) -> None:
     out = tmp_path / "ablation"
     p = rlks("experiment", "ablation", "--quick", "--jobs", "1", "--out", str(out), timeout=600)
     assert p.returncode == 0, p.stderr
-    records = json.loads((out / "results.json").read_text())
+    records = load_results(out)
     assert len({r["variant"] for r in records}) == 9 and all(r["samples"] <= 20 for r in records)
     assert "| paper |" in p.stdout and "| +replay (fixed) |" in p.stdout
     report = rlks("report", str(out))
@@ -153,7 +155,7 @@ def test_prosthesis_paper_learner_and_ablation_smoke(tmp_path: Path) -> None:
     out = tmp_path / "modes"
     p = rlks("experiment", "ablation", "--modes", "--quick", "--jobs", "1", "--out", str(out), timeout=600)
     assert p.returncode == 0, p.stderr
-    records = json.loads((out / "results.json").read_text())
+    records = load_results(out)
     modes = {"naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model"}
     assert {r["variant"] for r in records} == modes
     assert "| mode |" in p.stdout

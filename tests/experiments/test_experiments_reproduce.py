@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rlks_ros.experiments.common import load_results
+
 ROOT = Path(__file__).resolve().parents[2] / "results"
 
 
@@ -17,7 +19,7 @@ def _load(name: str) -> tuple[list[dict], dict]:
     folder = ROOT / name
     if not (folder / "results.json").exists():
         pytest.skip(f"no committed results in {folder}")
-    records = json.loads((folder / "results.json").read_text())
+    records = load_results(folder)
     return records, json.loads((folder / "results.meta.json").read_text())
 
 
