@@ -16,7 +16,7 @@ MSGS_SRC := $(wildcard msgs_schemas/msg/*.msg msgs_schemas/srv/*.srv) msgs_schem
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (the ROS 2 Jazzy wheels need CPython 3.11); set PYTHON=/path/to/python3.11"; exit 1; }
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev,ray]'
 	@touch $(STAMP)
 
 $(MSGS_STAMP): $(STAMP) $(MSGS_SRC)

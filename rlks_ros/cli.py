@@ -41,6 +41,32 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--alphas", type=_floats, default=[0.5, 0.8],
                    help="alpha_0 values of rlks (default 0.5,0.8)")
     p.add_argument("--quick", action="store_true", help="a small, fast version (smoke test)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="where the runs execute: local processes (default) or Ray tasks (pip install "
+                        "-e '.[ray]'); the same records either way")
+    p.add_argument("--address", default=None,
+                   help="with --backend ray: an existing Ray cluster (e.g. auto, ray://head:10001); "
+                        "default: a local Ray with --jobs CPUs")
+    p.add_argument("--resume", action="store_true",
+                   help="reuse the finished runs in OUT/records.jsonl (an interrupted sweep goes on)")
+
+
+def _engine(args: argparse.Namespace) -> object:
+    """The runs' engine from the common options (`experiments.engine.Engine`); its record store
+    (OUT/records.jsonl) is removed once the results are written (`_finished`)."""
+    from rlks_ros.experiments.engine import Engine, RecordStore
+
+    args.engine = Engine(workers=args.jobs, backend=args.backend, address=args.address,
+                         store=RecordStore(Path(args.out) / "records.jsonl", resume=args.resume))
+    return args.engine
+
+
+def _finished(args: argparse.Namespace) -> int:
+    """The sweep is written to results.json: nothing left to resume."""
+    store = getattr(getattr(args, "engine", None), "store", None)
+    if store is not None and store.path.exists():
+        store.path.unlink()
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -180,8 +206,8 @@ def _dispatch(args: argparse.Namespace) -> int:
         methods = (list(gw.DEFAULT_METHODS) if args.methods is None
                    else parse_methods(args.methods, gw.METHODS_GRIDWORLD))
         run_gridworld(3 if args.quick and args.runs == 10 else args.runs, args.seed, changes, args.out,
-                      args.jobs, methods, args.alphas, cfg, oracle=args.oracle, wrong=args.wrong)
-        return 0
+                      _engine(args), methods, args.alphas, cfg, oracle=args.oracle, wrong=args.wrong)
+        return _finished(args)
     if args.command == "experiment" and args.experiment == "cartpole":
         from rlks_ros.experiments import cartpole as cp
         from rlks_ros.experiments.common import PAPER_METHODS
@@ -206,10 +232,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         methods = parse_methods(args.methods, cp.ALLOWED_METHODS)
         if args.methods is None:
             methods = list(PAPER_METHODS)  # the knowledge modes: --methods naive,ks-init,...,model
-        run_cartpole(runs, args.seed, targets, args.out, args.jobs, methods,
+        run_cartpole(runs, args.seed, targets, args.out, _engine(args), methods,
                      args.alphas, cfg, trajectories=not args.no_trajectories,
                      trajectory_steps=1000 if args.quick else 5000)
-        return 0
+        return _finished(args)
     if args.command == "experiment" and args.experiment == "prosthesis":
         from rlks_ros.experiments import prosthesis as pr
         from rlks_ros.experiments.runner import run_prosthesis
@@ -246,9 +272,9 @@ def _dispatch(args: argparse.Namespace) -> int:
             cfg = replace(cfg, source_weight=args.source_weight)
         methods = (list(pr.PROSTHESIS_METHODS) if args.methods is None
                    else parse_methods(args.methods, pr.ALLOWED_METHODS))
-        run_prosthesis(runs, args.seed, targets, args.out, args.jobs, methods,
+        run_prosthesis(runs, args.seed, targets, args.out, _engine(args), methods,
                        args.alphas, cfg, trajectories=not args.no_trajectories)
-        return 0
+        return _finished(args)
     if args.command == "experiment" and args.experiment == "ablation":
         from rlks_ros.experiments.common import default_workers
         from rlks_ros.experiments.runner import run_ablation

@@ -14,8 +14,6 @@ import os
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci, rate_ci
+from rlks_ros.experiments.engine import Engine, execute
 
 __all__ = [
     "METHODS",
@@ -112,40 +111,23 @@ def parse_methods(spec: str | None, allowed: Sequence[str]) -> list[str]:
     return out
 
 
-def _init_worker() -> None:
-    import torch
-
-    torch.set_num_threads(1)
-
-
-def run_jobs(fn: Callable[..., dict[str, Any]], jobs: Sequence[dict[str, Any]], workers: int,
+def run_jobs(fn: Callable[..., dict[str, Any]], jobs: Sequence[dict[str, Any]], workers: int | Engine,
              description: str) -> list[dict[str, Any]]:
-    """Run fn(**job) for every job, in `workers` processes, with a progress bar; keeps job order."""
-    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    """Run fn(**job) for every job on ``workers`` (a process count, or an `engine.Engine`: local
+    pool or Ray, with a record store for resuming), with a progress bar; keeps job order."""
+    engine = workers if isinstance(workers, Engine) else Engine(workers=int(workers))
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     timer = Timer()
     every = max(1, len(jobs) // 20)
-
-    def done(progress: Progress, task: Any, k: int) -> None:
-        progress.advance(task)
-        if not console.is_terminal and (k % every == 0 or k == len(jobs)):
-            console.print(f"{description}: {k}/{len(jobs)} done, {timer.seconds():.0f} s")
-
     with Progress(*columns, console=console, transient=False, disable=not console.is_terminal) as progress:
         task = progress.add_task(description, total=len(jobs))
-        if workers <= 1:
-            _init_worker()
-            for i, job in enumerate(jobs):
-                results[i] = fn(**job)
-                done(progress, task, i + 1)
-        else:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
-                                     initializer=_init_worker) as pool:
-                futures = {pool.submit(fn, **job): i for i, job in enumerate(jobs)}
-                for k, fut in enumerate(as_completed(futures), 1):
-                    results[futures[fut]] = fut.result()
-                    done(progress, task, k)
-    return [r for r in results if r is not None]
+
+        def done(k: int) -> None:
+            progress.update(task, completed=k)
+            if not console.is_terminal and (k % every == 0 or k == len(jobs)):
+                console.print(f"{description}: {k}/{len(jobs)} done, {timer.seconds():.0f} s")
+
+        return execute(fn, jobs, engine, done)
 
 
 def default_workers() -> int:

@@ -15,6 +15,7 @@ from . import gridworld as gw
 from . import learner_ablation as la
 from . import prosthesis as pr
 from .common import Timer, console, print_summary, run_jobs, save_results, summary_rows
+from .engine import Engine
 from .plots import draw_all
 from .transfer_report import print_transfer, transfer_rows
 
@@ -32,7 +33,7 @@ def _meta(name: str, args: dict[str, Any], config: Any, seconds: float) -> dict[
             "python": platform.python_version(), "machine": platform.machine()}
 
 
-def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: int,
+def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: int | Engine,
                   methods: list[str], alphas: list[float], cfg: gw.GridworldConfig,
                   oracle: bool = False, wrong: bool = False) -> list[dict[str, Any]]:
     timer = Timer()
@@ -77,7 +78,7 @@ def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: 
     return records
 
 
-def run_cartpole(runs: int, seed: int, targets: list[float], out: Path, workers: int,
+def run_cartpole(runs: int, seed: int, targets: list[float], out: Path, workers: int | Engine,
                  methods: list[str], alphas: list[float], cfg: cp.CartPoleConfig,
                  trajectories: bool = True, trajectory_steps: int = 5000) -> list[dict[str, Any]]:
     timer = Timer()
@@ -116,7 +117,7 @@ def median_ratio(records: list[dict[str, Any]], method: str, alpha0: float | Non
     return float(np.median(ratios)) if ratios else float("nan")
 
 
-def run_prosthesis(runs: int, seed: int, targets: list[float], out: Path, workers: int,
+def run_prosthesis(runs: int, seed: int, targets: list[float], out: Path, workers: int | Engine,
                    methods: list[str], alphas: list[float], cfg: pr.ProsthesisConfig,
                    trajectories: bool = True) -> list[dict[str, Any]]:
     timer = Timer()
@@ -138,7 +139,7 @@ def run_prosthesis(runs: int, seed: int, targets: list[float], out: Path, worker
     return records
 
 
-def run_ablation(runs: int, out: Path, workers: int, quick: bool = False,
+def run_ablation(runs: int, out: Path, workers: int | Engine, quick: bool = False,
                  modes: bool = False) -> list[dict[str, Any]]:
     """`rlks experiment ablation`: the prosthesis learner from the paper's to the fixed one; with
     ``modes`` the knowledge modes instead, on the same validation data."""

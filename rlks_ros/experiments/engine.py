@@ -1,0 +1,152 @@
+"""Where the runs of a sweep execute: a local process pool, or Ray tasks (a local Ray started on
+demand, or an existing cluster), with a record store that lets an interrupted sweep resume.
+
+Every run is a job, ``fn(**job)`` -> one record; the same job gives the same record on either
+backend (the records' wall-clock fields aside), since a run draws everything from its seed.
+Records stream back as runs finish. With a store (``--resume``) each finished record is
+appended to ``<out>/records.jsonl`` under a key that names the run (function, experiment,
+method, alpha_0, target, run) and hashes the whole job (its config included), so a resumed
+sweep redoes only what had not finished, and never reuses a run of other settings.
+
+Ray is an optional dependency (``pip install -e .[ray]``); it is imported only when asked for.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Engine", "BACKENDS", "job_key", "RecordStore", "execute", "TIMING_FIELDS"]
+
+BACKENDS = ("local", "ray")
+TIMING_FIELDS = ("wall_time", "step_time_us", "learn_time_s")
+"""Record fields that measure the machine, not the run: the only ones that differ between
+backends or repeats."""
+
+
+def _init_worker() -> None:
+    import torch  # noqa: PLC0415 - in the worker process, before any run
+
+    torch.set_num_threads(1)
+
+
+def _call(fn: Callable[..., dict[str, Any]], job: dict[str, Any]) -> dict[str, Any]:
+    _init_worker()
+    return fn(**job)
+
+
+def job_key(fn: Callable[..., Any], job: dict[str, Any]) -> str:
+    """``fn|experiment|method|alpha0|target|run|<hash of the whole job>``."""
+    head = [getattr(fn, "__module__", "?") + "." + getattr(fn, "__qualname__", "?")]
+    head += [str(job.get(k)) for k in ("experiment", "method", "alpha0", "target", "run")]
+    digest = hashlib.sha256(json.dumps(job, sort_keys=True, default=str).encode()).hexdigest()[:16]
+    return "|".join(head + [digest])
+
+
+class RecordStore:
+    """Finished records of a sweep, one JSON line each: ``{"key": ..., "record": ...}``."""
+
+    def __init__(self, path: str | Path, resume: bool) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.done: dict[str, dict[str, Any]] = {}
+        if resume and self.path.exists():
+            for line in self.path.read_text().splitlines():
+                try:
+                    entry = json.loads(line)
+                except json.JSONDecodeError:
+                    continue  # a line cut short by the interruption
+                self.done[entry["key"]] = entry["record"]
+        elif self.path.exists():
+            self.path.unlink()
+
+    def add(self, key: str, record: dict[str, Any]) -> None:
+        self.done[key] = record
+        with self.path.open("a") as f:
+            f.write(json.dumps({"key": key, "record": record}, separators=(",", ":")) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+
+@dataclass
+class Engine:
+    """How to run jobs: ``workers`` processes locally, or Ray (``address`` None: a local Ray with
+    ``workers`` CPUs started on demand; else an existing cluster, e.g. ``ray://head:10001`` or
+    ``auto``); ``store``: a `RecordStore` for resuming."""
+
+    workers: int = 1
+    backend: str = "local"
+    address: str | None = None
+    store: RecordStore | None = None
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend = {self.backend!r} is not allowed: one of {BACKENDS}")
+        if self.workers < 1:
+            raise ValueError(f"workers = {self.workers!r} must be >= 1")
+
+
+def _local(fn: Callable[..., dict[str, Any]], todo: Sequence[tuple[int, dict[str, Any]]],
+           workers: int) -> Iterator[tuple[int, dict[str, Any]]]:
+    if workers <= 1:
+        _init_worker()
+        for i, job in todo:
+            yield i, fn(**job)
+        return
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                             initializer=_init_worker) as pool:
+        futures = {pool.submit(fn, **job): i for i, job in todo}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+
+
+def _ray(fn: Callable[..., dict[str, Any]], todo: Sequence[tuple[int, dict[str, Any]]],
+         engine: Engine) -> Iterator[tuple[int, dict[str, Any]]]:
+    try:
+        import ray  # noqa: PLC0415 - the optional extra
+    except ImportError as exc:
+        raise ValueError("backend 'ray' needs Ray: pip install -e '.[ray]'") from exc
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {"address": engine.address} if engine.address else {
+            "num_cpus": engine.workers, "include_dashboard": False}
+        ray.init(**kwargs, log_to_driver=False, configure_logging=False)
+    task = ray.remote(num_cpus=1)(_call)
+    pending = {task.remote(fn, job): i for i, job in todo}
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        for ref in ready:
+            yield pending.pop(ref), ray.get(ref)
+
+
+def execute(fn: Callable[..., dict[str, Any]], jobs: Sequence[dict[str, Any]], engine: Engine,
+            on_record: Callable[[int], None] | None = None) -> list[dict[str, Any]]:
+    """Every job's record, in job order; ``on_record(done_so_far)`` after each (resumed ones
+    first)."""
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    keys = [job_key(fn, job) for job in jobs]
+    todo = []
+    done = 0
+    for i, key in enumerate(keys):
+        if engine.store is not None and key in engine.store.done:
+            results[i] = engine.store.done[key]
+            done += 1
+            if on_record is not None:
+                on_record(done)
+        else:
+            todo.append((i, jobs[i]))
+    stream = _ray(fn, todo, engine) if engine.backend == "ray" else _local(fn, todo, engine.workers)
+    for i, record in stream:
+        results[i] = record
+        if engine.store is not None:
+            engine.store.add(keys[i], record)
+        done += 1
+        if on_record is not None:
+            on_record(done)
+    return [r for r in results if r is not None]

@@ -1,0 +1,69 @@
+"""The sweep engine: the same jobs give the same records on the local pool and on a local
+2-worker Ray; results stream into a record store, and an interrupted sweep resumes without
+redoing finished runs."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from rlks_ros.experiments.common import load_results
+from rlks_ros.experiments.engine import TIMING_FIELDS, Engine, RecordStore, execute, job_key
+
+CALLS: list[int] = []
+
+
+def square(x: int, run: int = 0) -> dict:
+    CALLS.append(x)
+    return {"x": x, "y": x * x, "run": run, "wall_time": 0.1 * x}
+
+
+def _strip(records: list[dict]) -> list[dict]:
+    return [{k: v for k, v in r.items() if k not in TIMING_FIELDS} for r in records]
+
+
+def test_job_keys_name_the_run_and_change_with_the_settings():
+    a = job_key(square, {"method": "naive", "target": 0.3, "run": 1, "config": {"g": 0.9}})
+    b = job_key(square, {"method": "naive", "target": 0.3, "run": 1, "config": {"g": 0.95}})
+    assert a.split("|")[1:6] == ["None", "naive", "None", "0.3", "1"] and a != b
+    assert a == job_key(square, {"run": 1, "config": {"g": 0.9}, "target": 0.3, "method": "naive"})
+
+
+def test_an_interrupted_sweep_resumes_without_redoing_finished_runs(tmp_path):
+    jobs = [{"x": x, "run": x} for x in range(6)]
+    store = RecordStore(tmp_path / "records.jsonl", resume=False)
+    for job in jobs[:4]:
+        store.add(job_key(square, job), square(**job))
+    with (tmp_path / "records.jsonl").open("a") as f:
+        f.write('{"key": "cut sh')  # the line the interruption cut
+    CALLS.clear()
+    seen = []
+    resumed = Engine(store=RecordStore(tmp_path / "records.jsonl", resume=True))
+    out = execute(square, jobs, resumed, seen.append)
+    assert CALLS == [4, 5] and [r["y"] for r in out] == [0, 1, 4, 9, 16, 25] and seen == list(range(1, 7))
+    # without --resume the store starts empty: everything runs again
+    CALLS.clear()
+    execute(square, jobs, Engine(store=RecordStore(tmp_path / "records.jsonl", resume=False)))
+    assert CALLS == list(range(6))
+    with pytest.raises(ValueError, match="backend = 'spark'"):
+        Engine(backend="spark")
+
+
+def test_local_and_ray_give_the_same_records(tmp_path):
+    pytest.importorskip("ray")
+    common = ["experiment", "gridworld", "--quick", "--runs", "2", "--targets", "size", "--methods",
+              "naive,rlks,ks-init", "--alphas", "0.8", "--jobs", "2"]
+    outs = {}
+    for backend in ("local", "ray"):
+        out = tmp_path / backend
+        cmd = [sys.executable, "-m", "rlks_ros.cli", *common, "--backend", backend, "--out", str(out)]
+        subprocess.run(cmd, check=True, capture_output=True, timeout=300)
+        outs[backend] = load_results(out)
+        assert not (out / "records.jsonl").exists()  # finished: nothing left to resume
+    assert len(outs["local"]) == 6
+    assert _strip(outs["local"]) == _strip(outs["ray"])
+    as_text = {k: json.dumps(_strip(v), sort_keys=True) for k, v in outs.items()}
+    assert as_text["local"] == as_text["ray"]
