@@ -303,6 +303,13 @@ class DHDP:
         u = self.act(x.reshape(k, self.B, -1).transpose(1, 0, 2))  # (B, k, m)
         return u.transpose(1, 0, 2).reshape(k * self.B, -1)
 
+    def actor_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(Wa1, Wa2, state scale) of a one-agent actor, shared with the networks (for compiled
+        knowledge rollouts that call the actor themselves); None with several agents."""
+        if self.B != 1:
+            return None
+        return self._np["Wa1"][0], self._np["Wa2"][0], self._scale
+
     def critic_module(self, agent: int = 0) -> torch.nn.Module:
         """Agent `agent`'s critic as a torch module sharing this agent's weights (no copy)."""
         return _TorchCritic(self.Wc1[agent], self.Wc2[agent], self.config.state_dim)

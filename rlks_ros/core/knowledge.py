@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ._rollout_kernel import failure_rollout
 from .dynamics import DynamicsModel, dynamics_from_arrays
 from .io import load_npz, save_npz
 
@@ -261,8 +262,10 @@ class ModelRolloutKnowledge(KnowledgeSource):
             raise ValueError(f"horizon N = {horizon!r} is not allowed: it must be >= 1")
         self.model = model
         self.cost = cost
-        self.gamma = gamma
-        self.horizon = horizon
+        self.gamma = float(gamma)
+        self.horizon = int(horizon)
+        compiled = isinstance(cost, FailureCost) and hasattr(model, "_wx")
+        self._bounds = np.asarray(cost.bounds, dtype=np.float64) if compiled else None
         self.meta = dict(meta or {})
 
     def value(self, x: np.ndarray, u: np.ndarray, policy: Policy | None = None) -> np.ndarray:
@@ -270,6 +273,24 @@ class ModelRolloutKnowledge(KnowledgeSource):
             raise ValueError("model-rollout knowledge (eq. 23) needs the current policy pi_i")
         x = np.atleast_2d(np.asarray(x, dtype=np.float64))
         u = np.asarray(u, dtype=np.float64).reshape(x.shape[0], -1)
+        actor = self._compiled(policy)
+        if actor is None:
+            return self._rollout(x, u, policy)
+        m = self.model
+        return failure_rollout(m._wx, m._wu, m._c, self._bounds, np.ascontiguousarray(x),
+                               np.ascontiguousarray(u), *actor, self.gamma, self.horizon)
+
+    def _compiled(self, policy: Policy) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The actor's arrays for the compiled rollout (`_rollout_kernel`) when it applies: a
+        linear F_s, the failure cost, and a policy that is one dHDP agent's actor
+        (``actor_arrays``); else None (the numpy loop)."""
+        if self._bounds is None:
+            return None
+        owner = getattr(policy, "__self__", None)
+        return owner.actor_arrays() if hasattr(owner, "actor_arrays") else None
+
+    def _rollout(self, x: np.ndarray, u: np.ndarray, policy: Policy) -> np.ndarray:
+        """eq. 23 in numpy, for any model, stage cost and policy."""
         total = np.zeros(x.shape[0])
         alive = np.ones(x.shape[0], dtype=bool)  # rollouts not yet failed
         disc = 1.0

@@ -347,3 +347,24 @@ def test_lqr_guide_gradient_is_the_derivative_of_its_q() -> None:
 def _scale(guide: object) -> float:
     """The guide's normalisation (P / scale): recovered from the stored P."""
     return float(guide._scale)  # type: ignore[attr-defined]
+
+
+def test_the_compiled_rollout_gives_the_numpy_rollouts_values_exactly():
+    """eq. 23 with a linear F_s, the failure cost and a one-agent actor runs compiled
+    (`_rollout_kernel`); it must give the numpy loop's values bit for bit (the committed cart-pole
+    records depend on them), also for a two-agent policy, which takes the numpy loop."""
+    from rlks_ros.core.dhdp import DHDP, DHDPConfig
+    from rlks_ros.experiments.cartpole import CartPoleConfig, source_knowledge
+    from sim_nodes.cartpole import STATE_SCALE
+
+    kn, _ = source_knowledge(CartPoleConfig(), np.random.default_rng(3))
+    for seed in range(5):
+        agent = DHDP(DHDPConfig(state_scale=STATE_SCALE, init_range=1.0), seed=seed)
+        rng = np.random.default_rng(seed)
+        X = rng.uniform(-0.9, 0.9, size=(200, 4)) * np.asarray(STATE_SCALE)
+        U = rng.uniform(-1, 1, size=(200, 1))
+        assert kn._compiled(agent.policy) is not None
+        fast, slow = kn.value(X, U, agent.policy), kn._rollout(X, U, agent.policy)
+        assert np.array_equal(fast, slow) and 0 < fast.mean() < 1
+    two = DHDP(DHDPConfig(state_scale=STATE_SCALE), n_agents=2, seed=0)
+    assert kn._compiled(two.policy) is None
