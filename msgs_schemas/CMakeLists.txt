@@ -12,6 +12,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/TunerStatus.msg"
   "srv/QueryKnowledge.srv"
   "srv/GetKnowledgeInfo.srv"
+  "srv/GetKnowledge.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

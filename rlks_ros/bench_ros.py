@@ -1,6 +1,7 @@
-"""`rlks bench ros`: the tuner node's features-in to command-out latency, in process (a stub plant,
-the knowledge server answering every query), and the gait cycles per second of a whole session
-(real_time_factor 0); results to ``<out>/bench_ros.json`` with the session's bag beside it."""
+"""`rlks bench ros`: the tuner node's features-in to command-out latency, in process (a stub
+plant; the knowledge fetched from the server and evaluated in the tuner), and the gait cycles per
+second of a whole session (real_time_factor 0); results to ``<out>/bench_ros.json`` with the
+session's bag beside it."""
 
 from __future__ import annotations
 
@@ -45,7 +46,8 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
                     alpha0: float = 0.8) -> dict[str, Any]:
     """Features-in to command-out latency of the tuner node, in process: a stub plant publishes
     gait_features (small random errors, never failing) and the next one as soon as the command
-    arrives; the knowledge server answers every query (``alpha0`` 0: the naive tuner, no query)."""
+    arrives; the knowledge comes from the server (fetched once, evaluated in the tuner; ``alpha0`` 0:
+    the naive tuner, no knowledge)."""
     own = context is None
     if own:
         context = Context()

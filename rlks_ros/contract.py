@@ -32,7 +32,7 @@ __all__ = [
     "Phase", "PHASE_NAMES", "N_PHASES", "IMPEDANCE_COLUMNS", "IMPEDANCE_UNITS", "FEATURE_COLUMNS",
     "FEATURE_UNITS", "FeatureSpec", "validate_impedance", "PrescribedImpedance", "load_prescribed",
     "prescribed_impedance", "PRESCRIBED_PATH", "impedance_names",
-    "FEATURES", "APPLIED", "COMMAND", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
+    "FEATURES", "APPLIED", "COMMAND", "STATUS", "QUERY", "INFO", "FETCH", "LATCHED_TOPICS",
     "QosSpec", "LATCHED", "LATCHED_SUBSCRIPTION", "DEVICE_SUBSCRIPTION", "STREAM",
     "TUNER_SERVICES",
 ]
@@ -50,6 +50,8 @@ QUERY = "query_knowledge"
 """rlks_msgs/QueryKnowledge service of the knowledge server."""
 INFO = "get_knowledge_info"
 """rlks_msgs/GetKnowledgeInfo service of the knowledge server."""
+FETCH = "get_knowledge"
+"""rlks_msgs/GetKnowledge service of the knowledge server: the knowledge file itself."""
 LATCHED_TOPICS = (FEATURES, APPLIED)
 """Published transient_local (the last message kept) by the simulated plant; a device may publish
 them with the rclpy default QoS instead (reliable, volatile)."""

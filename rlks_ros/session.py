@@ -29,7 +29,6 @@ import datetime as _dt
 import json
 import queue
 import sys
-import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -50,7 +49,7 @@ from std_srvs.srv import Trigger
 
 from rlks_ros.bag import read_attachments
 from rlks_ros.contract import PHASE_NAMES, prescribed_impedance
-from rlks_ros.core.knowledge import load_knowledge
+from rlks_ros.core.knowledge import knowledge_from_bytes, knowledge_to_bytes
 from rlks_ros.entry import install_sigterm, stop_requested
 from rlks_ros.live import LAYOUT_PATH, LiveView
 from rlks_ros.nodes.knowledge_server import KnowledgeServer, describe_knowledge, load_or_build
@@ -62,7 +61,7 @@ from rlks_ros.session_plot import plot_session
 from rlks_ros.tuning.learner import PRODUCT_MODE
 from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
-__all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path", "knowledge_bytes",
+__all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path",
            "knowledge_from_bag", "KNOWLEDGE_ATTACHMENT", "write_session_metadata", "SESSION_TOPICS"]
 
 SESSION_TOPICS = (  # in the order the plant and the tuner publish them per cycle
@@ -169,25 +168,11 @@ KNOWLEDGE_ATTACHMENT = "knowledge.npz"
 """Name of the MCAP attachment holding the session's knowledge file."""
 
 
-def knowledge_bytes(knowledge: Any) -> bytes:
-    """The knowledge file (npz) as bytes."""
-    with tempfile.TemporaryDirectory() as tmp:
-        return knowledge.save(Path(tmp) / KNOWLEDGE_ATTACHMENT).read_bytes()
-
-
 def knowledge_from_bag(path: str | Path, version: str = "") -> Any:
     """The knowledge a session attached to its bag (None if it has none); ``version``: the
     fingerprint the session recorded, checked."""
     data = read_attachments(path).get(KNOWLEDGE_ATTACHMENT)
-    if data is None:
-        return None
-    with tempfile.TemporaryDirectory() as tmp:
-        file = Path(tmp) / KNOWLEDGE_ATTACHMENT
-        file.write_bytes(data)
-        kn = load_knowledge(file)
-    if version and kn.fingerprint() != version:
-        raise ValueError(f"knowledge in the bag has version {kn.fingerprint()}, recorded as {version}")
-    return kn
+    return None if data is None else knowledge_from_bytes(data, version)
 
 
 def write_session_metadata(recorder: Any, tuner_cfg: Any, knowledge: Any = None, *, namespace: str = "",
@@ -205,7 +190,7 @@ def write_session_metadata(recorder: Any, tuner_cfg: Any, knowledge: Any = None,
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
     })
     if knowledge is not None:
-        recorder.add_attachment(KNOWLEDGE_ATTACHMENT, knowledge_bytes(knowledge), "application/x-npz")
+        recorder.add_attachment(KNOWLEDGE_ATTACHMENT, knowledge_to_bytes(knowledge), "application/x-npz")
 
 
 # --------------------------------------------------------------------------------------------

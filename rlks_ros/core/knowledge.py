@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import tempfile
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -471,6 +472,23 @@ class _Loaded:
     def model(self) -> DynamicsModel:
         marr = {k[len("model."):]: v for k, v in self.arrays.items() if k.startswith("model.")}
         return dynamics_from_arrays(self.settings["model_kind"], self.settings["model"], marr)
+
+
+def knowledge_to_bytes(knowledge: KnowledgeSource) -> bytes:
+    """The knowledge file (npz, as `KnowledgeSource.save` writes it) as bytes."""
+    with tempfile.TemporaryDirectory() as tmp:
+        return knowledge.save(Path(tmp) / "knowledge.npz").read_bytes()
+
+
+def knowledge_from_bytes(data: bytes, version: str = "") -> KnowledgeSource:
+    """Inverse of `knowledge_to_bytes`; ``version``: the fingerprint it must have (checked)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "knowledge.npz"
+        path.write_bytes(bytes(data))
+        kn = load_knowledge(path)
+    if version and kn.fingerprint() != version:
+        raise ValueError(f"knowledge has version {kn.fingerprint()}, expected {version}")
+    return kn
 
 
 def load_knowledge(path: str | Path) -> KnowledgeSource:

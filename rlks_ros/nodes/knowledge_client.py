@@ -1,7 +1,16 @@
-"""The tuner's side of the knowledge server: ``get_knowledge_info`` polled until answered, and one
-asynchronous ``query_knowledge`` at a time with a timeout (call_async, a done callback and a
-one-shot timer: the executor is never blocked). The answer comes back through the callback given
-to `KnowledgeClient.ask`: the values, or None and the reason the update goes on without them."""
+"""The tuner's side of the knowledge server.
+
+- ``get_knowledge_info`` is polled (every second): it gives the knowledge's version and dimensions.
+- Once the version is known, ``get_knowledge`` fetches the knowledge file itself. From then on Q'
+  is evaluated here, with the server's own function (`core.knowledge.values_by_agent`), so the
+  values are the server's bit for bit and an update costs no round trip. The file is fetched again
+  only when the version changes; if the server goes away, the tuner keeps the knowledge it has.
+- Until the file is here (or if fetching fails), each update asks ``query_knowledge``
+  asynchronously, one call at a time, with a timeout (call_async, a done callback, a one-shot
+  timer: the executor is never blocked).
+
+The answer reaches the callback given to `KnowledgeClient.ask`: the values, or None and the reason
+the update goes on without them. Everything runs on the node's executor thread."""
 
 from __future__ import annotations
 
@@ -11,9 +20,10 @@ from typing import Any
 
 import numpy as np
 from rclpy.node import Node
-from rlks_msgs.srv import GetKnowledgeInfo, QueryKnowledge
+from rlks_msgs.srv import GetKnowledge, GetKnowledgeInfo, QueryKnowledge
 
-from rlks_ros.contract import INFO, N_PHASES, QUERY
+from rlks_ros.contract import FETCH, INFO, N_PHASES, QUERY
+from rlks_ros.core.knowledge import KnowledgeSource, knowledge_from_bytes, values_by_agent
 from rlks_ros.nodes.tuner_params import ACTION_DIM, STATE_DIM
 
 __all__ = ["KnowledgeClient", "Answer"]
@@ -32,11 +42,15 @@ class KnowledgeClient:
         """The server's knowledge version, once get_knowledge_info (or a query) told it."""
         self.problem = ""
         """Why the server's knowledge is not used (wrong dimensions), else empty."""
+        self.local: KnowledgeSource | None = None
+        """The fetched knowledge (its version is `version`), evaluated here; None until fetched."""
         self._query = node.create_client(QueryKnowledge, QUERY)
         self._info = node.create_client(GetKnowledgeInfo, INFO)
+        self._fetch = node.create_client(GetKnowledge, FETCH)
         self._timer = node.create_timer(timeout, self._on_timeout, autostart=False)
         self._info_timer = node.create_timer(0.2, self._poll_info) if poll_info else None
         self._info_future: tuple[Any, float] | None = None
+        self._fetch_future: Any = None
         self._inflight: tuple[Any, Answer] | None = None
 
     def set_timeout(self, timeout: float) -> None:
@@ -48,6 +62,14 @@ class KnowledgeClient:
         possibly before this returns (no server, wrong knowledge)."""
         if self.problem:
             answer(None, f"no knowledge ({self.problem}): alpha treated as 0")
+            return
+        if self.local is not None:
+            try:
+                values = values_by_agent(self.local, query[0], query[1], query[2])
+            except ValueError as exc:
+                answer(None, f"knowledge evaluation failed ({exc}): alpha treated as 0")
+                return
+            answer(values, "")
             return
         if not self._query.service_is_ready():
             answer(None, "no knowledge server (query_knowledge not available): alpha treated as 0")
@@ -124,10 +146,34 @@ class KnowledgeClient:
             self.problem = (f"knowledge dimensions (state, action, phases) = {dims}, not "
                             f"({STATE_DIM}, {ACTION_DIM}, {N_PHASES}): not used")
             log.error(self.problem)
-        else:
+        elif info.knowledge_version != self.version or self.local is None:
             self.problem = ""
+            if info.knowledge_version != self.version:
+                log.info(f"knowledge server ready: version {info.knowledge_version}, {info.kind}, "
+                         f"{info.source_task}")
+                self.local = None  # a new version: the server answers until it is fetched
             self.version = info.knowledge_version
-            log.info(f"knowledge server ready: version {info.knowledge_version}, {info.kind}, "
-                     f"{info.source_task}")
+            self._request_file()
         if self._info_timer is not None:
-            self._info_timer.cancel()
+            self._info_timer.timer_period_ns = int(1e9)  # from now on: watch for a new version
+
+    def _request_file(self) -> None:
+        if self._fetch_future is not None or not self._fetch.service_is_ready():
+            return
+        self._fetch_future = self._fetch.call_async(GetKnowledge.Request())
+        self._fetch_future.add_done_callback(self._on_file)
+
+    def _on_file(self, future: Any) -> None:
+        self._fetch_future = None
+        log = self.node.get_logger()
+        try:
+            resp = future.result()
+            if resp is None or not resp.available:
+                return
+            kn = knowledge_from_bytes(bytes(resp.data), resp.knowledge_version)
+        except Exception as exc:  # noqa: BLE001 - the server keeps answering queries instead
+            log.warning(f"get_knowledge failed ({exc}): asking query_knowledge per update")
+            return
+        if resp.knowledge_version == self.version:
+            self.local = kn
+            log.info(f"knowledge {self.version} fetched: Q' is evaluated in the tuner")

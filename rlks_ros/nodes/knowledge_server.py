@@ -31,11 +31,17 @@ from typing import Any
 import numpy as np
 from rclpy.node import Node
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
-from rlks_msgs.srv import GetKnowledgeInfo, QueryKnowledge
+from rlks_msgs.srv import GetKnowledge, GetKnowledgeInfo, QueryKnowledge
 
 from rlks_ros.bag import read_messages
-from rlks_ros.contract import FeatureSpec, prescribed_impedance
-from rlks_ros.core.knowledge import KnowledgeSource, PerAgentKnowledge, load_knowledge, values_by_agent
+from rlks_ros.contract import FETCH, FeatureSpec, prescribed_impedance
+from rlks_ros.core.knowledge import (
+    KnowledgeSource,
+    PerAgentKnowledge,
+    knowledge_to_bytes,
+    load_knowledge,
+    values_by_agent,
+)
 from rlks_ros.prosthesis_knowledge import build_source_knowledge, coupled_knowledge, fit_phase_knowledge
 from rlks_ros.rosutil import (
     APPLIED,
@@ -238,6 +244,7 @@ class KnowledgeServer(Node):
         self.queries = 0
         self.create_service(QueryKnowledge, QUERY, self._on_query)
         self.create_service(GetKnowledgeInfo, INFO, self._on_info)
+        self.create_service(GetKnowledge, FETCH, self._on_fetch)
         if knowledge is not None:
             self._set(knowledge)
         elif self.cfg.knowledge_file or self.cfg.source_bag:
@@ -306,15 +313,29 @@ class KnowledgeServer(Node):
         response.success = True
         return response
 
-    def _on_info(self, request: GetKnowledgeInfo.Request,
-                 response: GetKnowledgeInfo.Response) -> GetKnowledgeInfo.Response:
+    def _loaded(self, response: Any) -> KnowledgeSource | None:
+        """Fill ``available``, ``knowledge_version`` (or why not) of an info or fetch response."""
         kn = self.knowledge
         response.available = kn is not None
         if kn is None:
             response.message = self._error or "building the knowledge"
+        else:
+            response.knowledge_version = self.version
+        return kn
+
+    def _on_fetch(self, request: GetKnowledge.Request,
+                  response: GetKnowledge.Response) -> GetKnowledge.Response:
+        kn = self._loaded(response)
+        if kn is not None:
+            response.data = knowledge_to_bytes(kn)
+        return response
+
+    def _on_info(self, request: GetKnowledgeInfo.Request,
+                 response: GetKnowledgeInfo.Response) -> GetKnowledgeInfo.Response:
+        kn = self._loaded(response)
+        if kn is None:
             return response
         sd, ad, n = knowledge_dims(kn)
-        response.knowledge_version = self.version
         sources = kn.sources if isinstance(kn, PerAgentKnowledge) else [kn]
         response.kind = sources[0].kind
         response.state_dim, response.action_dim, response.num_phases = sd, ad, n

@@ -82,12 +82,27 @@ def test_with_knowledge_server_alpha_and_knowledge_use_are_reported(ros_context,
     executor.add_node(server)
     tuner, plant = setup(ros_context, executor, alpha0=0.8)
     assert spin(lambda: tuner.knowledge_version == kn.fingerprint(), timeout=5.0)
+    # the tuner fetches the knowledge file once and evaluates Q' itself: no query per update
+    assert spin(lambda: tuner.knowledge.local is not None, timeout=5.0)
     for k in range(4):
         assert plant.exchange(spin, k) is not None
     st = plant.last_status(3)
     assert st.knowledge_available and 0.0 < st.alpha < 0.8
     assert kn.fingerprint() in st.message
-    assert server.queries == 3
+    assert server.queries == 0
+    # the server goes away: the tuner keeps its knowledge
+    executor.remove_node(server)
+    server.destroy_node()
+    for k in range(4, 7):
+        assert plant.exchange(spin, k) is not None
+    assert plant.last_status(6).knowledge_available
+    # a server with other knowledge: the new version is fetched
+    kn2 = synthetic_knowledge(7)
+    server2 = KnowledgeServer(knowledge=kn2, context=ros_context, node_name="knowledge_server")
+    executor.add_node(server2)
+    assert spin(lambda: tuner.knowledge.local is not None and tuner.knowledge_version == kn2.fingerprint(),
+                timeout=8.0)
+    assert tuner.knowledge.local.fingerprint() == kn2.fingerprint()
 
 
 class SlowServer(Node):
