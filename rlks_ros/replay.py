@@ -37,7 +37,7 @@ from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 from rlks_ros.bag import get_message_class, offered_qos, read_channels, read_messages, read_metadata
 from rlks_ros.nodes.tuner_params import TunerNodeConfig
 from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, STATUS, decode, impedance_from_msg
-from rlks_ros.session import knowledge_from_bag
+from rlks_ros.session import attached_knowledge
 from rlks_ros.tuning.loop import LoopConfig, TuningLoop, answer_query, features_from_msg
 
 __all__ = ["read_metadata", "read_channels", "replay", "retune", "RetuneReport"]
@@ -169,7 +169,7 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
     ns = sess.get("namespace", "")
     notes: list[str] = []
     if knowledge is None:
-        knowledge = knowledge_from_bag(path, sess.get("knowledge_version", ""))
+        knowledge = attached_knowledge(path, sess.get("knowledge_version", ""))
     version = knowledge.fingerprint() if knowledge is not None else ""
     if sess.get("knowledge_version") and version != sess["knowledge_version"]:
         notes.append(f"knowledge {version} differs from the session's {sess['knowledge_version']}")

@@ -51,8 +51,9 @@ from rlks_ros.bag import read_attachments
 from rlks_ros.contract import PHASE_NAMES, prescribed_impedance
 from rlks_ros.core.knowledge import knowledge_from_bytes, knowledge_to_bytes
 from rlks_ros.entry import install_sigterm, stop_requested
+from rlks_ros.knowledge_sources import describe_knowledge, load_or_build
 from rlks_ros.live import LAYOUT_PATH, LiveView
-from rlks_ros.nodes.knowledge_server import KnowledgeServer, describe_knowledge, load_or_build
+from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.recorder import Recorder, RecorderConfig
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
 from rlks_ros.nodes.tuner_params import NODE_MODES
@@ -62,7 +63,7 @@ from rlks_ros.tuning.learner import PRODUCT_MODE
 from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
 __all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path",
-           "knowledge_from_bag", "KNOWLEDGE_ATTACHMENT", "write_session_metadata", "SESSION_TOPICS"]
+           "attached_knowledge", "KNOWLEDGE_ATTACHMENT", "write_session_metadata", "SESSION_TOPICS"]
 
 SESSION_TOPICS = (  # in the order the plant and the tuner publish them per cycle
     ("applied_impedance", "rlks_msgs/msg/ImpedanceCommand"),
@@ -168,7 +169,7 @@ KNOWLEDGE_ATTACHMENT = "knowledge.npz"
 """Name of the MCAP attachment holding the session's knowledge file."""
 
 
-def knowledge_from_bag(path: str | Path, version: str = "") -> Any:
+def attached_knowledge(path: str | Path, version: str = "") -> Any:
     """The knowledge a session attached to its bag (None if it has none); ``version``: the
     fingerprint the session recorded, checked."""
     data = read_attachments(path).get(KNOWLEDGE_ATTACHMENT)

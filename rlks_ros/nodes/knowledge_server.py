@@ -1,21 +1,14 @@
 """Knowledge server node: answers QueryKnowledge with the source task's unweighted Q'(x, u).
 
 Services (relative names): ``query_knowledge`` (rlks_msgs/QueryKnowledge: a batch of
-(state, action, phase) -> Q' values and the knowledge version = the knowledge's fingerprint)
-and ``get_knowledge_info`` (rlks_msgs/GetKnowledgeInfo: available, version, kind, dimensions).
+(state, action, phase) -> Q' values and the knowledge version = the knowledge's fingerprint),
+``get_knowledge_info`` (rlks_msgs/GetKnowledgeInfo: available, version, kind, dimensions) and
+``get_knowledge`` (rlks_msgs/GetKnowledge: the knowledge file itself, for a tuner that evaluates
+Q' locally).
 
-Where the knowledge comes from (first that applies):
-
-1. parameter ``knowledge_file``: an npz written by ``PerAgentKnowledge.save``;
-2. parameter ``source_bag``: a recorded MCAP session of the source subject. Per namespace of the
-   bag, gait_features give x_k (errors / failure bounds, clipped to [-1, 1]) and
-   applied_impedance (else the impedance_command answering cycle k - 1) gives p_k; each pair of
-   consecutive cycles k, k + 1 whose cycle k did not fail gives a transition
-   (x_k, u_k = (p_{k+1} - p_k) / (0.05 |prescribed|), x_{k+1}) for every phase; then
-   ``fit_phase_knowledge`` (needs at least 7 transitions);
-3. otherwise ``build_source_knowledge(source_body_weight, samples, seed)`` in simulation
-   (about 5 s for 50 samples; done in a background thread, ``get_knowledge_info`` answers
-   available = false and queries fail until it is ready).
+Where the knowledge comes from: `rlks_ros.knowledge_sources.load_or_build` (a file, a recorded
+source session, or a simulation of the source subject in a background thread, during which
+``get_knowledge_info`` answers available = false and queries fail).
 
 Run alone: ``rlks-knowledge-server --ros-args --params-file rlks_ros/params/knowledge_server.yaml``.
 """
@@ -25,44 +18,32 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from rclpy.node import Node
-from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 from rlks_msgs.srv import GetKnowledge, GetKnowledgeInfo, QueryKnowledge
 
-from rlks_ros.bag import read_messages
-from rlks_ros.contract import FETCH, FeatureSpec, prescribed_impedance
+from rlks_ros.contract import FETCH
 from rlks_ros.core.knowledge import (
     KnowledgeSource,
     PerAgentKnowledge,
     knowledge_to_bytes,
-    load_knowledge,
     values_by_agent,
 )
-from rlks_ros.prosthesis_knowledge import build_source_knowledge, coupled_knowledge, fit_phase_knowledge
+from rlks_ros.knowledge_sources import describe_knowledge, load_or_build
 from rlks_ros.rosutil import (
-    APPLIED,
-    COMMAND,
-    FEATURES,
     INFO,
     QUERY,
     declare_config,
-    decode,
     frange,
-    impedance_from_msg,
     irange,
     param,
     spin_node,
 )
-from rlks_ros.tuning.loop import features_from_msg
-from rlks_ros.tuning.task import assess
 
 __all__ = [
-    "KnowledgeServerConfig", "KnowledgeServer", "check_query",
-    "transitions_from_bag", "knowledge_from_bag", "load_or_build", "describe_knowledge", "main",
+    "KnowledgeServerConfig", "KnowledgeServer", "check_query", "knowledge_dims", "main",
 ]
 
 MAX_BATCH = 100_000
@@ -126,104 +107,6 @@ def check_query(knowledge: KnowledgeSource, batch: int, state_dim: int, action_d
     if not (np.all(np.isfinite(s)) and np.all(np.isfinite(a))):
         raise ValueError("states or actions contain non-finite values")
     return s.reshape(batch, sd), a.reshape(batch, ad), p
-
-
-def _namespace(topic: str, name: str) -> str | None:
-    if topic == name or topic.endswith("/" + name):
-        return topic[: -len(name)]
-    return None
-
-
-def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
-                         action_scale: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-phase transitions (X (n, 4, 2), U (n, 4, 3), Xn (n, 4, 2)) of a recorded session
-    (module docstring); undecodable or invalid feature messages are skipped."""
-
-
-    if prescribed is None:
-
-        prescribed = prescribed_impedance()
-    spec = FeatureSpec()
-    scale = action_scale * np.abs(np.asarray(prescribed, dtype=np.float64).reshape(4, 3))
-    feats: dict[str, dict[int, Any]] = {}
-    applied: dict[str, dict[int, np.ndarray]] = {}
-    commands: dict[str, dict[int, np.ndarray]] = {}
-    for m in read_messages(path, decode="none"):
-        for name, store in ((FEATURES, feats), (APPLIED, applied), (COMMAND, commands)):
-            ns = _namespace(m.topic, name)
-            if ns is None:
-                continue
-            try:
-                if name == FEATURES:
-                    s = features_from_msg(decode(m.data, GaitFeatures))
-                    store.setdefault(ns, {})[s.cycle] = assess(s.errors, s.fell, s.reason, spec)
-                else:
-                    msg = decode(m.data, ImpedanceCommand)
-                    store.setdefault(ns, {})[int(msg.cycle)] = impedance_from_msg(msg)
-            except ValueError:
-                pass
-    X, U, Xn = [], [], []
-    for ns, by_cycle in feats.items():
-        app, cmd = applied.get(ns, {}), commands.get(ns, {})
-
-        def impedance_at(k: int, app=app, cmd=cmd) -> np.ndarray | None:
-            return app[k] if k in app else cmd.get(k - 1)
-
-        for k in sorted(by_cycle):
-            if k + 1 not in by_cycle or by_cycle[k].failed:
-                continue
-            p0, p1 = impedance_at(k), impedance_at(k + 1)
-            if p0 is None or p1 is None:
-                continue
-            X.append(by_cycle[k].x)
-            U.append((p1 - p0) / scale)
-            Xn.append(by_cycle[k + 1].x)
-    if not X:
-        return np.zeros((0, 4, 2)), np.zeros((0, 4, 3)), np.zeros((0, 4, 2))
-    return np.array(X), np.array(U), np.array(Xn)
-
-
-def knowledge_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
-                       coupled: bool = False) -> KnowledgeSource:
-    """Fit the per-phase knowledge (or the coupled F_s) to a recorded source session (module docstring)."""
-
-    X, U, Xn = transitions_from_bag(path, prescribed)
-    need = 13 if coupled else 7
-    if X.shape[0] < need:
-        raise ValueError(f"{path}: {X.shape[0]} usable transitions (consecutive cycles, the first "
-                         f"not failed, with their impedances); at least {need} are needed")
-    meta = {"source": "bag", "bag": str(path), "transitions": int(X.shape[0])}
-    return coupled_knowledge(X, U, Xn, meta) if coupled else fit_phase_knowledge(X, U, Xn, meta=meta)
-
-
-def load_or_build(knowledge_file: str = "", source_bag: str = "", body_weight: float = 0.10,
-                  samples: int = 50, seed: int = 0, coupled: bool = False) -> KnowledgeSource:
-    """The knowledge from a file, else from a bag, else by simulation (module docstring). A
-    ``knowledge_file`` ending in ``.mcap`` is taken as a bag. ``coupled``: the coupled F_s of the
-    model modes (from a bag or by simulation; a file holds whichever was saved)."""
-    if knowledge_file and knowledge_file.endswith(".mcap"):
-        knowledge_file, source_bag = "", knowledge_file
-    if knowledge_file:
-        return load_knowledge(knowledge_file)
-    if source_bag:
-        return knowledge_from_bag(source_bag, coupled=coupled)
-
-    return build_source_knowledge(body_weight, samples, seed, coupled=coupled)
-
-
-def describe_knowledge(knowledge: KnowledgeSource) -> str:
-    meta = knowledge.meta
-    src = meta.get("source", "?")
-    if src == "simulation":
-        return (f"prosthesis, body weight {meta.get('body_weight')} (simulation, "
-                f"{meta.get('samples')} samples, seed {meta.get('seed')})")
-    if src == "bag":
-        return f"prosthesis, recorded session {meta.get('bag')} ({meta.get('transitions')} transitions)"
-    return f"prosthesis ({src})"
-
-
-# --------------------------------------------------------------------------------------------
-# The node
 
 
 class KnowledgeServer(Node):

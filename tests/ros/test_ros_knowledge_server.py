@@ -13,11 +13,8 @@ from test_ros_helpers import PRESCRIBED, synthetic_knowledge
 from rlks_ros.bag import McapBagWriter
 from rlks_ros.contract import FeatureSpec
 from rlks_ros.core.knowledge import values_by_agent
-from rlks_ros.nodes.knowledge_server import (
-    KnowledgeServer,
-    KnowledgeServerConfig,
-    knowledge_from_bag,
-)
+from rlks_ros.knowledge_sources import knowledge_from_bag
+from rlks_ros.nodes.knowledge_server import KnowledgeServer, KnowledgeServerConfig
 from rlks_ros.rosutil import fill_impedance
 
 
