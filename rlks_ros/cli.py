@@ -54,18 +54,17 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
 def _engine(args: argparse.Namespace) -> object:
     """The runs' engine from the common options (`experiments.engine.Engine`); its record store
     (OUT/records.jsonl) is removed once the results are written (`_finished`)."""
-    from rlks_ros.experiments.engine import Engine, RecordStore
+    from rlks_ros.experiments.engine import RECORDS_FILE, Engine, RecordStore
 
-    args.engine = Engine(workers=args.jobs, backend=args.backend, address=args.address,
-                         store=RecordStore(Path(args.out) / "records.jsonl", resume=args.resume))
-    return args.engine
+    return Engine(workers=args.jobs, backend=args.backend, address=args.address,
+                  store=RecordStore(Path(args.out) / RECORDS_FILE, resume=args.resume))
 
 
 def _finished(args: argparse.Namespace) -> int:
     """The sweep is written to results.json: nothing left to resume."""
-    store = getattr(getattr(args, "engine", None), "store", None)
-    if store is not None and store.path.exists():
-        store.path.unlink()
+    from rlks_ros.experiments.engine import RECORDS_FILE
+
+    (Path(args.out) / RECORDS_FILE).unlink(missing_ok=True)
     return 0
 
 

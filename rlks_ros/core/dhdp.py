@@ -372,11 +372,11 @@ class DHDP:
         if self.shaper is not None:
             i = int(self.iteration().min())
             alpha = float(self.shaper.alpha(i))
-            if self.shaper.active(i):
+            if isinstance(self.shaper, PotentialShaper) and self.shaper.active(i):
+                shaped, r_f, actor_target = self.shaper.shaped_and_target(cost, x, x_next, terminal, i,
+                                                                          self.policy)
+            elif self.shaper.active(i):
                 shaped, r_f = self.shaper(cost, x, u, x_next, u_pre, terminal, i, self.policy)
-                if isinstance(self.shaper, PotentialShaper):  # the shaped Q is Q - Phi(x)
-                    actor_target = -self.shaper.potential(np.where(terminal[:, None], x, x_next), i,
-                                                          self.policy)
         return self.update(x, u, shaped, x_next, terminal, u_pre, learn=learn, shaping=r_f, alpha=alpha,
                            guide=guide, actor_target=actor_target)
 

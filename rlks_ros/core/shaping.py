@@ -304,15 +304,27 @@ class PotentialShaper(_ScheduledShaper):
                  schedule: AlphaSchedule | None = None, skip_below: float = 0.0) -> None:
         super().__init__(knowledge, gamma, schedule, skip_below)
 
-    def potential(self, x: np.ndarray, i: int, policy: object | None = None) -> np.ndarray:
-        """Phi_i(x) = w_i V'(x) for a batch of states."""
-        return self.alpha(i) * np.asarray(self.knowledge.state_value(np.asarray(x), policy), dtype=float)
+    def _potentials(self, x: np.ndarray, x_next: np.ndarray, w: float,
+                    policy: object | None) -> tuple[np.ndarray, np.ndarray]:
+        """(Phi(x_k), Phi(x_{k+1})) = w V' of both states, in one call of the knowledge."""
+        n = np.shape(x)[0]
+        phi = w * self.knowledge.state_value(np.concatenate([np.asarray(x), np.asarray(x_next)]), policy)
+        return phi[:n], phi[n:]
 
     def _shape(self, cost: np.ndarray, x: np.ndarray, u: np.ndarray, x_next: np.ndarray,
                u_next: np.ndarray, terminal: np.ndarray, w: float, policy: object | None) -> np.ndarray:
-        n = np.shape(cost)[0]
-        phi = w * self.knowledge.state_value(np.concatenate([np.asarray(x), np.asarray(x_next)]), policy)
-        return potential_shaped_cost(cost, phi[:n], phi[n:], self.gamma, terminal)
+        phi_now, phi_next = self._potentials(x, x_next, w, policy)
+        return potential_shaped_cost(cost, phi_now, phi_next, self.gamma, terminal)
+
+    def shaped_and_target(self, cost: np.ndarray, x: np.ndarray, x_next: np.ndarray,
+                          terminal: np.ndarray, i: int,
+                          policy: object | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(R', R' - R, -Phi at the actor's state): the shaped cost as `__call__` gives it, and
+        eq. 77's target U_c = -Phi(x_{k+1}) (-Phi(x_k) where terminal), since the shaped Q is
+        Q - Phi; the potentials are evaluated once for both. Call only when `active(i)`."""
+        phi_now, phi_next = self._potentials(x, x_next, self.alpha(i), policy)
+        shaped = potential_shaped_cost(cost, phi_now, phi_next, self.gamma, terminal)
+        return shaped, np.asarray(shaped - cost, dtype=float), -np.where(terminal, phi_now, phi_next)
 
 
 class CostScaleShaper(_ScheduledShaper):

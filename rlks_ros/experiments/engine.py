@@ -23,9 +23,11 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Engine", "BACKENDS", "job_key", "RecordStore", "execute", "TIMING_FIELDS"]
+__all__ = ["Engine", "BACKENDS", "job_key", "RecordStore", "execute", "TIMING_FIELDS", "RECORDS_FILE"]
 
 BACKENDS = ("local", "ray")
+RECORDS_FILE = "records.jsonl"
+"""The record store's file in a sweep's output folder."""
 TIMING_FIELDS = ("wall_time", "step_time_us", "learn_time_s")
 """Record fields that measure the machine, not the run: the only ones that differ between
 backends or repeats."""

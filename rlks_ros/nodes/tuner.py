@@ -94,7 +94,6 @@ class Tuner(LifecycleNode):
         self.active = False
         self.paused = False
         self.step_mode = self.cfg.step_mode
-        self._timeout = self.cfg.knowledge_timeout
         self._reset_requested = False
         self._last_cycle: int | None = None
         self._held: FeatureSample | None = None  # WAITING_FOR_DEVICE: the first cycle
@@ -110,7 +109,7 @@ class Tuner(LifecycleNode):
         # applied_impedance first: when both are ready, the executor takes it before the features
         subscribe_device_topic(self, ImpedanceCommand, APPLIED, self._on_applied)
         subscribe_device_topic(self, GaitFeatures, FEATURES, self._on_features)
-        self.knowledge = KnowledgeClient(self, self._timeout, poll_info=self.loop.uses_knowledge)
+        self.knowledge = KnowledgeClient(self, self.cfg.knowledge_timeout, poll_info=self.loop.uses_knowledge)
         for name in TUNER_SERVICES:
             self.create_service(Trigger, f"~/{name}", getattr(self, f"_srv_{name}"))
         self.add_post_set_parameters_callback(self._apply_params)  # ranges: the descriptors'(rclpy)
@@ -134,8 +133,7 @@ class Tuner(LifecycleNode):
     def _apply_params(self, params: list) -> None:
         for p in params:
             if p.name == "knowledge_timeout":
-                self._timeout = float(p.value)
-                self.knowledge.set_timeout(self._timeout)
+                self.knowledge.set_timeout(float(p.value))
             elif p.name == "step_mode":
                 self.step_mode = bool(p.value)
                 if not self.step_mode and self.state is CycleState.AWAITING_APPROVAL:
