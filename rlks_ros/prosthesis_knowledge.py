@@ -9,6 +9,8 @@ from a recorded source session.
 
 from __future__ import annotations
 
+import functools
+import json
 from typing import Any
 
 import numpy as np
@@ -30,10 +32,20 @@ def collect_source_samples(body_weight: float, n: int, seed: int,
 
     A transition that crosses a trial restart (the environment reset the impedance after a
     failure) is not a response to u_k and is left out.
-    """
 
+    The simulated subject is deterministic, so the same arguments give bitwise the same samples: a
+    process keeps the last few sets and hands out copies. Runs with the same index share their
+    seed across methods and targets (`experiments.common.run_seed`), so a worker walks each set
+    once instead of once per run.
+    """
+    kw = json.dumps(env_kwargs or {}, sort_keys=True)
+    return tuple(a.copy() for a in _collect(float(body_weight), int(n), int(seed), kw))
+
+
+@functools.lru_cache(maxsize=16)
+def _collect(body_weight: float, n: int, seed: int, env_kwargs: str) -> tuple[np.ndarray, ...]:
     rng = np.random.default_rng(seed)
-    env = ProsthesisTuningEnv(body_weight=body_weight, **(env_kwargs or {}))
+    env = ProsthesisTuningEnv(body_weight=body_weight, **json.loads(env_kwargs))
     try:
         x, _ = env.reset(seed=int(rng.integers(2**31)))
         X, U, Xn = [], [], []
@@ -49,9 +61,12 @@ def collect_source_samples(body_weight: float, n: int, seed: int,
                 x, _, terminated, truncated, _ = env.step(np.zeros((4, 3)))
             if terminated or truncated:
                 x, _ = env.reset()
-        return np.array(X), np.array(U), np.array(Xn)
+        out = tuple(np.array(a) for a in (X, U, Xn))
     finally:
         env.close()
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 def fit_phase_knowledge(X: np.ndarray, U: np.ndarray, Xn: np.ndarray,

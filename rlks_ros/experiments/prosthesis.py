@@ -22,6 +22,9 @@ initial impedance) included, so 7 is the floor.
 
 from __future__ import annotations
 
+import copy
+import functools
+import json
 import time
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
@@ -138,6 +141,30 @@ def tune_subject(loop: TuningLoop, body_weight: float, rng: np.random.Generator,
     return rec
 
 
+def pretrain(config: dict[str, Any], agent_seed: int, src_seed: int) -> tuple[ImpedanceTuner, bool]:
+    """The pretrained baseline's learner: naive agents tuned for ``source_samples`` gait cycles on the
+    source subject (trial and step counters then reset), and whether that tuning succeeded.
+
+    It does not depend on the target, so a process keeps the last few and hands out copies (the
+    same seeds give bitwise the same learner)."""
+    tuner, success = _pretrain(json.dumps(config, sort_keys=True), agent_seed, src_seed)
+    return copy.deepcopy(tuner), success
+
+
+@functools.lru_cache(maxsize=8)
+def _pretrain(config: str, agent_seed: int, src_seed: int) -> tuple[ImpedanceTuner, bool]:
+    cfg = ProsthesisConfig.from_dict(json.loads(config))
+    tcfg = mode_config(cfg.tuner, "naive")
+    tuner = ImpedanceTuner(prescribed_impedance(), tcfg, False, seed=agent_seed, task=cfg.task)
+    loop = TuningLoop(prescribed_impedance(), LoopConfig(learner=tcfg, task=cfg.task, safety=cfg.safety,
+                                                         seed=agent_seed), tuner=tuner)
+    pre = tune_subject(loop, cfg.source_weight, np.random.default_rng(src_seed), cfg.init_noise,
+                       cfg.source_samples)
+    tuner.agent.trials[:] = 0
+    tuner.agent.steps[:] = 0
+    return tuner, bool(pre["success"])
+
+
 def run_one(method: str, alpha0: float | None, target: float, run: int, seed: int,
             config: dict[str, Any], experiment: str = "prosthesis") -> dict[str, Any]:
     """One tuning run of one method on one target body weight; returns its results record."""
@@ -173,15 +200,10 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
                           fallback=mode_config(cfg.tuner, "naive") if guarded else None)
     tuner = None  # the loop builds the mode's tuner; two baselines prepare their own
     extra: dict[str, Any] = {}
-    if method in ("pretrained", "qinit"):
+    if method == "qinit":
         tuner = ImpedanceTuner(prescribed, tcfg, False, seed=agent_seed, task=cfg.task)
     if method == "pretrained":
-        pre_loop = TuningLoop(prescribed, loop_cfg, tuner=tuner)
-        pre = tune_subject(pre_loop, cfg.source_weight, np.random.default_rng(src_seed), cfg.init_noise,
-                           cfg.source_samples)
-        extra["source_success"] = pre["success"]
-        tuner.agent.trials[:] = 0
-        tuner.agent.steps[:] = 0
+        tuner, extra["source_success"] = pretrain(config, agent_seed, src_seed)
     elif method == "qinit":
         X, _ = src
         extra_dims = tcfg.dhdp.state_dim - 2

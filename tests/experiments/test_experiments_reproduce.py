@@ -64,6 +64,36 @@ def test_prosthesis_run_reproduces(method: str) -> None:
     assert np.allclose(again["final_impedance"], rec["final_impedance"], rtol=1e-12, atol=0)
 
 
+def test_pretrained_runs_reproduce_from_one_pretraining() -> None:
+    """The pretrained baseline's learner is tuned on the source once per process and copied: two
+    targets of one run index, run one after the other, give their committed records, and the second
+    run's learner is not the first one's after its tuning."""
+    from rlks_ros.experiments.prosthesis import _pretrain, pretrain, run_one
+
+    records, meta = _load("prosthesis")
+    rec = _shortest(records, "prosthesis", "pretrained")
+    other = next(r for r in records if r["method"] == "pretrained" and r["run"] == rec["run"]
+                 and r["target"] != rec["target"] and r["experiment"] == "prosthesis")
+    _pretrain.cache_clear()
+    for r in (rec, other):
+        again = run_one(r["method"], r["alpha0"], r["target"], r["run"], r["seed"], meta["config"])
+        assert (again["samples"], again["final_impedance"]) == (r["samples"], r["final_impedance"])
+    assert _pretrain.cache_info().hits == 1
+    a, _ = pretrain(meta["config"], 1, 2)
+    a.agent.trials[:] = 99
+    b, _ = pretrain(meta["config"], 1, 2)
+    assert not np.any(b.agent.trials == 99)
+
+
+def test_source_samples_are_handed_out_as_copies() -> None:
+    from rlks_ros.prosthesis_knowledge import collect_source_samples
+
+    X, U, Xn = collect_source_samples(0.10, 3, 5)
+    X[:] = np.nan
+    X2, U2, _ = collect_source_samples(0.10, 3, 5)
+    assert np.all(np.isfinite(X2)) and np.array_equal(U, U2)
+
+
 def test_gridworld_run_reproduces() -> None:
     from rlks_ros.experiments import gridworld as gw
 
