@@ -60,6 +60,12 @@ GRAVITY = 9.81
 _FATAL = ("fall", "buckle", "non_finite", "timeout")
 
 
+def _clip(value: float, limit: float) -> float:
+    """max(-limit, min(limit, value)), as the builtins compute it (a NaN becomes -limit)."""
+    value = value if value < limit else limit
+    return value if value > -limit else -limit
+
+
 @dataclass(frozen=True)
 class WalkerConfig:
     """Simulation and human-model settings of the walker.
@@ -433,14 +439,9 @@ class ProsthesisWalker:
         reference_knee = reference_knee or c.reference_knee
         foot_lowest = self._foot_lowest
         zero4 = (0.0, 0.0, 0.0, 0.0)
-        # Recording buffers.
-        theta_l: list[float] = []
-        tau_l: list[float] = []
-        phase_l: list[int] = []
-        load_l: list[float] = []
-        iload_l: list[float] = []
-        z_l: list[float] = []
-        clock_l: list[float] = []
+        # Recording: one tuple per step (theta, torque, phase, foot load, intact load, z, clock).
+        rows: list[tuple[float, float, int, float, float, float, float]] = []
+        row = rows.append
         clearance = math.inf
         lift_off_t = -1.0
         saturated = 0
@@ -448,23 +449,29 @@ class ProsthesisWalker:
         swing_started = False
         lf_r, lf_l = self._load_f
         tr = self._trail
+        # The walker's step state, kept in locals in the loop and stored back after it.
+        ph_f, steps, l_swing = self._ph, self._steps, self._l_swing
+        trail_on, strike_pending = self._trail_on, self._strike_pending
+        pm_update = pm.update
+        swf = Phase.SWF
         getJointStates = pb.getJointStates
         getContactPoints = pb.getContactPoints
         setArray = pb.setJointMotorControlArray
         TORQUE = pb.TORQUE_CONTROL
         stepSimulation = pb.stepSimulation
+        isfinite = math.isfinite
         for step in range(max_steps):
             st = getJointStates(body, joints, physicsClientId=cid)
-            x, xd = st[0][0], st[0][1]
-            z, zd = st[1][0], st[1][1]
-            theta, omega = st[4][0], st[4][1]
-            if not (math.isfinite(z) and math.isfinite(theta) and math.isfinite(omega)):
+            sx, sz, shr, shl, skr, skl, sar, sal = st
+            x, xd = sx[0], sx[1]
+            z, zd = sz[0], sz[1]
+            theta, omega = skr[0], skr[1]
+            if not (isfinite(z) and isfinite(theta) and isfinite(omega)):
                 reason = "non_finite"
                 break
             if z < c.fall_height_m:
                 reason = "fall"
                 break
-            ph_f = self._ph
             k = int(ph_f)
             # Pattern rows: prosthetic leg at k, intact leg half a cycle on.
             if k < n:
@@ -493,24 +500,29 @@ class ProsthesisWalker:
             lf_l += alpha * (f_int - lf_l)
             # Intact heel strike (loaded after a swing): the prosthesis becomes trailing.
             if lf_l < l_off:
-                self._l_swing += dt
+                l_swing += dt
             elif lf_l > l_on:
-                if self._l_swing >= l_min_swing:
-                    self._trail_on = True
-                self._l_swing = 0.0
-            if self._strike_pending:
+                if l_swing >= l_min_swing:
+                    trail_on = True
+                l_swing = 0.0
+            if strike_pending:
                 # This state was already classified when the previous cycle ended on it.
                 phase, strike = pm.phase, False
-                self._strike_pending = False
+                strike_pending = False
             else:
-                phase, strike = pm.update(theta, omega, load_r / mg)
+                phase, strike = pm_update(theta, omega, load_r / mg)
             if strike:
-                self._strike_pending = True
-                self._ph = 0.0
-                self._trail_on, tr = False, 0.0
+                strike_pending = True
+                ph_f = 0.0
+                trail_on, tr = False, 0.0
                 break
-            tr = min(1.0, tr + ramp) if self._trail_on else 0.0
-            if phase >= Phase.SWF:
+            if trail_on:
+                tr += ramp
+                if not tr < 1.0:  # min(1.0, tr + ramp)
+                    tr = 1.0
+            else:
+                tr = 0.0
+            if phase >= swf:
                 if pm.load < load_off:
                     swing_started = True
             elif theta > buckle:
@@ -525,34 +537,29 @@ class ProsthesisWalker:
                 t_ext, saturated = tau_max, saturated + 1
             elif t_ext < -tau_max:
                 t_ext, saturated = -tau_max, saturated + 1
-            t_harness = kx * (v * self._steps * dt - x) + bx * (v - xd)
+            t_harness = kx * (v * steps * dt - x) + bx * (v - xd)
             # Prosthetic hip and ankle: gains blend swing -> stance (or pre-swing when
             # trailing) with the foot load.
-            s = min(1.0, lf_r * inv_full)
+            s = lf_r * inv_full
+            if not s < 1.0:  # min(1.0, lf_r * inv_full)
+                s = 1.0
             wsw, wst, wpr = 1.0 - s, s * (1.0 - tr), s * tr
-            qhr, whr = st[2][0], st[2][1]
+            qhr, whr = shr[0], shr[1]
             t_hr = ((wsw * khw + wst * khs + wpr * khp) * (rr[0] - qhr)
                     + (wsw * bhw + wst * bhs + wpr * bhp) * (vr[0] - whr))
-            t_hr = max(-hip_lim, min(hip_lim, t_hr))
-            qar, war = st[6][0], st[6][1]
+            t_hr = _clip(t_hr, hip_lim)
+            qar, war = sar[0], sar[1]
             t_ar = ((wsw * kaw + wst * kas + wpr * kap) * (rr[3] - qar)
                     + (wsw * baw + wst * bas + wpr * bap) * (vr[3] - war))
             # Intact leg: stiff tracking of its pattern (a kinematic limb).
-            qhl, whl = st[3][0], st[3][1]
-            t_hl = max(-hip_lim, min(hip_lim, khw * (rl[0] - qhl) + bhw * (vl[0] - whl)))
-            t_kl = kk * (rl[1] - st[5][0]) + bk * (vl[1] - st[5][1])
-            t_al = ka * (rl[2] - st[7][0]) + ba * (vl[2] - st[7][1])
+            t_hl = _clip(khw * (rl[0] - shl[0]) + bhw * (vl[0] - shl[1]), hip_lim)
+            t_kl = kk * (rl[1] - skl[0]) + bk * (vl[1] - skl[1])
+            t_al = ka * (rl[2] - sal[0]) + ba * (vl[2] - sal[1])
             setArray(body, joints, TORQUE,
                      forces=[t_harness, f_int, t_hr, t_hl, -t_ext, t_kl, t_ar, t_al],
                      physicsClientId=cid)
             if record:
-                theta_l.append(theta)
-                tau_l.append(t_ext)
-                phase_l.append(int(phase))
-                load_l.append(pm.load)
-                iload_l.append(lf_l / mg)
-                z_l.append(z)
-                clock_l.append(min(ph_f, float(n)))
+                row((theta, t_ext, int(phase), pm.load, lf_l / mg, z, ph_f if ph_f < n else float(n)))
                 if swing_started and load_r == 0.0 and lift_off_t < 0:
                     lift_off_t = step * dt
                 if lift_off_t >= 0 and step * dt >= lift_off_t + 0.05 and ph_f < clear_until:
@@ -560,16 +567,18 @@ class ProsthesisWalker:
                     if low < clearance:
                         clearance = low
             stepSimulation(physicsClientId=cid)
-            self._steps += 1
+            steps += 1
             # Event-driven clock: unit rate, slower in terminal swing while the knee is
             # still flexed.
             rate = 1.0
             if k >= ready_at:
                 rate = (ready_hi - theta) * ready_inv
                 rate = 1.0 if rate > 1.0 else (ready_min if rate < ready_min else rate)
-            self._ph = ph_f + rate
+            ph_f = ph_f + rate
         else:
             reason = "timeout"
+        self._ph, self._steps, self._l_swing = ph_f, steps, l_swing
+        self._trail_on, self._strike_pending = trail_on, strike_pending
         self._load_f = [lf_r, lf_l]
         self._trail = tr
         if not record:
@@ -578,9 +587,9 @@ class ProsthesisWalker:
             return self._failure(reason)
         if lift_off_t >= 0 and math.isfinite(clearance):
             clearance = max(0.0, clearance)
-        extra = (np.asarray(load_l), np.asarray(z_l), np.asarray(clock_l) / n,
-                 np.asarray(iload_l))
-        return self._finish(theta_l, tau_l, phase_l, extra, reason, clearance, saturated)
+        cols = np.array(rows, dtype=np.float64).reshape(-1, 7).T.copy()
+        extra = (cols[3], cols[5], cols[6] / n, cols[4])
+        return self._finish(cols[0], cols[1], cols[2].astype(np.int64), extra, reason, clearance, saturated)
 
     def _finish(
         self, theta_l, tau_l, phase_l, extra, reason, clearance, saturated
