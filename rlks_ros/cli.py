@@ -41,6 +41,10 @@ def _common(p: argparse.ArgumentParser, default_out: str) -> None:
     p.add_argument("--alphas", type=_floats, default=[0.5, 0.8],
                    help="alpha_0 values of rlks (default 0.5,0.8)")
     p.add_argument("--quick", action="store_true", help="a small, fast version (smoke test)")
+    _engine_options(p)
+
+
+def _engine_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="where the runs execute: local processes (default) or Ray tasks (pip install "
                         "-e '.[ray]'); the same records either way")
@@ -122,6 +126,18 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--quick", action="store_true", help="a small, fast version (smoke test)")
     ab.add_argument("--modes", action="store_true",
                     help="the knowledge modes (naive, rlks, ks-*, model) instead of the learner's fixes")
+    _engine_options(ab)
+
+    al = esub.add_parser("all", help="every study the README reports, one folder each, then the "
+                         "tables (OUT/REPORT.md) and the wall times (OUT/bench/experiment_all.json)")
+    al.add_argument("--runs", type=_positive, default=None,
+                    help="runs per method and target in every study (default: each study's own, 10)")
+    al.add_argument("--out", type=Path, default=Path("results"), help="output folder (default results)")
+    al.add_argument("--jobs", type=_positive, default=None, help="worker processes (default: cores)")
+    al.add_argument("--quick", action="store_true", help="every study in its small, fast version")
+    al.add_argument("--only", default=None, help="comma-separated subset of the studies")
+    al.add_argument("--list", action="store_true", help="print the studies and their commands, run nothing")
+    _engine_options(al)
 
     pl = sub.add_parser("plot", help="redraw the figures of a results.json")
     pl.add_argument("results", type=Path)
@@ -278,11 +294,24 @@ def _dispatch(args: argparse.Namespace) -> int:
         from rlks_ros.experiments.common import default_workers
         from rlks_ros.experiments.runner import run_ablation
 
-        out = args.out
-        if args.modes and out == Path("out/prosthesis_learner_ablation"):
-            out = Path("out/prosthesis_mode_validation")
-        run_ablation(1 if args.quick and args.runs == 10 else args.runs, out,
-                     args.jobs or default_workers(), quick=args.quick, modes=args.modes)
+        if args.modes and args.out == Path("out/prosthesis_learner_ablation"):
+            args.out = Path("out/prosthesis_mode_validation")
+        args.jobs = args.jobs or default_workers()
+        run_ablation(1 if args.quick and args.runs == 10 else args.runs, args.out, _engine(args),
+                     quick=args.quick, modes=args.modes)
+        return _finished(args)
+    if args.command == "experiment" and args.experiment == "all":
+        from rlks_ros.experiments.studies import STUDIES, run_all
+
+        if args.list:
+            for name, argv in STUDIES.items():
+                print(f"{name}: rlks experiment {' '.join(argv)}")
+            return 0
+        engine = ["--backend", args.backend, *(["--address", args.address] if args.address else []),
+                  *(["--jobs", str(args.jobs)] if args.jobs else []), *(["--resume"] if args.resume else [])]
+        names = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
+        run_all(lambda argv: _dispatch(build_parser().parse_args(argv)), args.out, names, args.runs,
+                engine, args.quick)
         return 0
     if args.command == "plot":
         from rlks_ros.experiments.common import console, load_results

@@ -1,0 +1,108 @@
+"""`rlks experiment all`: every study the README reports, each a folder of `results/`, in one command.
+
+A study is the `rlks experiment ...` command line that made its folder (the settings each folder's
+`results.meta.json` records; a test holds the two together). `run_all` runs them one after the
+other into ``OUT/<study>``, with the same engine options for all (``--jobs``, ``--backend``,
+``--address``, ``--resume``) and, when given, the same ``--runs``; then it writes the tables of
+`rlks report` to ``OUT/REPORT.md`` and the wall time of every study and of the whole to
+``OUT/bench/experiment_all.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+from collections.abc import Callable, Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from .common import Timer, console
+from .report import report
+
+__all__ = ["STUDIES", "study_argv", "run_all", "TIMING_FILE"]
+
+_CARTPOLE_MODES = "naive,model,ks-init,ks-guided,ks-init+guided,model+guard,ks-init+guided+guard"
+_PROSTHESIS_GUARDED = "naive,ks-init,ks-init+guard,model,model+guard"
+
+STUDIES: dict[str, tuple[str, ...]] = {
+    "gridworld": ("gridworld", "--oracle", "--wrong"),
+    "gridworld_validation": ("gridworld", "--seed", "100", "--wrong"),
+    "cartpole": ("cartpole",),
+    "cartpole_alpha_step": ("cartpole", "--methods", "naive,rlks", "--alpha-index", "step",
+                            "--no-trajectories"),
+    "cartpole_modes": ("cartpole", "--methods", _CARTPOLE_MODES, "--no-trajectories"),
+    "cartpole_validation": ("cartpole", "--seed", "100", "--targets", "0.45,0.55", "--methods",
+                            _CARTPOLE_MODES, "--no-trajectories"),
+    "cartpole_wrong_knowledge": ("cartpole", "--flip-source-actions", "--methods",
+                                 "naive,model,model+guard,ks-init,ks-init+guard,ks-init+guided,"
+                                 "ks-init+guided+guard", "--no-trajectories"),
+    "prosthesis": ("prosthesis",),
+    "prosthesis_paper": ("prosthesis", "--learner", "paper", "--methods",
+                         "naive,pretrained,rlks,pbrs,qinit"),
+    "prosthesis_learner_ablation": ("ablation",),
+    "prosthesis_mode_validation": ("ablation", "--modes"),
+    "prosthesis_guard_validation": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105", "--methods",
+                                    "ks-init,ks-init+guard,model,model+guard", "--no-trajectories"),
+    "prosthesis_slow_alpha": ("prosthesis", "--methods", "naive,rlks", "--alphas", "0.8", "--schedule",
+                              "exponential:50", "--no-trajectories"),
+    "prosthesis_unweighted_knowledge": ("prosthesis", "--knowledge-weight", "1", "--methods",
+                                        "naive,rlks,pbrs,qinit", "--no-trajectories"),
+    "prosthesis_wrong_knowledge": ("prosthesis", "--shift-source-phases", "1", "--methods",
+                                   _PROSTHESIS_GUARDED, "--no-trajectories"),
+    "prosthesis_outside": ("prosthesis", "--targets", "0.06,0.14", "--methods",
+                           "naive,ks-init,ks-init+guided,model,ks-init+guard,model+guard",
+                           "--no-trajectories"),
+    "prosthesis_opposite_source/from_0.08": ("prosthesis", "--source-weight", "0.08", "--targets", "0.12",
+                                             "--methods", _PROSTHESIS_GUARDED, "--no-trajectories"),
+    "prosthesis_opposite_source/from_0.12": ("prosthesis", "--source-weight", "0.12", "--targets", "0.08",
+                                             "--methods", _PROSTHESIS_GUARDED, "--no-trajectories"),
+}
+"""Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
+
+TIMING_FILE = Path("bench") / "experiment_all.json"
+"""Where `run_all` writes its wall times, under its output folder."""
+
+
+def study_argv(name: str, out: Path, runs: int | None = None, engine: Sequence[str] = (),
+               quick: bool = False) -> list[str]:
+    """The full `rlks` command line of one study, writing to ``out/<name>``."""
+    if name not in STUDIES:
+        raise ValueError(f"study = {name!r} is not allowed: choose from {list(STUDIES)}")
+    argv = ["experiment", *STUDIES[name], "--out", str(Path(out) / name), *engine]
+    if runs is not None:
+        argv += ["--runs", str(runs)]
+    if quick:
+        argv.append("--quick")
+    return argv
+
+
+def run_all(run: Callable[[list[str]], int], out: Path, names: Sequence[str] | None = None,
+            runs: int | None = None, engine: Sequence[str] = (), quick: bool = False) -> dict[str, Any]:
+    """Run the studies ``names`` (default all, in `STUDIES` order) with ``run(argv)`` (the command
+    line's dispatcher); returns what it writes to ``out/bench/experiment_all.json``."""
+    names = list(STUDIES) if names is None else list(names)
+    for n in names:
+        if n not in STUDIES:
+            raise ValueError(f"--only: study {n!r} is not allowed: choose from {list(STUDIES)}")
+    out = Path(out)
+    path = out / TIMING_FILE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    total = Timer()
+    timing: dict[str, Any] = {"wall_time_s": None, "studies_s": {}, "runs": runs, "quick": quick,
+                              "engine": list(engine), "cpus": os.cpu_count(), "machine": platform.machine(),
+                              "python": platform.python_version(), "studies": names, "finished": None}
+    for i, name in enumerate(names, 1):
+        console.rule(f"[bold]{i}/{len(names)} {name}[/]")
+        t = Timer()
+        code = run(study_argv(name, out, runs, engine, quick))
+        if code:
+            raise RuntimeError(f"study {name!r} ended with exit status {code}")
+        timing["studies_s"][name] = t.seconds()
+        path.write_text(json.dumps(timing, indent=1) + "\n")  # a cut sweep still tells how far it got
+    (out / "REPORT.md").write_text(report(out) + "\n")
+    timing |= {"wall_time_s": total.seconds(), "finished": datetime.now(UTC).isoformat(timespec="seconds")}
+    path.write_text(json.dumps(timing, indent=1) + "\n")
+    console.print(f"all studies: {timing['wall_time_s']:.0f} s; tables {out / 'REPORT.md'}, times {path}")
+    return timing

@@ -1,0 +1,87 @@
+"""`rlks experiment all`: every study's command gives the settings its committed folder records, and a
+quick run of a few studies writes their folders, the tables and the wall times."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+
+import pytest
+
+from rlks_ros import cli
+from rlks_ros.experiments import cartpole as cp
+from rlks_ros.experiments import gridworld as gw
+from rlks_ros.experiments import prosthesis as pr
+from rlks_ros.experiments import runner
+from rlks_ros.experiments.studies import STUDIES, TIMING_FILE, study_argv
+
+RESULTS = Path(__file__).resolve().parents[2] / "results"
+
+
+def _captured(monkeypatch: pytest.MonkeyPatch, argv: list[str]) -> tuple[str, tuple, dict]:
+    seen: dict = {}
+    for kind in ("gridworld", "cartpole", "prosthesis", "ablation"):
+        def fake(*a, _kind=kind, **k):
+            seen.update(kind=_kind, args=a, kwargs=k)
+        monkeypatch.setattr(runner, f"run_{kind}", fake)
+    assert cli.main(argv) == 0
+    return seen["kind"], seen["args"], seen["kwargs"]
+
+
+def _normalised(kind: str, config: dict) -> dict:
+    if kind == "cartpole":
+        return cp.CartPoleConfig.from_dict(config).to_dict()
+    if kind == "gridworld":
+        return asdict(gw.GridworldConfig(**config))
+    return pr.ProsthesisConfig.from_dict(config).to_dict()
+
+
+@pytest.mark.parametrize("name", list(STUDIES))
+def test_study_command_gives_the_committed_settings(name: str, monkeypatch: pytest.MonkeyPatch,
+                                                    tmp_path: Path) -> None:
+    meta = json.loads((RESULTS / name / "results.meta.json").read_text())
+    records = json.loads((RESULTS / name / "results.json").read_text())
+    kind, a, k = _captured(monkeypatch, study_argv(name, tmp_path))
+    if kind == "ablation":
+        runs, _out, _engine = a
+        assert meta["experiment"] == ("prosthesis_mode_validation" if k["modes"] else
+                                      "prosthesis_learner_ablation")
+        assert runs == meta["args"]["runs"] and not k["quick"]
+        assert _normalised("prosthesis", meta["config"]) == pr.ProsthesisConfig().to_dict()
+        return
+    assert kind == meta["experiment"]
+    runs, seed, third, _out, _engine, methods, alphas, cfg = a
+    args = {"runs": runs, "seed": seed, "methods": methods, "alphas": alphas}
+    args["changes" if kind == "gridworld" else "targets"] = third
+    if kind == "gridworld":
+        args |= {"oracle": k["oracle"], "wrong": k["wrong"]}
+    assert args == meta["args"]
+    built = asdict(cfg) if kind == "gridworld" else cfg.to_dict()
+    assert _normalised(kind, built) == _normalised(kind, meta["config"])
+    if kind != "gridworld":
+        has_trajectories = any(r["experiment"].endswith("_trajectories") for r in records)
+        assert k["trajectories"] == has_trajectories
+
+
+def test_every_committed_study_is_listed() -> None:
+    folders = {str(p.parent.relative_to(RESULTS)) for p in RESULTS.rglob("results.json")}
+    assert folders == set(STUDIES)
+
+
+def test_quick_all_writes_studies_tables_and_times(tmp_path: Path) -> None:
+    out = tmp_path / "all"
+    assert cli.main(["experiment", "all", "--quick", "--jobs", "1", "--out", str(out),
+                     "--only", "cartpole_alpha_step,prosthesis_opposite_source/from_0.12"]) == 0
+    names = {"cartpole_alpha_step", "prosthesis_opposite_source/from_0.12"}
+    for name in names:
+        assert (out / name / "results.json").is_file()
+    timing = json.loads((out / TIMING_FILE).read_text())
+    assert set(timing["studies_s"]) == names
+    assert timing["wall_time_s"] >= sum(timing["studies_s"].values())
+    table = (out / "REPORT.md").read_text()
+    assert "ks-init+guard" in table and "rlks" in table
+
+
+def test_all_names_a_wrong_study(tmp_path: Path) -> None:
+    assert cli.main(["experiment", "all", "--only", "gridworld,nope", "--out", str(tmp_path)]) == 2
