@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 __all__ = ["actor_forward", "critic_forward", "critic_cycles", "actor_cycles", "actor_cycles_guided",
-           "act_batch", "q_batch", "critic_step", "replay_sweep"]
+           "act_batch", "q_batch", "critic_step", "replay_sweep", "all_finite"]
 
 
 @njit(cache=True)
@@ -257,3 +257,13 @@ def replay_sweep(Wc1: np.ndarray, Wc2: np.ndarray, Wa1: np.ndarray, Wa2: np.ndar
         else:
             actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, X[r], lr_a, 1, actor_tol, limit, gH, G[r], gw,
                                 objective, UC[r])
+
+
+@njit(cache=True)
+def all_finite(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> bool:
+    """Every entry of the four arrays is finite (one call instead of eight numpy ones per step)."""
+    for arr in (a.ravel(), b.ravel(), c.ravel(), d.ravel()):
+        for v in arr:
+            if not np.isfinite(v):
+                return False
+    return True

@@ -273,8 +273,10 @@ class DHDP:
         """Greedy actions pi(x): x (B, n) -> (B, m), or x (B, K, n) -> (B, K, m)."""
         x = np.asarray(x, dtype=np.float64)
         squeeze = x.ndim == 2
-        xs = x[:, None, :] if squeeze else x
         W = self._np
+        if squeeze and self.B == 1:  # one agent, one state: its row is the batch
+            return K.act_batch(W["Wa1"][0], W["Wa2"][0], np.ascontiguousarray(x), self._scale)
+        xs = x[:, None, :] if squeeze else x
         u = np.stack([K.act_batch(W["Wa1"][b], W["Wa2"][b], np.ascontiguousarray(xs[b]), self._scale)
                       for b in range(self.B)])
         return u[:, 0, :] if squeeze else u
@@ -349,8 +351,7 @@ class DHDP:
         u = np.asarray(u, dtype=np.float64).reshape(B, c.action_dim)
         cost = np.asarray(cost, dtype=np.float64).reshape(B)
         terminal = np.asarray(terminal, dtype=bool).reshape(B)
-        if not (np.isfinite(x).all() and np.isfinite(x_next).all() and np.isfinite(u).all()
-                and np.isfinite(cost).all()):
+        if not K.all_finite(x, x_next, u, cost):
             raise ValueError("dHDP step got non-finite x, u, cost or x_next")
         return x, u, cost, x_next, terminal
 
@@ -377,8 +378,9 @@ class DHDP:
                                                                           self.policy)
             elif self.shaper.active(i):
                 shaped, r_f = self.shaper(cost, x, u, x_next, u_pre, terminal, i, self.policy)
-        return self.update(x, u, shaped, x_next, terminal, u_pre, learn=learn, shaping=r_f, alpha=alpha,
-                           guide=guide, actor_target=actor_target)
+        if shaped is not cost and not np.isfinite(shaped).all():
+            raise ValueError("dHDP step got a non-finite shaped cost R' from its knowledge")
+        return self._update(x, u, shaped, x_next, terminal, u_pre, learn, r_f, alpha, guide, actor_target)
 
     def update(self, x: np.ndarray, u: np.ndarray, shaped_cost: np.ndarray, x_next: np.ndarray,
                terminal: np.ndarray, u_pre: np.ndarray | None = None, learn: bool = True,
@@ -393,9 +395,15 @@ class DHDP:
         under potential-based shaping R + gamma Phi(x') - Phi(x) the critic's Q is shifted by
         -Phi(x), so its U_c is -Phi(x) (`step` sets it).
         """
+        x, u, shaped, x_next, terminal = self._check(x, u, shaped_cost, x_next, terminal)
+        return self._update(x, u, shaped, x_next, terminal, u_pre, learn, shaping, alpha, guide, actor_target)
+
+    def _update(self, x: np.ndarray, u: np.ndarray, shaped: np.ndarray, x_next: np.ndarray,
+                terminal: np.ndarray, u_pre: np.ndarray | None, learn: bool, shaping: np.ndarray | None,
+                alpha: float, guide: ActorGuide | None, actor_target: np.ndarray | None) -> np.ndarray:
+        """`update` on checked arrays (`_check`)."""
         c = self.config
         B = self.B
-        x, u, shaped, x_next, terminal = self._check(x, u, shaped_cost, x_next, terminal)
         u_pre = self.act(x_next) if u_pre is None else np.asarray(u_pre, dtype=np.float64).reshape(B, -1)
         W = self._np
         xn = x / self._scale

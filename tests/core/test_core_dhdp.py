@@ -236,10 +236,32 @@ def test_step_uses_the_shaped_cost_in_the_critic_target() -> None:
     assert a.info.critic_cycles > 0  # e_c ~ 1.25 > T_c
 
 
-def test_non_finite_input_is_rejected() -> None:
+@pytest.mark.parametrize("where", ["x", "u", "cost", "x_next"])
+def test_non_finite_input_is_rejected(where: str) -> None:
     a = agent(0)
+    args = {"x": np.zeros((1, 4)), "u": np.zeros((1, 1)), "cost": np.zeros(1), "x_next": np.zeros((1, 4))}
+    args[where] = np.full_like(args[where], np.inf if where == "u" else np.nan)
     with pytest.raises(ValueError, match="non-finite"):
-        a.step(np.full((1, 4), np.nan), np.zeros((1, 1)), np.zeros(1), np.zeros((1, 4)), np.zeros(1))
+        a.step(args["x"], args["u"], args["cost"], args["x_next"], np.zeros(1))
+    with pytest.raises(ValueError, match="non-finite"):
+        a.update(args["x"], args["u"], args["cost"], args["x_next"], np.zeros(1))
+
+
+def test_non_finite_knowledge_is_rejected() -> None:
+    class Broken:
+        def alpha(self, i: int) -> float:
+            return 0.5
+
+        def active(self, i: int) -> bool:
+            return True
+
+        def __call__(self, cost, *a, **k):  # noqa: ANN001, ANN002, ANN003
+            return cost + np.nan, np.full_like(cost, np.nan)
+
+    a = DHDP(CFG, seed=0, shaper=Broken())
+    x = np.array([[0.01, 0.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="shaped cost"):
+        a.step(x, np.zeros((1, 1)), np.array([1.0]), x, np.array([False]))
 
 
 def test_batched_agents_are_independent() -> None:
