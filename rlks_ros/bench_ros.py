@@ -43,11 +43,11 @@ def _synthetic_knowledge(seed: int = 0) -> Any:
 
 def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context: Any = None,
                     domain_id: int | None = None, knowledge: Any = None,
-                    alpha0: float = 0.8) -> dict[str, Any]:
+                    alpha0: float = 0.8, learner: str = "fixed") -> dict[str, Any]:
     """Features-in to command-out latency of the tuner node, in process: a stub plant publishes
     gait_features (small random errors, never failing) and the next one as soon as the command
     arrives; the knowledge comes from the server (fetched once, evaluated in the tuner; ``alpha0`` 0:
-    the naive tuner, no knowledge)."""
+    the naive tuner, no knowledge; ``learner``: the tuner's learner settings, fixed or paper)."""
     own = context is None
     if own:
         context = Context()
@@ -62,7 +62,8 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
     try:
         server = KnowledgeServer(knowledge=knowledge or _synthetic_knowledge(seed), context=context,
                                  node_name="bench_knowledge")
-        tuner = Tuner(TunerNodeConfig(alpha0=alpha0, seed=seed, knowledge_timeout=1.0), context=context,
+        tuner = Tuner(TunerNodeConfig(learner=learner, alpha0=alpha0, seed=seed, knowledge_timeout=1.0),
+                      context=context,
                       node_name="bench_tuner")
         plant = rclpy.create_node("bench_plant", context=context)
         nodes = [server, tuner, plant]
@@ -136,6 +137,11 @@ def bench_ros(out_dir: str | Path = "out/bench", latency_cycles: int = 1000, ses
     naive = measure_latency(latency_cycles, seed=seed, alpha0=0.0)
     out(f"  naive tuner (no knowledge query): median {naive['median_ms']:.3f} ms, p99 "
         f"{naive['p99_ms']:.3f} ms\n")
+    paper = {}
+    for name, a0 in (("knowledge", 0.8), ("naive", 0.0)):
+        paper[name] = measure_latency(latency_cycles, seed=seed, alpha0=a0, learner="paper")
+        out(f"  paper learner ({name}; no replay): median {paper[name]['median_ms']:.3f} ms, p99 "
+            f"{paper[name]['p99_ms']:.3f} ms, max {paper[name]['max_ms']:.3f} ms\n")
     out(f"session: {session_cycles} cycles, real_time_factor 0 ...\n")
     sink = io.StringIO()
     res = run_session(SessionConfig(cycles=session_cycles, seed=seed, stop_on_success=False,
@@ -147,7 +153,8 @@ def bench_ros(out_dir: str | Path = "out/bench", latency_cycles: int = 1000, ses
     out(f"  {res.cycles} cycles in {res.wall_s:.2f} s: {res.cycles_per_s:.1f} gait cycles/s "
         f"({res.trials} trial(s); the walker takes {res.sim_cpu_ms_per_cycle:.1f} ms CPU per cycle)\n")
     result = {
-        "latency": lat, "latency_naive": naive, "session": sess,
+        "latency": lat, "latency_naive": naive, "latency_paper_learner": paper["knowledge"],
+        "latency_paper_learner_naive": paper["naive"], "session": sess,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform()},
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),

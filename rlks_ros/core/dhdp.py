@@ -256,6 +256,11 @@ class DHDP:
         self.trials = np.zeros(n_agents, dtype=np.int64)
         self.steps = np.zeros(n_agents, dtype=np.int64)
         self.info = StepInfo()
+        # Read-only kernel inputs of an unguided step (no guide term, U_c = 0), and a scratch row.
+        self._no_guide = (np.zeros((n_agents, m, m)), np.zeros((n_agents, 1, m)), np.zeros(n_agents))
+        for a in self._no_guide:
+            a.setflags(write=False)
+        self._h = np.empty(hc)
         cap = config.replay_capacity if config.replay_passes else 0
         self._buf = {"x": np.zeros((n_agents, cap, n)), "u": np.zeros((n_agents, cap, m)),
                      "c": np.zeros((n_agents, cap)), "x1": np.zeros((n_agents, cap, n)),
@@ -321,9 +326,11 @@ class DHDP:
         return _TorchActor(self.Wa1[agent], self.Wa2[agent])
 
     # ------------------------------------------------------------------ learning
-    def _lr(self, base: float) -> np.ndarray:
+    def _lr(self, *bases: float) -> list[np.ndarray]:
+        """The learning rates of the current trial step, one array (B,) per base rate."""
         c = self.config
-        return np.maximum(base - c.lr_decay * (self.trial_steps // c.lr_decay_every), c.lr_floor)
+        decay = c.lr_decay * (self.trial_steps // c.lr_decay_every)
+        return [np.maximum(base - decay, c.lr_floor) for base in bases]
 
     def iteration(self) -> np.ndarray:
         """Index i of alpha_i per agent (trials or steps, per `alpha_index`)."""
@@ -408,18 +415,19 @@ class DHDP:
         W = self._np
         xn = x / self._scale
         xn1 = x_next / self._scale
-        lr_c, lr_a = self._lr(c.lr_critic), self._lr(c.lr_actor)
+        lr_c, lr_a = self._lr(c.lr_critic, c.lr_actor)
         limit = c.weight_limit if c.weight_limit_mode == "unit" else -c.weight_limit  # kernel convention
         q_next = np.empty(B)
         e = np.zeros(B)
         u_next = u_pre.copy()
         cc = ac = 0
-        h = np.empty(c.critic_hidden)
-        m = c.action_dim
+        h = self._h
         gw = 0.0 if guide is None else float(guide.weight)
         obj = _OBJECTIVES[c.actor_objective]
-        uc = np.zeros(B) if actor_target is None else np.asarray(actor_target, dtype=np.float64).reshape(B)
-        gH, g_next, g_now = np.zeros((B, m, m)), np.zeros((B, 1, m)), np.zeros((B, 1, m))
+        gH, g_next, uc = self._no_guide
+        g_now = g_next
+        if actor_target is not None:
+            uc = np.asarray(actor_target, dtype=np.float64).reshape(B)
         if learn and gw != 0.0:
             gH, g_next = guide.terms(x_next[:, None, :])
             _, g_now = guide.terms(x[:, None, :])

@@ -102,11 +102,21 @@ def _local(fn: Callable[..., dict[str, Any]], todo: Sequence[tuple[int, dict[str
         for i, job in todo:
             yield i, fn(**job)
         return
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
-                             initializer=_init_worker) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=_init_worker)
+    try:
         futures = {pool.submit(fn, **job): i for i, job in todo}
         for fut in as_completed(futures):
             yield futures[fut], fut.result()
+    except BaseException:
+        # Interrupted (Ctrl-C, SIGTERM) or a run failed: the queued runs are dropped and the running
+        # ones stopped, instead of the pool finishing every submitted run before it returns. The
+        # finished records are in the store, for --resume.
+        workers_now = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in workers_now:
+            proc.terminate()
+        raise
+    pool.shutdown()
 
 
 def _ray(fn: Callable[..., dict[str, Any]], todo: Sequence[tuple[int, dict[str, Any]]],

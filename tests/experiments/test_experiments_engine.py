@@ -5,8 +5,11 @@ redoing finished runs."""
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -67,3 +70,40 @@ def test_local_and_ray_give_the_same_records(tmp_path):
     assert _strip(outs["local"]) == _strip(outs["ray"])
     as_text = {k: json.dumps(_strip(v), sort_keys=True) for k, v in outs.items()}
     assert as_text["local"] == as_text["ray"]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def test_sigterm_stops_a_sweep_and_its_workers_at_once(tmp_path):
+    """SIGTERM to a running sweep: it exits 0 within seconds, its worker processes are gone, the
+    queued runs are not run, and the finished ones are in the record store for --resume."""
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "rlks_ros.cli", "experiment", "prosthesis", "--runs", "3", "--jobs", "2",
+           "--methods", "naive,pretrained", "--no-trajectories", "--out", str(out)]
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    store = out / "records.jsonl"
+    t0 = time.monotonic()
+    while not (store.exists() and store.read_text().count("\n") >= 1) and time.monotonic() - t0 < 120:
+        time.sleep(0.2)
+    assert store.exists(), "no run finished in 120 s"
+    workers = _children(p.pid)
+    assert workers
+    p.send_signal(signal.SIGTERM)
+    t1 = time.monotonic()
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 0 and "Traceback" not in err, err
+    assert time.monotonic() - t1 < 10
+    time.sleep(1.0)
+    assert not [w for w in workers if Path(f"/proc/{w}").exists() and "spawn_main" in
+                Path(f"/proc/{w}/cmdline").read_bytes().decode(errors="replace")]
+    assert store.read_text().count("\n") < 30  # 3 runs x 5 targets x 2 methods were queued

@@ -1,0 +1,16 @@
+"""`rlks bench ros`'s latency measurement: every cycle answered, the knowledge in use when asked for."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rlks_ros.bench_ros import measure_latency
+
+
+@pytest.mark.parametrize("learner, alpha0", [("paper", 0.8), ("paper", 0.0)])
+def test_latency_counts_every_cycle_and_the_knowledge_use(ros_context, learner: str, alpha0: float) -> None:
+    res = measure_latency(cycles=30, warmup=5, context=ros_context, alpha0=alpha0, learner=learner)
+    assert res["cycles"] == 30
+    assert res["knowledge_used_fraction"] == (1.0 if alpha0 else 0.0)
+    assert np.isfinite(res["median_ms"]) and 0 < res["median_ms"] <= res["p99_ms"] <= res["max_ms"]
