@@ -73,6 +73,8 @@ def _finished(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from rlks_ros.experiments.common import default_workers
+
     ap = argparse.ArgumentParser(prog="rlks", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
 
@@ -122,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "one fix at a time, on the source and validation weights")
     ab.add_argument("--runs", type=_positive, default=10, help="runs per variant and weight (default 10)")
     ab.add_argument("--out", type=Path, default=Path("out/prosthesis_learner_ablation"))
-    ab.add_argument("--jobs", type=_positive, default=None)
+    ab.add_argument("--jobs", type=_positive, default=default_workers(),
+                    help="worker processes (default: cores)")
     ab.add_argument("--quick", action="store_true", help="a small, fast version (smoke test)")
     ab.add_argument("--modes", action="store_true",
                     help="the knowledge modes (naive, rlks, ks-*, model) instead of the learner's fixes")
@@ -291,12 +294,10 @@ def _dispatch(args: argparse.Namespace) -> int:
                        args.alphas, cfg, trajectories=not args.no_trajectories)
         return _finished(args)
     if args.command == "experiment" and args.experiment == "ablation":
-        from rlks_ros.experiments.common import default_workers
         from rlks_ros.experiments.runner import run_ablation
 
         if args.modes and args.out == Path("out/prosthesis_learner_ablation"):
             args.out = Path("out/prosthesis_mode_validation")
-        args.jobs = args.jobs or default_workers()
         run_ablation(1 if args.quick and args.runs == 10 else args.runs, args.out, _engine(args),
                      quick=args.quick, modes=args.modes)
         return _finished(args)

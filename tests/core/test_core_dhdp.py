@@ -217,18 +217,24 @@ def test_learning_rate_decays_within_a_trial_and_restarts() -> None:
     assert a._lr(0.3)[0] == pytest.approx(0.3)
 
 
+class _AddingShaper:
+    """A shaper stub: alpha_i = 0.5, always active, R' = R + `delta`."""
+
+    def __init__(self, delta: float) -> None:
+        self.delta = delta
+
+    def alpha(self, i: int) -> float:
+        return 0.5
+
+    def active(self, i: int) -> bool:
+        return True
+
+    def __call__(self, cost, x, u, xn, un, term, i, policy=None):  # noqa: ANN001
+        return cost + self.delta, np.full_like(cost, self.delta)
+
+
 def test_step_uses_the_shaped_cost_in_the_critic_target() -> None:
-    class Constant:
-        def alpha(self, i: int) -> float:
-            return 0.5
-
-        def active(self, i: int) -> bool:
-            return True
-
-        def __call__(self, cost, x, u, xn, un, term, i, policy=None):  # noqa: ANN001
-            return cost + 0.25, np.full_like(cost, 0.25)
-
-    a = DHDP(CFG, seed=0, shaper=Constant())
+    a = DHDP(CFG, seed=0, shaper=_AddingShaper(0.25))
     x = np.array([[0.01, 0.0, 0.0, 0.0]])
     a.step(x, np.zeros((1, 1)), np.array([1.0]), x, np.array([True]))
     assert a.info.shaped_cost[0] == pytest.approx(1.25)
@@ -248,17 +254,7 @@ def test_non_finite_input_is_rejected(where: str) -> None:
 
 
 def test_non_finite_knowledge_is_rejected() -> None:
-    class Broken:
-        def alpha(self, i: int) -> float:
-            return 0.5
-
-        def active(self, i: int) -> bool:
-            return True
-
-        def __call__(self, cost, *a, **k):  # noqa: ANN001, ANN002, ANN003
-            return cost + np.nan, np.full_like(cost, np.nan)
-
-    a = DHDP(CFG, seed=0, shaper=Broken())
+    a = DHDP(CFG, seed=0, shaper=_AddingShaper(np.nan))
     x = np.array([[0.01, 0.0, 0.0, 0.0]])
     with pytest.raises(ValueError, match="shaped cost"):
         a.step(x, np.zeros((1, 1)), np.array([1.0]), x, np.array([False]))
