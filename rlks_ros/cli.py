@@ -8,7 +8,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from rlks_ros.entry import install_sigterm, interrupted, stop_requested
+from rlks_ros.interrupts import install_sigterm, interrupted, stop_requested
 
 __all__ = ["main"]
 

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rlks_ros.entry import interrupted
+from rlks_ros.interrupts import interrupted
 
 __all__ = ["add_ros_commands", "dispatch_ros"]
 

@@ -1,58 +1,21 @@
 """Console-script entry points that exit cleanly on SIGINT or SIGTERM at any moment.
 
 A process stopped while it is still importing (torch, rclpy and PyBullet take seconds) would
-otherwise die of the signal (exit -15) or print a KeyboardInterrupt traceback. Each entry point
-installs its SIGTERM handler before importing the node module, and an interrupt anywhere ends the
-process with code 0. Once rclpy is initialised its own handlers take over and the node's
-``main()`` shuts down (`rosutil.spin_node`).
+otherwise die of the signal (exit -15), print a KeyboardInterrupt traceback, or abort
+(`rlks_ros.interrupts`). Each entry point installs the handler before importing the node module,
+and an interrupt anywhere ends the process with code 0. Once rclpy is initialised its own handlers
+also shut the context down, and the node's ``main()`` ends (`rosutil.spin_node`).
 """
 
 from __future__ import annotations
 
 import importlib
-import signal
 import sys
-import threading
-from typing import Any, NoReturn
+from typing import NoReturn
 
-__all__ = ["run", "interrupted", "stop_requested", "install_sigterm", "tuner", "gait_sim",
-           "knowledge_server", "recorder"]
+from rlks_ros.interrupts import install_sigterm, interrupted, stop_requested
 
-
-_STOP = threading.Event()
-
-
-def _interrupt(signum: int, frame: Any) -> None:
-    _STOP.set()
-    raise KeyboardInterrupt
-
-
-def stop_requested() -> bool:
-    """A SIGTERM came (through `install_sigterm`'s handler): long loops check this too, in case
-    the KeyboardInterrupt it raised was swallowed by library code."""
-    return _STOP.is_set()
-
-
-def install_sigterm() -> Any:
-    """SIGTERM raises KeyboardInterrupt in the main thread and sets `stop_requested`; returns a
-    function that puts the previous handler back (a no-op off the main thread)."""
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-    previous = signal.signal(signal.SIGTERM, _interrupt)
-    return lambda: signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
-
-
-def interrupted() -> int:
-    """The exit code of a command ended by an interrupt it has handled: 0.
-
-    CPython remembers an interrupt that struck inside Python code run by a C extension (numba's
-    compiler, for one) as "unhandled" even when it was caught later, and then ends the process by
-    SIGINT (exit 130) after main returns. Running one trivial statement through the same C API
-    clears that mark (CPython's run_eval_code_obj resets it)."""
-    import ctypes
-
-    ctypes.pythonapi.PyRun_SimpleString(b"pass")
-    return 0
+__all__ = ["run", "tuner", "gait_sim", "knowledge_server", "recorder", "NODES"]
 
 
 def run(module: str, func: str = "main") -> NoReturn:

@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rlks_ros.entry import install_sigterm
+from rlks_ros.interrupts import install_sigterm
 from rlks_ros.rosutil import DISCOVERY
 
 __all__ = ["LaunchConfig", "launch", "node_command", "START_ORDER"]
@@ -77,8 +77,10 @@ def node_command(node: str, ns: str, cfg: LaunchConfig) -> list[str]:
         cmd += ["--params-file", str(f)]
     if node == "recorder":
         cmd += ["-p", f"output_path:={Path(cfg.bag_dir) / (subject_name(ns) + '.mcap')}"]
-    if node == "gait_sim" and cfg.cycles:
-        cmd += ["-p", f"max_cycles:={cfg.cycles}"]
+    if node == "gait_sim":
+        cmd += ["-p", "wait_for_recorder:=true"]  # every cycle in the bag, from cycle 0
+        if cfg.cycles:
+            cmd += ["-p", f"max_cycles:={cfg.cycles}"]
     return cmd
 
 

@@ -63,6 +63,7 @@ from rlks_ros.contract import (
     STREAM,
     QosSpec,
 )
+from rlks_ros.interrupts import deferred
 
 __all__ = [
     "APPLIED", "COMMAND", "FEATURES", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
@@ -253,12 +254,13 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> Non
     shutdown destroy the node and try_shutdown. The node takes ``--ros-args`` (``-p``,
     ``--params-file``, ``-r __ns:=/subject1``)."""
 
-    rclpy.init(args=args)
-    node = None
-    executor = SingleThreadedExecutor()
+    node = executor = None
     try:
-        node = factory()
-        executor.add_node(node)
+        with deferred():  # an interrupt while these are built is raised once they are
+            rclpy.init(args=args)
+            executor = SingleThreadedExecutor()
+            node = factory()
+            executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -268,7 +270,8 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> Non
         # a signal shut the context down while the node was being built: what failed then
         # (a timer or client on the invalid context) is the shutdown itself, not an error
     finally:
-        executor.shutdown()
+        if executor is not None:
+            executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -50,7 +50,7 @@ from std_srvs.srv import Trigger
 from rlks_ros.bag import read_attachments
 from rlks_ros.contract import PHASE_NAMES, prescribed_impedance
 from rlks_ros.core.knowledge import knowledge_from_bytes, knowledge_to_bytes
-from rlks_ros.entry import install_sigterm, stop_requested
+from rlks_ros.interrupts import deferred, install_sigterm, stop_requested
 from rlks_ros.knowledge_sources import describe_knowledge, load_or_build
 from rlks_ros.live import LAYOUT_PATH, LiveView
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
@@ -410,7 +410,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     version = knowledge.fingerprint() if use_knowledge else ""
     gait_cfg = GaitSimConfig(body_weight=cfg.target_weight, seed=cfg.seed,
                              real_time_factor=cfg.real_time_factor, init_noise=cfg.init_noise,
-                             autostart=False)
+                             autostart=False, wait_for_recorder=True)
 
     own_context = context is None
     if own_context:
@@ -420,7 +420,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         # the bag and prints the summary (rclpy's would shut the context down under the nodes)
         rclpy.init(context=context, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
     restore_sigterm = install_sigterm()
-    executor = SingleThreadedExecutor(context=context)
+    executor = None
     nodes: list[Any] = []
     kw = {"context": context, "namespace": cfg.namespace or None}
     kw = {k: v for k, v in kw.items() if v is not None}
@@ -429,47 +429,50 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     interrupted = False
     live = None
     try:
-        if cfg.live is not None:
-            live = LiveView(cfg.live)
-            out(f"live view: {live.url} (Foxglove: open connection, Foxglove WebSocket; layout "
-                f"{LAYOUT_PATH.name})\n")
-        recorder = Recorder(path, list(SESSION_TOPICS), config=RecorderConfig(
-            transient_local_topics=LATCHED_TOPICS), tap=live.log if live is not None else None, **kw)
-        nodes.append(recorder)
-        executor.add_node(recorder)
-        write_session_metadata(recorder, tuner_cfg, knowledge if use_knowledge else None,
-                               namespace=cfg.namespace, config=dataclasses.asdict(cfg),
-                               gait_sim=dataclasses.asdict(gait_cfg))
-        if use_knowledge and not coupled:
-            server = KnowledgeServer(knowledge=knowledge, **kw)
-            nodes.append(server)
-            executor.add_node(server)
-        tuner = Tuner(tuner_cfg, knowledge=knowledge if coupled else None, **kw)
-        nodes.append(tuner)
-        executor.add_node(tuner)
-        gait = GaitSim(gait_cfg, **kw)
-        nodes.append(gait)
-        mon_node = rclpy.create_node("session_monitor", **kw)
-        nodes.append(mon_node)
-        monitor = _Monitor(mon_node, cfg, out, progress, approver if cfg.step else None,
-                           on_done=gait.stop)
-        executor.add_node(mon_node)
-        executor.add_node(gait)
-        # the plant itself stops at the budget: the monitor sees a cycle's status only after the
-        # plant may have taken that cycle's command (the executor's order between nodes is free)
-        gait.limit_cycles(cfg.cycles)
-        out(f"session: target body weight {cfg.target_weight}, mode {cfg.mode}"
-            + (f" (alpha0 {cfg.alpha0}), knowledge {version}" if use_knowledge and cfg.mode != "model"
-               else f", knowledge {version}" if use_knowledge else ", no knowledge")
-            + f", budget {cfg.cycles} cycles, recording to {path}\n")
+        with deferred():  # an interrupt while the nodes are built is raised once they are
+            executor = SingleThreadedExecutor(context=context)
+            if cfg.live is not None:
+                live = LiveView(cfg.live)
+                out(f"live view: {live.url} (Foxglove: open connection, Foxglove WebSocket; layout "
+                    f"{LAYOUT_PATH.name})\n")
+            recorder = Recorder(path, list(SESSION_TOPICS), config=RecorderConfig(
+                transient_local_topics=LATCHED_TOPICS), tap=live.log if live is not None else None, **kw)
+            nodes.append(recorder)
+            executor.add_node(recorder)
+            write_session_metadata(recorder, tuner_cfg, knowledge if use_knowledge else None,
+                                   namespace=cfg.namespace, config=dataclasses.asdict(cfg),
+                                   gait_sim=dataclasses.asdict(gait_cfg))
+            if use_knowledge and not coupled:
+                server = KnowledgeServer(knowledge=knowledge, **kw)
+                nodes.append(server)
+                executor.add_node(server)
+            tuner = Tuner(tuner_cfg, knowledge=knowledge if coupled else None, **kw)
+            nodes.append(tuner)
+            executor.add_node(tuner)
+            gait = GaitSim(gait_cfg, **kw)
+            nodes.append(gait)
+            mon_node = rclpy.create_node("session_monitor", **kw)
+            nodes.append(mon_node)
+            monitor = _Monitor(mon_node, cfg, out, progress, approver if cfg.step else None,
+                               on_done=gait.stop)
+            executor.add_node(mon_node)
+            executor.add_node(gait)
+            # the plant itself stops at the budget: the monitor sees a cycle's status only after the
+            # plant may have taken that cycle's command (the executor's order between nodes is free)
+            gait.limit_cycles(cfg.cycles)
+            out(f"session: target body weight {cfg.target_weight}, mode {cfg.mode}"
+                + (f" (alpha0 {cfg.alpha0}), knowledge {version}" if use_knowledge and cfg.mode != "model"
+                   else f", knowledge {version}" if use_knowledge else ", no knowledge")
+                + f", budget {cfg.cycles} cycles, recording to {path}\n")
         # The knowledge server answers get_knowledge_info on the executor: let the tuner see it
         # before the first cycle, so cycle 1 already uses knowledge.
         t_wait = time.monotonic()
         served = use_knowledge and not coupled
         while served and not tuner.knowledge_version and time.monotonic() - t_wait < 3.0:
             executor.spin_once(timeout_sec=0.05)
-        gait.trigger_configure()
-        gait.trigger_activate()  # runs the first cycle
+        with deferred():
+            gait.trigger_configure()
+            gait.trigger_activate()  # runs the first cycle
         t_start = time.monotonic()
         while not monitor.done:
             executor.spin_once(timeout_sec=0.1)
@@ -491,16 +494,19 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         # let the recorder take what is still queued
         t_end = time.monotonic() + 0.2
         try:
-            while time.monotonic() < t_end:
+            while executor is not None and time.monotonic() < t_end:
                 executor.spin_once(timeout_sec=0.02)
         except KeyboardInterrupt:
             interrupted = True
         counts = dict(recorder.message_counts) if recorder is not None else {}
         sim_ms = 1e3 * gait.cycle_cpu_s / gait.cycles if gait is not None and gait.cycles else float("nan")
-        executor.shutdown()
-        for node in reversed(nodes):  # the recorder last: it closes the bag
-            executor.remove_node(node)
-            node.destroy_node()
+        with deferred():  # a second interrupt does not cut the bag's closing short
+            if executor is not None:
+                executor.shutdown()
+            for node in reversed(nodes):  # the recorder last: it closes the bag
+                if executor is not None:
+                    executor.remove_node(node)
+                node.destroy_node()
         if own_context:
             rclpy.try_shutdown(context=context)
         if live is not None:

@@ -14,7 +14,10 @@ Topics (relative names; QoS in :mod:`rlks_ros.rosutil`):
 A lifecycle node: it walks only while active. With ``autostart`` (the default) it configures
 and activates itself at start-up; deactivated, it holds the next command until activated again.
 On activation it runs a first cycle at its initial impedance (``initial_impedance``, else the
-prescribed impedance x (1 + U(-init_noise, init_noise)) drawn with ``seed``) and publishes it.
+prescribed impedance x (1 + U(-init_noise, init_noise)) drawn with ``seed``) and publishes it,
+once the nodes it waits for are there (``wait_for_tuner``, ``wait_for_recorder``): the tuner's
+commands and statuses are volatile, so a recorder that matched them late would miss the first
+cycles. After ``wait_timeout`` it starts anyway and logs what is missing.
 ``fell`` is true when the walker failed (fall, buckle, timeout, missing phase, ...) or a
 failure bound was crossed (``failure_reason`` "bound:STF.peak,..."). The plant is
 `sim_nodes.prosthesis.plant.GaitPlant` (the experiments run the same): a walker failure rebuilds
@@ -45,6 +48,7 @@ from rlks_ros.rosutil import (
     COMMAND,
     FEATURES,
     LATCHED_QOS,
+    STATUS,
     STREAM_QOS,
     declare_config,
     decode,
@@ -58,6 +62,11 @@ from rlks_ros.rosutil import (
 from sim_nodes.prosthesis.plant import GaitPlant
 
 __all__ = ["GaitSimConfig", "GaitSim", "initial_impedance", "main"]
+
+_GATE_POLL_S = 0.05
+"""How often the first cycle's wait looks at the graph, s."""
+_GATE_SETTLE_S = 0.3
+"""How long the awaited nodes must have been seen before the first cycle runs, s."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +90,16 @@ class GaitSimConfig:
     autostart: bool = field(default=True, metadata=param(
         "configure and activate the lifecycle node at start-up, which runs the first cycle (false: "
         "a lifecycle manager, or the session, activates it)"))
+    wait_for_tuner: bool = field(default=True, metadata=param(
+        "run the first cycle only once a tuner is there (a node that subscribes gait_features and "
+        "publishes impedance_command)"))
+    wait_for_recorder: bool = field(default=False, metadata=param(
+        "run the first cycle only once a recorder is there too (a node besides this one that "
+        "subscribes impedance_command, and a subscriber of tuner_status), so the bag holds every "
+        "cycle from cycle 0 (`rlks launch` sets it)"))
+    wait_timeout: float = field(default=30.0, metadata=param(
+        "longest wait for those nodes, s; then the first cycle runs anyway and the log says what "
+        "is missing", floating_point_range=frange(0.0, 3600.0)))
     max_cycles: int = field(default=0, metadata=param(
         "0: run until stopped; n > 0: after n gait cycles the node shuts its context down (1 s "
         "later, so the last command and status are still recorded) and the process ends with "
@@ -123,6 +142,7 @@ class GaitSim(LifecycleNode):
         self._applied_pub = self.create_lifecycle_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
         self.create_subscription(ImpedanceCommand, COMMAND, self._on_command, STREAM_QOS, raw=True)
         self._timer = self.create_timer(0.0, self._on_timer, autostart=False)
+        self._gate: Any = None
         self._started = False
         if self.cfg.autostart:
             self.trigger_configure()
@@ -139,7 +159,7 @@ class GaitSim(LifecycleNode):
         result = super().on_activate(state)
         if self._started:
             self._stopped = False
-            if self._pending is not None:
+            if self._pending is not None and self._gate is None:  # (a gated first cycle waits on)
                 self._arm(0.0)
         else:
             self.start()
@@ -152,11 +172,58 @@ class GaitSim(LifecycleNode):
     # -- control
 
     def start(self) -> None:
-        """Run the first cycle (at the initial impedance) at the next spin."""
+        """Run the first cycle (at the initial impedance) once the nodes it waits for are there."""
         if self._started:
             return
         self._started = True
         self._pending = (self.initial.copy(), -1)
+        self._wait_since = time.monotonic()
+        self._ready_since: float | None = None
+        self._gate = self.create_timer(_GATE_POLL_S, self._check_gate)
+        self._check_gate()
+
+    def missing(self) -> list[str]:
+        """What the first cycle still waits for (the ROS graph as this node sees it)."""
+        def others(infos: Any) -> set[tuple[str, str]]:
+            me = (self.get_namespace(), self.get_name())
+            return {(i.node_namespace, i.node_name) for i in infos} - {me}
+
+        c = self.cfg
+        out = []
+        readers = others(self.get_subscriptions_info_by_topic(self.resolve_topic_name(FEATURES)))
+        if c.wait_for_tuner and not self.count_publishers(self.resolve_topic_name(COMMAND)):
+            out.append(f"a tuner (no publisher of {COMMAND})")
+        need = int(c.wait_for_tuner) + int(c.wait_for_recorder)
+        if len(readers) < need:
+            out.append(f"{need - len(readers)} more subscriber(s) of {FEATURES}")
+        if c.wait_for_recorder:
+            if not others(self.get_subscriptions_info_by_topic(self.resolve_topic_name(COMMAND))):
+                out.append(f"a recorder (no other subscriber of {COMMAND})")
+            if not self.count_subscribers(self.resolve_topic_name(STATUS)):
+                out.append(f"a recorder (no subscriber of {STATUS})")
+        return out
+
+    def _check_gate(self) -> None:
+        if self._gate is None:
+            return
+        now = time.monotonic()
+        missing = self.missing()
+        if missing:
+            self._ready_since = None
+            if now - self._wait_since < self.cfg.wait_timeout:
+                return
+            self.get_logger().warning(f"first cycle after {self.cfg.wait_timeout:g} s without: "
+                                      + "; ".join(missing))
+        else:
+            # the graph shows them; let the other nodes match each other too (same discovery, a
+            # few ms apart) before the first message
+            self._ready_since = self._ready_since if self._ready_since is not None else now
+            if now - self._ready_since < _GATE_SETTLE_S:
+                return
+        self.destroy_timer(self._gate)
+        self._gate = None
+        if self._stopped:
+            return
         self._arm(0.0)
 
     def stop(self) -> None:

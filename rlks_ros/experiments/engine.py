@@ -23,6 +23,8 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from rlks_ros.numerics import PORTABLE
+
 __all__ = ["Engine", "BACKENDS", "job_key", "RecordStore", "execute", "TIMING_FIELDS", "RECORDS_FILE"]
 
 BACKENDS = ("local", "ray")
@@ -36,7 +38,7 @@ backends or repeats."""
 def _init_worker() -> None:
     import torch  # noqa: PLC0415 - in the worker process, before any run
 
-    torch.set_num_threads(1)
+    torch.set_num_threads(1)  # also under RLKS_NUMERICS=native (`rlks_ros.numerics` sets it otherwise)
 
 
 def _call(fn: Callable[..., dict[str, Any]], job: dict[str, Any]) -> dict[str, Any]:
@@ -128,7 +130,9 @@ def _ray(fn: Callable[..., dict[str, Any]], todo: Sequence[tuple[int, dict[str, 
     if not ray.is_initialized():
         kwargs: dict[str, Any] = {"address": engine.address} if engine.address else {
             "num_cpus": engine.workers, "include_dashboard": False}
-        ray.init(**kwargs, log_to_driver=False, configure_logging=False)
+        # every worker, on any node, starts with the driver's kernel choice (`rlks_ros.numerics`)
+        env = {k: v for k, v in os.environ.items() if k in PORTABLE or k == "RLKS_NUMERICS"}
+        ray.init(**kwargs, runtime_env={"env_vars": env}, log_to_driver=False, configure_logging=False)
     task = ray.remote(num_cpus=1)(_call)
     pending = {task.remote(fn, job): i for i, job in todo}
     while pending:

@@ -9,10 +9,10 @@ import pytest
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
+from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 from test_ros_helpers import wait
 
-from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, LATCHED_SUB_QOS, STREAM_QOS, fill_impedance
+from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, LATCHED_SUB_QOS, STATUS, STREAM_QOS, fill_impedance
 from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
 
@@ -62,6 +62,31 @@ def test_first_cycle_then_one_cycle_per_command(ros_context, executor, spin):
     lis.send(bad, 2)
     wait(spin, 0.3)
     assert len(lis.features) == 3 and gait.refused == 1
+
+
+def test_first_cycle_waits_for_the_tuner_and_the_recorder(ros_context, executor, spin):
+    """No cycle until a tuner (features subscriber, command publisher) and a recorder (another
+    command subscriber, a status subscriber) are there; with a short timeout it starts anyway."""
+    gait = GaitSim(GaitSimConfig(wait_for_recorder=True), context=ros_context)
+    executor.add_node(gait)
+    wait(spin, 0.5)
+    assert gait.cycle == -1 and len(gait.missing()) == 4, gait.missing()
+    lis = Listener(ros_context)  # the tuner's side
+    executor.add_node(lis.node)
+    wait(spin, 0.8)
+    assert gait.cycle == -1 and all("recorder" in m or "subscriber" in m for m in gait.missing())
+    rec = Node("recorder", context=ros_context)
+    rec.create_subscription(ImpedanceCommand, COMMAND, lambda m: None, STREAM_QOS)
+    rec.create_subscription(GaitFeatures, FEATURES, lambda m: None, LATCHED_SUB_QOS)
+    rec.create_subscription(TunerStatus, STATUS, lambda m: None, STREAM_QOS)
+    executor.add_node(rec)
+    assert spin(lambda: lis.features, timeout=5.0)
+    assert gait.missing() == [] and lis.features[0].cycle == 0
+
+    late = GaitSim(GaitSimConfig(wait_for_recorder=True, wait_timeout=0.3), context=ros_context,
+                   namespace="/nobody")
+    executor.add_node(late)
+    assert spin(lambda: late.cycle == 0, timeout=5.0)  # started without them after 0.3 s
 
 
 def test_real_time_factor_paces_the_cycles(ros_context, executor, spin):

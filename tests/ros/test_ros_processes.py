@@ -126,29 +126,53 @@ def test_a_killed_session_leaves_a_readable_bag(processes, tmp_path):
     assert report.identical and report.cycles >= 25, report.format()
 
 
-def test_sigterm_at_random_moments_exits_cleanly(processes, tmp_path):
-    """SIGTERM, five times, to fresh processes (each node and a session) at random moments of their
-    start-up or work: exit code 0 and no traceback."""
-    import random
+MOMENTS = [0.05 * 1.306**k for k in range(20)]
+"""20 moments from 0.05 s to about 8 s after the start, denser early (the imports): over every
+process's start-up and into its work, on a loaded machine."""
 
-    rng = random.Random(20261215)
-    kinds = [
-        (_command("rlks-tuner", "rlks_ros.nodes.tuner"), "tuner"),
-        (_command("rlks-gait-sim", "sim_nodes.gait_node"), "gait_sim"),
-        (_command("rlks-knowledge-server", "rlks_ros.nodes.knowledge_server"), "knowledge_server"),
-        ([sys.executable, "-m", "rlks_ros.cli", "session", "--mode", "naive", "--cycles", "100000",
-          "--no-stop-on-success", "--quiet", "--bag", str(tmp_path / "term.mcap")], "session"),
-    ]
-    order = [kinds[3], *rng.sample(kinds, 4)]  # the session always, and every node once
-    for i, (cmd, name) in enumerate(order):
-        delay = rng.uniform(0.5, 6.0)
-        p = processes(cmd, f"term{i}_{name}")
-        time.sleep(delay)
-        p.send_signal(signal.SIGTERM)
-        code = p.wait(timeout=20)
-        log = (tmp_path / f"term{i}_{name}.log").read_text()
-        assert code == 0, f"{name} after {delay:.1f} s: exit {code}\n{log[-2000:]}"
-        assert "Traceback" not in log and "RCLError" not in log, f"{name} after {delay:.1f} s:\n{log[-2000:]}"
+
+def test_sigterm_during_start_up_never_aborts(tmp_path):
+    """SIGTERM to fresh processes of each node and of a session (the product's mode: torch fits
+    the knowledge at start-up) at 20 moments over their start-up, four at a time while another
+    process keeps a core busy: every exit is clean (0, or killed by the signal before the handler
+    exists and before the process printed anything), never an abort, a traceback or
+    "terminate called"."""
+    kinds = {
+        "tuner": _command("rlks-tuner", "rlks_ros.nodes.tuner"),
+        "gait_sim": _command("rlks-gait-sim", "sim_nodes.gait_node"),
+        "knowledge_server": _command("rlks-knowledge-server", "rlks_ros.nodes.knowledge_server"),
+        "session": _command("rlks", "rlks_ros.cli") + [
+            "session", "--cycles", "100000", "--no-stop-on-success", "--quiet"],
+    }
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    failures = []
+    try:
+        for i, delay in enumerate(MOMENTS):
+            started = []
+            for name, cmd in kinds.items():
+                log = tmp_path / f"{name}_{i}.log"
+                extra = ["--bag", str(tmp_path / f"term{i}.mcap")] if name == "session" else []
+                with open(log, "w") as f:
+                    started.append((name, log, subprocess.Popen(
+                        cmd + extra, env=_env(), stdout=f, stderr=subprocess.STDOUT, cwd=tmp_path)))
+            time.sleep(delay)
+            for _name, _log, p in started:
+                p.send_signal(signal.SIGTERM)
+            for name, log, p in started:
+                try:
+                    code = p.wait(timeout=60)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    code = "no exit within 60 s"
+                text = log.read_text()
+                early = code == -signal.SIGTERM and not text.strip()
+                bad = [w for w in ("Traceback", "terminate called", "RCLError", "core dumped") if w in text]
+                if not (code == 0 or early) or bad:
+                    failures.append(f"{name} at {delay:.2f} s: exit {code} {bad}\n{text[-1500:]}")
+    finally:
+        busy.kill()
+        busy.wait()
+    assert not failures, "\n\n".join(failures)
 
 
 def test_launch_runs_two_subjects_as_processes_and_stops_cleanly(processes, tmp_path):
@@ -173,6 +197,10 @@ def test_launch_runs_two_subjects_as_processes_and_stops_cleanly(processes, tmp_
         counts = {t["topic"]: t["message_count"] for t in summary["topics"]}
         assert counts[f"/{s}/gait_features"] == 60, counts
         statuses = [m.message for m in bag.read_messages(bags / f"{s}.mcap", f"/{s}/tuner_status")]
+        commands = [m.message for m in bag.read_messages(bags / f"{s}.mcap", f"/{s}/impedance_command")]
+        # complete from cycle 0: one command and one status per cycle
+        assert [c.cycle for c in commands] == list(range(60)), [c.cycle for c in commands][:5]
+        assert [st.cycle for st in statuses] == list(range(60)), [st.cycle for st in statuses][:5]
         assert any(st.success for st in statuses), f"{s}: no success in 60 cycles"
     p = processes([sys.executable, "-m", "rlks_ros.cli", "launch", "--namespace", "/s3",
                    "--bag-dir", str(bags)], "launch_term")
