@@ -131,12 +131,16 @@ MOMENTS = [0.05 * 1.306**k for k in range(20)]
 process's start-up and into its work, on a loaded machine."""
 
 
-def test_sigterm_during_start_up_never_aborts(tmp_path):
+@pytest.mark.parametrize("rounds", [
+    pytest.param(range(0, 20, 4), id="5-moments"),
+    pytest.param(range(20), id="20-moments", marks=pytest.mark.full)])
+def test_sigterm_during_start_up_never_aborts(tmp_path, rounds):
     """SIGTERM to fresh processes of each node and of a session (the product's mode: torch fits
-    the knowledge at start-up) at 20 moments over their start-up, four at a time while another
+    the knowledge at start-up) at moments over their start-up, four at a time while another
     process keeps a core busy: every exit is clean (0, or killed by the signal before the handler
     exists and before the process printed anything), never an abort, a traceback or
-    "terminate called"."""
+    "terminate called". The suite runs every fourth moment, each kind at a different one
+    (``pytest -m full``: all 20 for every kind)."""
     kinds = {
         "tuner": _command("rlks-tuner", "rlks_ros.nodes.tuner"),
         "gait_sim": _command("rlks-gait-sim", "sim_nodes.gait_node"),
@@ -147,7 +151,8 @@ def test_sigterm_during_start_up_never_aborts(tmp_path):
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     failures = []
     try:
-        for i, delay in enumerate(MOMENTS):
+        for i in rounds:
+            at = [MOMENTS[(i + k) % len(MOMENTS)] for k in range(len(kinds))]  # each kind its own
             started = []
             for name, cmd in kinds.items():
                 log = tmp_path / f"{name}_{i}.log"
@@ -155,10 +160,11 @@ def test_sigterm_during_start_up_never_aborts(tmp_path):
                 with open(log, "w") as f:
                     started.append((name, log, subprocess.Popen(
                         cmd + extra, env=_env(), stdout=f, stderr=subprocess.STDOUT, cwd=tmp_path)))
-            time.sleep(delay)
-            for _name, _log, p in started:
-                p.send_signal(signal.SIGTERM)
-            for name, log, p in started:
+            t0 = time.monotonic()
+            for k in sorted(range(len(started)), key=lambda k: at[k]):
+                time.sleep(max(0.0, t0 + at[k] - time.monotonic()))
+                started[k][2].send_signal(signal.SIGTERM)
+            for (name, log, p), delay in zip(started, at, strict=True):
                 try:
                     code = p.wait(timeout=60)
                 except subprocess.TimeoutExpired:
