@@ -43,6 +43,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -99,9 +100,11 @@ def set_discovery(discovery: str) -> None:
         os.environ.pop("ROS_STATIC_PEERS", None)
 
 
-def subscribe_device_topic(node: Node, msg_type: Any, topic: str, callback: Callable[[bytes], None]) -> None:
+def subscribe_device_topic(node: Node, msg_type: Any, topic: str,
+                           callback: Callable[[bytes], None]) -> list[Any]:
     """Subscribe ``callback`` (raw CDR bytes) to a latched device topic with both profiles
-    (module docstring); a message delivered through both subscriptions reaches it once."""
+    (module docstring); a message delivered through both subscriptions reaches it once. Returns
+    the two subscriptions."""
     recent: list[bytes] = []
 
     def once(data: bytes) -> None:
@@ -111,10 +114,10 @@ def subscribe_device_topic(node: Node, msg_type: Any, topic: str, callback: Call
         del recent[:-8]
         callback(data)
 
-    for qos, entity in ((LATCHED_SUB_QOS, "latched"), (DEVICE_SUB_QOS, "device")):
-        node.create_subscription(msg_type, topic, once, qos, raw=True,
-                                 qos_overriding_options=QoSOverridingOptions.with_default_policies(
-                                     entity_id=entity))
+    return [node.create_subscription(msg_type, topic, once, qos, raw=True,
+                                     qos_overriding_options=QoSOverridingOptions.with_default_policies(
+                                         entity_id=entity))
+            for qos, entity in ((LATCHED_SUB_QOS, "latched"), (DEVICE_SUB_QOS, "device"))]
 
 
 # --------------------------------------------------------------------------------------------
@@ -249,10 +252,20 @@ def decode(data: bytes, cls: type) -> Any:
 # main()
 
 
+def start_lifecycle(node: Any) -> Any:
+    """Configure and activate a lifecycle node; returns it (RuntimeError when a transition failed:
+    its log says why)."""
+    for name, trigger in (("configure", node.trigger_configure), ("activate", node.trigger_activate)):
+        if trigger() != TransitionCallbackReturn.SUCCESS:
+            raise RuntimeError(f"{node.get_name()}: {name} failed (see its log)")
+    return node
+
+
 def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
     """The ros2/demos (jazzy) ``main()``: init, build the node, spin, and on Ctrl-C or an external
     shutdown destroy the node and try_shutdown. The node takes ``--ros-args`` (``-p``,
-    ``--params-file``, ``-r __ns:=/subject1``)."""
+    ``--params-file``, ``-r __ns:=/subject1``). A lifecycle node whose ``autostart`` parameter is
+    true is configured and activated first."""
 
     node = executor = None
     try:
@@ -260,6 +273,8 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> Non
             rclpy.init(args=args)
             executor = SingleThreadedExecutor()
             node = factory()
+            if getattr(getattr(node, "cfg", None), "autostart", False):
+                start_lifecycle(node)
             executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -10,5 +10,3 @@ gymnasium.register(id="sim_nodes/WindyGridworld-v0",
                    entry_point="sim_nodes.gridworld:WindyGridworldEnv")
 gymnasium.register(id="sim_nodes/ContinuousCartPole-v0",
                    entry_point="sim_nodes.cartpole:ContinuousCartPoleEnv")
-gymnasium.register(id="sim_nodes/ProsthesisTuning-v0",
-                   entry_point="sim_nodes.prosthesis.env:ProsthesisTuningEnv")

@@ -11,15 +11,16 @@ Topics (relative names; QoS in :mod:`rlks_ros.rosutil`):
   angle, duration and their errors against ``FeatureSpec`` targets, fell + failure_reason,
   body weight, cycle counter from 0, header.stamp at the end of the cycle).
 
-A lifecycle node: it walks only while active. With ``autostart`` (the default) it configures
-and activates itself at start-up; deactivated, it holds the next command until activated again.
+A lifecycle node: the plant, its topics and timers are made at configure and destroyed at cleanup;
+it walks only while active, and deactivated it holds the next command until activated again.
+``rlks-gait-sim`` configures and activates it at start-up unless ``autostart`` is false.
 On activation it runs a first cycle at its initial impedance (``initial_impedance``, else the
 prescribed impedance x (1 + U(-init_noise, init_noise)) drawn with ``seed``) and publishes it,
 once the nodes it waits for are there (``wait_for_tuner``, ``wait_for_recorder``): the tuner's
 commands and statuses are volatile, so a recorder that matched them late would miss the first
 cycles. After ``wait_timeout`` it starts anyway and logs what is missing.
-``fell`` is true when the walker failed (fall, buckle, timeout, missing phase, ...) or a
-failure bound was crossed (``failure_reason`` "bound:STF.peak,..."). The plant is
+``fell`` is true when the walker failed (fall, buckle, timeout, missing phase, ...), as a device
+reports what it detected; the failure bounds on the errors are the tuner's rule. The plant is
 `sim_nodes.prosthesis.plant.GaitPlant` (the experiments run the same): a walker failure rebuilds
 the walker before the next cycle, warmed up with the next commanded impedance, so it keeps walking.
 
@@ -88,8 +89,8 @@ class GaitSimConfig:
         "initial impedance, 12 values phase-major [K, B, theta_e] x STF, STE, SWF, SWE; empty: "
         "prescribed with init_noise"))
     autostart: bool = field(default=True, metadata=param(
-        "configure and activate the lifecycle node at start-up, which runs the first cycle (false: "
-        "a lifecycle manager, or the session, activates it)"))
+        "rlks-gait-sim configures and activates the lifecycle node at start-up, which runs the "
+        "first cycle (false: a lifecycle manager, or the session, does)"))
     wait_for_tuner: bool = field(default=True, metadata=param(
         "run the first cycle only once a tuner is there (a node that subscribes gait_features and "
         "publishes impedance_command)"))
@@ -124,36 +125,66 @@ class GaitSim(LifecycleNode):
 
     def __init__(self, config: GaitSimConfig | None = None, *, node_name: str = "gait_sim",
                  **node_kwargs: Any) -> None:
+        """The parameters are checked here; the plant, the topics and the timers are made in
+        `on_configure`."""
         super().__init__(node_name, **node_kwargs)
         self.cfg: GaitSimConfig = declare_config(self, config or GaitSimConfig())
         self.initial = initial_impedance(self.cfg)
-        self.plant = GaitPlant(self.cfg.body_weight, self.initial)
+        self.plant: GaitPlant | None = None
+        self._limit: int | None = self.cfg.max_cycles or None
+        self._fresh()
+
+    def _fresh(self) -> None:
         self._impedance = self.initial.copy()
         self._cycle = -1  # last published cycle
         self._pending: tuple[np.ndarray, int] | None = None
         self._next_due = 0.0
         self._stopped = False
-        self._limit: int | None = self.cfg.max_cycles or None
+        self._gate: Any = None
+        self._started = False
         self.cycles = 0
         self.falls = 0
         self.refused = 0
         self.cycle_cpu_s = 0.0
+
+    # -- lifecycle: made at configure, walking while active, gone at cleanup
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._fresh()
+        self.plant = GaitPlant(self.cfg.body_weight, self.initial)
         self._features_pub = self.create_lifecycle_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
         self._applied_pub = self.create_lifecycle_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
-        self.create_subscription(ImpedanceCommand, COMMAND, self._on_command, STREAM_QOS, raw=True)
+        self._command_sub = self.create_subscription(ImpedanceCommand, COMMAND, self._on_command,
+                                                     STREAM_QOS, raw=True)
         self._timer = self.create_timer(0.0, self._on_timer, autostart=False)
-        self._gate: Any = None
-        self._started = False
-        if self.cfg.autostart:
-            self.trigger_configure()
-            self.trigger_activate()
         self.get_logger().info(
-            f"gait sim ready: body weight {self.cfg.body_weight}, real-time factor "
+            f"gait sim configured: body weight {self.cfg.body_weight}, real-time factor "
             f"{self.cfg.real_time_factor:g}, initial impedance "
             + ("given" if self.cfg.initial_impedance else
                f"prescribed x (1 +- {self.cfg.init_noise:g}), seed {self.cfg.seed}"))
+        return super().on_configure(state)
 
-    # -- lifecycle: active = walking
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_shutdown(state)
+
+    def _release(self) -> None:
+        if self.plant is None:
+            return  # not configured
+        self.stop()
+        if self._gate is not None:
+            self.destroy_timer(self._gate)
+            self._gate = None
+        self.destroy_timer(self._timer)
+        self.destroy_subscription(self._command_sub)
+        self.destroy_lifecycle_publisher(self._features_pub)
+        self.destroy_lifecycle_publisher(self._applied_pub)
+        self.plant.close()
+        self.plant = None
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         result = super().on_activate(state)
@@ -229,7 +260,8 @@ class GaitSim(LifecycleNode):
     def stop(self) -> None:
         """Ignore further commands (deactivated, or the session ends)."""
         self._stopped = True
-        self._timer.cancel()
+        if self.plant is not None:
+            self._timer.cancel()
 
     def limit_cycles(self, n: int | None) -> None:
         """Run at most ``n`` gait cycles in all (None: no limit); later commands are ignored."""
@@ -288,7 +320,7 @@ class GaitSim(LifecycleNode):
         t0 = time.monotonic()
         res = self.plant.run(imp)
         self.cycle_cpu_s += res.cpu_s
-        if res.walker_failed:
+        if res.fell:
             self.falls += 1
         features, errors, fell, reason = res.features, res.errors, res.fell, res.reason
         self._impedance = imp
@@ -311,7 +343,7 @@ class GaitSim(LifecycleNode):
         msg.body_weight = float(self.cfg.body_weight)
         self._applied_pub.publish(applied)
         self._features_pub.publish(msg)
-        if res.walker_failed:
+        if res.fell:
             self.get_logger().info(f"cycle {self._cycle}: walker failed ({reason}); it restarts")
         rtf = self.cfg.real_time_factor
         self._next_due = t0 + (res.duration_s if res.duration_s > 0 else 1.0) / rtf if rtf > 0 else 0.0
@@ -320,9 +352,7 @@ class GaitSim(LifecycleNode):
             self.create_timer(1.0, self.context.try_shutdown)
 
     def destroy_node(self) -> None:
-        self._stopped = True
-        if getattr(self, "plant", None) is not None:
-            self.plant.close()
+        self._release()
         super().destroy_node()
 
 

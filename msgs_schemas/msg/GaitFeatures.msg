@@ -27,8 +27,9 @@ float64[4] peak_angle_error
 # Measured minus target phase duration, per phase (s).
 float64[4] duration_error
 
-# True when the walker fell (or a failure bound was crossed) during this cycle; the feature
-# arrays then describe the cycle up to the failure.
+# True when the device detected a failed cycle (the walker fell or buckled, a phase was missing,
+# the cycle timed out); the feature arrays then describe the cycle up to the failure. The tuner
+# applies the failure bounds on the errors itself.
 bool fell
 
 # Why the cycle failed, empty when fell is false (free text, e.g. "fall", "peak_angle_error STF").

@@ -48,18 +48,18 @@ from rlks_ros.core.knowledge import FailureCost, ModelRolloutKnowledge
 from rlks_ros.core.lqr import LQRPolicy, lqr
 from rlks_ros.core.shaping import KnowledgeShaper, PotentialShaper, PowerSchedule
 from rlks_ros.core.transfer import n_step_return
+from rlks_ros.modes import Use, names, resolve
 from sim_nodes.cartpole import FAILURE_BOUNDS, STATE_SCALE, ContinuousCartPoleEnv
 
-from .common import expand_jobs, run_seed, split_guard
+from .common import expand_jobs, run_seed
 
 __all__ = ["CartPoleConfig", "run_one", "source_knowledge", "collect_source_samples", "build_jobs",
-           "source_lqr", "LQRGuide", "KNOWLEDGE_MODES", "ALLOWED_METHODS", "KnowledgeAgent"]
+           "source_lqr", "LQRGuide", "ALLOWED_METHODS", "PAPER_METHODS", "KnowledgeAgent"]
 
-KNOWLEDGE_MODES = ("ks-init", "ks-guided", "ks-init+guided", "model")
-"""The formulations in which the source model reaches the actor (and the baseline without RL)."""
-ALLOWED_METHODS = ("naive", "pretrained", "rlks", "pbrs", "qinit", *KNOWLEDGE_MODES,
-                   *(m + "+guard" for m in KNOWLEDGE_MODES))
-"""`--methods` of `rlks experiment cartpole` (the default: the paper's methods)."""
+ALLOWED_METHODS = tuple(names("cartpole", guarded=True))
+"""`--methods` of `rlks experiment cartpole` (`rlks_ros.modes`)."""
+PAPER_METHODS = tuple(names("cartpole", paper=True))
+"""Its default: the paper's method and baselines."""
 
 TARGETS = (0.3, 0.4, 0.5, 0.6, 0.7)
 
@@ -322,33 +322,35 @@ def make_agent(method: str, alpha0: float | None, guarded: bool, cfg: CartPoleCo
                src_rng: np.random.Generator) -> tuple[Any, Any, dict[str, Any], dict[str, Any]]:
     """The agent of one method before it meets the target (the experiment and `rlks bench cartpole`
     build it here): (agent, knowledge, source samples, record fields)."""
+    spec = resolve(method, "cartpole").spec
+    use = spec.use
     knowledge, src = (None, {})
-    if method in ("rlks", "pbrs", "qinit", *KNOWLEDGE_MODES):
+    if spec.uses_knowledge:
         knowledge, src = source_knowledge(cfg, src_rng)
     shaper = None
-    if method == "rlks":
+    if use is Use.SHAPING:
         if alpha0 is None:
-            raise ValueError("method 'rlks' needs alpha0")
+            raise ValueError(f"method {method!r} needs alpha0")
         shaper = KnowledgeShaper(knowledge, PowerSchedule(alpha0), cfg.dhdp.gamma, cfg.knowledge_skip_below)
-    if method == "pbrs":
+    if use is Use.POTENTIAL:
         potential = LQRGuide(src["model"], source_lqr(src["model"], cfg))
         shaper = PotentialShaper(potential, cfg.dhdp.gamma)  # constant weight 1
     agent: DHDP | KnowledgeAgent = DHDP(cfg.dhdp, seed=agent_seed, shaper=shaper)
     extra: dict[str, Any] = {}
-    if method in KNOWLEDGE_MODES:
+    if spec.coupled:
         assert isinstance(agent, DHDP)
         teacher = source_lqr(src["model"], cfg)
         extra["lqr_gain"] = teacher.K.ravel().tolist()
-        if method in ("ks-init", "ks-init+guided"):
+        if use in (Use.POLICY_INIT, Use.INIT_GUIDED):
             X = src["X"]
             u_t = teacher(X)
             U = np.clip(u_t + src_rng.normal(0.0, 0.3, size=u_t.shape), -1.0, 1.0)
             q = cfg.ks_alpha0 * knowledge.value(X, U, teacher)
             extra["init_actor_mse"] = agent.fit_actor(X, u_t, epochs=cfg.init_epochs)
             extra["init_critic_mse"] = agent.fit_critic(X, U, q, epochs=cfg.init_epochs)
-        guide = LQRGuide(src["model"], teacher) if method in ("ks-guided", "ks-init+guided") else None
+        guide = LQRGuide(src["model"], teacher) if use in (Use.GUIDED, Use.INIT_GUIDED) else None
         fallback_seed = agent_seed  # the naive run's initial weights: knowledge off = naive from here
-        agent = KnowledgeAgent(_FixedPolicy(teacher) if method == "model" else agent, cfg, guide,
+        agent = KnowledgeAgent(_FixedPolicy(teacher) if use is Use.CONTROL else agent, cfg, guide,
                                src["model"],
                                (lambda: DHDP(cfg.dhdp, seed=fallback_seed)) if guarded else None)
     return agent, knowledge, src, extra
@@ -359,23 +361,21 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     """One run of one method on one target; returns its results record."""
     cfg = CartPoleConfig.from_dict(config)
     t0 = time.perf_counter()
-    name, (method, guarded) = method, split_guard(method)
-    if guarded and method not in KNOWLEDGE_MODES:
-        raise ValueError(f"method = {name!r} is not allowed: the guard watches F_s, so it goes with "
-                         f"{list(KNOWLEDGE_MODES)}")
+    mode = resolve(method, "cartpole")
+    spec, guarded = mode.spec, mode.guard
     rng = np.random.default_rng(seed)
     agent_seed = int(rng.integers(2**31))
     env_seed = int(rng.integers(2**31))
     src_rng = np.random.default_rng(int(rng.integers(2**31)))
-    agent, knowledge, src, extra = make_agent(method, alpha0, guarded, cfg, agent_seed, src_rng)
-    if method == "pretrained":
+    agent, knowledge, src, extra = make_agent(spec.name, alpha0, guarded, cfg, agent_seed, src_rng)
+    if spec.use is Use.PRETRAIN:
         src_env = ContinuousCartPoleEnv(cfg.source_length, cfg.success_steps)
         pre = _train(agent, src_env, replace(cfg, initial_angle=None), cfg.max_trials,
                      cfg.source_samples, int(src_rng.integers(2**31)))
         extra["source_trials"] = len(pre["lengths"])
         agent.trials[:] = 0
         agent.steps[:] = 0
-    elif method == "qinit":
+    elif spec.use is Use.VALUE_INIT:
         X, U = src["X"], src_rng.uniform(-1, 1, size=src["U"].shape)
         q = knowledge.value(X, U, agent.policy)
         extra["qinit_mse"] = agent.fit_critic(X, U, q, epochs=cfg.qinit_epochs)
@@ -389,13 +389,13 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     learn_s = time.perf_counter() - t_learn
     g = cfg.dhdp.gamma
     rec: dict[str, Any] = {
-        "experiment": "cartpole", "method": name,
-        "alpha0": alpha0 if method == "rlks" else None,
+        "experiment": "cartpole", "method": mode.name,
+        "alpha0": alpha0 if spec.alpha_sweep else None,
         "target": float(target), "run": run, "seed": seed, "success": out["success"],
         "samples": out["samples"],
         "samples_before": out["samples"] - (out["lengths"][-1] if out["success"] else 0),
         "episodes": len(out["lengths"]),
-        "source_samples": cfg.source_samples if method != "naive" else 0,
+        "source_samples": cfg.source_samples if spec.use is not Use.NONE else 0,
         "trial_lengths": out["lengths"],
         "n_step_cost": n_step_return(out["costs"], g, cfg.horizon),
         "n_step_shaped_cost": n_step_return(out["shaped"], g, cfg.horizon),

@@ -24,6 +24,7 @@ from rich.table import Table
 
 from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci, rate_ci
 from rlks_ros.experiments.engine import Engine, execute
+from rlks_ros.modes import GUARD_SUFFIX, MODES
 
 __all__ = [
     "METHODS",
@@ -46,15 +47,12 @@ console = Console(stderr=True)
 out_console = Console(width=None if Console().is_terminal else 120)
 """Tables go to stdout; in a log (no terminal) they are laid out 120 columns wide."""
 
-METHODS = ("naive", "pretrained", "rlks", "rlks-shuffled", "cost-scaled", "pbrs", "qinit", "ks-init",
-           "ks-guided", "ks-init+guided", "model")
-"""Method names used in every output, in table order. A knowledge method with the negative-transfer
-guard on is named with the suffix `+guard` (`ks-init+guard`) and listed after its method."""
-PAPER_METHODS = ("naive", "pretrained", "rlks", "pbrs", "qinit")
-"""The paper's methods and its baselines (every experiment runs these)."""
-ALPHA_METHODS = ("rlks", "rlks-shuffled", "cost-scaled")
+METHODS = tuple(MODES)
+"""Method names used in every output, in table order (`rlks_ros.modes`). A knowledge method with the
+negative-transfer guard on is named with the suffix `+guard` (`ks-init+guard`) and listed after its
+method."""
+ALPHA_METHODS = tuple(name for name, m in MODES.items() if m.alpha_sweep)
 """Methods run once per alpha_0 of `--alphas` (the others have one fixed weight or none)."""
-GUARD_SUFFIX = "+guard"
 
 
 def split_guard(method: str) -> tuple[str, bool]:

@@ -32,23 +32,25 @@ from typing import Any
 import numpy as np
 
 from rlks_ros.contract import N_PHASES, prescribed_impedance
-from rlks_ros.prosthesis_knowledge import collect_source_samples, fit_coupled_model, fit_phase_knowledge
-from rlks_ros.safety import SafetyEnvelope, SafetyLimits
-from rlks_ros.tuning.learner import MODEL_MODES, MODES, ImpedanceTuner, TunerConfig, mode_config
+from rlks_ros.knowledge.prosthesis import fit_coupled_model, fit_phase_knowledge
+from rlks_ros.modes import Use, names, resolve
+from rlks_ros.tasks.prosthesis import collect_source_samples
+from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig, mode_config
 from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop, run_tuning
-from rlks_ros.tuning.task import TaskConfig
+from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
+from rlks_ros.tuning.task import TaskConfig, assess
 from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
 
-from .common import expand_jobs, run_seed, split_guard
+from .common import expand_jobs, run_seed
 
 __all__ = ["ProsthesisConfig", "run_one", "build_jobs", "TARGETS", "draw_start", "tune_subject",
            "PROSTHESIS_METHODS", "ALLOWED_METHODS"]
 
 TARGETS = (0.08, 0.09, 0.10, 0.11, 0.12)
-PROSTHESIS_METHODS = ("naive", "pretrained", "rlks", "pbrs", "qinit", *MODEL_MODES)
-"""What `rlks experiment prosthesis` runs by default."""
-ALLOWED_METHODS = (*PROSTHESIS_METHODS, *(m + "+guard" for m in MODEL_MODES))
-"""Also the model modes with the negative-transfer guard on (`tuning.loop`)."""
+PROSTHESIS_METHODS = tuple(names("prosthesis"))
+"""What `rlks experiment prosthesis` runs by default (`rlks_ros.modes`)."""
+ALLOWED_METHODS = tuple(names("prosthesis", guarded=True))
+"""Also the coupled-model modes with the negative-transfer guard on (`tuning.loop`)."""
 
 
 @dataclass(frozen=True)
@@ -100,7 +102,7 @@ class ProsthesisConfig:
 
 def sample_of(cycle: PlantCycle) -> FeatureSample:
     """The plant's cycle as the loop receives it (the same fields a GaitFeatures message carries)."""
-    return FeatureSample(cycle.cycle, cycle.errors, cycle.fell, cycle.reason if cycle.fell else "")
+    return FeatureSample(cycle.cycle, cycle.errors, cycle.fell, cycle.reason)
 
 
 def draw_start(plant: GaitPlant, rng: np.random.Generator, noise: float,
@@ -116,7 +118,8 @@ def draw_start(plant: GaitPlant, rng: np.random.Generator, noise: float,
                                         p * (1.0 + rng.uniform(-noise, noise, size=p.shape)))
         plant.reset(start)
         first = plant.run(start)
-        if not first.fell or fixed is not None or n >= redraws:
+        failed = assess(first.errors, first.fell, first.reason, plant.spec).failed
+        if not failed or fixed is not None or n >= redraws:
             return start, first, n
         n += 1
 
@@ -170,41 +173,39 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     """One tuning run of one method on one target body weight; returns its results record."""
     cfg = ProsthesisConfig.from_dict(config)
     t0 = time.perf_counter()
-    name, (method, guarded) = method, split_guard(method)
-    if guarded and method not in MODEL_MODES:
-        raise ValueError(f"method = {name!r} is not allowed: the guard watches the coupled F_s, so it "
-                         f"goes with {list(MODEL_MODES)}")
+    mode = resolve(method, "prosthesis")
+    spec, guarded = mode.spec, mode.guard
     rng = np.random.default_rng(seed)
     agent_seed, env_seed, src_seed = (int(v) for v in rng.integers(2**31, size=3))
     tcfg = cfg.tuner
     prescribed = prescribed_impedance()
     knowledge, src, model = None, None, None
-    if method in ("rlks", "pbrs", "qinit") + MODEL_MODES:
+    if spec.uses_knowledge:
         X, U, Xn = collect_source_samples(cfg.source_weight, cfg.source_samples, src_seed,
                                           {"init_noise": cfg.init_noise})
         if cfg.source_phase_shift:
             U = np.roll(U, cfg.source_phase_shift, axis=1)
-        if method in MODEL_MODES:
+        if spec.coupled:
             model = fit_coupled_model(X, U, Xn, ridge=cfg.model_ridge)
         else:
             knowledge = fit_phase_knowledge(X, U, Xn, meta={"body_weight": cfg.source_weight},
                                             weight=cfg.knowledge_weight if cfg.knowledge_weight is not None
                                             else cfg.task.cost_weight)
         src = (X, U)
-    if method == "pbrs":
-        alpha0 = None  # constant weight 1 (`mode_config`)
-    elif method in MODEL_MODES[:-1]:
+    weighted = spec.alpha_sweep or (spec.coupled and spec.has_learner)  # rlks, ks-*: an alpha_0
+    if spec.coupled and spec.has_learner:
         alpha0 = cfg.ks_alpha0 if alpha0 is None else alpha0
-    tcfg = mode_config(tcfg, method if method in MODES else "naive", alpha0)
+    elif not weighted:
+        alpha0 = None  # none, or pbrs's constant weight 1 (`mode_config`)
+    tcfg = mode_config(tcfg, spec, alpha0)
     loop_cfg = LoopConfig(learner=tcfg, task=cfg.task, safety=cfg.safety, seed=agent_seed, guard=guarded,
                           fallback=mode_config(cfg.tuner, "naive") if guarded else None)
     tuner = None  # the loop builds the mode's tuner; two baselines prepare their own
     extra: dict[str, Any] = {}
-    if method == "qinit":
-        tuner = ImpedanceTuner(prescribed, tcfg, False, seed=agent_seed, task=cfg.task)
-    if method == "pretrained":
+    if spec.use is Use.PRETRAIN:
         tuner, extra["source_success"] = pretrain(config, agent_seed, src_seed)
-    elif method == "qinit":
+    elif spec.use is Use.VALUE_INIT:
+        tuner = ImpedanceTuner(prescribed, tcfg, False, seed=agent_seed, task=cfg.task)
         X, _ = src
         extra_dims = tcfg.dhdp.state_dim - 2
         for p in range(N_PHASES):
@@ -212,19 +213,18 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
             q = knowledge.value_for(p, X[:, p], u)
             xs = np.hstack([X[:, p], np.zeros((X.shape[0], extra_dims))])
             tuner.agent.fit_critic(xs, u, q / tcfg.value_scale, epochs=cfg.qinit_epochs, agent=p)
-    loop = TuningLoop(prescribed, loop_cfg, uses_knowledge=knowledge is not None and method != "qinit",
-                      tuner=tuner, model=model)
+    queried = spec.query is not None  # rlks, pbrs: Q' (V') per update
+    loop = TuningLoop(prescribed, loop_cfg, uses_knowledge=queried, tuner=tuner, model=model)
     fixed = prescribed * cfg.initial_scale if cfg.initial_scale is not None else None
     out = tune_subject(loop, target, np.random.default_rng(env_seed), cfg.init_noise, cfg.max_cycles,
-                       knowledge if method in ("rlks", "pbrs") else None, fixed,
-                       record=experiment == "prosthesis_trajectories")
+                       knowledge if queried else None, fixed, record=experiment == "prosthesis_trajectories")
     if guarded:
         extra["guard_tripped_at"] = loop.guard.tripped_at if loop.guard is not None else None
-    rec = {"experiment": experiment, "method": name,
-           "alpha0": alpha0 if method in ("rlks",) + MODEL_MODES[:-1] else None,
+    rec = {"experiment": experiment, "method": mode.name,
+           "alpha0": alpha0 if weighted else None,
            "target": float(target), "run": run,
            "seed": seed, "success": out["success"], "samples": out["samples"], "episodes": out["trials"],
-           "source_samples": cfg.source_samples if method != "naive" else 0,
+           "source_samples": cfg.source_samples if spec.use is not Use.NONE else 0,
            "wall_time": time.perf_counter() - t0, **{k: v for k, v in out.items() if k not in (
                "success", "samples", "trials")}, **extra}
     if knowledge is not None:

@@ -22,11 +22,13 @@ import numpy as np
 from rclpy.node import Node
 from rlks_msgs.srv import GetKnowledge, GetKnowledgeInfo, QueryKnowledge
 
-from rlks_ros.contract import FETCH, INFO, N_PHASES, QUERY
+from rlks_ros.contract import FEATURE_COLUMNS, FETCH, IMPEDANCE_COLUMNS, INFO, N_PHASES, QUERY
 from rlks_ros.core.knowledge import KnowledgeSource, knowledge_from_bytes, values_by_agent
-from rlks_ros.nodes.tuner_params import ACTION_DIM, STATE_DIM
 
 __all__ = ["KnowledgeClient", "Answer"]
+
+STATE_DIM, ACTION_DIM = len(FEATURE_COLUMNS), len(IMPEDANCE_COLUMNS)
+"""The per-phase knowledge's state (peak and duration errors) and action (K, B, theta_e) sizes."""
 
 Answer = Callable[[np.ndarray | None, str], None]
 """``answer(values, note)``: the 2 x 4 unweighted Q' values, or None with the reason."""
@@ -52,6 +54,14 @@ class KnowledgeClient:
         self._info_future: tuple[Any, float] | None = None
         self._fetch_future: Any = None
         self._inflight: tuple[Any, Answer] | None = None
+
+    def destroy(self) -> None:
+        """Remove the clients and timers from the node (the tuner's lifecycle cleanup)."""
+        for client in (self._query, self._info, self._fetch):
+            self.node.destroy_client(client)
+        for timer in (self._timer, self._info_timer):
+            if timer is not None:
+                self.node.destroy_timer(timer)
 
     def set_timeout(self, timeout: float) -> None:
         self.timeout = timeout

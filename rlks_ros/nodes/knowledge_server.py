@@ -6,16 +6,15 @@ Services (relative names): ``query_knowledge`` (rlks_msgs/QueryKnowledge: a batc
 ``get_knowledge`` (rlks_msgs/GetKnowledge: the knowledge file itself, for a tuner that evaluates
 Q' locally).
 
-Where the knowledge comes from: `rlks_ros.knowledge_sources.load_or_build` (a file, a recorded
-source session, or a simulation of the source subject in a background thread, during which
-``get_knowledge_info`` answers available = false and queries fail).
+Where the knowledge comes from: a file or a recorded source session (`rlks_ros.knowledge.sources`),
+or the knowledge handed over in process (the session's). Without one, ``get_knowledge_info``
+answers available = false and queries fail; ``rlks launch`` builds a file by simulation first.
 
 Run alone: ``rlks-knowledge-server --ros-args --params-file rlks_ros/params/knowledge_server.yaml``.
 """
 
 from __future__ import annotations
 
-import threading
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -31,16 +30,8 @@ from rlks_ros.core.knowledge import (
     knowledge_to_bytes,
     values_by_agent,
 )
-from rlks_ros.knowledge_sources import describe_knowledge, load_or_build
-from rlks_ros.rosutil import (
-    INFO,
-    QUERY,
-    declare_config,
-    frange,
-    irange,
-    param,
-    spin_node,
-)
+from rlks_ros.knowledge.sources import describe_knowledge, load_source
+from rlks_ros.rosutil import INFO, QUERY, declare_config, param, spin_node
 
 __all__ = [
     "KnowledgeServerConfig", "KnowledgeServer", "check_query", "knowledge_dims", "main",
@@ -54,18 +45,11 @@ class KnowledgeServerConfig:
     """Defaults of the knowledge server; each field is a read-only ROS parameter."""
 
     knowledge_file: str = field(default="", metadata=param(
-        "knowledge npz (PerAgentKnowledge.save); empty: source_bag or simulation"))
+        "knowledge npz (KnowledgeSource.save); empty: source_bag"))
     source_bag: str = field(default="", metadata=param(
-        "MCAP bag of a source session to fit the knowledge from; empty: simulation"))
-    source_body_weight: float = field(default=0.10, metadata=param(
-        "body weight of the simulated source subject (normalised)",
-        floating_point_range=frange(0.05, 0.15)))
-    samples: int = field(default=50, metadata=param(
-        "source gait cycles simulated per phase for the fit", integer_range=irange(7, 100000)))
-    seed: int = field(default=0, metadata=param(
-        "seed of the simulated source cycles", integer_range=irange(0, 2**31 - 1)))
+        "MCAP bag of a source session to fit the knowledge from"))
     save_to: str = field(default="", metadata=param(
-        "write the loaded or built knowledge to this npz (empty: do not write)"))
+        "write the loaded knowledge to this npz (empty: do not write)"))
 
 
 # --------------------------------------------------------------------------------------------
@@ -116,14 +100,12 @@ class KnowledgeServer(Node):
 
     def __init__(self, config: KnowledgeServerConfig | None = None, *,
                  knowledge: KnowledgeSource | None = None, node_name: str = "knowledge_server",
-                 background: bool = True, **node_kwargs: Any) -> None:
+                 **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
         self.cfg: KnowledgeServerConfig = declare_config(self, config or KnowledgeServerConfig())
-        self._lock = threading.Lock()
-        self._knowledge: KnowledgeSource | None = None
-        self._version = ""
+        self.knowledge: KnowledgeSource | None = None
+        self.version = ""
         self._error = ""
-        self._thread: threading.Thread | None = None
         self.queries = 0
         self.create_service(QueryKnowledge, QUERY, self._on_query)
         self.create_service(GetKnowledgeInfo, INFO, self._on_info)
@@ -131,48 +113,16 @@ class KnowledgeServer(Node):
         if knowledge is not None:
             self._set(knowledge)
         elif self.cfg.knowledge_file or self.cfg.source_bag:
-            self._set(load_or_build(self.cfg.knowledge_file, self.cfg.source_bag))
-        elif background:
-            self.get_logger().info(
-                f"building knowledge by simulation (body weight {self.cfg.source_body_weight}, "
-                f"{self.cfg.samples} samples, seed {self.cfg.seed}) in the background")
-            self._thread = threading.Thread(target=self._build, name="knowledge-build", daemon=True)
-            self._thread.start()
+            self._set(load_source(self.cfg.knowledge_file or self.cfg.source_bag))
         else:
-            self._build()
-
-    def _build(self) -> None:
-        try:
-            kn = load_or_build(body_weight=self.cfg.source_body_weight, samples=self.cfg.samples,
-                               seed=self.cfg.seed)
-        except Exception as exc:  # noqa: BLE001 - reported by get_knowledge_info
-            self._error = f"building the knowledge failed: {exc}"
+            self._error = "no knowledge: set the parameter knowledge_file (npz) or source_bag (mcap)"
             self.get_logger().error(self._error)
-            return
-        self._set(kn)
 
     def _set(self, knowledge: KnowledgeSource) -> None:
-        version = knowledge.fingerprint()
-        with self._lock:
-            self._knowledge, self._version = knowledge, version
+        self.knowledge, self.version = knowledge, knowledge.fingerprint()
         if self.cfg.save_to:
             knowledge.save(self.cfg.save_to)
-        self.get_logger().info(f"knowledge {version} ready: {describe_knowledge(knowledge)}")
-
-    @property
-    def knowledge(self) -> KnowledgeSource | None:
-        with self._lock:
-            return self._knowledge
-
-    @property
-    def version(self) -> str:
-        with self._lock:
-            return self._version
-
-    def wait_ready(self, timeout: float | None = None) -> bool:
-        if self._thread is not None:
-            self._thread.join(timeout)
-        return self.knowledge is not None
+        self.get_logger().info(f"knowledge {self.version} ready: {describe_knowledge(knowledge)}")
 
     def _on_query(self, request: QueryKnowledge.Request,
                   response: QueryKnowledge.Response) -> QueryKnowledge.Response:
@@ -181,7 +131,7 @@ class KnowledgeServer(Node):
         response.knowledge_version = version
         if kn is None:
             response.success = False
-            response.message = self._error or "knowledge not loaded yet"
+            response.message = self._error
             return response
         try:
             s, a, p = check_query(kn, int(request.batch), int(request.state_dim),
@@ -201,7 +151,7 @@ class KnowledgeServer(Node):
         kn = self.knowledge
         response.available = kn is not None
         if kn is None:
-            response.message = self._error or "building the knowledge"
+            response.message = self._error
         else:
             response.knowledge_version = self.version
         return kn

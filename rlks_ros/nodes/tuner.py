@@ -10,10 +10,11 @@ Graph (names relative to the node's namespace)::
     tuner -> get_knowledge_info (rlks_msgs/GetKnowledgeInfo)  client, polled until answered
     private services (std_srvs/Trigger): ~/pause, ~/resume, ~/reset, ~/approve, ~/reject
 
-A lifecycle node (`rclpy.lifecycle`): commands and statuses are published only while it is
-active. With the parameter ``autostart`` (default true) it configures and activates itself;
-otherwise a lifecycle manager (or `trigger_configure` / `trigger_activate`) does. Features that
-arrive while it is not active are dropped with that reason.
+A lifecycle node (`rclpy.lifecycle`, as ros2/demos' lifecycle talker): the loop, the topics, the
+services and the knowledge client are made at configure and destroyed at cleanup (a new configure
+starts a fresh learner); commands and statuses are published only while it is active. ``rlks-tuner``
+configures and activates it at start-up unless the parameter ``autostart`` is false (then a
+lifecycle manager does). Features that arrive while it is not active are dropped with that reason.
 
 Per gait cycle the node drives the one tuning loop (:class:`rlks_ros.tuning.loop.TuningLoop`,
 ROS-free; the experiment, the session and ``rlks replay --retune`` drive the same loop):
@@ -59,7 +60,8 @@ from rlks_ros.rosutil import (
     spin_node,
     subscribe_device_topic,
 )
-from rlks_ros.tuning.loop import Decision, FeatureSample, Step, TuningLoop, features_from_msg
+from rlks_ros.tuning.controller import CycleHandler, Event
+from rlks_ros.tuning.loop import Decision, DecisionKind, FeatureSample, Step, TuningLoop, features_from_msg
 
 __all__ = ["CycleState", "Tuner", "TunerNodeConfig", "status_msg", "main"]
 
@@ -79,46 +81,56 @@ class Tuner(LifecycleNode):
     def __init__(self, config: TunerNodeConfig | None = None, *, node_name: str = "tuner",
                  knowledge: Any = None, **node_kwargs: Any) -> None:
         """``knowledge``: the coupled source knowledge for the model modes, in process (else the
-        ``knowledge_file`` parameter)."""
+        ``knowledge_file`` parameter, loaded at configure). The parameters are checked here; the
+        loop and every topic, service and client are made in `on_configure`."""
         super().__init__(node_name, **node_kwargs)
         self.cfg: TunerNodeConfig = declare_config(self, config or TunerNodeConfig())
-        if self.cfg.success_count > self.cfg.success_window:
-            raise ValueError(f"success_count = {self.cfg.success_count} exceeds success_window = "
-                             f"{self.cfg.success_window}")
-        self.local_knowledge = self.cfg.coupled_knowledge(knowledge)
-        self.loop = TuningLoop(self.cfg.prescribed(), self.cfg.loop_config(),
-                               uses_knowledge=self.cfg.alpha0 > 0 and not self.cfg.uses_model,
-                               model=getattr(self.local_knowledge, "model", None))
-        self.loop.warm_up()
-        self.state = CycleState.WAITING_FOR_DEVICE
+        self.cfg.check(knowledge_given=knowledge is not None)
+        self._given_knowledge = knowledge
+        self.loop: TuningLoop | None = None
+        self.cycles: CycleHandler | None = None
+        self.knowledge: KnowledgeClient | None = None
         self.active = False
-        self.paused = False
         self.step_mode = self.cfg.step_mode
-        self._reset_requested = False
+        self.dropped = 0
+        self.last_drop = ""
+        self.handled = 0
+        self._fresh_cycle_state()
+        self.add_post_set_parameters_callback(self._apply_params)  # ranges: the descriptors' (rclpy)
+
+    def _fresh_cycle_state(self) -> None:
+        self.state = CycleState.WAITING_FOR_DEVICE
         self._last_cycle: int | None = None
         self._held: FeatureSample | None = None  # WAITING_FOR_DEVICE: the first cycle
         self._queued: FeatureSample | None = None  # a cycle that came while busy
         self._pending: tuple[Decision, str] | None = None  # AWAITING_APPROVAL
         self._applied: dict[int, np.ndarray] = {}
         self._events: dict[int, int] = {}  # EVENT_* bits of the cycle being handled
-        self.dropped = 0
-        self.last_drop = ""
-        self.handled = 0
+
+    # -- lifecycle: made at configure, commands only while active, gone at cleanup
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        try:
+            local = self.cfg.coupled_knowledge(self._given_knowledge)
+        except (OSError, ValueError) as exc:
+            self.get_logger().error(f"configure failed: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        self.loop = TuningLoop(self.cfg.prescribed(), self.cfg.loop_config(),
+                               uses_knowledge=self.cfg.queries_knowledge,
+                               model=getattr(local, "model", None))
+        self.loop.warm_up()
+        self.cycles = CycleHandler(self.loop)
+        self._fresh_cycle_state()
         self._cmd_pub = self.create_lifecycle_publisher(ImpedanceCommand, COMMAND, STREAM_QOS)
         self._status_pub = self.create_lifecycle_publisher(TunerStatus, STATUS, STREAM_QOS)
         # applied_impedance first: when both are ready, the executor takes it before the features
-        subscribe_device_topic(self, ImpedanceCommand, APPLIED, self._on_applied)
-        subscribe_device_topic(self, GaitFeatures, FEATURES, self._on_features)
+        self._subscriptions_made = (subscribe_device_topic(self, ImpedanceCommand, APPLIED, self._on_applied)
+                                    + subscribe_device_topic(self, GaitFeatures, FEATURES, self._on_features))
+        self._services_made = [self.create_service(Trigger, f"~/{name}", getattr(self, f"_srv_{name}"))
+                               for name in TUNER_SERVICES]
         self.knowledge = KnowledgeClient(self, self.cfg.knowledge_timeout, poll_info=self.loop.uses_knowledge)
-        for name in TUNER_SERVICES:
-            self.create_service(Trigger, f"~/{name}", getattr(self, f"_srv_{name}"))
-        self.add_post_set_parameters_callback(self._apply_params)  # ranges: the descriptors'(rclpy)
-        self.get_logger().info(f"tuner ready: {self.cfg.describe()}")
-        if self.cfg.autostart:
-            self.trigger_configure()
-            self.trigger_activate()
-
-    # -- lifecycle: commands only while active
+        self.get_logger().info(f"tuner configured: {self.cfg.describe()}")
+        return super().on_configure(state)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = True
@@ -128,11 +140,32 @@ class Tuner(LifecycleNode):
         self.active = False
         return super().on_deactivate(state)
 
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._destroy_entities()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
+        self._destroy_entities()
+        return super().on_shutdown(state)
+
+    def _destroy_entities(self) -> None:
+        if self.loop is None:
+            return  # not configured
+        self.knowledge.destroy()
+        self.destroy_lifecycle_publisher(self._cmd_pub)
+        self.destroy_lifecycle_publisher(self._status_pub)
+        for sub_ in self._subscriptions_made:
+            self.destroy_subscription(sub_)
+        for srv in self._services_made:
+            self.destroy_service(srv)
+        self.loop = self.cycles = self.knowledge = None
+
     # -- parameters
 
     def _apply_params(self, params: list) -> None:
         for p in params:
-            if p.name == "knowledge_timeout":
+            if p.name == "knowledge_timeout" and self.knowledge is not None:
                 self.knowledge.set_timeout(float(p.value))
             elif p.name == "step_mode":
                 self.step_mode = bool(p.value)
@@ -147,7 +180,7 @@ class Tuner(LifecycleNode):
     @property
     def knowledge_version(self) -> str:
         """Version of the server's knowledge once get_knowledge_info (or a query) told it."""
-        return self.knowledge.version
+        return self.knowledge.version if self.knowledge is not None else ""
 
     # -- inputs
 
@@ -213,27 +246,19 @@ class Tuner(LifecycleNode):
 
     def _handle(self, sample: FeatureSample) -> None:
         self._last_cycle = sample.cycle
-        events = 0
-        device = self._applied.pop(sample.cycle, None)
-        if device is not None and not np.array_equal(device, self.loop.current):
+        commanded = self.loop.current
+        begun, events = self.cycles.begin(sample, self._applied.pop(sample.cycle, None))
+        if events & Event.DEVICE_OVERRIDE:
             # the device ran this cycle with another impedance than the tuner believes (a lost
             # command, a restarted plant): rate limits are taken from what the device has
             self.get_logger().warning(
-                f"cycle {sample.cycle}: the device applied {format_impedance(device)}, not the "
-                f"commanded {format_impedance(self.loop.current)}: continuing from the device's")
-            self.loop.current = device.copy()
-            events |= TunerStatus.EVENT_DEVICE_OVERRIDE
-        if self._reset_requested:
-            self._reset_requested = False
-            self.loop.reset()
-            events |= TunerStatus.EVENT_RESET
-        if self.paused:
-            self._events = {sample.cycle: events | TunerStatus.EVENT_PAUSED}
-            decision = self.loop.hold(sample, "paused: commands held at their last value")
-            self._finish(decision, decision.message)
+                f"cycle {sample.cycle}: the device applied {format_impedance(self.loop.current)}, not "
+                f"the commanded {format_impedance(commanded)}: continuing from the device's")
+        self._events = {sample.cycle: int(events)}
+        if isinstance(begun, Decision):  # paused: held
+            self._finish(begun, begun.message)
             return
-        self._events = {sample.cycle: events}
-        step = self.loop.observe(sample)
+        step = begun
         if step.query is None:
             self._complete(step, None, "")
         else:
@@ -247,8 +272,8 @@ class Tuner(LifecycleNode):
     def _complete(self, step: Step, values: np.ndarray | None, note: str) -> None:
         if note:  # every note here says the update went on without the knowledge it asked for
             cycle = step.sample.cycle
-            self._events[cycle] = self._events.get(cycle, 0) | TunerStatus.EVENT_KNOWLEDGE_MISSING
-        decision = self.loop.finish(step, values)
+            self._events[cycle] = self._events.get(cycle, 0) | Event.KNOWLEDGE_MISSING
+        decision = self.cycles.finish(step, values)
         parts = [decision.message]
         if decision.knowledge_used:
             parts.append(f"knowledge {self.knowledge.version or 'used'}")
@@ -259,7 +284,7 @@ class Tuner(LifecycleNode):
 
     def _finish(self, decision: Decision, message: str) -> None:
         self.handled += 1
-        if self.step_mode and decision.kind != "hold":
+        if self.step_mode and decision.kind is not DecisionKind.HOLD:
             self._pending = (decision, message)
             self.state = CycleState.AWAITING_APPROVAL
             self._publish_status(decision, message + f"; awaiting approval: "
@@ -298,22 +323,26 @@ class Tuner(LifecycleNode):
             self.get_logger().info(text)
         return response
 
+    @property
+    def paused(self) -> bool:
+        return self.cycles is not None and self.cycles.paused
+
     def _srv_pause(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        self.paused = True
+        self.cycles.paused = True
         return self._reply(response, True, "paused: from the next cycle, commands are held at their "
                                            "last value")
 
     def _srv_resume(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        was, self.paused = self.paused, False
+        was, self.cycles.paused = self.cycles.paused, False
         return self._reply(response, True, "resumed" if was else "was not paused")
 
     def _srv_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
-        self._reset_requested = True
+        self.cycles.reset_requested = True
         text = "reset: a new tuner from the next cycle, back to the initial impedance"
         if self.state is CycleState.AWAITING_APPROVAL:
             decision, _ = self._take_pending()
-            held = self.loop.reject(decision)
-            self._send(held, held.message + " (reset)", TunerStatus.EVENT_REJECTED)
+            held = self.cycles.reject(decision)
+            self._send(held, held.message + " (reset)", Event.REJECTED)
             text += f"; the command for cycle {decision.cycle} awaiting approval was rejected"
         return self._reply(response, True, text)
 
@@ -321,7 +350,7 @@ class Tuner(LifecycleNode):
         if self.state is not CycleState.AWAITING_APPROVAL:
             return self._reply(response, False, "no command awaits approval")
         decision, message = self._take_pending()
-        self._send(decision, message + "; approved", TunerStatus.EVENT_APPROVED)
+        self._send(decision, message + "; approved", Event.APPROVED)
         self._next_queued()
         return self._reply(response, True, f"command for cycle {decision.cycle} sent: "
                                            f"{format_impedance(decision.command)}")
@@ -330,8 +359,8 @@ class Tuner(LifecycleNode):
         if self.state is not CycleState.AWAITING_APPROVAL:
             return self._reply(response, False, "no command awaits approval")
         decision, _ = self._take_pending()
-        held = self.loop.reject(decision)
-        self._send(held, held.message, TunerStatus.EVENT_REJECTED)
+        held = self.cycles.reject(decision)
+        self._send(held, held.message, Event.REJECTED)
         self._next_queued()
         return self._reply(response, True, f"command for cycle {decision.cycle} rejected; holding the "
                                            "impedance")

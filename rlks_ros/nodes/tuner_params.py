@@ -12,17 +12,18 @@ from rlks_msgs.msg import TunerStatus
 
 from rlks_ros.contract import prescribed_impedance
 from rlks_ros.core.knowledge import load_knowledge
+from rlks_ros.modes import ModeSpec, Use, names, resolve
 from rlks_ros.rosutil import frange, irange, param
-from rlks_ros.safety import SafetyLimits
-from rlks_ros.tuning.learner import LEARNERS, MODEL_MODES, TunerConfig, mode_config
+from rlks_ros.tuning.learner import LEARNERS, TunerConfig, mode_config
 from rlks_ros.tuning.loop import Decision, LoopConfig
+from rlks_ros.tuning.safety import SafetyLimits
 from rlks_ros.tuning.task import TaskConfig
 
-__all__ = ["TunerNodeConfig", "NODE_MODES", "STATE_DIM", "ACTION_DIM", "status_msg", "format_impedance"]
+__all__ = ["TunerNodeConfig", "NODE_MODES", "status_msg", "format_impedance"]
 
-STATE_DIM, ACTION_DIM = 2, 3
-NODE_MODES = ("naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model")
-"""The modes the node runs (potential shaping needs V', which the knowledge server does not serve)."""
+NODE_MODES = tuple(names("node"))
+"""The modes the node runs (`rlks_ros.modes`; potential shaping needs V', which the knowledge server
+does not serve)."""
 
 
 @dataclass(frozen=True)
@@ -64,23 +65,42 @@ class TunerNodeConfig:
         "cycles with every phase in tolerance needed within the window for success",
         integer_range=irange(1, 1000)))
     autostart: bool = field(default=True, metadata=param(
-        "configure and activate the lifecycle node at start-up (false: a lifecycle manager does; "
-        "commands are sent only while active)"))
+        "rlks-tuner configures and activates the lifecycle node at start-up (false: a lifecycle "
+        "manager does; commands are sent only while active)"))
     prescribed_impedance: tuple[float, ...] = field(default=(), metadata=param(
         "prescribed impedance, 12 values phase-major [K, B, theta_e] x STF, STE, SWF, SWE; empty: "
         "the shipped calibration"))
 
+    @property
+    def spec(self) -> ModeSpec:
+        """The mode as it runs: alpha0 0 turns a knowledge-weighted mode into naive."""
+        spec = resolve(self.mode, "node").spec
+        return spec if self.alpha0 > 0 or not spec.has_learner else resolve("naive").spec
+
     def tuner_config(self) -> TunerConfig:
-        if self.mode not in NODE_MODES:
-            raise ValueError(f"parameter mode = {self.mode!r} is not allowed: one of {NODE_MODES}")
-        base = TunerConfig.preset(self.learner, schedule=self.schedule)
-        mode = self.mode if self.alpha0 > 0 or self.mode == "model" else "naive"
-        return mode_config(base, mode, self.alpha0)
+        return mode_config(TunerConfig.preset(self.learner, schedule=self.schedule), self.spec, self.alpha0)
 
     @property
     def uses_model(self) -> bool:
-        """The mode needs the coupled source model F_s."""
-        return self.mode in MODEL_MODES and (self.alpha0 > 0 or self.mode == "model")
+        """The mode needs the coupled source model F_s (it lives in the tuner)."""
+        return self.spec.coupled
+
+    @property
+    def queries_knowledge(self) -> bool:
+        """Each update asks the knowledge server for Q' (rlks)."""
+        return self.spec.query is not None
+
+    def check(self, knowledge_given: bool = False) -> None:
+        """ValueError naming the parameter when the settings cannot run: the mode, the success
+        rule, the prescribed impedance, a coupled-model mode without its knowledge."""
+        self.tuner_config()
+        if self.success_count > self.success_window:
+            raise ValueError(f"parameter success_count = {self.success_count} exceeds success_window = "
+                             f"{self.success_window}")
+        self.prescribed()
+        if self.uses_model and not (knowledge_given or self.knowledge_file):
+            raise ValueError(f"mode {self.mode} needs the coupled source model F_s: set the "
+                             "parameter knowledge_file (or use mode rlks or naive)")
 
     def coupled_knowledge(self, knowledge: Any = None) -> Any:
         """The coupled source knowledge of the model modes (``knowledge`` given in process, else
@@ -94,9 +114,10 @@ class TunerNodeConfig:
 
     def describe(self) -> str:
         """One line for the log: the mode, seed, timeout, safety limits."""
-        mode = ("naive (alpha0 0)" if self.alpha0 <= 0 and self.mode != "model" else
-                f"RL-KS alpha0 {self.alpha0}" if self.mode == "rlks" else
-                self.mode + (f" alpha0 {self.alpha0}" if self.mode.startswith("ks") else ""))
+        spec = self.spec
+        mode = ("naive (alpha0 0)" if self.alpha0 <= 0 and spec.has_learner else
+                f"RL-KS alpha0 {self.alpha0}" if spec.use is Use.SHAPING else
+                spec.name + (f" alpha0 {self.alpha0}" if spec.coupled and spec.has_learner else ""))
         return (f"{mode}, seed {self.seed}, knowledge timeout {self.knowledge_timeout} s, safety "
                 f"+-{self.safety_band:.0%} / {self.max_step:.0%} per cycle"
                 + (", step mode" if self.step_mode else ""))

@@ -37,24 +37,18 @@ from rlks_ros.contract import N_PHASES
 from rlks_ros.core.dhdp import DHDP, DHDPConfig
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.shaping import AlphaSchedule, make_schedule, potential_shaped_cost, shaped_cost
+from rlks_ros.modes import ModeSpec, Use, resolve
 
+from .interface import Query, UpdateResult
 from .model import check_coupled, gauss_newton, tolerance_weights
 from .task import RESTARTS, TaskConfig, adjust_impedance, stage_cost
 
-__all__ = ["TunerConfig", "ImpedanceTuner", "LEARNERS", "Query"]
+__all__ = ["TunerConfig", "ImpedanceTuner", "LEARNERS", "Query", "mode_config"]
 
 LEARNERS = ("fixed", "paper")
 """Named learner settings (`TunerConfig.preset`)."""
 KNOWLEDGE_USES = ("shaping", "init", "guided", "init+guided", "model")
-"""How knowledge reaches the learner (`TunerConfig.knowledge_use`)."""
-MODES = ("naive", "rlks", "pbrs", "ks-init", "ks-guided", "ks-init+guided", "model")
-"""The tuner's modes: no knowledge; the paper's shaping (rlks) and potential shaping (pbrs) with the
-per-phase F_s; knowledge from the coupled F_s into the learner (ks-*); the model-based baseline."""
-MODEL_MODES = ("ks-init", "ks-guided", "ks-init+guided", "model")
-"""Modes that use the coupled source model F_s."""
-PRODUCT_MODE = "ks-init"
-"""The default of `rlks session` (`make run`): the mode that did best on the source subject and the
-validation weight (`rlks experiment ablation --modes`, README), never chosen on reported targets."""
+"""How knowledge reaches the learner (`TunerConfig.knowledge_use`; a mode sets it: `mode_config`)."""
 
 
 def _paper_dhdp() -> DHDPConfig:
@@ -208,12 +202,9 @@ def _schedule_kwargs(name: str, param: float | None) -> dict[str, float]:
     return {key: int(param) if key == "horizon" else float(param)}
 
 
-Query = tuple[np.ndarray, np.ndarray, np.ndarray]
-"""(states (8, 2), actions (8, 3), phases (8,)): the knowledge values an update needs."""
-
-
 class ImpedanceTuner:
-    """Four dHDP agents, one per phase, with optional RL-KS knowledge (module docstring).
+    """Four dHDP agents, one per phase, with optional RL-KS knowledge (module docstring); a
+    `interface.Learner`.
 
     ``uses_knowledge``: whether updates ask for knowledge values (alpha0 set and a knowledge
     source present, local or answered by a server).
@@ -253,7 +244,7 @@ class ImpedanceTuner:
         self._f: np.ndarray | None = None  # step factor of u_k per phase (1 = the full step)
         self._s_next: np.ndarray | None = None
         self._u_pre: np.ndarray | None = None
-        self.last: dict[str, Any] = {}
+        self.result: UpdateResult | None = None
 
     # ------------------------------------------------------------------ pieces
     @property
@@ -399,10 +390,8 @@ class ImpedanceTuner:
         u_next = self.agent.update(self._s, self._u, learn_cost / c.value_scale, self._s_next, terminal,
                                    self._u_pre, shaping=(np.asarray(shaped) - cost) / c.value_scale,
                                    alpha=alpha, guide=guide, actor_target=actor_target)
-        self.last = {"cost": cost, "shaped_cost": np.asarray(shaped, dtype=float), "alpha": alpha,
-                     "knowledge_used": (knowledge_values is not None or guide is not None) and alpha > 0.0,
-                     "critic_cycles": self.agent.info.critic_cycles,
-                     "q": self.agent.info.q * c.value_scale}
+        self.result = UpdateResult(cost, np.asarray(shaped, dtype=float), alpha,
+                                   (knowledge_values is not None or guide is not None) and alpha > 0.0)
         s_next = self._s_next
         self._u_pre = self._s_next = None
         if failed:
@@ -485,20 +474,26 @@ class _ModelGuide:
         return self._H, h
 
 
-def mode_config(base: TunerConfig, mode: str, alpha0: float | None = 0.8) -> TunerConfig:
-    """The learner settings of a mode on top of ``base`` (the experiment, the session and the node
-    all take them from here). ``model`` has no learner: the loop builds `tuning.model.ModelTuner`."""
-    if mode not in MODES:
-        raise ValueError(f"mode = {mode!r} is not allowed: one of {MODES}")
-    if mode == "model":
+_KNOWLEDGE_USE = {Use.SHAPING: "shaping", Use.POTENTIAL: "shaping", Use.POLICY_INIT: "init",
+                  Use.GUIDED: "guided", Use.INIT_GUIDED: "init+guided", Use.CONTROL: "model"}
+
+
+def mode_config(base: TunerConfig, mode: str | ModeSpec, alpha0: float | None = 0.8) -> TunerConfig:
+    """The learner settings of a mode (`rlks_ros.modes`) on top of ``base`` (the experiment, the
+    session and the node all take them from here). ``model`` has no learner: the loop builds
+    `tuning.model.ModelTuner`; the modes without a knowledge weight (naive, pretrained, qinit)
+    get alpha0 None."""
+    spec = mode if isinstance(mode, ModeSpec) else resolve(mode, "prosthesis").spec
+    use = spec.use
+    if use is Use.CONTROL:
         return replace(base, alpha0=None, knowledge_use="model")
-    if mode == "naive":
+    if use in (Use.NONE, Use.PRETRAIN, Use.VALUE_INIT):
         return replace(base, alpha0=None)
-    if mode == "rlks":
-        return replace(base, alpha0=alpha0, shaping=mode, knowledge_use="shaping")
-    if mode == "pbrs":  # policy-invariant: a constant weight 1, no decay (``alpha0`` is not used)
-        return replace(base, alpha0=1.0, schedule="constant", schedule_param=None, shaping=mode,
+    if use is Use.SHAPING:
+        return replace(base, alpha0=alpha0, shaping="rlks", knowledge_use="shaping")
+    if use is Use.POTENTIAL:  # policy-invariant: a constant weight 1, no decay (``alpha0`` is not used)
+        return replace(base, alpha0=1.0, schedule="constant", schedule_param=None, shaping="pbrs",
                        knowledge_use="shaping")
-    use = mode.removeprefix("ks-")
     dh = replace(base.dhdp, state_dim=2 * N_PHASES, state_scale=(1.0,) * (2 * N_PHASES))
-    return replace(base, alpha0=alpha0, knowledge_use=use, full_state=True, impedance_state=False, dhdp=dh)
+    return replace(base, alpha0=alpha0, knowledge_use=_KNOWLEDGE_USE[use], full_state=True,
+                   impedance_state=False, dhdp=dh)

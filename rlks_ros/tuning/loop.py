@@ -15,7 +15,7 @@ Per gait cycle (``observe`` then ``finish``, or ``handle`` with local knowledge)
   the impedance of the last cycle that did not fail, or the initial impedance for the paper's
   learner), in rate-limited steps if the safety envelope requires, and starts a new trial on the
   features of the first cycle run there;
-- every proposal passes the safety envelope (:mod:`rlks_ros.safety`) before it becomes the command;
+- every proposal passes the safety envelope (:mod:`rlks_ros.tuning.safety`) before it becomes the command;
 - with ``LoopConfig.guard`` and a coupled source model, a negative-transfer guard
   (`core.guard.NegativeTransferGuard`) compares each cycle's errors with what F_s predicted from
   the previous cycle's errors and the step actually applied (`core.guard.unexplained_share`: the
@@ -33,12 +33,13 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from enum import Enum
+from enum import Enum, StrEnum
 from typing import Any
 
 import numpy as np
 
 from rlks_ros.contract import N_PHASES, PHASE_NAMES, FeatureSpec, validate_impedance
+from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.guard import (
     MODEL_ALLOWANCE,
     MODEL_CAP,
@@ -47,13 +48,15 @@ from rlks_ros.core.guard import (
     unexplained_share,
 )
 from rlks_ros.core.knowledge import KnowledgeSource, values_by_agent
-from rlks_ros.safety import SafetyEnvelope, SafetyLimits
+from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
 
-from .learner import ImpedanceTuner, Query, TunerConfig, knowledge_weights
+from .interface import Learner, Query
+from .learner import ImpedanceTuner, TunerConfig, knowledge_weights
 from .model import ModelTuner, ModelTunerConfig
 from .task import Assessment, SuccessWindow, TaskConfig, assess, restart_impedance
 
-__all__ = ["LoopConfig", "FeatureSample", "features_from_msg", "Step", "Decision", "Mode",
+__all__ = ["LoopConfig", "FeatureSample", "features_from_msg", "Step", "Decision", "Mode", "StepKind",
+           "DecisionKind",
            "TuningLoop", "TuningOutcome", "run_tuning", "answer_query", "MAX_DURATION_S"]
 
 MAX_DURATION_S = 2.0
@@ -155,6 +158,31 @@ def _checked_errors(sample: FeatureSample) -> np.ndarray:
     return e
 
 
+class StepKind(StrEnum):
+    """What a gait cycle is to the loop (`Step.kind`)."""
+
+    START = "start"
+    """The first cycle of a trial."""
+    UPDATE = "update"
+    """A learning update."""
+    RETURN = "return"
+    """A cycle while steering back to the restart impedance."""
+
+
+class DecisionKind(StrEnum):
+    """What the loop decided for a cycle (`Decision.kind`)."""
+
+    START = "start"
+    UPDATE = "update"
+    FAIL = "fail"
+    """The update of a failed cycle: the trial ends, steering back begins."""
+    RETURN = "return"
+    HOLD = "hold"
+    """Paused: the command stays."""
+    REJECT = "reject"
+    """The operator rejected the command."""
+
+
 class Mode(Enum):
     """The loop's state."""
 
@@ -166,13 +194,16 @@ class Mode(Enum):
     """Steering back to the restart impedance after a failure or a reset."""
 
 
+_STEP_IN = {Mode.IDLE: StepKind.START, Mode.RUNNING: StepKind.UPDATE, Mode.RETURNING: StepKind.RETURN}
+"""The kind of the next cycle in each state of the loop."""
+
+
 @dataclass
 class Step:
     """A gait cycle being handled: what to ask for knowledge (``query``), if anything."""
 
     sample: FeatureSample
-    kind: str
-    """'start' (trial start), 'update' (learning update), 'return' (steering back)."""
+    kind: StepKind
     assessment: Assessment
     success: bool
     query: Query | None = None
@@ -192,8 +223,7 @@ class Decision:
     cycle: int
     command: np.ndarray
     clipped: np.ndarray
-    kind: str
-    """start, update, fail (the update of a failed cycle), return, hold (paused), reject."""
+    kind: DecisionKind
     trial: int
     iteration: int
     alpha: float
@@ -219,7 +249,8 @@ class TuningLoop:
     """The cycle logic (module docstring)."""
 
     def __init__(self, prescribed: np.ndarray, config: LoopConfig | None = None, *,
-                 uses_knowledge: bool = False, tuner: Any = None, model: Any = None) -> None:
+                 uses_knowledge: bool = False, tuner: Learner | None = None,
+                 model: LinearDynamics | None = None) -> None:
         """``uses_knowledge``: updates ask for knowledge values (when the learner has an alpha0);
         ``tuner``: start from this learner (e.g. pretrained) instead of a fresh one; ``model``: the
         coupled source model F_s for the modes that use it (ks-*, model)."""
@@ -239,7 +270,7 @@ class TuningLoop:
         self._guard_weights: np.ndarray | None = None
         self._new_tuner(tuner)
 
-    def _new_tuner(self, tuner: Any = None) -> None:
+    def _new_tuner(self, tuner: Learner | None = None) -> None:
         learner = self.config.learner
         if tuner is not None:
             self.tuner = tuner
@@ -274,7 +305,7 @@ class TuningLoop:
         """Feed the guard with this cycle's prediction error; on a trip, switch to the fallback
         learner (a new trial from where the device is) and return a note."""
         prev, self._guard_prev = self._guard_prev, None
-        if self.guard is None or self.guard.tripped or prev is None or step.kind != "update":
+        if self.guard is None or self.guard.tripped or prev is None or step.kind is not StepKind.UPDATE:
             return None
         x, before, after = prev
         width = self.task.action_scale * np.abs(self.prescribed)
@@ -331,9 +362,9 @@ class TuningLoop:
             raise RuntimeError("TuningLoop.set_initial() was not called")
         a = assess(_checked_errors(sample), sample.fell, sample.reason, self.spec)
         success = self.window.add(a)
-        kind = {Mode.IDLE: "start", Mode.RUNNING: "update", Mode.RETURNING: "return"}[self.mode]
+        kind = _STEP_IN[self.mode]
         step = Step(sample, kind, a, success)
-        if kind == "update":
+        if kind is StepKind.UPDATE:
             step.query = self.tuner.query(a.x, self.current, a.in_tolerance)
             step.query_kind = self.tuner.query_kind
         return step
@@ -361,49 +392,51 @@ class TuningLoop:
         if note is not None:
             notes.append(note)
             self.trial += 1
-            step = dataclasses.replace(step, kind="start")
+            step = dataclasses.replace(step, kind=StepKind.START)
         alpha, used = 0.0, False
         zero_u = np.zeros((N_PHASES, 3))
         cost = self.tuner.stage_cost(a.x, zero_u)
         failure = f"failure ({a.reason or 'failure bound'})"
-        if step.kind == "start" and a.failed and not self.safety.reached(self.current, self.initial):
+        if step.kind is StepKind.START and a.failed and not self.safety.reached(self.current, self.initial):
             # the restart impedance failed again (the walker changed): fall back to the initial one
             self.last_safe = None
             self.trial += 1
-            kind = "fail"
+            kind = DecisionKind.FAIL
             result = self._begin_return(notes, failure + " at the trial's start")
-        elif step.kind == "start":
+        elif step.kind is StepKind.START:
             u = self.tuner.start(a.x, self.current, a.in_tolerance)
             result = self.safety.apply(self.current, self.tuner.adjust(self.current, u, a.in_tolerance))
             self.mode = Mode.RUNNING
-            kind = "start"
+            kind = DecisionKind.START
             notes.insert(0, f"trial {self.trial} starts")
-        elif step.kind == "update":
+        elif step.kind is StepKind.UPDATE:
             if values is not None:
                 values = np.asarray(values, dtype=np.float64).reshape(-1)
                 if values.size != 2 * N_PHASES or not np.all(np.isfinite(values)):
                     notes.append(f"knowledge answer rejected ({values.size} values or non-finite)")
                     values = None
             u = self.tuner.complete(a.x, a.failed, values, a.failed_phases, a.in_tolerance, self.current)
-            last = self.tuner.last
-            cost, alpha, used = np.asarray(last["cost"]), float(last["alpha"]), bool(last["knowledge_used"])
+            r = self.tuner.result
+            cost, alpha, used = np.asarray(r.cost), float(r.alpha), bool(r.knowledge_used)
             if a.failed:
                 self.trial += 1
-                kind = "fail"
+                kind = DecisionKind.FAIL
                 result = self._begin_return(notes, failure)
             else:
-                kind = "update"
+                kind = DecisionKind.UPDATE
                 result = self.safety.apply(self.current, self.tuner.adjust(self.current, u, a.in_tolerance))
         else:  # return
             result = self.safety.step_toward(self.current, self.target)
-            kind = "return"
+            kind = DecisionKind.RETURN
             notes.insert(0, "returning to the restart impedance")
-        if not a.failed and step.kind != "return":
+        if not a.failed and step.kind is not StepKind.RETURN:
             self.last_safe = self.current.copy()
-        if kind in ("start", "update") and self.guard is not None and not self.guard.tripped:
+        watching = self.guard is not None and not self.guard.tripped
+        if kind in (DecisionKind.START, DecisionKind.UPDATE) and watching:
             self._guard_prev = (np.asarray(a.x, dtype=np.float64).reshape(-1).copy(), self.current.copy(),
                                 result.command.copy())
-        if kind in ("fail", "return") and self.safety.reached(result.command, self.target):
+        returning = kind in (DecisionKind.FAIL, DecisionKind.RETURN)
+        if returning and self.safety.reached(result.command, self.target):
             self.mode = Mode.IDLE
             notes.append("restart impedance reached: next cycle starts a trial")
         if not result.ok or result.reason:
@@ -418,18 +451,18 @@ class TuningLoop:
         a = assess(_checked_errors(sample), sample.fell, sample.reason, self.spec)
         success = self.window.add(a)
         cost = self.tuner.stage_cost(a.x, np.zeros((N_PHASES, 3)))
-        return Decision(sample.cycle, self.current.copy(), np.zeros((N_PHASES, 3), dtype=bool), "hold",
-                        self.trial, self.tuner.iteration, 0.0, False, cost, a.in_tolerance, success,
-                        a.failed, note, self.current.copy(), self.mode)
+        return Decision(sample.cycle, self.current.copy(), np.zeros((N_PHASES, 3), dtype=bool),
+                        DecisionKind.HOLD, self.trial, self.tuner.iteration, 0.0, False, cost,
+                        a.in_tolerance, success, a.failed, note, self.current.copy(), self.mode)
 
     def reject(self, decision: Decision) -> Decision:
         """The operator rejected ``decision``: the device stays at the impedance before it. A
         rejected trial start or update re-synchronises the agents at the next cycle (a new trial
         segment, no failure counted); a rejected return step is tried again next cycle."""
         self.current = decision.prev_current.copy()
-        self.mode = Mode.RETURNING if decision.kind in ("fail", "return") else Mode.IDLE
+        self.mode = Mode.RETURNING if decision.kind in (DecisionKind.FAIL, DecisionKind.RETURN) else Mode.IDLE
         return dataclasses.replace(decision, command=self.current.copy(),
-                                   clipped=np.zeros((N_PHASES, 3), dtype=bool), kind="reject",
+                                   clipped=np.zeros((N_PHASES, 3), dtype=bool), kind=DecisionKind.REJECT,
                                    message=f"[rejected] command for cycle {decision.cycle}; holding")
 
 

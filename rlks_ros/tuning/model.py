@@ -4,7 +4,7 @@ Knowledge (eqs. 21-22 on the whole task): one least-squares F_s for all four pha
 
     x_{k+1} = F_s(x_k, u_k) = x_k + J u_k,     x in R^8 (4 phases x 2 errors), u in R^12,
 
-fitted on the source subject's cycles under random adjustments (`rlks_ros.prosthesis_knowledge`).
+fitted on the source subject's cycles under random adjustments (`rlks_ros.knowledge.prosthesis`).
 The state coefficient is held at the identity (`LinearDynamics.fit(incremental=True)`): the plant is
 static, so the next errors depend on the state only through where the adjustments have taken the
 impedance. Unlike the paper's per-phase F_s, J has the cross terms: a stance parameter moves a swing
@@ -30,6 +30,7 @@ from scipy.optimize import lsq_linear
 from rlks_ros.contract import N_PHASES, FeatureSpec
 from rlks_ros.core.dynamics import LinearDynamics
 
+from .interface import UpdateResult
 from .task import RESTARTS, TaskConfig, adjust_impedance, stage_cost
 
 __all__ = ["STATE_DIM", "ACTION_DIM", "tolerance_weights", "gauss_newton", "ModelTunerConfig",
@@ -95,9 +96,9 @@ class ModelTunerConfig:
 
 
 class ModelTuner:
-    """Mode ``model``: Gauss-Newton on the coupled source model every cycle, no learning."""
+    """Mode ``model``: Gauss-Newton on the coupled source model every cycle, no learning; a
+    `interface.Learner`."""
 
-    mode = "model"
     uses_knowledge = False
     query_kind = "value"
 
@@ -116,7 +117,7 @@ class ModelTuner:
         self.damping = self.config.damping
         self.bounds = None if bounds is None else (np.asarray(bounds[0], dtype=np.float64),
                                                    np.asarray(bounds[1], dtype=np.float64))
-        self.last: dict[str, Any] = {}
+        self.result: UpdateResult | None = None
 
     @property
     def restart(self) -> str:
@@ -166,7 +167,7 @@ class ModelTuner:
                  impedance: np.ndarray | None = None) -> np.ndarray:
         self._steps += 1
         cost = self.stage_cost(x_next, self._u_last)
-        self.last = {"cost": cost, "shaped_cost": cost, "alpha": 0.0, "knowledge_used": False}
+        self.result = UpdateResult(cost, cost, 0.0, False)
         f = self.config.failure_damping
         self.damping = self.damping * f if failed else max(self.config.damping, self.damping / f)
         if failed:

@@ -1,6 +1,6 @@
 """The impedance-tuning task's rules, each defined once.
 
-The Gymnasium environment (`sim_nodes/ProsthesisTuning-v0`), the tuning loop that the experiment,
+The Gymnasium environment (`rlks_ros/ProsthesisTuning-v0`), the tuning loop that the experiment,
 the session, ``rlks replay --retune`` and the tuner node drive, and the reports all take these
 rules from here:
 
@@ -15,7 +15,7 @@ rules from here:
 - **impedance step**: p' = p + u x action_scale x |prescribed|, u in [-1, 1]^3 per phase;
 - **restart** after a failure: back to the impedance of the last cycle that did not fail
   (``last_safe``), or to the trial's initial impedance (``trial_start``, the lab's rule);
-- **safety envelope**: :mod:`rlks_ros.safety` (bounds and a rate limit on every command).
+- **safety envelope**: :mod:`rlks_ros.tuning.safety` (bounds and a rate limit on every command).
 """
 
 from __future__ import annotations

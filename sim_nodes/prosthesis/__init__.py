@@ -1,12 +1,11 @@
-"""PyBullet knee-prosthesis gait simulator and the impedance-tuning environment.
+"""PyBullet knee-prosthesis gait simulator: the plant of the impedance-tuning task.
 
 - `walker.ProsthesisWalker`: planar human-prosthesis walker with a load-bearing prosthetic
   knee and event-driven gait timing; `run_cycle(impedance)`. Design and measurements:
   README.md in this folder.
 - `controller`: the finite-state impedance controller's phase machine.
-- `features.FeatureSpec`: targets, tolerances, failure bounds.
-- `prescribed.load_prescribed`: the calibrated prescribed impedance (data/*.json).
-- `env.ProsthesisTuningEnv`: Gymnasium `sim_nodes/ProsthesisTuning-v0`.
+- `features.phase_features`: a cycle's peak angles and phase durations from its samples.
+- `plant.GaitPlant`: the walker as a tuning plant (one gait cycle per impedance).
 - `sensitivity.sensitivity_report`, `sensitivity.initial_tolerance_fraction`,
   `sensitivity.benchmark_speed`.
 - `calibrate.calibrate_impedance`: the offline calibration (also at other body weights).

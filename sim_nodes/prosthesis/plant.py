@@ -1,15 +1,16 @@
-"""The simulated subject as a tuning plant: one gait cycle per impedance, checked features out.
+"""The simulated subject as a tuning plant: one gait cycle per impedance, its features out.
 
 `GaitPlant` wraps the walker with what every user of it needs, defined once: the gait node
-(the ROS plant), the tuning environment and the experiments all run cycles through it.
+(the ROS plant), the tuning environment and the experiments all run cycles through it. It reports
+what the walker did; judging the cycle (failure bounds, tolerance) is the task's
+(`rlks_ros.tuning.task.assess`), as for a real device.
 
 - ``run(impedance)`` runs one gait cycle (prosthetic heel strike to the next) and returns a
-  `PlantCycle`: features, errors against the contract's targets, whether the cycle failed and why
-  (`rlks_ros.tuning.task.assess`: a walker failure, or an error past a failure bound);
-- a walker failure (fall, buckle, timeout, missing phase, simulator error) rebuilds the walker
-  before the next cycle, warmed up with the next impedance: the subject keeps walking. A cycle
-  that only crossed a failure bound keeps the walker as it is;
-- non-finite features never leave it: they become 0 and the cycle a failure.
+  `PlantCycle`: features, errors against the contract's targets, and whether the walker failed and
+  why (fall, buckle, timeout, missing phase, simulator error);
+- a walker failure rebuilds the walker before the next cycle, warmed up with the next impedance:
+  the subject keeps walking;
+- non-finite features never leave it: they become 0 and the cycle a walker failure.
 """
 
 from __future__ import annotations
@@ -21,7 +22,6 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rlks_ros.contract import FeatureSpec, validate_impedance
-from rlks_ros.tuning.task import assess
 from sim_nodes.prosthesis.walker import ProsthesisWalker, WalkerConfig
 
 __all__ = ["GaitPlant", "PlantCycle"]
@@ -40,11 +40,10 @@ class PlantCycle:
     errors: NDArray[np.float64]
     """(4, 2) features - targets."""
     fell: bool
-    """The cycle failed: the walker failed or an error crossed its failure bound."""
-    walker_failed: bool
-    """The walker itself failed (it is rebuilt before the next cycle)."""
+    """The walker failed (fall, buckle, timeout, missing phase, ...); it is rebuilt before the next
+    cycle. An error past a failure bound is not a walker failure (`rlks_ros.tuning.task.assess`)."""
     reason: str
-    """Why it failed ('' when it did not)."""
+    """Why the walker failed ('' when it did not)."""
     duration_s: float
     """Simulated duration of the cycle, s (0 after a simulator error)."""
     cpu_s: float
@@ -93,11 +92,9 @@ class GaitPlant:
         if walker_failed:
             self._needs_reset = True
             self.falls += 1
-        errors = features - self.spec.targets
-        a = assess(errors, walker_failed, reason, self.spec)
         self.cycle += 1
-        return PlantCycle(self.cycle, imp, features, errors, a.failed, walker_failed, a.reason,
-                          duration, time.process_time() - cpu0)
+        return PlantCycle(self.cycle, imp, features, features - self.spec.targets, walker_failed,
+                          reason if walker_failed else "", duration, time.process_time() - cpu0)
 
     def close(self) -> None:
         self._walker.close()

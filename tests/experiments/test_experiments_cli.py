@@ -12,7 +12,7 @@ import pytest
 
 from rlks_ros.experiments.common import load_results
 
-RLKS = [sys.executable, "-m", "rlks_ros.cli"]
+RLKS = [sys.executable, "-m", "rlks_ros.app.cli"]
 
 
 def rlks(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
@@ -92,7 +92,7 @@ def test_bench_cartpole_writes_its_numbers(tmp_path: Path) -> None:
     assert p.returncode == 0, p.stderr
     res = json.loads((out / "bench_cartpole.json").read_text())
     assert res["targets"] == [0.5]
-    from rlks_ros.experiments.bench import STEP_MODES
+    from rlks_ros.app.bench import STEP_MODES
 
     assert set(res["agent_step_us"]) == set(STEP_MODES) and min(res["agent_step_us"].values()) > 0
     entry = res["per_target"][0]

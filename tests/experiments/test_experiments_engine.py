@@ -62,7 +62,7 @@ def test_local_and_ray_give_the_same_records(tmp_path):
     outs = {}
     for backend in ("local", "ray"):
         out = tmp_path / backend
-        cmd = [sys.executable, "-m", "rlks_ros.cli", *common, "--backend", backend, "--out", str(out)]
+        cmd = [sys.executable, "-m", "rlks_ros.app.cli", *common, "--backend", backend, "--out", str(out)]
         subprocess.run(cmd, check=True, capture_output=True, timeout=300)
         outs[backend] = load_results(out)
         assert not (out / "records.jsonl").exists()  # finished: nothing left to resume
@@ -88,7 +88,7 @@ def test_sigterm_stops_a_sweep_and_its_workers_at_once(tmp_path):
     """SIGTERM to a running sweep: it exits 0 within seconds, its worker processes are gone, the
     queued runs are not run, and the finished ones are in the record store for --resume."""
     out = tmp_path / "sweep"
-    cmd = [sys.executable, "-m", "rlks_ros.cli", "experiment", "prosthesis", "--runs", "3", "--jobs", "2",
+    cmd = [sys.executable, "-m", "rlks_ros.app.cli", "experiment", "prosthesis", "--runs", "3", "--jobs", "2",
            "--methods", "naive,pretrained", "--no-trajectories", "--out", str(out)]
     p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     store = out / "records.jsonl"

@@ -86,7 +86,7 @@ def test_pretrained_runs_reproduce_from_one_pretraining() -> None:
 
 
 def test_source_samples_are_handed_out_as_copies() -> None:
-    from rlks_ros.prosthesis_knowledge import collect_source_samples
+    from rlks_ros.tasks.prosthesis import collect_source_samples
 
     X, U, Xn = collect_source_samples(0.10, 3, 5)
     X[:] = np.nan

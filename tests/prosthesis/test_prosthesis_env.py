@@ -1,4 +1,4 @@
-"""The Gymnasium tuning environment sim_nodes/ProsthesisTuning-v0."""
+"""The Gymnasium tuning environment rlks_ros/ProsthesisTuning-v0."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import sim_nodes  # noqa: F401  (registers the environments)
+import rlks_ros.tasks  # noqa: F401  (registers the environment)
 from rlks_ros.contract import FeatureSpec
-from sim_nodes.prosthesis.env import (
+from rlks_ros.tasks.prosthesis import (
     ProsthesisTuningEnv,
     TuningEnvConfig,
     errors_to_observation,
@@ -25,7 +25,7 @@ def env():
 
 
 def test_check_env():
-    e = gym.make("sim_nodes/ProsthesisTuning-v0", max_cycles=3)
+    e = gym.make("rlks_ros/ProsthesisTuning-v0", max_cycles=3)
     check_env(e.unwrapped, skip_render_check=True)
     e.close()
 

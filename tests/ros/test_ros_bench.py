@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rlks_ros.bench_ros import measure_latency
+from rlks_ros.app.bench_ros import measure_latency
 
 
 @pytest.mark.parametrize("learner, alpha0", [("paper", 0.8), ("paper", 0.0)])

@@ -11,15 +11,15 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from test_ros_helpers import PRESCRIBED, StubPlant, features
 
+from rlks_ros.app.session import SessionConfig
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
-from rlks_ros.rosutil import set_discovery
-from rlks_ros.session import SessionConfig
+from rlks_ros.rosutil import set_discovery, start_lifecycle
 
 
 def test_a_publisher_on_another_domain_reaches_no_tuner(ros_context, executor, spin):
     from conftest import DOMAIN_ID
 
-    tuner = Tuner(TunerNodeConfig(alpha0=0.0), context=ros_context)
+    tuner = start_lifecycle(Tuner(TunerNodeConfig(alpha0=0.0), context=ros_context))
     executor.add_node(tuner)
     other = Context()
     rclpy.init(context=other, domain_id=(DOMAIN_ID + 50) % 100 + 100)

@@ -12,7 +12,16 @@ from rclpy.parameter import Parameter
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 from test_ros_helpers import wait
 
-from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, LATCHED_SUB_QOS, STATUS, STREAM_QOS, fill_impedance
+from rlks_ros.rosutil import (
+    APPLIED,
+    COMMAND,
+    FEATURES,
+    LATCHED_SUB_QOS,
+    STATUS,
+    STREAM_QOS,
+    fill_impedance,
+    start_lifecycle,
+)
 from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
 
@@ -37,7 +46,8 @@ class Listener:
 
 
 def test_first_cycle_then_one_cycle_per_command(ros_context, executor, spin):
-    gait = GaitSim(GaitSimConfig(body_weight=0.09, seed=4, init_noise=0.2), context=ros_context)
+    gait = start_lifecycle(GaitSim(GaitSimConfig(body_weight=0.09, seed=4, init_noise=0.2),
+                                   context=ros_context))
     lis = Listener(ros_context)
     executor.add_node(gait)
     executor.add_node(lis.node)
@@ -67,7 +77,7 @@ def test_first_cycle_then_one_cycle_per_command(ros_context, executor, spin):
 def test_first_cycle_waits_for_the_tuner_and_the_recorder(ros_context, executor, spin):
     """No cycle until a tuner (features subscriber, command publisher) and a recorder (another
     command subscriber, a status subscriber) are there; with a short timeout it starts anyway."""
-    gait = GaitSim(GaitSimConfig(wait_for_recorder=True), context=ros_context)
+    gait = start_lifecycle(GaitSim(GaitSimConfig(wait_for_recorder=True), context=ros_context))
     executor.add_node(gait)
     wait(spin, 0.5)
     assert gait.cycle == -1 and len(gait.missing()) == 4, gait.missing()
@@ -83,14 +93,14 @@ def test_first_cycle_waits_for_the_tuner_and_the_recorder(ros_context, executor,
     assert spin(lambda: lis.features, timeout=5.0)
     assert gait.missing() == [] and lis.features[0].cycle == 0
 
-    late = GaitSim(GaitSimConfig(wait_for_recorder=True, wait_timeout=0.3), context=ros_context,
-                   namespace="/nobody")
+    late = start_lifecycle(GaitSim(GaitSimConfig(wait_for_recorder=True, wait_timeout=0.3),
+                                   context=ros_context, namespace="/nobody"))
     executor.add_node(late)
     assert spin(lambda: late.cycle == 0, timeout=5.0)  # started without them after 0.3 s
 
 
 def test_real_time_factor_paces_the_cycles(ros_context, executor, spin):
-    gait = GaitSim(GaitSimConfig(real_time_factor=5.0), context=ros_context)
+    gait = start_lifecycle(GaitSim(GaitSimConfig(real_time_factor=5.0), context=ros_context))
     lis = Listener(ros_context)
     executor.add_node(gait)
     executor.add_node(lis.node)
@@ -114,3 +124,22 @@ def test_parameter_ranges(ros_context):
         assert g.cycle == -1
     finally:
         g.destroy_node()
+
+
+def test_the_gait_sim_lifecycle_walks_again_after_cleanup(ros_context, executor, spin):
+    """configure -> activate (cycle 0) -> deactivate -> cleanup (no plant, no topics) -> configure ->
+    activate: a fresh plant publishes cycle 0 again."""
+    gait = GaitSim(GaitSimConfig(autostart=False), context=ros_context)
+    lis = Listener(ros_context)
+    executor.add_node(gait)
+    executor.add_node(lis.node)
+    assert gait.plant is None and gait.count_publishers(gait.resolve_topic_name(FEATURES)) == 0
+    start_lifecycle(gait)
+    assert spin(lambda: lis.features, timeout=5.0) and lis.features[0].cycle == 0
+    gait.trigger_deactivate()
+    gait.trigger_cleanup()
+    assert gait.plant is None
+    wait(spin, 0.3)
+    assert gait.count_publishers(gait.resolve_topic_name(FEATURES)) == 0
+    start_lifecycle(gait)
+    assert spin(lambda: len(lis.features) == 2, timeout=5.0) and lis.features[1].cycle == 0

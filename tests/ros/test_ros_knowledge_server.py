@@ -13,7 +13,7 @@ from test_ros_helpers import PRESCRIBED, synthetic_knowledge
 from rlks_ros.bag import McapBagWriter
 from rlks_ros.contract import FeatureSpec
 from rlks_ros.core.knowledge import values_by_agent
-from rlks_ros.knowledge_sources import knowledge_from_bag
+from rlks_ros.knowledge.sources import knowledge_from_bag
 from rlks_ros.nodes.knowledge_server import KnowledgeServer, KnowledgeServerConfig
 from rlks_ros.rosutil import fill_impedance
 
@@ -107,9 +107,15 @@ def test_knowledge_fitted_from_a_recorded_session(tmp_path, ros_context):
                              context=ros_context)
     try:
         assert server.version == kn.fingerprint()
-        assert server.describe_parameter("source_body_weight").floating_point_range[0].from_value == 0.05
+        assert server.describe_parameter("knowledge_file").read_only
     finally:
         server.destroy_node()
+    empty = KnowledgeServer(context=ros_context)  # no file, no bag: serves nothing, and says why
+    try:
+        assert empty.knowledge is None and "knowledge_file" in empty._error
+        assert not hasattr(empty, "_build")  # it never simulates (no PyBullet in the server)
+    finally:
+        empty.destroy_node()
     short = tmp_path / "short.mcap"
     write_source_bag(short, n=5)
     with pytest.raises(ValueError, match="at least 7"):

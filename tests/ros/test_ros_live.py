@@ -16,7 +16,7 @@ from rlks_msgs.msg import GaitFeatures
 from websockets.asyncio.client import connect
 
 from rlks_ros import bag
-from rlks_ros.live import LAYOUT_PATH, LiveView
+from rlks_ros.app.live import LAYOUT_PATH, LiveView
 
 SAMPLE = Path(__file__).resolve().parents[2] / "bags" / "sample_session.mcap"
 

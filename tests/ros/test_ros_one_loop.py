@@ -9,11 +9,11 @@ import numpy as np
 from test_ros_helpers import domain_id, synthetic_knowledge
 
 from rlks_ros import bag
+from rlks_ros.app.session import SessionConfig, run_session
 from rlks_ros.contract import prescribed_impedance
 from rlks_ros.experiments.prosthesis import tune_subject
 from rlks_ros.nodes.tuner import TunerNodeConfig
 from rlks_ros.rosutil import impedance_from_msg
-from rlks_ros.session import SessionConfig, run_session
 from rlks_ros.tuning.loop import TuningLoop
 
 

@@ -18,7 +18,7 @@ from test_ros_helpers import domain_id, synthetic_knowledge
 
 import rlks_ros
 from rlks_ros import bag
-from rlks_ros.replay import read_metadata, retune
+from rlks_ros.app.replay import read_metadata, retune
 from rlks_ros.rosutil import STREAM_QOS
 
 BIN = Path(sys.executable).parent
@@ -98,9 +98,9 @@ def test_gait_sim_and_tuner_as_separate_processes_in_a_namespace(processes, ros_
 def test_a_killed_session_leaves_a_readable_bag(processes, tmp_path):
     kn = synthetic_knowledge(5).save(tmp_path / "k.npz")
     path = tmp_path / "killed.mcap"
-    p = processes([sys.executable, "-m", "rlks_ros.cli", "session", "--mode", "rlks", "--cycles", "100000",
-                   "--knowledge",
-                   str(kn), "--bag", str(path), "--quiet", "--no-stop-on-success"], "session")
+    p = processes([sys.executable, "-m", "rlks_ros.app.cli", "session", "--mode", "rlks", "--cycles",
+                   "100000", "--knowledge", str(kn), "--bag", str(path), "--quiet", "--no-stop-on-success"],
+                  "session")
     deadline = time.monotonic() + 40
     seen = 0
     while time.monotonic() < deadline and p.poll() is None:
@@ -145,7 +145,7 @@ def test_sigterm_during_start_up_never_aborts(tmp_path, rounds):
         "tuner": _command("rlks-tuner", "rlks_ros.nodes.tuner"),
         "gait_sim": _command("rlks-gait-sim", "sim_nodes.gait_node"),
         "knowledge_server": _command("rlks-knowledge-server", "rlks_ros.nodes.knowledge_server"),
-        "session": _command("rlks", "rlks_ros.cli") + [
+        "session": _command("rlks", "rlks_ros.app.cli") + [
             "session", "--cycles", "100000", "--no-stop-on-success", "--quiet"],
     }
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
@@ -185,14 +185,14 @@ def test_launch_runs_two_subjects_as_processes_and_stops_cleanly(processes, tmp_
     """`rlks launch` with two namespaces: eight processes, two readable bags, each tuner reaching
     success (the product's mode, ks-init, from a coupled-model file given in a params file); a
     launch stopped by SIGTERM exits 0 with its bag closed."""
-    from rlks_ros.prosthesis_knowledge import build_source_knowledge
+    from rlks_ros.app.knowledge import build_source_knowledge
 
     bags = tmp_path / "bags"
     model = build_source_knowledge(0.10, 50, 0, coupled=True).save(tmp_path / "coupled.npz")
     params = tmp_path / "tuners.yaml"
     params.write_text(f"/**/tuner:\n  ros__parameters:\n    mode: ks-init\n    knowledge_file: {model}\n")
-    p = processes([sys.executable, "-m", "rlks_ros.cli", "launch", "--namespace", "/s1", "--namespace", "/s2",
-                   "--cycles", "60", "--bag-dir", str(bags), "--params-file", str(params)], "launch")
+    p = processes([sys.executable, "-m", "rlks_ros.app.cli", "launch", "--namespace", "/s1", "--namespace",
+                   "/s2", "--cycles", "60", "--bag-dir", str(bags), "--params-file", str(params)], "launch")
     code = p.wait(timeout=180)
     log = (tmp_path / "launch.log").read_text()
     assert code == 0, log[-3000:]
@@ -208,7 +208,7 @@ def test_launch_runs_two_subjects_as_processes_and_stops_cleanly(processes, tmp_
         assert [c.cycle for c in commands] == list(range(60)), [c.cycle for c in commands][:5]
         assert [st.cycle for st in statuses] == list(range(60)), [st.cycle for st in statuses][:5]
         assert any(st.success for st in statuses), f"{s}: no success in 60 cycles"
-    p = processes([sys.executable, "-m", "rlks_ros.cli", "launch", "--namespace", "/s3",
+    p = processes([sys.executable, "-m", "rlks_ros.app.cli", "launch", "--namespace", "/s3",
                    "--bag-dir", str(bags)], "launch_term")
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (bags / "s3.mcap").exists():

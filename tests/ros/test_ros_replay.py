@@ -8,13 +8,13 @@ from rlks_msgs.msg import TunerStatus
 from test_ros_helpers import PRESCRIBED, StubPlant, features, synthetic_knowledge
 
 from rlks_ros import bag
+from rlks_ros.app.replay import retune
+from rlks_ros.app.session import SESSION_TOPICS, write_session_metadata
 from rlks_ros.contract import FeatureSpec
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.recorder import Recorder, RecorderConfig
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
-from rlks_ros.replay import retune
-from rlks_ros.rosutil import LATCHED_TOPICS
-from rlks_ros.session import SESSION_TOPICS, write_session_metadata
+from rlks_ros.rosutil import LATCHED_TOPICS, start_lifecycle
 
 
 def test_retune_reproduces_failures_returns_pause_and_reset(tmp_path, ros_context, executor, spin):
@@ -26,7 +26,7 @@ def test_retune_reproduces_failures_returns_pause_and_reset(tmp_path, ros_contex
                           prescribed_impedance=tuple(PRESCRIBED.reshape(-1)))
     write_session_metadata(recorder, cfg, kn)
     server = KnowledgeServer(knowledge=kn, context=ros_context)
-    tuner = Tuner(cfg, context=ros_context)
+    tuner = start_lifecycle(Tuner(cfg, context=ros_context))
     plant = StubPlant(ros_context)
     for node in (recorder, server, tuner, plant.node):
         executor.add_node(node)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rlks_ros.safety import SafetyEnvelope, SafetyLimits
+from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
 
 P = np.array([[800.0, 5.0, 0.18], [800.0, 10.0, 0.17], [100.0, 3.0, 0.87], [110.0, 11.0, -0.17]])
 

@@ -14,15 +14,15 @@ from rlks_msgs.msg import GaitFeatures, TunerStatus
 from test_ros_helpers import domain_id, synthetic_knowledge
 
 from rlks_ros import bag
-from rlks_ros.cli import main as rlks_main
+from rlks_ros.app.cli import main as rlks_main
+from rlks_ros.app.replay import read_metadata, replay, retune
+from rlks_ros.app.session import SESSION_TOPICS, SessionConfig, bag_path, run_session
 from rlks_ros.contract import prescribed_impedance
+from rlks_ros.modes import PRODUCT_MODE
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
-from rlks_ros.replay import read_metadata, replay, retune
-from rlks_ros.rosutil import STATUS, STREAM_QOS, impedance_from_msg
-from rlks_ros.safety import SafetyEnvelope
-from rlks_ros.session import SESSION_TOPICS, SessionConfig, bag_path, run_session
-from rlks_ros.tuning.learner import PRODUCT_MODE
+from rlks_ros.rosutil import STATUS, STREAM_QOS, impedance_from_msg, start_lifecycle
+from rlks_ros.tuning.safety import SafetyEnvelope
 from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
 CYCLES = 15
@@ -102,7 +102,7 @@ def test_bag_info_cli(session_bag):
 def test_every_session_leaves_a_picture_and_bag_plot_draws_one(session_bag, tmp_path):
     """The session's PNG beside its bag, and `rlks bag plot` on the same bag: one panel row per
     error and impedance parameter, the series read from the bag."""
-    from rlks_ros.session_plot import plot_session, read_trace
+    from rlks_ros.app.session_plot import plot_session, read_trace
 
     path, result, text = session_bag
     assert result.picture == path.with_suffix(".png") and result.picture.stat().st_size > 10_000
@@ -168,9 +168,10 @@ def test_two_subjects_in_namespaces_stay_apart(ros_context, executor, spin):
     gaits = {}
     for ns, bw in weights.items():
         executor.add_node(KnowledgeServer(knowledge=kn, context=ros_context, namespace=ns))
-        executor.add_node(Tuner(TunerNodeConfig(alpha0=0.8), context=ros_context, namespace=ns))
-        gaits[ns] = GaitSim(GaitSimConfig(body_weight=bw, seed=int(bw * 100)), context=ros_context,
-                            namespace=ns)
+        executor.add_node(start_lifecycle(Tuner(TunerNodeConfig(alpha0=0.8), context=ros_context,
+                                                namespace=ns)))
+        gaits[ns] = start_lifecycle(GaitSim(GaitSimConfig(body_weight=bw, seed=int(bw * 100)),
+                                            context=ros_context, namespace=ns))
         executor.add_node(gaits[ns])
         watcher.create_subscription(TunerStatus, f"{ns}/{STATUS}", seen[ns].append, STREAM_QOS)
         watcher.create_subscription(GaitFeatures, f"{ns}/gait_features",

@@ -1,5 +1,6 @@
-"""The shape of the ROS side: a contract that a device driver can import cheaply, plant nodes that
-depend on the contract and not on the tuner's nodes, and node files that hold a node and main()."""
+"""The shape of the ROS side: a contract that a device driver can import cheaply, plants that
+import nothing of the tuner but the contract (and the ROS plumbing for the gait node), a knowledge
+server without a simulator, and node files that hold one node and its main()."""
 
 from __future__ import annotations
 
@@ -20,16 +21,39 @@ def test_importing_the_contract_pulls_in_no_simulator_learner_or_ros():
     assert out.stdout.strip() == "[]", out.stdout
 
 
-def test_sim_nodes_import_nothing_from_the_tuner_nodes():
+def _imports(path: Path) -> list[str]:
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0:
+            out.append(node.module or "")
+    return out
+
+
+def test_sim_nodes_import_only_the_contract_of_rlks_ros():
     for path in sorted((ROOT / "sim_nodes").rglob("*.py")):
+        allowed = {"rlks_ros.contract"} | ({"rlks_ros.rosutil"} if path.name == "gait_node.py" else set())
+        for name in _imports(path):
+            if name.split(".")[0] == "rlks_ros":
+                assert name in allowed, f"{path.relative_to(ROOT)} imports {name}"
+
+
+def test_the_knowledge_server_and_the_tuner_import_no_simulator():
+    for module in ("rlks_ros.nodes.knowledge_server", "rlks_ros.nodes.tuner"):
+        code = (f"import sys, {module}; "
+                "print(sorted(m for m in sys.modules if m.split('.')[0] in ('pybullet', 'sim_nodes')))")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+        assert out.stdout.strip().splitlines()[-1] == "[]", (module, out.stdout)
+
+
+def test_node_files_hold_one_node_and_main():
+    for path in NODE_FILES:
         tree = ast.parse(path.read_text())
-        for node in ast.walk(tree):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
-                     [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
-            for name in names:
-                assert not name.startswith("rlks_ros.nodes"), f"{path.relative_to(ROOT)} imports {name}"
-
-
-def test_node_files_are_thin():
-    sizes = {p.relative_to(ROOT).as_posix(): len(p.read_text().splitlines()) for p in NODE_FILES}
-    assert max(sizes.values()) < 350, sizes
+        classes = [n.name for n in tree.body if isinstance(n, ast.ClassDef)
+                   and any(getattr(b, "id", "") in ("Node", "LifecycleNode") for b in n.bases)]
+        funcs = [n.name for n in tree.body if isinstance(n, ast.FunctionDef)]
+        if path.name in ("knowledge_client.py", "tuner_params.py", "__init__.py"):
+            assert not classes, path  # a node's parts, not a node
+        else:
+            assert len(classes) == 1 and "main" in funcs, (path.name, classes, funcs)

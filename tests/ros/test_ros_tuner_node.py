@@ -29,12 +29,12 @@ from test_ros_helpers import PRESCRIBED, StubPlant, features, synthetic_knowledg
 
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
-from rlks_ros.rosutil import QUERY
-from rlks_ros.safety import SafetyEnvelope
+from rlks_ros.rosutil import QUERY, start_lifecycle
+from rlks_ros.tuning.safety import SafetyEnvelope
 
 
 def setup(ros_context, executor, **cfg):
-    tuner = Tuner(TunerNodeConfig(**cfg), context=ros_context)
+    tuner = start_lifecycle(Tuner(TunerNodeConfig(**cfg), context=ros_context))
     plant = StubPlant(ros_context)
     executor.add_node(tuner)
     executor.add_node(plant.node)
@@ -187,7 +187,7 @@ def test_step_mode_waits_for_approval(ros_context, executor, spin):
 
 
 def test_parameters_have_descriptors_and_ranges(ros_context):
-    tuner = Tuner(context=ros_context, parameter_overrides=[Parameter("alpha0", value=0.5)])
+    tuner = start_lifecycle(Tuner(context=ros_context, parameter_overrides=[Parameter("alpha0", value=0.5)]))
     try:
         assert tuner.cfg.alpha0 == 0.5
         d = tuner.describe_parameter("knowledge_timeout")
@@ -215,7 +215,7 @@ def test_commands_follow_the_impedance_the_device_reports(ros_context, executor,
 def test_a_default_qos_device_gets_one_command_per_valid_cycle(ros_context, executor, spin):
     """A driver that publishes the rclpy way, ``create_publisher(T, topic, 10)`` (reliable,
     volatile), is matched; a NaN cycle gets no command and a reason naming the field."""
-    tuner = Tuner(TunerNodeConfig(alpha0=0.0), context=ros_context)
+    tuner = start_lifecycle(Tuner(TunerNodeConfig(alpha0=0.0), context=ros_context))
     plant = StubPlant(ros_context, qos=10)
     executor.add_node(tuner)
     executor.add_node(plant.node)
@@ -249,8 +249,10 @@ def test_a_latched_device_message_is_handled_once(ros_context, executor, spin):
 
 
 def test_the_tuner_is_a_lifecycle_node_that_commands_only_while_active(ros_context, executor, spin):
-    """autostart false: unconfigured, then inactive, a cycle gets no command (and says why); once
-    active it does; deactivated, none again. The services are the node's own (~/pause, ...)."""
+    """autostart false: unconfigured it has no topics (a cycle reaches nothing); configured but
+    inactive, a cycle gets no command (and says why); once active it does; deactivated, none again;
+    cleaned up, its topics and services are gone; configured and activated again, a fresh loop
+    commands again. The services are the node's own (~/pause, ...)."""
     from rlks_ros.nodes.tuner import CycleState
 
     tuner = Tuner(TunerNodeConfig(alpha0=0.0, autostart=False), context=ros_context)
@@ -258,14 +260,23 @@ def test_the_tuner_is_a_lifecycle_node_that_commands_only_while_active(ros_conte
     executor.add_node(tuner)
     executor.add_node(plant.node)
     plant.publish_applied(PRESCRIBED)
-    assert plant.exchange(spin, 0, timeout=1.0) is None and "not active" in tuner.last_drop
+    assert plant.exchange(spin, 0, timeout=1.0) is None and tuner.loop is None and tuner.handled == 0
+    assert not [s for s in tuner.services if "pause" in s.srv_name]
     tuner.trigger_configure()
-    assert plant.exchange(spin, 1, timeout=1.0) is None
+    assert plant.exchange(spin, 1, timeout=1.0) is None and "not active" in tuner.last_drop
     tuner.trigger_activate()
     assert tuner.state is CycleState.READY
     assert plant.exchange(spin, 2) is not None
     tuner.trigger_deactivate()
     assert plant.exchange(spin, 3, timeout=1.0) is None
+    tuner.trigger_cleanup()
+    assert tuner.loop is None and not [s for s in tuner.services if "pause" in s.srv_name]
+    assert tuner.count_publishers(tuner.resolve_topic_name("impedance_command")) == 0
+    tuner.trigger_configure()
+    tuner.trigger_activate()
+    plant.publish_applied(PRESCRIBED)
+    assert plant.exchange(spin, 4) is not None  # a fresh loop from the device's impedance
+    assert tuner.loop.trial == 1 and tuner.handled >= 2
     names = {tuner.resolve_service_name(s.srv_name) for s in tuner.services}
     assert {"/tuner/pause", "/tuner/resume", "/tuner/reset", "/tuner/approve", "/tuner/reject"} <= names
     assert "/pause" not in names

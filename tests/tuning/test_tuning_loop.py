@@ -11,7 +11,6 @@ import pytest
 from rlks_ros.contract import FeatureSpec
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
-from rlks_ros.safety import SafetyLimits
 from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig
 from rlks_ros.tuning.loop import (
     FeatureSample,
@@ -22,6 +21,7 @@ from rlks_ros.tuning.loop import (
     features_from_msg,
     run_tuning,
 )
+from rlks_ros.tuning.safety import SafetyLimits
 from rlks_ros.tuning.task import (
     SuccessWindow,
     TaskConfig,
@@ -141,7 +141,7 @@ def test_without_an_answer_the_update_is_the_naive_one() -> None:
     assert naive.query(x1, P) is None and shaped.query(x1, P) is not None
     u_shaped = shaped.complete(x1, False, None, impedance=P)
     assert np.array_equal(u_shaped, naive.complete(x1, False, None, impedance=P))
-    assert shaped.last["alpha"] == 0.0 and not shaped.last["knowledge_used"]
+    assert shaped.result.alpha == 0.0 and not shaped.result.knowledge_used
 
 
 def test_failure_ends_the_trial_and_bad_states_are_rejected() -> None:

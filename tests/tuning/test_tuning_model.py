@@ -10,7 +10,7 @@ import pytest
 
 from rlks_ros.contract import FeatureSpec
 from rlks_ros.core.dynamics import LinearDynamics
-from rlks_ros.prosthesis_knowledge import fit_coupled_model
+from rlks_ros.knowledge.prosthesis import fit_coupled_model
 from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig, _ModelGuide, mode_config
 from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop, run_tuning
 from rlks_ros.tuning.model import ModelTuner, check_coupled, gauss_newton, tolerance_weights
@@ -72,7 +72,7 @@ def test_the_model_tuner_tunes_a_plant_its_model_describes() -> None:
     loop.set_initial(P)
     out = run_tuning(loop, plant, plant(P), max_cycles=60)
     assert out.success and out.cycles <= 12 and out.trials == 1
-    assert tuner.last["knowledge_used"] is False and loop.uses_knowledge is False
+    assert tuner.result.knowledge_used is False and loop.uses_knowledge is False
 
 
 def test_mode_config() -> None:
@@ -230,7 +230,7 @@ def test_pbrs_has_a_constant_weight_and_aims_the_actor_at_minus_the_potential() 
     for _ in range(3):
         assert tuner.query(x) is not None and tuner.alpha() == 1.0
         tuner.complete(x, False, v)
-        cost = tuner.last["cost"]
+        cost = tuner.result.cost
         expect = cost + cfg.dhdp.gamma * v[4:] - v[:4]
-        assert np.allclose(tuner.last["shaped_cost"], expect)
+        assert np.allclose(tuner.result.shaped_cost, expect)
         assert np.allclose(seen["actor_target"], -v[4:] / cfg.value_scale)

@@ -50,11 +50,11 @@ def recorder() -> NoReturn:
 
 
 NODES = {"tuner": tuner, "gait_sim": gait_sim, "knowledge_server": knowledge_server, "recorder": recorder}
-"""The nodes by name: ``python -m rlks_ros.entry NAME [--ros-args ...]`` runs one (as `rlks launch`
+"""The nodes by name: ``python -m rlks_ros.app.entry NAME [--ros-args ...]`` runs one (as `rlks launch`
 does)."""
 
 
 if __name__ == "__main__":
     if len(sys.argv) < 2 or sys.argv[1] not in NODES:
-        sys.exit(f"usage: python -m rlks_ros.entry {{{','.join(NODES)}}} [--ros-args ...]")
+        sys.exit(f"usage: python -m rlks_ros.app.entry {{{','.join(NODES)}}} [--ros-args ...]")
     NODES[sys.argv.pop(1)]()

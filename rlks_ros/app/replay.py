@@ -34,11 +34,12 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 
+from rlks_ros.app.session import attached_knowledge
 from rlks_ros.bag import get_message_class, offered_qos, read_channels, read_messages, read_metadata
 from rlks_ros.nodes.tuner_params import TunerNodeConfig
 from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, STATUS, decode, impedance_from_msg
-from rlks_ros.session import attached_knowledge
-from rlks_ros.tuning.loop import LoopConfig, TuningLoop, answer_query, features_from_msg
+from rlks_ros.tuning.controller import CycleHandler, Event
+from rlks_ros.tuning.loop import Decision, LoopConfig, TuningLoop, answer_query, features_from_msg
 
 __all__ = ["read_metadata", "read_channels", "replay", "retune", "RetuneReport"]
 
@@ -217,9 +218,10 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
             raise ValueError(f"{path}: mode {cfg.mode} needs the coupled source model, and the bag "
                              "holds none: pass it with --knowledge")
         model = knowledge.model
-    loop = TuningLoop(cfg.prescribed(), loop_cfg, uses_knowledge=cfg.alpha0 > 0 and not cfg.uses_model,
+    loop = TuningLoop(cfg.prescribed(), loop_cfg, uses_knowledge=cfg.queries_knowledge,
                       model=model)
     loop.set_initial(first_applied)
+    cycles = CycleHandler(loop)  # the node's handling of each cycle, driven by the recorded events
     retuned: dict[int, np.ndarray] = {}
     last_cycle = None
     k_cycles = 0
@@ -242,14 +244,16 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
             events |= int(s.events)
         nth = seen.get(sample.cycle, 0)
         seen[sample.cycle] = nth + 1
-        if events & TunerStatus.EVENT_DEVICE_OVERRIDE and nth < len(device.get(sample.cycle, [])):
-            loop.current = device[sample.cycle][nth].copy()
-        if events & TunerStatus.EVENT_RESET:
-            loop.reset()
-        if final.events & TunerStatus.EVENT_PAUSED:
-            decision = loop.hold(sample)
+        applied = None
+        if events & Event.DEVICE_OVERRIDE and nth < len(device.get(sample.cycle, [])):
+            applied = device[sample.cycle][nth]
+        cycles.reset_requested = bool(events & Event.RESET)
+        cycles.paused = bool(final.events & Event.PAUSED)
+        begun, _ = cycles.begin(sample, applied)
+        if isinstance(begun, Decision):  # paused: held
+            decision = begun
         else:
-            step = loop.observe(sample)
+            step = begun
             values = None
             if step.query is not None and final.knowledge_available:
                 if knowledge is None:
@@ -259,11 +263,11 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
                 k_cycles += 1
             elif step.query is None and final.knowledge_available and not cfg.uses_model:
                 notes.append(f"cycle {sample.cycle}: recorded with knowledge, the retune asks none")
-            decision = loop.finish(step, values)
+            decision = cycles.finish(step, values)
             if cfg.uses_model and decision.knowledge_used:
                 k_cycles += 1
-            if events & TunerStatus.EVENT_REJECTED:
-                decision = loop.reject(decision)
+            if events & Event.REJECTED:
+                decision = cycles.reject(decision)
         retuned[sample.cycle] = decision.command
 
     scale = np.abs(cfg.prescribed())

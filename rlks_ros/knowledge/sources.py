@@ -1,13 +1,14 @@
-"""Where a knowledge server's (or a session's) knowledge comes from, first that applies:
+"""Where a knowledge server's (or a session's) knowledge comes from (`load_source`):
 
 1. a knowledge file: an npz written by ``KnowledgeSource.save``;
 2. a recorded MCAP session of the source subject. Per namespace of the bag, gait_features give
    x_k (errors / failure bounds, clipped to [-1, 1]) and applied_impedance (else the
    impedance_command answering cycle k - 1) gives p_k; each pair of consecutive cycles k, k + 1
    whose cycle k did not fail gives a transition (x_k, u_k = (p_{k+1} - p_k) / (0.05 |prescribed|),
-   x_{k+1}) for every phase; then ``fit_phase_knowledge`` (needs at least 7 transitions);
-3. otherwise ``build_source_knowledge(source_body_weight, samples, seed)`` in simulation (about
-   5 s for 50 samples).
+   x_{k+1}) for every phase; then ``fit_phase_knowledge`` (needs at least 7 transitions).
+
+Knowledge built by walking a simulated source subject is the application's
+(`rlks_ros.app.knowledge`): this package runs no simulator.
 """
 
 from __future__ import annotations
@@ -21,12 +22,12 @@ from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 from rlks_ros.bag import read_messages
 from rlks_ros.contract import FeatureSpec, prescribed_impedance
 from rlks_ros.core.knowledge import KnowledgeSource, load_knowledge
-from rlks_ros.prosthesis_knowledge import build_source_knowledge, coupled_knowledge, fit_phase_knowledge
+from rlks_ros.knowledge.prosthesis import coupled_knowledge, fit_phase_knowledge
 from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, decode, impedance_from_msg
 from rlks_ros.tuning.loop import features_from_msg
 from rlks_ros.tuning.task import assess
 
-__all__ = ["transitions_from_bag", "knowledge_from_bag", "load_or_build", "describe_knowledge"]
+__all__ = ["transitions_from_bag", "knowledge_from_bag", "load_source", "describe_knowledge"]
 
 
 def _namespace(topic: str, name: str) -> str | None:
@@ -39,10 +40,7 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
                          action_scale: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-phase transitions (X (n, 4, 2), U (n, 4, 3), Xn (n, 4, 2)) of a recorded session
     (module docstring); undecodable or invalid feature messages are skipped."""
-
-
     if prescribed is None:
-
         prescribed = prescribed_impedance()
     spec = FeatureSpec()
     scale = action_scale * np.abs(np.asarray(prescribed, dtype=np.float64).reshape(4, 3))
@@ -87,7 +85,6 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
 def knowledge_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
                        coupled: bool = False) -> KnowledgeSource:
     """Fit the per-phase knowledge (or the coupled F_s) to a recorded source session (module docstring)."""
-
     X, U, Xn = transitions_from_bag(path, prescribed)
     need = 13 if coupled else 7
     if X.shape[0] < need:
@@ -97,19 +94,12 @@ def knowledge_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
     return coupled_knowledge(X, U, Xn, meta) if coupled else fit_phase_knowledge(X, U, Xn, meta=meta)
 
 
-def load_or_build(knowledge_file: str = "", source_bag: str = "", body_weight: float = 0.10,
-                  samples: int = 50, seed: int = 0, coupled: bool = False) -> KnowledgeSource:
-    """The knowledge from a file, else from a bag, else by simulation (module docstring). A
-    ``knowledge_file`` ending in ``.mcap`` is taken as a bag. ``coupled``: the coupled F_s of the
-    model modes (from a bag or by simulation; a file holds whichever was saved)."""
-    if knowledge_file and knowledge_file.endswith(".mcap"):
-        knowledge_file, source_bag = "", knowledge_file
-    if knowledge_file:
-        return load_knowledge(knowledge_file)
-    if source_bag:
-        return knowledge_from_bag(source_bag, coupled=coupled)
-
-    return build_source_knowledge(body_weight, samples, seed, coupled=coupled)
+def load_source(path: str, coupled: bool = False) -> KnowledgeSource:
+    """The knowledge in a file (npz), or fitted to a recorded session (a path ending in ``.mcap``;
+    ``coupled``: the coupled F_s of the model modes); ValueError for an empty path."""
+    if not path:
+        raise ValueError("knowledge: give a knowledge file (npz) or a recorded session (mcap)")
+    return knowledge_from_bag(path, coupled=coupled) if str(path).endswith(".mcap") else load_knowledge(path)
 
 
 def describe_knowledge(knowledge: KnowledgeSource) -> str:
@@ -122,6 +112,3 @@ def describe_knowledge(knowledge: KnowledgeSource) -> str:
         return f"prosthesis, recorded session {meta.get('bag')} ({meta.get('transitions')} transitions)"
     return f"prosthesis ({src})"
 
-
-# --------------------------------------------------------------------------------------------
-# The node

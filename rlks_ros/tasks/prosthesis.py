@@ -1,8 +1,9 @@
-"""Gymnasium environment `sim_nodes/ProsthesisTuning-v0`: tune the knee impedance.
+"""The impedance-tuning task on the simulated subject: Gymnasium `rlks_ros/ProsthesisTuning-v0`, and
+the source samples that the knowledge is fitted to.
 
 One step = one gait cycle of the simulated subject (`plant.GaitPlant`, heel strike to heel
 strike). The task's rules come from `rlks_ros.tuning.task` and the safety envelope from
-`rlks_ros.safety`, the same objects the tuning loop uses:
+`rlks_ros.tuning.safety`, the same objects the tuning loop uses:
 
 - Observation, float32 shape (4, 2): per phase (STF, STE, SWF, SWE) the normalised state
   [peak-angle error, duration error] / failure bound, clipped to [-1, 1]
@@ -22,6 +23,8 @@ strike). The task's rules come from `rlks_ros.tuning.task` and the safety envelo
 
 from __future__ import annotations
 
+import functools
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,9 +34,10 @@ from gymnasium import spaces
 from numpy.typing import ArrayLike, NDArray
 
 from rlks_ros.contract import N_PHASES, FeatureSpec, prescribed_impedance, validate_impedance
-from rlks_ros.safety import SafetyEnvelope, SafetyLimits
+from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
 from rlks_ros.tuning.task import (
     RESTARTS,
+    Assessment,
     SuccessWindow,
     TaskConfig,
     adjust_impedance,
@@ -45,6 +49,9 @@ from rlks_ros.tuning.task import (
 from sim_nodes.prosthesis.body import validate_body_weight
 from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
 from sim_nodes.prosthesis.walker import WalkerConfig
+
+__all__ = ["TuningEnvConfig", "ProsthesisTuningEnv", "errors_to_observation", "observation_to_errors",
+           "collect_source_samples"]
 
 
 @dataclass(frozen=True)
@@ -138,23 +145,23 @@ class ProsthesisTuningEnv(gym.Env):
         clipped = self.safety.clip_to_bounds(imp)
         return clipped, clipped != imp
 
-    def _info(self, res: PlantCycle, in_tol: NDArray[np.bool_], costs: NDArray[np.float64],
+    def _info(self, res: PlantCycle, a: Assessment, costs: NDArray[np.float64],
               clipped: NDArray[np.bool_], action_clipped: NDArray[np.bool_]) -> dict[str, Any]:
         return {
             "errors": res.errors,
             "features": res.features,
-            "in_tolerance": in_tol,
+            "in_tolerance": a.in_tolerance,
             "phase_costs": costs,
             "impedance": res.impedance.copy(),
             "clipped": clipped,
             "action_clipped": action_clipped,
-            "failure": res.fell,
-            "failure_reason": res.reason,
+            "failure": a.failed,
+            "failure_reason": a.reason,
             "trial": self._trial,
             "cycle": self._cycle_count,
             "cycles_in_trial": self._cycles_in_trial,
             "success": self._window.success,
-            "gait_failed": res.walker_failed,
+            "gait_failed": res.fell,
         }
 
     # ------------------------------------------------------------------ gym API
@@ -187,12 +194,12 @@ class ProsthesisTuningEnv(gym.Env):
         self._window.clear()
         self._plant.reset(self._impedance)
         res = self._plant.run(self._impedance)
-        if res.fell:  # a start that cannot walk: restart it once so the first step is clean
-            self._plant.reset(self._impedance)
         a = assess(res.errors, res.fell, res.reason, self.feature_spec)
+        if a.failed:  # a start that cannot walk: restart it once so the first step is clean
+            self._plant.reset(self._impedance)
         costs = stage_cost(a.x, np.zeros((N_PHASES, 3)), self.task)
-        info = self._info(res, a.in_tolerance, costs, clipped, np.zeros((N_PHASES, 3), dtype=bool))
-        if not res.fell:
+        info = self._info(res, a, costs, clipped, np.zeros((N_PHASES, 3), dtype=bool))
+        if not a.failed:
             self._last_safe = self._impedance.copy()
         return a.x.astype(np.float32), info
 
@@ -216,7 +223,7 @@ class ProsthesisTuningEnv(gym.Env):
         a = assess(res.errors, res.fell, res.reason, self.feature_spec)
         terminated = self._window.add(a)
         costs = stage_cost(a.x, u_c, self.task)
-        info = self._info(res, a.in_tolerance, costs, result.clipped, action_clipped)
+        info = self._info(res, a, costs, result.clipped, action_clipped)
         info["success"] = terminated
         if a.failed:
             self._trial += 1
@@ -232,3 +239,46 @@ class ProsthesisTuningEnv(gym.Env):
 
     def close(self) -> None:
         self._plant.close()
+
+
+def collect_source_samples(body_weight: float, n: int, seed: int,
+                           env_kwargs: dict[str, Any] | None = None) -> tuple[np.ndarray, ...]:
+    """n transitions per phase, X (n, 4, 2), U (n, 4, 3), Xn (n, 4, 2), in normalised units.
+
+    A transition that crosses a trial restart (the environment reset the impedance after a
+    failure) is not a response to u_k and is left out.
+
+    The simulated subject is deterministic, so the same arguments give bitwise the same samples: a
+    process keeps the last few sets and hands out copies. Runs with the same index share their
+    seed across methods and targets (`experiments.common.run_seed`), so a worker walks each set
+    once instead of once per run.
+    """
+    kw = json.dumps(env_kwargs or {}, sort_keys=True)
+    return tuple(a.copy() for a in _collect(float(body_weight), int(n), int(seed), kw))
+
+
+@functools.lru_cache(maxsize=16)
+def _collect(body_weight: float, n: int, seed: int, env_kwargs: str) -> tuple[np.ndarray, ...]:
+    rng = np.random.default_rng(seed)
+    env = ProsthesisTuningEnv(body_weight=body_weight, **json.loads(env_kwargs))
+    try:
+        x, _ = env.reset(seed=int(rng.integers(2**31)))
+        X, U, Xn = [], [], []
+        while len(X) < n:
+            u = rng.uniform(-1.0, 1.0, size=(4, 3))
+            x_next, _, terminated, truncated, info = env.step(u)
+            X.append(np.asarray(x, dtype=np.float64))
+            U.append(u)
+            Xn.append(np.asarray(x_next, dtype=np.float64))
+            x = x_next
+            if info["failure"]:
+                # the next cycle starts from the trial's initial impedance: measure it, no sample
+                x, _, terminated, truncated, _ = env.step(np.zeros((4, 3)))
+            if terminated or truncated:
+                x, _ = env.reset()
+        out = tuple(np.array(a) for a in (X, U, Xn))
+    finally:
+        env.close()
+    for a in out:
+        a.setflags(write=False)
+    return out

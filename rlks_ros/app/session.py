@@ -47,19 +47,27 @@ from rich.table import Table
 from rlks_msgs.msg import GaitFeatures, TunerStatus
 from std_srvs.srv import Trigger
 
+from rlks_ros.app.knowledge import load_or_build
+from rlks_ros.app.live import LAYOUT_PATH, LiveView
+from rlks_ros.app.session_plot import plot_session
 from rlks_ros.bag import read_attachments
 from rlks_ros.contract import PHASE_NAMES, prescribed_impedance
 from rlks_ros.core.knowledge import knowledge_from_bytes, knowledge_to_bytes
 from rlks_ros.interrupts import deferred, install_sigterm, stop_requested
-from rlks_ros.knowledge_sources import describe_knowledge, load_or_build
-from rlks_ros.live import LAYOUT_PATH, LiveView
+from rlks_ros.knowledge.sources import describe_knowledge
+from rlks_ros.modes import PRODUCT_MODE, Use, resolve
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.recorder import Recorder, RecorderConfig
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
-from rlks_ros.nodes.tuner_params import NODE_MODES
-from rlks_ros.rosutil import DISCOVERY, FEATURES, LATCHED_TOPICS, STATUS, STREAM_QOS, set_discovery
-from rlks_ros.session_plot import plot_session
-from rlks_ros.tuning.learner import PRODUCT_MODE
+from rlks_ros.rosutil import (
+    DISCOVERY,
+    FEATURES,
+    LATCHED_TOPICS,
+    STATUS,
+    STREAM_QOS,
+    set_discovery,
+    start_lifecycle,
+)
 from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
 __all__ = ["SessionConfig", "SessionResult", "run_session", "bag_path",
@@ -115,8 +123,7 @@ class SessionConfig:
                 raise ValueError(f"{name} = {v!r} is not allowed: use {lo} .. {hi}")
         if self.cycles < 1:
             raise ValueError(f"cycles = {self.cycles!r}: give at least 1")
-        if self.mode not in NODE_MODES:
-            raise ValueError(f"mode = {self.mode!r} is not allowed: one of {NODE_MODES}")
+        resolve(self.mode, "node")  # ValueError naming the modes allowed
         if self.discovery not in DISCOVERY:
             raise ValueError(f"discovery = {self.discovery!r} is not allowed: one of {tuple(DISCOVERY)}")
         if self.namespace and not self.namespace.startswith("/"):
@@ -397,13 +404,13 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
                                 safety_band=cfg.safety_band, max_step=cfg.max_step, step_mode=cfg.step,
                                 prescribed_impedance=tuple(float(v) for v in prescribed.reshape(-1)))
     coupled = tuner_cfg.uses_model  # the knowledge lives in the tuner (ks-*, model) ...
-    use_knowledge = coupled or (cfg.alpha0 > 0 and cfg.mode != "naive")  # ... or in the server (rlks)
+    use_knowledge = tuner_cfg.spec.uses_knowledge  # ... or in the server (rlks)
     if use_knowledge and knowledge is None:
         src = cfg.knowledge or f"simulation of the source subject ({cfg.source_weight}, " \
                               f"{cfg.knowledge_samples} cycles)"
         out(f"knowledge: loading/building {'the coupled F_s' if coupled else 'Q'} from {src} ...\n")
         t0 = time.monotonic()
-        knowledge = load_or_build(cfg.knowledge, "", cfg.source_weight, cfg.knowledge_samples, cfg.seed,
+        knowledge = load_or_build(cfg.knowledge, cfg.source_weight, cfg.knowledge_samples, cfg.seed,
                                   coupled=coupled)
         out(f"knowledge: {knowledge.fingerprint()} ({describe_knowledge(knowledge)}) in "
             f"{time.monotonic() - t0:.1f} s\n")
@@ -446,7 +453,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
                 server = KnowledgeServer(knowledge=knowledge, **kw)
                 nodes.append(server)
                 executor.add_node(server)
-            tuner = Tuner(tuner_cfg, knowledge=knowledge if coupled else None, **kw)
+            tuner = start_lifecycle(Tuner(tuner_cfg, knowledge=knowledge if coupled else None, **kw))
             nodes.append(tuner)
             executor.add_node(tuner)
             gait = GaitSim(gait_cfg, **kw)
@@ -460,10 +467,14 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
             # the plant itself stops at the budget: the monitor sees a cycle's status only after the
             # plant may have taken that cycle's command (the executor's order between nodes is free)
             gait.limit_cycles(cfg.cycles)
-            out(f"session: target body weight {cfg.target_weight}, mode {cfg.mode}"
-                + (f" (alpha0 {cfg.alpha0}), knowledge {version}" if use_knowledge and cfg.mode != "model"
-                   else f", knowledge {version}" if use_knowledge else ", no knowledge")
-                + f", budget {cfg.cycles} cycles, recording to {path}\n")
+            if not use_knowledge:
+                what = ", no knowledge"
+            elif tuner_cfg.spec.has_learner:
+                what = f" (alpha0 {cfg.alpha0}), knowledge {version}"
+            else:
+                what = f", knowledge {version}"
+            out(f"session: target body weight {cfg.target_weight}, mode {cfg.mode}{what}, budget "
+                f"{cfg.cycles} cycles, recording to {path}\n")
         # The knowledge server answers get_knowledge_info on the executor: let the tuner see it
         # before the first cycle, so cycle 1 already uses knowledge.
         t_wait = time.monotonic()
@@ -471,8 +482,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         while served and not tuner.knowledge_version and time.monotonic() - t_wait < 3.0:
             executor.spin_once(timeout_sec=0.05)
         with deferred():
-            gait.trigger_configure()
-            gait.trigger_activate()  # runs the first cycle
+            start_lifecycle(gait)  # runs the first cycle once the tuner and the recorder are there
         t_start = time.monotonic()
         while not monitor.done:
             executor.spin_once(timeout_sec=0.1)
@@ -546,7 +556,8 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
         parts = [f"{ph} {np.rad2deg(e[0]):+.2f} deg {1e3 * e[1]:+.0f} ms"
                  for ph, e in zip(PHASE_NAMES, r.final_errors, strict=True)]
         lines.append("  final errors: " + ", ".join(parts))
-    where = {"ks-init": "the initial actors and critics", "model": "every command"}.get(r.mode)
+    where = {Use.POLICY_INIT: "the initial actors and critics", Use.CONTROL: "every command"}.get(
+        resolve(r.mode).spec.use)
     lines.append(f"  knowledge: {r.knowledge_version or 'none'} ("
                  + (f"the coupled F_s in {where}" if where else f"used in {r.knowledge_cycles} cycles") + ")")
     lines.append(f"  bag: {r.bag} ({sum(r.message_counts.values())} messages)")

@@ -167,7 +167,7 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--out", type=Path, default=Path("out/bench"))
     bs.add_argument("--quick", action="store_true")
 
-    from rlks_ros.cli_ros import add_ros_commands
+    from rlks_ros.app.cli_ros import add_ros_commands
 
     add_ros_commands(sub, bsub)
     return ap
@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _dispatch(args: argparse.Namespace) -> int:
-    from rlks_ros.cli_ros import dispatch_ros
+    from rlks_ros.app.cli_ros import dispatch_ros
     from rlks_ros.experiments.common import parse_methods
 
     handled = dispatch_ros(args)
@@ -199,7 +199,7 @@ def _dispatch(args: argparse.Namespace) -> int:
         return handled
 
     if args.command == "run":
-        from rlks_ros.session import SessionConfig, run_session
+        from rlks_ros.app.session import SessionConfig, run_session
 
         return interrupted() if run_session(SessionConfig(), progress=True).interrupted else 0
     if args.command == "demo":
@@ -228,7 +228,6 @@ def _dispatch(args: argparse.Namespace) -> int:
         return _finished(args)
     if args.command == "experiment" and args.experiment == "cartpole":
         from rlks_ros.experiments import cartpole as cp
-        from rlks_ros.experiments.common import PAPER_METHODS
         from rlks_ros.experiments.runner import quick_cartpole, run_cartpole
 
         cfg = cp.CartPoleConfig()
@@ -249,7 +248,7 @@ def _dispatch(args: argparse.Namespace) -> int:
             cfg = replace(cfg, source_action_sign=-1.0)
         methods = parse_methods(args.methods, cp.ALLOWED_METHODS)
         if args.methods is None:
-            methods = list(PAPER_METHODS)  # the knowledge modes: --methods naive,ks-init,...,model
+            methods = list(cp.PAPER_METHODS)  # the knowledge modes: --methods naive,ks-init,...,model
         run_cartpole(runs, args.seed, targets, args.out, _engine(args), methods,
                      args.alphas, cfg, trajectories=not args.no_trajectories,
                      trajectory_steps=1000 if args.quick else 5000)
@@ -328,17 +327,17 @@ def _dispatch(args: argparse.Namespace) -> int:
         print(report(args.results))
         return 0
     if args.command == "bench" and args.bench == "gait":
-        from rlks_ros.experiments.bench import bench_gait
+        from rlks_ros.app.bench import bench_gait
 
         bench_gait(args.out, args.cycles, args.sensitivity)
         return 0
     if args.command == "bench" and args.bench == "steps":
-        from rlks_ros.experiments.bench import bench_steps
+        from rlks_ros.app.bench import bench_steps
 
         bench_steps(args.out, quick=args.quick)
         return 0
     if args.command == "bench" and args.bench == "cartpole":
-        from rlks_ros.experiments.bench import bench_cartpole
+        from rlks_ros.app.bench import bench_cartpole
 
         bench_cartpole(args.runs, args.seed, args.targets, args.out, args.jobs, args.quick)
         return 0

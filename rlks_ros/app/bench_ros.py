@@ -21,13 +21,22 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 
+from rlks_ros.app.session import SessionConfig, _write, run_session
 from rlks_ros.contract import FeatureSpec, prescribed_impedance
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
-from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, LATCHED_QOS, STATUS, STREAM_QOS, fill_impedance
-from rlks_ros.session import SessionConfig, _write, run_session
+from rlks_ros.rosutil import (
+    APPLIED,
+    COMMAND,
+    FEATURES,
+    LATCHED_QOS,
+    STATUS,
+    STREAM_QOS,
+    fill_impedance,
+    start_lifecycle,
+)
 
 __all__ = ["measure_latency", "bench_ros"]
 
@@ -62,8 +71,9 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
     try:
         server = KnowledgeServer(knowledge=knowledge or _synthetic_knowledge(seed), context=context,
                                  node_name="bench_knowledge")
-        tuner = Tuner(TunerNodeConfig(learner=learner, alpha0=alpha0, seed=seed, knowledge_timeout=1.0),
-                      context=context, node_name="bench_tuner")
+        tuner = start_lifecycle(Tuner(TunerNodeConfig(learner=learner, alpha0=alpha0, seed=seed,
+                                                      knowledge_timeout=1.0),
+                                      context=context, node_name="bench_tuner"))
         plant = rclpy.create_node("bench_plant", context=context)
         nodes = [server, tuner, plant]
         fpub = plant.create_publisher(GaitFeatures, FEATURES, LATCHED_QOS)

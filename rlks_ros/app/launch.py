@@ -1,7 +1,7 @@
 """`rlks launch`: each subject's four nodes as separate processes, supervised.
 
 For every namespace: the recorder (started first, to ``<bag_dir>/<subject>.mcap``), the knowledge
-server, the tuner and the gait sim, each ``python -m rlks_ros.entry NODE --ros-args -r
+server, the tuner and the gait sim, each ``python -m rlks_ros.app.entry NODE --ros-args -r
 __ns:=NS --params-file rlks_ros/params/NODE.yaml [--params-file F ...] [-p ...]``. Their output
 is shown line by line behind ``[subject/node]``. Discovery is localhost-only unless
 ``--discovery subnet`` (see the README, "Connect a real device").
@@ -28,12 +28,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from rlks_ros.app.knowledge import build_source_knowledge
 from rlks_ros.interrupts import install_sigterm
+from rlks_ros.params import PARAMS_DIR
 from rlks_ros.rosutil import DISCOVERY
 
 __all__ = ["LaunchConfig", "launch", "node_command", "START_ORDER"]
 
-PARAMS_DIR = Path(__file__).resolve().parent / "params"
 START_ORDER = ("recorder", "knowledge_server", "tuner", "gait_sim")
 """Start order; nodes are stopped in the reverse order except the recorder, which goes last."""
 
@@ -47,6 +48,10 @@ class LaunchConfig:
     """The gait sims' max_cycles (0 = until stopped)."""
     bag_dir: str = "bags"
     discovery: str = "localhost"
+    knowledge: str = ""
+    """The knowledge server's knowledge: an npz, or a recorded source session (.mcap); empty: built
+    by simulation of the source subject into ``<bag_dir>/source_knowledge.npz`` before the nodes
+    start."""
 
     def __post_init__(self) -> None:
         if not self.namespaces:
@@ -63,20 +68,25 @@ class LaunchConfig:
         for f in self.params_files:
             if not Path(f).is_file():
                 raise ValueError(f"params file {f!r} does not exist")
+        if self.knowledge and not Path(self.knowledge).is_file():
+            raise ValueError(f"knowledge = {self.knowledge!r}: no such file")
 
 
 def subject_name(ns: str) -> str:
     return ns.strip("/").replace("/", "_")
 
 
-def node_command(node: str, ns: str, cfg: LaunchConfig) -> list[str]:
-    """The command line of one node of subject ``ns``."""
-    cmd = [sys.executable, "-m", "rlks_ros.entry", node, "--ros-args", "-r", f"__ns:={ns}",
+def node_command(node: str, ns: str, cfg: LaunchConfig, knowledge: str = "") -> list[str]:
+    """The command line of one node of subject ``ns``; ``knowledge``: the knowledge server's file
+    (npz or mcap)."""
+    cmd = [sys.executable, "-m", "rlks_ros.app.entry", node, "--ros-args", "-r", f"__ns:={ns}",
            "--params-file", str(PARAMS_DIR / f"{node}.yaml")]
     for f in cfg.params_files:
         cmd += ["--params-file", str(f)]
     if node == "recorder":
         cmd += ["-p", f"output_path:={Path(cfg.bag_dir) / (subject_name(ns) + '.mcap')}"]
+    if node == "knowledge_server" and knowledge:
+        cmd += ["-p", f"{'source_bag' if knowledge.endswith('.mcap') else 'knowledge_file'}:={knowledge}"]
     if node == "gait_sim":
         cmd += ["-p", "wait_for_recorder:=true"]  # every cycle in the bag, from cycle 0
         if cfg.cycles:
@@ -131,11 +141,18 @@ def launch(cfg: LaunchConfig, out: Callable[[str], None] = sys.stdout.write) -> 
     interrupted = False
     failed: list[str] = []
     try:
+        knowledge = cfg.knowledge
+        if not knowledge:
+            knowledge = str(Path(cfg.bag_dir) / "source_knowledge.npz")
+            kn = build_source_knowledge()
+            kn.save(knowledge)
+            out(f"launch: knowledge {kn.fingerprint()} built by simulation of the source subject: "
+                f"{knowledge}\n")
         for ns in cfg.namespaces:
             for name in START_ORDER:
-                proc = subprocess.Popen(node_command(name, ns, cfg), env=env, stdout=subprocess.PIPE,
-                                        stderr=subprocess.STDOUT, text=True, bufsize=1,
-                                        start_new_session=True)  # our Ctrl-C reaches them through us
+                proc = subprocess.Popen(node_command(name, ns, cfg, knowledge), env=env,
+                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                        bufsize=1, start_new_session=True)  # Ctrl-C reaches them via us
                 node = _Node(subject_name(ns), name, proc)
                 node.reader = threading.Thread(target=_pump, args=(node, out), daemon=True)
                 node.reader.start()

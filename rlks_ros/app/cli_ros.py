@@ -130,7 +130,7 @@ DISCOVERY_RANGES = ("localhost", "subnet")
 def dispatch_ros(args: argparse.Namespace) -> int | None:
     """Run a ROS subcommand; None when `args` is not one of them."""
     if args.command == "session":
-        from rlks_ros.session import SessionConfig, run_session
+        from rlks_ros.app.session import SessionConfig, run_session
 
         mode = {"mode": args.mode} if args.mode else {}
         cfg = SessionConfig(
@@ -147,7 +147,7 @@ def dispatch_ros(args: argparse.Namespace) -> int | None:
         if not args.bag.is_file():
             raise ValueError(f"bag {str(args.bag)!r} does not exist")
         if args.retune:
-            from rlks_ros.replay import retune
+            from rlks_ros.app.replay import retune
 
             kn = None
             if args.knowledge:
@@ -157,18 +157,18 @@ def dispatch_ros(args: argparse.Namespace) -> int | None:
             report = retune(args.bag, knowledge=kn)
             sys.stdout.write(json.dumps(report.to_dict(), indent=2) + "\n" if args.json else report.format())
             return 0 if report.identical else 1
-        from rlks_ros.replay import replay
+        from rlks_ros.app.replay import replay
 
         replay(args.bag, fast=args.fast, rate=args.rate, topics=args.topics, out=sys.stdout.write)
         return 0
     if args.command == "launch":
-        from rlks_ros.launch import LaunchConfig, launch
+        from rlks_ros.app.launch import LaunchConfig, launch
 
         return launch(LaunchConfig(namespaces=tuple(args.namespace or ["/subject1"]),
                                    params_files=tuple(args.params_file), cycles=args.cycles,
                                    bag_dir=args.bag_dir, discovery=args.discovery))
     if args.command == "bag" and args.bag_command == "plot":
-        from rlks_ros.session_plot import plot_session
+        from rlks_ros.app.session_plot import plot_session
 
         if not args.bag.is_file():
             raise ValueError(f"bag {str(args.bag)!r} does not exist")
@@ -183,7 +183,7 @@ def dispatch_ros(args: argparse.Namespace) -> int | None:
         print(json.dumps(summary, indent=2) if args.json else bag.format_info(summary))
         return 0
     if args.command == "bench" and getattr(args, "bench", None) == "ros":
-        from rlks_ros.bench_ros import bench_ros
+        from rlks_ros.app.bench_ros import bench_ros
 
         bench_ros(args.out, latency_cycles=args.cycles, session_cycles=args.session_cycles, seed=args.seed)
         return 0

@@ -11,25 +11,26 @@ import numpy as np
 from rich.table import Table
 
 from rlks_ros.contract import prescribed_impedance
-from rlks_ros.prosthesis_knowledge import collect_source_samples, fit_coupled_model, fit_phase_knowledge
-from rlks_ros.tuning.learner import TunerConfig, mode_config
-from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop
-from sim_nodes.cartpole import ContinuousCartPoleEnv
-from sim_nodes.prosthesis.plant import GaitPlant
-from sim_nodes.prosthesis.sensitivity import benchmark_speed, sensitivity_report
-
-from . import cartpole as cp
-from .common import (
+from rlks_ros.experiments import cartpole as cp
+from rlks_ros.experiments.common import (
     Timer,
     console,
     default_workers,
     out_console,
     run_jobs,
     save_results,
-    split_guard,
     summary_rows,
 )
-from .runner import median_ratio, quick_cartpole
+from rlks_ros.experiments.runner import median_ratio, quick_cartpole
+from rlks_ros.knowledge.prosthesis import fit_coupled_model, fit_phase_knowledge
+from rlks_ros.modes import names, resolve
+from rlks_ros.tasks.prosthesis import collect_source_samples
+from rlks_ros.tuning.learner import TunerConfig, mode_config
+from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop
+from rlks_ros.tuning.task import assess
+from sim_nodes.cartpole import ContinuousCartPoleEnv
+from sim_nodes.prosthesis.plant import GaitPlant
+from sim_nodes.prosthesis.sensitivity import benchmark_speed, sensitivity_report
 
 __all__ = ["bench_cartpole", "agent_step_time", "tuner_step_times", "bench_steps", "STEP_MODES"]
 
@@ -46,8 +47,8 @@ def agent_step_time(mode: str, steps: int = 5000, seed: int = 0) -> float:
     The knowledge is kept active on every step: alpha_i is held at alpha_0 (trials are not
     counted), so RL-KS includes an N = 100 model rollout per step and ks-guided its guide term."""
     cfg = cp.CartPoleConfig()
-    base, guarded = split_guard(mode)
-    agent, _, _, _ = cp.make_agent(base, 0.8 if base == "rlks" else None, guarded, cfg, seed,
+    m = resolve(mode, "cartpole")
+    agent, _, _, _ = cp.make_agent(m.spec.name, 0.8 if m.spec.alpha_sweep else None, m.guard, cfg, seed,
                                    np.random.default_rng(seed))
     env = ContinuousCartPoleEnv(0.5)
     x, _ = env.reset(seed=seed)
@@ -88,21 +89,21 @@ def tuner_step_times(cycles: int = 40, seed: int = 0) -> dict[str, float]:
     samples = []
     while len(samples) < cycles:
         c = plant.run(P * (1 + rng.uniform(-0.1, 0.1, P.shape)))
-        if not c.fell:
+        if not assess(c.errors, c.fell, c.reason, plant.spec).failed:
             samples.append(FeatureSample(len(samples), np.asarray(c.errors), False, ""))
     out = {}
-    for mode in ("naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model", "ks-init+guard"):
-        base, guarded = split_guard(mode)
-        cfg = LoopConfig(learner=mode_config(TunerConfig(), base), seed=seed, guard=guarded,
-                         fallback=mode_config(TunerConfig(), "naive") if guarded else None)
-        loop = TuningLoop(P, cfg, uses_knowledge=base == "rlks",
-                          model=coupled if base not in ("naive", "rlks") else None)
+    for mode in (*names("node"), "ks-init+guard"):
+        m = resolve(mode, "prosthesis")
+        cfg = LoopConfig(learner=mode_config(TunerConfig(), m.spec), seed=seed, guard=m.guard,
+                         fallback=mode_config(TunerConfig(), "naive") if m.guard else None)
+        loop = TuningLoop(P, cfg, uses_knowledge=m.spec.query is not None,
+                          model=coupled if m.spec.coupled else None)
         loop.warm_up()
         loop.set_initial(P)
         times = []
         for smp in samples:
             t0 = time.perf_counter()
-            loop.handle(smp, per_phase if base == "rlks" else None)
+            loop.handle(smp, per_phase if m.spec.query is not None else None)
             times.append(time.perf_counter() - t0)
         out[mode] = 1e3 * float(np.median(times[1:]))
     return out
