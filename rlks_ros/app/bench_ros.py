@@ -21,7 +21,8 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 
-from rlks_ros.app.session import SessionConfig, _write, run_session
+from rlks_ros.app.session import SessionConfig, run_session
+from rlks_ros.app.session.monitor import _write
 from rlks_ros.contract import FeatureSpec, prescribed_impedance
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
