@@ -29,9 +29,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
-    "Phase", "PHASE_NAMES", "N_PHASES", "IMPEDANCE_COLUMNS", "IMPEDANCE_UNITS", "FEATURE_COLUMNS",
-    "FEATURE_UNITS", "FeatureSpec", "validate_impedance", "PrescribedImpedance", "load_prescribed",
-    "prescribed_impedance", "PRESCRIBED_PATH", "impedance_names",
+    "Phase", "PHASE_NAMES", "N_PHASES", "BODY_WEIGHT_RANGE", "IMPEDANCE_COLUMNS", "IMPEDANCE_UNITS",
+    "FEATURE_COLUMNS", "FEATURE_UNITS", "FeatureSpec", "validate_impedance", "PrescribedImpedance",
+    "load_prescribed", "prescribed_impedance", "PRESCRIBED_PATH",
     "FEATURES", "APPLIED", "COMMAND", "STATUS", "QUERY", "INFO", "FETCH", "LATCHED_TOPICS",
     "QosSpec", "LATCHED", "LATCHED_SUBSCRIPTION", "DEVICE_SUBSCRIPTION", "STREAM",
     "TUNER_SERVICES",
@@ -92,18 +92,12 @@ class Phase(IntEnum):
 
 PHASE_NAMES: tuple[str, ...] = tuple(p.name for p in Phase)
 N_PHASES = len(PHASE_NAMES)
+BODY_WEIGHT_RANGE: tuple[float, float] = (0.05, 0.15)
+"""Normalised body weights the system accepts (the paper's model units; source subject 0.10)."""
 IMPEDANCE_COLUMNS: tuple[str, ...] = ("K", "B", "theta_e")
 IMPEDANCE_UNITS: tuple[str, ...] = ("N m/rad", "N m s/rad", "rad")
 FEATURE_COLUMNS: tuple[str, ...] = ("peak_angle", "duration")
 FEATURE_UNITS: tuple[str, ...] = ("rad", "s")
-
-
-def impedance_names(mask: NDArray[np.bool_], limit: int = 4) -> str:
-    """'SWF.theta_e, STF.K +2' for the True entries of a (4, 3) mask (for messages)."""
-    idx = np.argwhere(np.asarray(mask).reshape(N_PHASES, 3))
-    names = [f"{PHASE_NAMES[i]}.{IMPEDANCE_COLUMNS[j]}" for i, j in idx[:limit]]
-    more = f" +{len(idx) - limit}" if len(idx) > limit else ""
-    return ", ".join(names) + more
 
 
 def _deg(*v: float) -> tuple[float, ...]:

@@ -70,7 +70,7 @@ __all__ = [
     "APPLIED", "COMMAND", "FEATURES", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
     "LATCHED_QOS", "LATCHED_SUB_QOS", "DEVICE_SUB_QOS", "STREAM_QOS", "subscribe_device_topic", "qos",
     "DISCOVERY", "set_discovery",
-    "param", "frange", "irange", "declare_config", "config_from_overrides",
+    "param", "frange", "irange", "declare_config",
     "impedance_from_msg", "fill_impedance", "decode", "spin_node",
 ]
 
@@ -187,18 +187,6 @@ def declare_config(node: Node, cfg: Any) -> Any:
             v = tuple(v) if v is not None else ()
         values[f.name] = v
     return dataclasses.replace(cfg, **values)
-
-
-def config_from_overrides(cfg: Any, overrides: dict[str, Any] | None) -> list[Parameter]:
-    """Parameter overrides (for ``Node(parameter_overrides=...)``) from a {name: value} dict,
-    checked against the fields of ``cfg``."""
-    names = {f.name for f in dataclasses.fields(cfg)}
-    out = []
-    for k, v in (overrides or {}).items():
-        if k not in names:
-            raise ValueError(f"unknown parameter {k!r}: allowed {sorted(names)}")
-        out.append(Parameter(k, value=list(v) if isinstance(v, tuple) else v))
-    return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -43,7 +43,7 @@ import numpy as np
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 
-from rlks_ros.contract import prescribed_impedance, validate_impedance
+from rlks_ros.contract import BODY_WEIGHT_RANGE, prescribed_impedance, validate_impedance
 from rlks_ros.rosutil import (
     APPLIED,
     COMMAND,
@@ -76,7 +76,7 @@ class GaitSimConfig:
 
     body_weight: float = field(default=0.10, metadata=param(
         "normalised body weight of the simulated subject (source subject 0.10)",
-        floating_point_range=frange(0.05, 0.15)))
+        floating_point_range=frange(*BODY_WEIGHT_RANGE)))
     seed: int = field(default=0, metadata=param(
         "seed of the initial-impedance noise", integer_range=irange(0, 2**31 - 1)))
     real_time_factor: float = field(default=0.0, metadata=param(

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from rlks_ros.contract import BODY_WEIGHT_RANGE
 from rlks_ros.interrupts import interrupted
 
 __all__ = ["add_ros_commands", "dispatch_ros"]
@@ -24,8 +25,9 @@ __all__ = ["add_ros_commands", "dispatch_ros"]
 
 def _weight(s: str) -> float:
     v = float(s)
-    if not 0.05 <= v <= 0.15:
-        raise argparse.ArgumentTypeError(f"{s!r}: body weight must be in 0.05 .. 0.15 (normalised)")
+    lo, hi = BODY_WEIGHT_RANGE
+    if not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(f"{s!r}: body weight must be in {lo} .. {hi} (normalised)")
     return v
 
 

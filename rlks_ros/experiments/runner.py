@@ -129,8 +129,8 @@ def run_prosthesis(runs: int, seed: int, targets: list[float], out: Path, worker
     meta = _meta("prosthesis", {"runs": runs, "seed": seed, "targets": targets, "methods": methods,
                                 "alphas": alphas}, cfg.to_dict(), timer.seconds())
     path = save_results(records, out, meta)
-    print_summary(summary_rows(records, "prosthesis"), "Prosthesis: gait cycles to success "
-                  "(7 of the last 10 cycles in tolerance in all phases)")
+    print_summary(summary_rows(records, "prosthesis"), f"Prosthesis: gait cycles to success "
+                  f"({cfg.task.success_rule})")
     print_transfer(transfer_rows(records, "prosthesis", TAU_PROSTHESIS), "Prosthesis transfer measures "
                    "vs naive (paired runs)", "phases in tolerance")
     for p in draw_all(records, out):

@@ -25,7 +25,7 @@ from rlks_ros.core.knowledge import KnowledgeSource, load_knowledge
 from rlks_ros.knowledge.prosthesis import coupled_knowledge, fit_phase_knowledge
 from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, decode, impedance_from_msg
 from rlks_ros.tuning.loop import features_from_msg
-from rlks_ros.tuning.task import assess
+from rlks_ros.tuning.task import TaskConfig, assess
 
 __all__ = ["transitions_from_bag", "knowledge_from_bag", "load_source", "describe_knowledge"]
 
@@ -37,7 +37,8 @@ def _namespace(topic: str, name: str) -> str | None:
 
 
 def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
-                         action_scale: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                         action_scale: float = TaskConfig().action_scale,
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-phase transitions (X (n, 4, 2), U (n, 4, 3), Xn (n, 4, 2)) of a recorded session
     (module docstring); undecodable or invalid feature messages are skipped."""
     if prescribed is None:

@@ -1,1 +1,2 @@
-"""rclpy nodes of the tuning system; thin wrappers that call ``rlks_ros.core``."""
+"""The rclpy nodes of the tuning system: thin lifecycle shells around the ROS-free tuning loop
+(`rlks_ros.tuning`), the knowledge server, and the MCAP recorder."""

@@ -105,13 +105,24 @@ class LoopConfig:
 
 @dataclass(frozen=True)
 class FeatureSample:
-    """One checked gait cycle."""
+    """One checked gait cycle: the loop's boundary (ValueError naming the problem on construction)."""
 
     cycle: int
     errors: np.ndarray
     """(4, 2) [peak-angle error rad, duration error s] per phase."""
     fell: bool
+    """The device reported a failed cycle (the task's bounds are applied by the loop)."""
     reason: str
+
+    def __post_init__(self) -> None:
+        e = np.asarray(self.errors, dtype=np.float64)
+        if e.size != 2 * N_PHASES:
+            raise ValueError(f"errors of cycle {self.cycle} have {e.size} values: expected 4 phases x "
+                             "[peak_angle_error rad, duration_error s]")
+        e = e.reshape(N_PHASES, 2)
+        if not np.all(np.isfinite(e)):
+            raise ValueError(f"errors of cycle {self.cycle} are not finite: {e.tolist()}")
+        object.__setattr__(self, "errors", e)
 
 
 def features_from_msg(msg: Any) -> FeatureSample:
@@ -144,18 +155,6 @@ def features_from_msg(msg: Any) -> FeatureSample:
             raise ValueError(f"{name} out of range: {text} ({phases}: {arrays[name].tolist()})")
     errors = np.stack([arrays["peak_angle_error"], arrays["duration_error"]], axis=1)
     return FeatureSample(int(msg.cycle), errors, bool(msg.fell), str(msg.failure_reason))
-
-
-def _checked_errors(sample: FeatureSample) -> np.ndarray:
-    """The sample's errors as (4, 2), or ValueError naming the problem (the loop's boundary)."""
-    e = np.asarray(sample.errors, dtype=np.float64)
-    if e.size != 2 * N_PHASES:
-        raise ValueError(f"errors of cycle {sample.cycle} have {e.size} values: expected 4 phases x "
-                         "[peak_angle_error rad, duration_error s]")
-    e = e.reshape(N_PHASES, 2)
-    if not np.all(np.isfinite(e)):
-        raise ValueError(f"errors of cycle {sample.cycle} are not finite: {e.tolist()}")
-    return e
 
 
 class StepKind(StrEnum):
@@ -360,7 +359,7 @@ class TuningLoop:
         """Begin handling a cycle; ``step.query`` is what to ask for knowledge (or None)."""
         if self.current is None:
             raise RuntimeError("TuningLoop.set_initial() was not called")
-        a = assess(_checked_errors(sample), sample.fell, sample.reason, self.spec)
+        a = assess(sample.errors, sample.fell, sample.reason, self.spec)
         success = self.window.add(a)
         kind = _STEP_IN[self.mode]
         step = Step(sample, kind, a, success)
@@ -448,7 +447,7 @@ class TuningLoop:
 
     def hold(self, sample: FeatureSample, note: str = "paused") -> Decision:
         """Paused: no learning, the command stays at the current impedance."""
-        a = assess(_checked_errors(sample), sample.fell, sample.reason, self.spec)
+        a = assess(sample.errors, sample.fell, sample.reason, self.spec)
         success = self.window.add(a)
         cost = self.tuner.stage_cost(a.x, np.zeros((N_PHASES, 3)))
         return Decision(sample.cycle, self.current.copy(), np.zeros((N_PHASES, 3), dtype=bool),

@@ -53,6 +53,11 @@ class TaskConfig:
     spec: FeatureSpec = field(default_factory=FeatureSpec)
     """Targets, tolerances and failure bounds."""
 
+    @property
+    def success_rule(self) -> str:
+        """The success rule in words (for messages and tables)."""
+        return f"{self.success_count} of the last {self.success_window} cycles in tolerance in all phases"
+
     def __post_init__(self) -> None:
         for name in ("action_scale", "cost_weight"):
             v = getattr(self, name)

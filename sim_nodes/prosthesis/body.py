@@ -23,12 +23,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from rlks_ros.contract import BODY_WEIGHT_RANGE
 from sim_nodes.prosthesis._pybullet import pb
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 """Calibration data of the body model (body_weight_calibration.json)."""
 
-BODY_WEIGHT_RANGE: tuple[float, float] = (0.05, 0.15)
 """Accepted normalised body weights (the paper's targets are 0.08..0.12)."""
 
 

@@ -53,11 +53,6 @@ class PhaseMachineConfig:
     """Prosthetic knee torque limit (actuator saturation), N m."""
 
 
-def impedance_torque(k: float, b: float, theta_e: float, theta: float, omega: float) -> float:
-    """Knee extension torque T = K (theta - theta_e) + B omega, N m (paper Sec. VII-C)."""
-    return k * (theta - theta_e) + b * omega
-
-
 class PhaseMachine:
     """Stateful phase switching; `update` is called once per simulation step."""
 

@@ -10,10 +10,12 @@ from typing import Any
 
 import numpy as np
 
+from rlks_ros.contract import BODY_WEIGHT_RANGE
 from rlks_ros.modes import PRODUCT_MODE, resolve
 from rlks_ros.rosutil import (
     DISCOVERY,
 )
+from rlks_ros.tuning.task import TaskConfig
 
 
 @dataclass(frozen=True)
@@ -50,7 +52,7 @@ class SessionConfig:
     'subnet' (the network segment; anyone on the same domain can then publish into it)."""
 
     def __post_init__(self) -> None:
-        for name, lo, hi in (("target_weight", 0.05, 0.15), ("source_weight", 0.05, 0.15),
+        for name, lo, hi in (("target_weight", *BODY_WEIGHT_RANGE), ("source_weight", *BODY_WEIGHT_RANGE),
                              ("alpha0", 0.0, 0.999), ("real_time_factor", 0.0, 100.0),
                              ("init_noise", 0.0, 0.5), ("knowledge_timeout", 0.001, 10.0)):
             v = getattr(self, name)
@@ -87,6 +89,8 @@ class SessionResult:
     """How the knowledge was used (the tuner's mode)."""
     sim_cpu_ms_per_cycle: float = float("nan")
     """CPU time of one gait cycle in the walker (the plant's share of a cycle)."""
+    success_rule: str = TaskConfig().success_rule
+    """The rule the success was judged by."""
     picture: Path | None = None
     """The session's PNG beside the bag (`session_plot.plot_session`), when drawn."""
 

@@ -188,7 +188,8 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         final_errors=final, wall_s=wall, cycles_per_s=(handled - 1) / wall if wall > 0 else 0.0,
         knowledge_version=version, trials=monitor.trials if monitor else 0,
         knowledge_cycles=monitor.knowledge_cycles if monitor else 0, interrupted=interrupted,
-        message_counts=counts, sim_cpu_ms_per_cycle=sim_ms, mode=cfg.mode)
+        message_counts=counts, sim_cpu_ms_per_cycle=sim_ms, mode=cfg.mode,
+        success_rule=tuner_cfg.loop_config().task.success_rule)
     if handled and cfg.picture:
         try:
             result.picture = plot_session(path)
@@ -202,7 +203,7 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
     lines = [f"session ended ({reason}): mode {r.mode}, {r.cycles} gait cycles, {r.trials} trial(s), "
              f"{r.cycles_per_s:.1f} cycles/s"]
     if r.success:
-        lines.append(f"  success after {r.cycles_to_success} cycles (7 of the last 10 in tolerance)")
+        lines.append(f"  success after {r.cycles_to_success} cycles ({r.success_rule})")
     else:
         lines.append("  no success within the run")
     if r.final_errors is not None:
