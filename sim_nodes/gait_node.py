@@ -78,7 +78,12 @@ class GaitSimConfig:
         "normalised body weight of the simulated subject (source subject 0.10)",
         floating_point_range=frange(*BODY_WEIGHT_RANGE)))
     seed: int = field(default=0, metadata=param(
-        "seed of the initial-impedance noise", integer_range=irange(0, 2**31 - 1)))
+        "seed of the initial-impedance noise and of the subject's strides",
+        integer_range=irange(0, 2**31 - 1)))
+    variability: float = field(default=0.0, metadata=param(
+        "the subject's stride-to-stride variation: 0 none (the deterministic plant), 1 typical (peak "
+        "angles vary by about 1 deg, durations by about 10 ms), 2 twice typical",
+        floating_point_range=frange(0.0, 5.0)))
     real_time_factor: float = field(default=0.0, metadata=param(
         "0: a cycle as soon as its command arrives; r > 0: at most r simulated seconds per "
         "second (1 = one cycle per simulated second)", floating_point_range=frange(0.0, 100.0)))
@@ -151,14 +156,16 @@ class GaitSim(LifecycleNode):
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._fresh()
-        self.plant = GaitPlant(self.cfg.body_weight, self.initial)
+        self.plant = GaitPlant(self.cfg.body_weight, self.initial, variability=self.cfg.variability,
+                               seed=self.cfg.seed)
         self._features_pub = self.create_lifecycle_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
         self._applied_pub = self.create_lifecycle_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
         self._command_sub = self.create_subscription(ImpedanceCommand, COMMAND, self._on_command,
                                                      STREAM_QOS, raw=True)
         self._timer = self.create_timer(0.0, self._on_timer, autostart=False)
         self.get_logger().info(
-            f"gait sim configured: body weight {self.cfg.body_weight}, real-time factor "
+            f"gait sim configured: body weight {self.cfg.body_weight}, variability "
+            f"{self.cfg.variability:g}, real-time factor "
             f"{self.cfg.real_time_factor:g}, initial impedance "
             + ("given" if self.cfg.initial_impedance else
                f"prescribed x (1 +- {self.cfg.init_noise:g}), seed {self.cfg.seed}"))

@@ -16,7 +16,7 @@ what the walker did; judging the cycle (failure bounds, tolerance) is the task's
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -55,12 +55,18 @@ class GaitPlant:
 
     def __init__(self, body_weight: float, initial_impedance: ArrayLike | None = None,
                  walker_config: WalkerConfig | None = None, spec: FeatureSpec | None = None,
-                 gui: bool = False) -> None:
+                 gui: bool = False, variability: float | None = None, seed: int = 0) -> None:
         """``initial_impedance``: warm the walker up with it now; None: the first ``run`` (or
-        ``reset``) does."""
+        ``reset``) does. ``variability``: the subject's stride-to-stride variation
+        (`walker.StrideVariability`: 0 none, 1 typical), its strides drawn with ``seed``;
+        None: as ``walker_config`` says."""
         self.spec = spec or FeatureSpec()
         self.body_weight = float(body_weight)
-        self._walker = ProsthesisWalker(self.body_weight, walker_config, gui=gui)
+        cfg = walker_config or WalkerConfig()
+        if variability is not None:
+            cfg = replace(cfg, variability=replace(cfg.variability, level=float(variability), seed=int(seed)))
+        self.variability = cfg.variability
+        self._walker = ProsthesisWalker(self.body_weight, cfg, gui=gui)
         self._needs_reset = initial_impedance is None
         if initial_impedance is not None:
             self._walker.reset(validate_impedance(initial_impedance, "initial_impedance"))

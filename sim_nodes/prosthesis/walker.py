@@ -67,6 +67,51 @@ def _clip(value: float, limit: float) -> float:
 
 
 @dataclass(frozen=True)
+class StrideVariability:
+    """Stride-to-stride variation of the human side of the walker: a person's strides, not noise
+    added to the features. Martin, Villarreal and Gregg (J. Biomech. 49(14), 2016) describe each
+    step's joint curves as low-order Fourier series whose coefficients vary from step to step with
+    normal distributions; here each stride draws, independently and normally, the terms that carry
+    most of that variation: its cadence (the pattern clock's rate), the thigh pattern's excursion
+    and mean, the intact knee's excursion, and the prosthetic side's hip effort in stance and
+    pre-swing. The variation passes through the plant's dynamics to the prosthetic knee's
+    features, as a person's would.
+
+    Every SD below is the "typical" one (``level`` 1, calibrated at the prescribed impedance of
+    the source subject so that the peak angles vary by up to about 1 deg and the durations by about
+    10-20 ms from stride to stride, while at twice the level the subject still walks; the plant's
+    README gives the SDs measured per feature and level, `sim_nodes.prosthesis.variability`
+    measures them); ``level`` scales them all. ``level`` 0 is the deterministic plant, bit for bit."""
+
+    level: float = 0.0
+    """0: no variation (the deterministic plant); 1: typical; 2: twice typical."""
+    seed: int = 0
+    """Seed of the strides: the same seed gives the same strides."""
+    cadence_sd: float = 0.008
+    """Relative SD of the pattern clock's rate (stride duration)."""
+    thigh_amplitude_sd: float = 0.06
+    """Relative SD of the thigh pattern's excursion around its mean (both hips)."""
+    thigh_offset_sd_rad: float = 0.009
+    """SD of a shift of the thigh pattern (both hips), rad (about 0.5 deg)."""
+    knee_amplitude_sd: float = 0.15
+    """Relative SD of the intact knee pattern's excursion."""
+    hip_effort_sd: float = 0.15
+    """Relative SD of the prosthetic-side hip gains in stance and pre-swing."""
+    knee_noise_rad: float = 0.0
+    """Measurement noise: SD of white noise on every knee-angle sample the features are computed
+    from, rad (a separate option, not scaled by ``level``)."""
+
+    def __post_init__(self) -> None:
+        for name in ("level", "cadence_sd", "thigh_amplitude_sd", "thigh_offset_sd_rad",
+                     "knee_amplitude_sd", "hip_effort_sd", "knee_noise_rad"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"StrideVariability.{name} = {v!r} is not allowed: a finite value >= 0")
+        if self.level > 5:
+            raise ValueError(f"StrideVariability.level = {self.level!r} is not allowed: 0 .. 5")
+
+
+@dataclass(frozen=True)
 class WalkerConfig:
     """Simulation and human-model settings of the walker.
 
@@ -180,6 +225,8 @@ class WalkerConfig:
     """Segment geometry and mass scaling."""
     phase: PhaseMachineConfig = field(default_factory=PhaseMachineConfig)
     """Phase switching rules of the impedance controller."""
+    variability: StrideVariability = field(default_factory=StrideVariability)
+    """Stride-to-stride variation of the subject (default none)."""
 
 
 @dataclass(frozen=True)
@@ -242,11 +289,11 @@ class ProsthesisWalker:
         self._half = self._n // 2
         # Rest length of the intact leg's support along its pattern: the pattern's
         # hip-to-ground reach plus the preload compression.
-        pre = self.config.intact_support_preload_m
-        self._reach = [
-            pre - self._foot_lowest(float(r[0]), float(r[1]), float(r[2]))
-            for r in self._tables.position
-        ]
+        self._reach = self._reach_of(self._tables.position)
+        var = self.config.variability
+        # its own stream of the seed (a caller may draw other things, e.g. a start, from the same seed)
+        self._strides = (np.random.default_rng(np.random.SeedSequence([var.seed, 0x57])) if var.level > 0
+                         or var.knee_noise_rad > 0 else None)
         self.gui = gui
         self._client = pb.connect(pb.GUI if gui else pb.DIRECT)
         self._h: WalkerHandles | None = None
@@ -352,6 +399,28 @@ class ProsthesisWalker:
             for j, joint in zip(cols, (h.hips[side], h.knees[side], h.ankles[side]), strict=True):
                 pb.resetJointState(h.body, joint, float(q[j]), float(qd[j]), physicsClientId=cid)
 
+    def _reach_of(self, position: NDArray[np.float64]) -> list[float]:
+        pre = self.config.intact_support_preload_m
+        return [pre - self._foot_lowest(float(r[0]), float(r[1]), float(r[2])) for r in position]
+
+    def _stride(self) -> tuple[NDArray[np.float64], NDArray[np.float64], list[float], float, float]:
+        """This stride's pattern tables, intact-support reach, clock-rate factor and hip-effort
+        factor (`StrideVariability`); the normative ones, unchanged, without variation."""
+        tab, var = self._tables, self.config.variability
+        if self._strides is None or var.level == 0:
+            return tab.position, tab.velocity, self._reach, 1.0, 1.0
+        z = self._strides.standard_normal(5) * var.level
+        cad = max(0.5, 1.0 + var.cadence_sd * z[0])
+        a_thigh, a_knee = 1.0 + var.thigh_amplitude_sd * z[1], 1.0 + var.knee_amplitude_sd * z[3]
+        pos, vel = tab.position.copy(), tab.velocity.copy()
+        mean = tab.position.mean(axis=0)
+        pos[:, 0] = mean[0] + a_thigh * (tab.position[:, 0] - mean[0]) + var.thigh_offset_sd_rad * z[2]
+        vel[:, 0] *= a_thigh
+        pos[:, 1] = mean[1] + a_knee * (tab.position[:, 1] - mean[1])
+        vel[:, 1] *= a_knee
+        vel *= cad  # the pattern runs at the stride's clock rate
+        return pos, vel, self._reach_of(pos), cad, max(0.2, 1.0 + var.hip_effort_sd * z[4])
+
     def _foot_lowest(self, thigh: float, knee: float, ankle: float) -> float:
         """Lowest contact-sphere point relative to the hip, m (planar kinematics, pitch
         locked: the thigh angle is absolute)."""
@@ -393,10 +462,10 @@ class ProsthesisWalker:
     ) -> GaitCycleResult:
         if self._fallen:
             return self._failure(f"fallen_earlier:{self._fall_reason}")
-        h, c, tab, pm = self._h, self.config, self._tables, self._pm
+        h, c, pm = self._h, self.config, self._pm
         assert h is not None
         cid, body = self._client, h.body
-        pos_tab, vel_tab = tab.position, tab.velocity
+        pos_tab, vel_tab, reach, cadence, effort = self._stride()
         n, half = self._n, self._half
         last = n - 1
         hold = c.clock_hold
@@ -406,8 +475,8 @@ class ProsthesisWalker:
         # Controller gains (absolute, see WalkerConfig).
         kx, bx = c.harness_kp, c.harness_kd
         khw, bhw = c.hip_kp_swing, c.hip_kd_swing
-        khs, bhs = c.hip_kp_stance, c.hip_kd_stance
-        khp, bhp = c.hip_kp_preswing, c.hip_kd_preswing
+        khs, bhs = c.hip_kp_stance * effort, c.hip_kd_stance * effort
+        khp, bhp = c.hip_kp_preswing * effort, c.hip_kd_preswing * effort
         kaw, baw = c.prosthetic_ankle_kp, c.prosthetic_ankle_kd
         kas, bas = c.prosthetic_ankle_kp_stance, c.prosthetic_ankle_kd_stance
         kap, bap = c.prosthetic_ankle_kp_preswing, c.prosthetic_ankle_kd_preswing
@@ -420,7 +489,6 @@ class ProsthesisWalker:
         kv, hc = c.intact_support_stiffness, c.intact_support_damping
         v_on = round(c.intact_support_window[0] * n)
         v_off = round(c.intact_support_window[1] * n)
-        reach = self._reach
         ready_at = round(c.ready_window * n)
         ready_hi = c.ready_rad[1]
         ready_inv = 1.0 / (c.ready_rad[1] - c.ready_rad[0])
@@ -574,7 +642,7 @@ class ProsthesisWalker:
             if k >= ready_at:
                 rate = (ready_hi - theta) * ready_inv
                 rate = 1.0 if rate > 1.0 else (ready_min if rate < ready_min else rate)
-            ph_f = ph_f + rate
+            ph_f = ph_f + rate * cadence
         else:
             reason = "timeout"
         self._ph, self._steps, self._l_swing = ph_f, steps, l_swing
@@ -605,6 +673,9 @@ class ProsthesisWalker:
         if not finite:
             theta = np.nan_to_num(theta, nan=0.0, posinf=0.0, neginf=0.0)
             reason = reason or "non_finite"
+        noise = self.config.variability.knee_noise_rad
+        if noise > 0 and self._strides is not None:  # what the knee's sensor reports
+            theta = theta + noise * self._strides.standard_normal(len(theta))
         feats, present, n_segments = phase_features(t, theta, phase)
         seq = []
         if len(phase):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from rlks_ros import cli
+from rlks_ros.app import cli
 from rlks_ros.experiments import cartpole as cp
 from rlks_ros.experiments import gridworld as gw
 from rlks_ros.experiments import prosthesis as pr

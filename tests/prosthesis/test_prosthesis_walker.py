@@ -206,3 +206,40 @@ def test_bad_impedance_rejected(walker, value, match):
 def test_bad_body_weight_rejected():
     with pytest.raises(ValueError, match="body_weight"):
         ProsthesisWalker(0.5)
+
+
+def _strides(level: float, seed: int, n: int, noise: float = 0.0) -> np.ndarray:
+    from sim_nodes.prosthesis.walker import StrideVariability, WalkerConfig
+
+    w = ProsthesisWalker(0.10, WalkerConfig(variability=StrideVariability(level=level, seed=seed,
+                                                                          knee_noise_rad=noise)))
+    try:
+        imp = prescribed_impedance()
+        w.reset(imp)
+        return np.array([r.features for r in w.run_cycles(imp, n)])
+    finally:
+        w.close()
+
+
+def test_a_subject_whose_strides_vary_is_seeded_and_level_zero_is_the_deterministic_plant(walker):
+    """Level 0 gives the plant's cycles bit for bit; level 1 strides differ from stride to stride,
+    the same seed gives the same strides, another seed others."""
+    imp = prescribed_impedance()
+    walker.reset(imp)
+    plain = np.array([r.features for r in walker.run_cycles(imp, 3)])
+    assert np.array_equal(_strides(0.0, 5, 3), plain)
+    a, b, c = _strides(1.0, 5, 6), _strides(1.0, 5, 6), _strides(1.0, 6, 6)
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+    assert np.all(np.ptp(a[:, :, PEAK], axis=0) > np.deg2rad(0.05))  # every peak varies
+    noisy = _strides(0.0, 5, 3, noise=np.deg2rad(0.5))  # measurement noise alone moves the peaks
+    assert not np.array_equal(noisy, plain) and np.allclose(noisy[:, :, PEAK], plain[:, :, PEAK], atol=0.05)
+
+
+def test_typical_variability_is_about_the_width_of_the_tolerance_band():
+    """At the prescribed impedance (30 strides, level 1): the peak angles vary by 0.2-2 deg (SD),
+    the durations by 3-60 ms; twice the level varies more (the README reports 200-stride SDs)."""
+    one, two = _strides(1.0, 11, 30), _strides(2.0, 11, 30)
+    sd1 = one.std(axis=0, ddof=1)
+    assert np.all((np.deg2rad(0.2) < sd1[:, PEAK]) & (sd1[:, PEAK] < np.deg2rad(2.0))), np.rad2deg(sd1)
+    assert np.all((0.003 < sd1[:, DUR]) & (sd1[:, DUR] < 0.06)), sd1
+    assert np.mean(two.std(axis=0, ddof=1)[:, PEAK]) > np.mean(sd1[:, PEAK])
