@@ -74,6 +74,8 @@ def add_ros_commands(sub: Any, bench_sub: Any) -> None:
     s.add_argument("--real-time-factor", type=_nonneg, default=0.0,
                    help="0 = as fast as possible (default), 1 = one cycle per simulated second")
     s.add_argument("--init-noise", type=float, default=0.1, help="initial impedance noise (0.1)")
+    s.add_argument("--variability", type=_nonneg, default=0.0,
+                   help="the subject's stride-to-stride variation: 0 none, 1 typical, 2 twice (0)")
     s.add_argument("--namespace", default="", help="ROS namespace of every node, e.g. /subject1")
     s.add_argument("--bag", default="", metavar="NAME|PATH",
                    help="bags/<NAME>.mcap, or a path (default bags/session_<UTC time>.mcap)")
@@ -139,7 +141,8 @@ def dispatch_ros(args: argparse.Namespace) -> int | None:
             **mode, target_weight=args.target_weight, source_weight=args.source_weight, alpha0=args.alpha0,
             cycles=args.cycles, seed=args.seed, knowledge=args.knowledge,
             knowledge_samples=args.knowledge_samples, real_time_factor=args.real_time_factor,
-            init_noise=args.init_noise, namespace=args.namespace, bag=args.bag, step=args.step,
+            init_noise=args.init_noise, variability=args.variability, namespace=args.namespace,
+            bag=args.bag, step=args.step,
             knowledge_timeout=args.knowledge_timeout, stop_on_success=not args.no_stop_on_success,
             discovery=args.discovery, live=args.live)
         result = run_session(cfg, progress=not args.quiet)

@@ -35,6 +35,9 @@ class SessionConfig:
     knowledge_samples: int = 50
     real_time_factor: float = 0.0
     init_noise: float = 0.1
+    variability: float = 0.0
+    """The subject's stride-to-stride variation (0 none, 1 typical: `sim_nodes.prosthesis.walker.
+    StrideVariability`), its strides drawn with ``seed``."""
     namespace: str = ""
     bag: str = ""
     """Bag path, or a name for bags/<name>.mcap; empty: bags/session_<UTC time>.mcap."""
@@ -54,7 +57,8 @@ class SessionConfig:
     def __post_init__(self) -> None:
         for name, lo, hi in (("target_weight", *BODY_WEIGHT_RANGE), ("source_weight", *BODY_WEIGHT_RANGE),
                              ("alpha0", 0.0, 0.999), ("real_time_factor", 0.0, 100.0),
-                             ("init_noise", 0.0, 0.5), ("knowledge_timeout", 0.001, 10.0)):
+                             ("init_noise", 0.0, 0.5), ("knowledge_timeout", 0.001, 10.0),
+                             ("variability", 0.0, 5.0)):
             v = getattr(self, name)
             if not lo <= v <= hi:
                 raise ValueError(f"{name} = {v!r} is not allowed: use {lo} .. {hi}")

@@ -70,6 +70,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     version = knowledge.fingerprint() if use_knowledge else ""
     gait_cfg = GaitSimConfig(body_weight=cfg.target_weight, seed=cfg.seed,
                              real_time_factor=cfg.real_time_factor, init_noise=cfg.init_noise,
+                             variability=cfg.variability,
                              autostart=False, wait_for_recorder=True)
 
     own_context = context is None
