@@ -128,11 +128,14 @@ def _ray(fn: Callable[..., dict[str, Any]], todo: Sequence[tuple[int, dict[str, 
     except ImportError as exc:
         raise ValueError("backend 'ray' needs Ray: pip install -e '.[ray]'") from exc
     if not ray.is_initialized():
-        kwargs: dict[str, Any] = {"address": engine.address} if engine.address else {
-            "num_cpus": engine.workers, "include_dashboard": False}
-        # every worker, on any node, starts with the driver's kernel choice (`rlks_ros.numerics`)
-        env = {k: v for k, v in os.environ.items() if k in PORTABLE or k == "RLKS_NUMERICS"}
-        ray.init(**kwargs, runtime_env={"env_vars": env}, log_to_driver=False, configure_logging=False)
+        if engine.address:
+            # every worker of the cluster, on any node, starts with the driver's kernel choice
+            # (`rlks_ros.numerics`); a local Ray's workers inherit it from this process
+            env = {k: v for k, v in os.environ.items() if k in PORTABLE or k == "RLKS_NUMERICS"}
+            kwargs: dict[str, Any] = {"address": engine.address, "runtime_env": {"env_vars": env}}
+        else:
+            kwargs = {"num_cpus": engine.workers, "include_dashboard": False}
+        ray.init(**kwargs, log_to_driver=False, configure_logging=False)
     task = ray.remote(num_cpus=1)(_call)
     pending = {task.remote(fn, job): i for i, job in todo}
     while pending:
