@@ -3,7 +3,8 @@
 Cells are (row, col), 0-indexed from the top-left corner in code; the paper's 1-indexed
 "(a, b)" is (a - 1, b - 1) here. Four actions: 0 north, 1 south, 2 east, 3 west. A move off the
 grid leaves the agent in place. In a windy cell the agent is pushed one extra cell in the wind's
-direction after its own move (the wind of the cell it starts the step in), clipped to the grid.
+direction after its own move (the wind of the cell it starts the step in), clipped to the grid; a
+wind written with its letter twice ("NN") pushes two cells (Sutton & Barto's strong columns).
 Reward -0.1 per step, +10 on reaching the goal (terminal); episodes last at most 30 steps.
 
 The base task (the paper's Fig. 1a, whose exact start, goal and wind directions are not given
@@ -12,6 +13,10 @@ grid, start (3, 0), goal (3, 4) (the paper's (4, 1) and (4, 5)), the nine windy 
 columns 2-4 (the paper's (2, 3)..(4, 5)) all blowing north, so the wind pushes the agent away
 from a goal that lies in a windy column. The 7 x 8 task's goals (the paper's (5, 5)..(6, 6))
 then lie just beyond the base goal, as a "changed size and goal" suggests.
+
+A third task, not the paper's, has room for transfer to show: Sutton & Barto's 7 x 10 windy
+gridworld (Example 6.5), `classic_task`, whose optimal path takes 15 steps, against 3-5 in the
+paper's tasks, so that naive Q-learning needs many more episodes than the floor of a success test.
 """
 
 from __future__ import annotations
@@ -29,6 +34,9 @@ __all__ = [
     "base_task",
     "changed_wind_task",
     "changed_size_goal_task",
+    "classic_task",
+    "goal_state_map",
+    "shortest_path_length",
     "MOVES",
     "WIND_DIRECTIONS",
 ]
@@ -40,6 +48,8 @@ BASE_WINDY_CELLS = tuple((r, c) for r in range(1, 4) for c in range(2, 5))
 """The paper's nine windy cells (2, 3)..(4, 5), 0-indexed."""
 GOAL_CHOICES_7x8 = ((4, 4), (4, 5), (5, 4), (5, 5))
 """The paper's goals (5, 5), (5, 6), (6, 5), (6, 6) of the 7 x 8 task, 0-indexed."""
+CLASSIC_WIND_COLUMNS = {3: "N", 4: "N", 5: "N", 6: "NN", 7: "NN", 8: "N"}
+"""Sutton & Barto's 7 x 10 windy gridworld: the wind of each windy column (strength 1 or 2)."""
 
 
 @dataclass(frozen=True)
@@ -65,9 +75,12 @@ class GridworldTask:
                 raise ValueError(f"{name} = {(r, c)} lies outside the {self.rows} x {self.cols} grid")
         if self.start == self.goal:
             raise ValueError("start and goal must differ")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps = {self.max_steps!r} is not allowed: it must be >= 1")
         for cell, d in self.wind:
-            if d not in WIND_DIRECTIONS:
-                raise ValueError(f"wind direction {d!r} at {cell} is not allowed: choose N, S, E, W")
+            if not d or d[0] not in WIND_DIRECTIONS or d != d[0] * len(d):
+                raise ValueError(f"wind {d!r} at {cell} is not allowed: one of N, S, E, W, repeated "
+                                 "for a stronger wind (NN pushes two cells)")
 
     @property
     def n_states(self) -> int:
@@ -86,8 +99,8 @@ class GridworldTask:
         dr, dc = MOVES[action]
         r = min(self.rows - 1, max(0, r + dr))
         c = min(self.cols - 1, max(0, c + dc))
-        if cell in winds:
-            wr, wc = WIND_DIRECTIONS[winds[cell]]
+        for d in winds.get(cell, ""):
+            wr, wc = WIND_DIRECTIONS[d]
             r = min(self.rows - 1, max(0, r + wr))
             c = min(self.cols - 1, max(0, c + wc))
         return r, c
@@ -112,7 +125,8 @@ class GridworldTask:
 
     def describe(self) -> dict[str, Any]:
         return {"rows": self.rows, "cols": self.cols, "start": list(self.start),
-                "goal": list(self.goal), "wind": [[list(c), d] for c, d in self.wind]}
+                "goal": list(self.goal), "wind": [[list(c), d] for c, d in self.wind],
+                "max_steps": self.max_steps}
 
 
 def base_task() -> GridworldTask:
@@ -120,21 +134,44 @@ def base_task() -> GridworldTask:
     return GridworldTask()
 
 
+CLASSIC_MAX_STEPS = 200
+"""Episode limit of the classic task. Sutton & Barto's episodes have none; with the paper's 30
+steps (twice the optimal path) naive Q-learning with the paper's settings did not once learn the
+task's near-optimal path within 300 episodes, with 200 it does (about 150 episodes)."""
+
+
+def classic_task() -> GridworldTask:
+    """Sutton & Barto's windy gridworld (Example 6.5): 7 x 10, start (3, 0), goal (3, 7), wind
+    blowing north in columns 3-8 with strengths 1, 1, 1, 2, 2, 1; the paper's rewards, episodes of
+    at most `CLASSIC_MAX_STEPS`. Its optimal path takes 15 steps."""
+    wind = tuple(((r, c), d) for c, d in CLASSIC_WIND_COLUMNS.items() for r in range(7))
+    return GridworldTask(7, 10, (3, 0), (3, 7), wind, CLASSIC_MAX_STEPS)
+
+
 def changed_wind_task(rng: np.random.Generator, base: GridworldTask | None = None,
-                      p_calm: float = 0.2, p_turn: float = 0.2) -> GridworldTask:
+                      p_calm: float = 0.2, p_turn: float = 0.2, by_column: bool = False) -> GridworldTask:
     """Task change 1: each windy cell is calm with p = 0.2, or turns to one of the other three
-    directions (uniformly) with p = 0.2, else keeps its wind."""
+    directions (uniformly, keeping its strength) with p = 0.2, else keeps its wind. With
+    `by_column` the draw is made once per windy column and applies to the whole column (the
+    classic task's wind is a property of its columns)."""
     base = base or base_task()
+    draws: dict[Any, str | None] = {}
     wind = []
     for cell, d in base.wind:
-        x = rng.random()
-        if x < p_calm:
-            continue
-        if x < p_calm + p_turn:
-            others = [k for k in WIND_DIRECTIONS if k != d]
-            d = others[int(rng.integers(len(others)))]
-        wind.append((cell, d))
-    return GridworldTask(base.rows, base.cols, base.start, base.goal, tuple(wind), base.max_steps)
+        key = cell[1] if by_column else cell
+        if key not in draws:
+            x = rng.random()
+            new: str | None = d
+            if x < p_calm:
+                new = None
+            elif x < p_calm + p_turn:
+                others = [k for k in WIND_DIRECTIONS if k != d[0]]
+                new = others[int(rng.integers(len(others)))] * len(d)
+            draws[key] = new
+        if draws[key] is not None:
+            wind.append((cell, draws[key]))
+    return GridworldTask(base.rows, base.cols, base.start, base.goal, tuple(wind), base.max_steps,
+                         base.step_reward, base.goal_reward)
 
 
 def changed_size_goal_task(rng: np.random.Generator, base: GridworldTask | None = None) -> GridworldTask:
@@ -144,16 +181,64 @@ def changed_size_goal_task(rng: np.random.Generator, base: GridworldTask | None 
     return GridworldTask(7, 8, base.start, goal, base.wind, base.max_steps)
 
 
-def proportional_state_map(target: GridworldTask, source: GridworldTask) -> np.ndarray:
-    """Inter-task mapping for grids of different size: cell (r, c) of the target maps to the
-    source cell at the same relative position, round(r (R_s - 1) / (R_t - 1)), likewise for c."""
+def _goal_anchored_axis(t: int, goal_t: int, n_t: int, goal_s: int, n_s: int) -> int:
+    """One axis of `goal_state_map`: counted from the near wall, up to one short of the goal."""
+    if t == goal_t:
+        return goal_s
+    if t < goal_t:
+        return min(t, goal_s - 1)
+    return max(n_s - 1 - (n_t - 1 - t), goal_s + 1)
+
+
+def goal_state_map(target: GridworldTask, source: GridworldTask) -> np.ndarray:
+    """Inter-task mapping for grids of different size, anchored at the goals: target cell (r, c)
+    maps to source cell (m_r(r), m_c(c)), where each axis keeps its distance to the wall on the
+    goal's side it lies on, clipped to stop one cell short of the source goal, and the goal maps
+    to the goal.
+
+    What that guarantees (tested): only the target goal maps to the source goal (a proportional
+    map puts the source goal's zero-valued row on ordinary target cells, a fake goal); a cell
+    next to a wall maps to a cell next to the same wall (moves into a wall stay moves into a
+    wall); a cell north / south / east / west of the goal maps to one on the same side of the
+    source goal (greedy moves still point at the goal); and cells counted from the top-left wall
+    keep their coordinates up to the goal, so the windy block that both grids share there maps
+    onto itself. What cannot hold for grids of different size: the cells the larger grid has in
+    excess share source cells."""
+    for name, t, s in (("rows", target.goal[0], source.goal[0]), ("cols", target.goal[1], source.goal[1])):
+        n_t = target.rows if name == "rows" else target.cols
+        n_s = source.rows if name == "rows" else source.cols
+        if (t > 0 and s == 0) or (t < n_t - 1 and s == n_s - 1):
+            raise ValueError(f"goal_state_map: the source goal {source.goal} lies on a wall the target "
+                             f"goal {target.goal} does not ({name}): cells beside the target goal would "
+                             "have no source cell beside the source goal")
     out = np.empty(target.n_states, dtype=np.int64)
     for s in range(target.n_states):
         r, c = target.cell(s)
-        rs = round(r * (source.rows - 1) / (target.rows - 1))
-        cs = round(c * (source.cols - 1) / (target.cols - 1))
+        rs = _goal_anchored_axis(r, target.goal[0], target.rows, source.goal[0], source.rows)
+        cs = _goal_anchored_axis(c, target.goal[1], target.cols, source.goal[1], source.cols)
         out[s] = source.index((rs, cs))
     return out
+
+
+def shortest_path_length(task: GridworldTask) -> int | None:
+    """Fewest steps from the start to the goal (breadth-first over the deterministic moves);
+    None if the goal cannot be reached."""
+    seen = {task.start}
+    frontier = [task.start]
+    for n in range(1, task.n_states + 1):
+        nxt = []
+        for cell in frontier:
+            for a in range(len(MOVES)):
+                c2 = task.move(cell, a)
+                if c2 == task.goal:
+                    return n
+                if c2 not in seen:
+                    seen.add(c2)
+                    nxt.append(c2)
+        if not nxt:
+            return None
+        frontier = nxt
+    return None
 
 
 class WindyGridworldEnv(gym.Env[np.int64, np.int64]):

@@ -3,7 +3,9 @@
 Every estimate carries the number of runs or pairs it rests on, and no interval is given from
 fewer than `MIN_N` (5) of them: `Estimate.low`/`high` are NaN then, and `Estimate.fmt` prints
 "n/a (3 pairs)". Intervals come from `scipy.stats.bootstrap` (percentile method, a fixed seed, so
-a table is reproducible) and `scipy.stats.binomtest(...).proportion_ci` (Wilson score).
+a table is reproducible) and `scipy.stats.binomtest(...).proportion_ci` (Wilson score); rank
+correlations are Spearman's (`scipy.stats.rankdata`, ties at their average rank) with a
+percentile bootstrap over the pairs.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import stats as _st
 
-__all__ = ["MIN_N", "Estimate", "bootstrap_ci", "rate_ci", "paired_ratio_ci"]
+__all__ = ["MIN_N", "Estimate", "bootstrap_ci", "rate_ci", "paired_ratio_ci", "geometric_mean_ci",
+           "rank_correlation_ci"]
 
 MIN_N = 5
 """Fewest runs or pairs an interval is computed from."""
@@ -108,3 +111,51 @@ def paired_ratio_ci(a: Sequence[float], b: Sequence[float], level: float = 0.95,
     ok = np.isfinite(a) & np.isfinite(b) & (a > 0) & (b > 0)
     d = bootstrap_ci(np.log(a[ok]) - np.log(b[ok]), level, n_boot, seed, unit="pairs")
     return Estimate(float(np.exp(d.value)), float(np.exp(d.low)), float(np.exp(d.high)), d.n, "pairs")
+
+
+def geometric_mean_ci(values: Sequence[float], level: float = 0.95, n_boot: int = 5000, seed: int = 0,
+                      unit: str = "pairs") -> Estimate:
+    """Geometric mean of positive values (ratios) with a bootstrap interval, from their logs.
+    Missing or non-positive values are dropped."""
+    x = np.asarray(values, dtype=np.float64)
+    x = x[np.isfinite(x) & (x > 0)]
+    d = bootstrap_ci(np.log(x), level, n_boot, seed, unit=unit)
+    return Estimate(float(np.exp(d.value)), float(np.exp(d.low)), float(np.exp(d.high)), d.n, unit)
+
+
+def _spearman_rows(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Spearman's rho of each row pair of x and y (NaN where a row is constant)."""
+    rx = _st.rankdata(x, axis=-1)
+    ry = _st.rankdata(y, axis=-1)
+    rx = rx - rx.mean(axis=-1, keepdims=True)
+    ry = ry - ry.mean(axis=-1, keepdims=True)
+    den = np.sqrt((rx**2).sum(axis=-1) * (ry**2).sum(axis=-1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, (rx * ry).sum(axis=-1) / np.where(den > 0, den, 1.0), np.nan)
+
+
+def rank_correlation_ci(x: Sequence[float], y: Sequence[float], level: float = 0.95, n_boot: int = 5000,
+                        seed: int = 0) -> Estimate:
+    """Spearman's rank correlation of paired values, with a percentile bootstrap interval that
+    resamples the pairs (a resample in which x or y is constant has no correlation and is left
+    out). Pairs with a missing value are dropped; NaN without variation in x or y."""
+    a = np.asarray(x, dtype=np.float64)
+    b = np.asarray(y, dtype=np.float64)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"rank_correlation_ci: x and y must be 1-D of one length, got shapes "
+                         f"{a.shape} and {b.shape}")
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = a[ok], b[ok]
+    n = int(a.size)
+    nan = float("nan")
+    if n < 2:
+        return Estimate(nan, nan, nan, n, "pairs")
+    rho = float(_spearman_rows(a, b))
+    if n < MIN_N or not math.isfinite(rho):
+        return Estimate(rho, nan, nan, n, "pairs")
+    idx = np.random.default_rng(seed).integers(0, n, size=(n_boot, n))
+    boot = _spearman_rows(a[idx], b[idx])
+    boot = boot[np.isfinite(boot)]
+    alpha = (1.0 - level) / 2.0
+    low, high = np.quantile(boot, [alpha, 1.0 - alpha])
+    return Estimate(rho, float(low), float(high), n, "pairs")

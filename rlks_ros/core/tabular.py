@@ -13,6 +13,7 @@ Costs, not rewards: environments that report rewards are used with cost = -rewar
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -23,7 +24,7 @@ from .guard import NegativeTransferGuard
 from .shaping import AlphaSchedule, KnowledgeLike, Shaper, shaping_term
 
 __all__ = ["TabularMDP", "TabularConfig", "TabularAgent", "shaped_value_iteration", "greedy_policy",
-           "episode_residual", "knowledge_q_table"]
+           "greedy_episode", "episode_residual", "knowledge_q_table"]
 
 
 @dataclass(frozen=True)
@@ -231,6 +232,12 @@ class TabularAgent:
         self.steps += 1
         return float(td)
 
+    def evaluate(self, env: gym.Env) -> dict[str, Any]:
+        """One greedy episode of the current behaviour values (`greedy_episode`): no exploration,
+        no learning, and none of the agent's random numbers, so evaluating does not change what it
+        learns."""
+        return greedy_episode(env, self._behaviour_row, self.config.gamma)
+
     def run_episode(self, env: gym.Env, seed: int | None = None, learn: bool = True) -> dict[str, Any]:
         """One episode on a Gymnasium env with discrete observations; cost = -reward."""
         s, _ = env.reset(seed=seed)
@@ -252,6 +259,22 @@ class TabularAgent:
             self.watch_episode(s0, g)
         self.episode += 1
         return {"return": total, "steps": n, "reached": bool(terminated), "discounted_cost": g}
+
+
+def greedy_episode(env: gym.Env, values: Callable[[int], np.ndarray], gamma: float) -> dict[str, Any]:
+    """One episode of pi(x) = argmin_u values(x)[u] (eq. 14, ties to the lowest action index) on a
+    Gymnasium env with discrete observations, cost = -reward: its return, steps, whether it
+    reached the goal, and its discounted cost from the start (what `episode_residual` compares)."""
+    s, _ = env.reset()
+    total, n, disc, g = 0.0, 0, 1.0, 0.0
+    while True:
+        s, reward, terminated, truncated, _ = env.step(int(np.argmin(values(int(s)))))
+        total += float(reward)
+        g -= disc * float(reward)
+        disc *= gamma
+        n += 1
+        if terminated or truncated:
+            return {"return": total, "steps": n, "reached": bool(terminated), "discounted_cost": g}
 
 
 def episode_residual(table: np.ndarray, s0: int, discounted_cost: float) -> float:

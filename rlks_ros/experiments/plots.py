@@ -45,16 +45,19 @@ def _smooth(y: np.ndarray, w: int) -> np.ndarray:
 
 def gridworld_figure(records: Sequence[dict[str, Any]], path: str | Path, window: int = 10) -> Path:
     """Fig. 2: average episode return of `window` consecutive episodes, mean over runs with a
-    95 % band (normal approximation), one panel per task change."""
-    recs = [r for r in records if r["experiment"] == "gridworld" and r.get("knowledge", "source") == "source"]
-    changes = [c for c in ("wind", "size") if any(r["target"] == c for r in recs)]
-    titles = {"wind": "(a) changed wind", "size": "(b) changed size and goal"}
+    95 % band (normal approximation), one panel per task change, on the paper's pair (the most
+    similar source by D)."""
+    recs = [r for r in records if r["experiment"] == "gridworld" and r.get("knowledge", "source") == "source"
+            and r.get("paper_pair") is not False]
+    changes = [c for c in ("wind", "size", "classic") if any(r["target"] == c for r in recs)]
+    titles = {"wind": "(a) changed wind", "size": "(b) changed size and goal",
+              "classic": "Sutton & Barto's 7 x 10 grid, changed wind"}
     fig, axes = plt.subplots(1, len(changes), figsize=(6 * len(changes), 4), squeeze=False)
     for ax, change in zip(axes[0], changes, strict=True):
         groups: dict[str, list] = defaultdict(list)
         for r in recs:
             if r["target"] == change:
-                groups[_label(r)].append(r["curve"])
+                groups[_label(r)].append(r["trace"]["returns"])
         for lab in _order(groups):
             y = _smooth(np.asarray(groups[lab], dtype=float), window)
             m = y.mean(0)

@@ -8,13 +8,19 @@ from typing import Any
 
 import numpy as np
 
-from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci
+from rlks_ros.core.stats import (
+    bootstrap_ci,
+    geometric_mean_ci,
+    paired_ratio_ci,
+    rank_correlation_ci,
+)
 
 from .common import load_results, method_label, method_rank, summary_rows
+from .gridworld import SOURCE_FREE_METHODS, TASK_CHANGES, split_method
 from .learner_ablation import markdown_table
 from .transfer_report import transfer_rows
 
-__all__ = ["markdown_summary", "markdown_transfer", "report"]
+__all__ = ["markdown_summary", "markdown_transfer", "report", "gridworld_source_rows", "markdown_gridworld"]
 
 
 def _num(x: float, digits: int = 0) -> str:
@@ -127,6 +133,176 @@ def markdown_transfer(records: Sequence[dict[str, Any]], experiment: str, tau: f
     return "\n".join(out)
 
 
+# ------------------------------------------------------------------ gridworld: many source tasks
+GRIDWORLD_TESTS = {"near": "near-optimal path", "return": "the paper's return test"}
+"""The gridworld's two success tests: `near` (greedy path within 1.1 x the optimal in 5
+evaluations in a row) and `return` (10 episodes averaging 90 % of the optimal return)."""
+
+
+def as_test(r: dict[str, Any], test: str) -> dict[str, Any]:
+    """A gridworld record seen through one success test (`success`, `episodes`, `samples`)."""
+    if test == "return":
+        return r
+    if test != "near":
+        raise ValueError(f"test = {test!r} is not allowed: choose one of {list(GRIDWORLD_TESTS)}")
+    return dict(r, success=r["success_near"], episodes=r["episodes_near"], samples=r["samples_near"])
+
+
+def _gw_rank(method: str) -> float:
+    base, guarded, checked = split_method(method)
+    return method_rank(base) + 0.25 * guarded + 0.5 * checked
+
+
+def _change_rank(target: Any) -> int:
+    return TASK_CHANGES.index(target) if target in TASK_CHANGES else len(TASK_CHANGES)
+
+
+def paper_pair_records(records: Sequence[dict[str, Any]], knowledge: str = "source") -> list[dict[str, Any]]:
+    """The runs of the paper's pair (the most similar by D) and the methods without knowledge."""
+    return [r for r in records if r["experiment"] == "gridworld" and r.get("knowledge", "source") == knowledge
+            and r.get("paper_pair") is not False]
+
+
+def markdown_gridworld_pair(records: Sequence[dict[str, Any]]) -> str:
+    """Per task change and method, on the paper's pair, both success tests: successes, the median
+    episodes of the successful runs and the paired ratio to naive (runs where both succeeded)."""
+    rows = {t: summary_rows([as_test(r, t) for r in records], "gridworld", "episodes")
+            for t in GRIDWORLD_TESTS}
+    near = {(r["target"], r["method"], r["alpha0"]): r for r in rows["near"]}
+    out = ["| target | method | near-optimal: success | median episodes | ratio to naive [95% CI] (pairs) "
+           "| paper's test: success | median episodes | ratio to naive [95% CI] (pairs) |",
+           "|---|---|---|---|---|---|---|---|"]
+    for r in sorted(rows["return"], key=lambda r: (_change_rank(r["target"]), _gw_rank(r["method"]),
+                                                   r["alpha0"] or 0)):
+        line = f"| {r['target']} | {method_label(r['method'], r['alpha0'])} |"
+        for x in (near[(r["target"], r["method"], r["alpha0"])], r):
+            ratio = x.get("ratio_to_naive")
+            line += (f" {x['successes']}/{x['runs']} | {_num(x['episodes_median'])} | "
+                     f"{'-' if ratio is None else ratio.fmt(2)} |")
+        out.append(line)
+    return "\n".join(out)
+
+
+def gridworld_source_rows(records: Sequence[dict[str, Any]], sources: dict[str, list[dict[str, Any]]],
+                          test: str = "near") -> list[dict[str, Any]]:
+    """Per task change (and over all of them, target "all") and knowledge method, over the source
+    tasks: each source's paired geometric-mean ratio to naive (its 10 runs against naive's runs of
+    the same seeds, a failed run counted at the budget, which favours the failing side); the
+    geometric mean of those ratios with a bootstrap interval over the sources; how many sources
+    are better or worse than naive (ratio interval below or above 1); Spearman's rho between D's
+    rank (1 = the paper's most similar source) and the ratio, and between the benefit C and the
+    ratio; and the geometric mean over the sources whose Q' reaches the target's goal greedily.
+    `sources` is the selection's per-source data (results.meta.json: pairs -> change -> sources)."""
+    recs = [as_test(r, test) for r in records if r["experiment"] == "gridworld"
+            and r.get("knowledge", "source") == "source"]
+    naive = {(r["target"], r["run"]): r["episodes"] for r in recs if r["method"] == "naive"}
+    groups: dict[tuple, dict[int, list]] = {}
+    for r in recs:
+        if r["method"] in SOURCE_FREE_METHODS or r.get("source") is None:
+            continue
+        key = (r["target"], r["method"], r.get("alpha0"))
+        groups.setdefault(key, {}).setdefault(r["source"], []).append(r)
+    per_change: dict[tuple, list[dict[str, Any]]] = {}
+    for (target, method, alpha0), by_source in groups.items():
+        for k, runs in sorted(by_source.items()):
+            info = sources[target][k]
+            ratio = paired_ratio_ci([r["episodes"] for r in runs],
+                                    [naive.get((target, r["run"]), np.nan) for r in runs])
+            per_change.setdefault((target, method, alpha0), []).append({
+                "source": k, "ratio": ratio, "successes": sum(bool(r["success"]) for r in runs),
+                "runs": len(runs), "D_rank": info["D_rank"], "C": info["benefit_C"],
+                "reaches": bool(info["greedy"]["reached"]), "target": target})
+    if len({key[0] for key in per_change}) > 1:
+        for (_, method, alpha0), items in list(per_change.items()):
+            per_change.setdefault(("all", method, alpha0), []).extend(items)
+    rows = []
+    for (target, method, alpha0), items in sorted(per_change.items(), key=lambda kv: (
+            _change_rank(kv[0][0]), _gw_rank(kv[0][1]), kv[0][2] or 0)):
+        ratios = np.array([it["ratio"].value for it in items])
+        good = [it["ratio"].value for it in items if it["reaches"]]
+        rows.append({
+            "target": target, "method": method, "alpha0": alpha0, "sources": len(items),
+            "successes": sum(it["successes"] for it in items), "runs": sum(it["runs"] for it in items),
+            "per_source": items, "median": float(np.median(ratios)),
+            "low": float(np.min(ratios)), "high": float(np.max(ratios)),
+            "geo": geometric_mean_ci(ratios),
+            "better": sum(it["ratio"].high < 1 for it in items if it["ratio"].has_interval),
+            "worse": sum(it["ratio"].low > 1 for it in items if it["ratio"].has_interval),
+            "rho_D": rank_correlation_ci([it["D_rank"] for it in items], ratios),
+            "rho_C": rank_correlation_ci([it["C"] for it in items], ratios),
+            "reaching": len(good), "geo_reaching": geometric_mean_ci(good)})
+    return rows
+
+
+def markdown_gridworld_sources(rows: Sequence[dict[str, Any]]) -> str:
+    """`gridworld_source_rows` as a markdown table."""
+    out = ["| target | method | success | ratio per source: median [min, max] | geometric mean over "
+           "sources [95% CI] (pairs) | sources better / worse | Spearman rho, D rank vs ratio [95% CI] "
+           "(pairs) | rho, C vs ratio | sources where Q' reaches the goal: geometric mean [95% CI] (pairs) |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['target']} | {method_label(r['method'], r['alpha0'])} | "
+                   f"{r['successes']}/{r['runs']} | "
+                   f"{r['median']:.2f} [{r['low']:.2f}, {r['high']:.2f}] | {r['geo'].fmt(2)} | "
+                   f"{r['better']}/{r['worse']} of {r['sources']} | {r['rho_D'].fmt(2, sign=True)} | "
+                   f"{r['rho_C'].fmt(2, sign=True, count=False)} | {r['geo_reaching'].fmt(2)} |")
+    return "\n".join(out)
+
+
+def markdown_gridworld_checks(sources: dict[str, list[dict[str, Any]]], pair_index: dict[str, int]) -> str:
+    """Per task change and source: D, its rank, C, and what Q''s greedy episode on the target does."""
+    out = ["| target | source | max D (Def. 2) | mean abs D | D rank | benefit C (eq. 69) | Q' greedy: "
+           "reaches the goal | steps | residual |", "|---|---|---|---|---|---|---|---|---|"]
+    for target in sorted(sources, key=_change_rank):
+        for k, s in enumerate(sources[target]):
+            g = s["greedy"]
+            mark = " (paper's pair)" if k == pair_index.get(target) else ""
+            out.append(f"| {target} | {k}{mark} | {s['D']:.3f} | {s['D_mean_abs']:.3f} | {s['D_rank']} | "
+                       f"{s['benefit_C']:+.2f} | {'yes' if g['reached'] else 'no'} | {g['steps']} | "
+                       f"{g['residual']:.2f} |")
+    return "\n".join(out)
+
+
+def _gridworld_meta(f: Path) -> dict[str, Any]:
+    import json
+
+    path = f.with_name(f.stem + ".meta.json")
+    if not path.exists():
+        raise ValueError(f"{str(f)!r}: the gridworld tables need the selection in {str(path)!r} (missing)")
+    return json.loads(path.read_text())
+
+
+def markdown_gridworld(records: Sequence[dict[str, Any]], meta: dict[str, Any],
+                       f: Path | str = "") -> list[str]:
+    """Every gridworld table of one results file: the paper's pair (both tests, pooled, transfer
+    measures, oracle and wrong knowledge), the per-source checks, and the distribution over the
+    source tasks under each test."""
+    sources = {k: p["sources"] for k, p in meta["pairs"].items()}
+    pair_index = {k: p["pair"][0] for k, p in meta["pairs"].items()}
+    pair = paper_pair_records(records)
+    parts = [f"#### gridworld, the paper's pair (most similar by D), both success tests ({f})\n\n"
+             + markdown_gridworld_pair(pair)]
+    for t, label in GRIDWORLD_TESTS.items():
+        parts.append(f"#### gridworld, the paper's pair, all targets pooled, {label} ({f})\n\n"
+                     + markdown_pooled([as_test(r, t) for r in pair], "gridworld", "episodes",
+                                       BUDGETS.get("gridworld"), "episodes"))
+    parts.append(f"#### gridworld, the paper's pair: transfer measures vs naive ({f})\n\n"
+                 + markdown_transfer(pair, "gridworld", TAUS["gridworld"], CURVES["gridworld"]))
+    for kind, title in (("oracle", "knowledge = the target's own Q*"),
+                        ("wrong", "wrong knowledge (the source's goal moved)")):
+        sub = paper_pair_records(records, kind)
+        if sub:
+            naive = [r for r in pair if r["method"] == "naive"]
+            parts.append(f"#### gridworld, {title}, both success tests ({f})\n\n"
+                         + markdown_gridworld_pair([dict(r, knowledge="source") for r in naive + sub]))
+    parts.append(f"#### gridworld: every source's D, C and greedy check on the target ({f})\n\n"
+                 + markdown_gridworld_checks(sources, pair_index))
+    for t, label in GRIDWORLD_TESTS.items():
+        parts.append(f"#### gridworld, every source task, {label}: ratio to naive over the sources ({f})\n\n"
+                     + markdown_gridworld_sources(gridworld_source_rows(records, sources, t)))
+    return parts
+
+
 TAUS = {"gridworld": 10.0, "cartpole": 25.0, "prosthesis": 6.0}
 BUDGETS = {"prosthesis": 200.0, "gridworld": 200.0}
 """Where a failed run is counted at the budget in the pooled mean (gait cycles, episodes)."""
@@ -141,6 +317,7 @@ def report(path: str | Path) -> str:
     p = Path(path)
     files = sorted(p.rglob("results.json")) if p.is_dir() else [p]
     parts = []
+    gridworlds: dict[int, list[tuple[Path, list[dict[str, Any]], dict[str, Any]]]] = {}
     for f in files:
         records = load_results(f)
         if any(r.get("experiment") == "prosthesis_learner_ablation" for r in records):
@@ -149,6 +326,11 @@ def report(path: str | Path) -> str:
         if any(r.get("experiment") == "prosthesis_mode_validation" for r in records):
             parts.append(f"#### prosthesis knowledge modes on the validation data ({f})\n\n"
                          + markdown_table(records))
+            continue
+        if any(r.get("experiment") == "gridworld" for r in records):
+            meta = _gridworld_meta(f)
+            parts.extend(markdown_gridworld(records, meta, f))
+            gridworlds.setdefault(meta["args"]["seed"], []).append((f, records, meta))
             continue
         for exp in sorted({r["experiment"] for r in records} & set(TAUS)):
             recs = [r for r in records if r.get("knowledge", "source") == "source"]
@@ -167,4 +349,24 @@ def report(path: str | Path) -> str:
                     parts.append(f"#### {exp}, {title} ({f})\n\n"
                                  + markdown_summary([dict(r, knowledge="source") for r in sub], exp,
                                                     VALUES[exp][0][0], VALUES[exp][0][1]))
+    parts.extend(markdown_gridworld_studies(gridworlds))
     return "\n\n".join(parts)
+
+
+def markdown_gridworld_studies(studies: dict[int, list[tuple[Path, list[dict[str, Any]], dict[str, Any]]]]
+                               ) -> list[str]:
+    """The sources of every gridworld results file drawn with the same seed (their task changes
+    differ), pooled: the rows over all their targets of `gridworld_source_rows`."""
+    parts = []
+    for seed, group in sorted(studies.items()):
+        targets = [t for _, _, meta in group for t in meta["pairs"]]
+        if len(group) < 2 or len(set(targets)) < len(targets):
+            continue
+        records = [r for _, recs, _ in group for r in recs]
+        sources = {t: p["sources"] for _, _, meta in group for t, p in meta["pairs"].items()}
+        names = ", ".join(str(f) for f, _, _ in group)
+        for t, label in GRIDWORLD_TESTS.items():
+            rows = [r for r in gridworld_source_rows(records, sources, t) if r["target"] == "all"]
+            parts.append(f"#### gridworld, every source task of {names} (seed {seed}), {label}\n\n"
+                         + markdown_gridworld_sources(rows))
+    return parts

@@ -14,7 +14,7 @@ from . import cartpole as cp
 from . import gridworld as gw
 from . import learner_ablation as la
 from . import prosthesis as pr
-from .common import Timer, console, print_summary, run_jobs, save_results, summary_rows
+from .common import Timer, console, out_console, print_summary, run_jobs, save_results, summary_rows
 from .engine import Engine
 from .plots import draw_all
 from .transfer_report import print_transfer, transfer_rows
@@ -36,15 +36,20 @@ def _meta(name: str, args: dict[str, Any], config: Any, seconds: float) -> dict[
 def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: int | Engine,
                   methods: list[str], alphas: list[float], cfg: gw.GridworldConfig,
                   oracle: bool = False, wrong: bool = False) -> list[dict[str, Any]]:
+    from .report import markdown_gridworld
+
     timer = Timer()
     pairs = {}
     for change in changes:
         pairs[change] = gw.select_pair(change, cfg, max(alphas), seed)
         p = pairs[change]
         verdict = "similar" if p["similar"] else "NOT similar"
-        console.print(f"[bold]{change}[/]: most similar pair {p['pair']} of {cfg.n_tasks} x {cfg.n_tasks}: "
+        reach = sum(s["greedy"]["reached"] for s in p["sources"])
+        console.print(f"[bold]{change}[/]: most similar pair {p['pair']} of "
+                      f"{len(p['D'])} x {len(p['D'][0])}: "
                       f"max D = {p['D_min']:.3f} (tau = {cfg.tau:g}: {verdict}),"
-                      f" benefit C at i = 0 from the start = {p['benefit_C']:.3f}")
+                      f" benefit C at i = 0 from the start = {p['benefit_C']:.3f}; Q' of {reach} of "
+                      f"{len(p['sources'])} sources reaches the target's goal greedily")
     jobs = gw.build_jobs(methods, alphas, changes, runs, seed, cfg, pairs)
     if oracle:
         jobs += gw.oracle_jobs(methods, alphas, changes, runs, seed, cfg, pairs)
@@ -54,24 +59,13 @@ def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: 
     meta = _meta("gridworld", {"runs": runs, "seed": seed, "changes": changes, "methods": methods,
                                "alphas": alphas, "oracle": oracle, "wrong": wrong}, asdict(cfg),
                  timer.seconds())
-    meta["pairs"] = {k: {kk: v for kk, v in p.items() if kk not in ("table", "wrong")}
-                     | {"wrong_source": p["wrong"]["source"]} for k, p in pairs.items()}
+    meta["pairs"] = {k: {kk: v for kk, v in p.items() if kk not in ("sources", "wrong")}
+                     | {"wrong_source": p["wrong"]["source"],
+                        "sources": [{kk: v for kk, v in s.items() if kk != "table"} for s in p["sources"]]}
+                     for k, p in pairs.items()}
     path = save_results(records, out, meta)
-    rows = summary_rows([r for r in records if r.get("knowledge", "source") == "source"], "gridworld",
-                        value="episodes")
-    print_summary(rows, "Windy gridworld: episodes to reach 90 % of the optimal return", value="episodes")
-    print_transfer(transfer_rows(records, "gridworld", cfg.tau), "Gridworld transfer measures vs naive "
-                   "(paired runs; jump-start over the first 10 episodes)", "return")
-    if oracle:
-        oracle_recs = [r for r in records if r.get("knowledge") == "oracle" or r["method"] == "naive"]
-        rows_o = summary_rows(oracle_recs, "gridworld",
-                              value="episodes")
-        print_summary(rows_o, "Ablation: knowledge = the target's own optimal Q*", value="episodes")
-    if wrong:
-        wrong_recs = [r for r in records if r.get("knowledge") == "wrong" or r["method"] == "naive"]
-        print_summary(summary_rows(wrong_recs, "gridworld", value="episodes"),
-                      "Ablation: wrong knowledge (the source's goal moved), with and without the guard",
-                      value="episodes")
+    for part in markdown_gridworld(records, meta, path):
+        out_console.print(part + "\n", markup=False, highlight=False)
     for p in draw_all(records, out):
         console.print(f"plot: {p}")
     console.print(f"results: {path}  ({timer.seconds():.0f} s)")

@@ -29,6 +29,7 @@ _PROSTHESIS_GUARDED = "naive,ks-init,ks-init+guard,model,model+guard"
 STUDIES: dict[str, tuple[str, ...]] = {
     "gridworld": ("gridworld", "--oracle", "--wrong"),
     "gridworld_validation": ("gridworld", "--seed", "100", "--wrong"),
+    "gridworld_classic": ("gridworld", "--targets", "classic", "--episodes", "300", "--oracle", "--wrong"),
     "cartpole": ("cartpole",),
     "cartpole_alpha_step": ("cartpole", "--methods", "naive,rlks", "--alpha-index", "step",
                             "--no-trajectories"),

@@ -34,8 +34,8 @@ earlier is padded with its successful trial's length (it keeps balancing)."""
 
 
 def _curve(r: dict[str, Any]) -> list[float]:
-    if "curve" in r:
-        return r["curve"]
+    if r.get("experiment") == "gridworld":  # episode returns, in the run's trace
+        return r["trace"]["returns"]
     if "in_tolerance_phases" in r:  # prosthesis: phases in tolerance per cycle (4 after success)
         c = list(r["in_tolerance_phases"])
         return c + [4] * (200 - len(c)) if r["success"] else c

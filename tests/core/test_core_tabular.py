@@ -12,12 +12,15 @@ from rlks_ros.core.knowledge import QTableKnowledge
 from rlks_ros.core.shaping import KnowledgeShaper, PotentialShaper, PowerSchedule, ZeroSchedule
 from rlks_ros.core.tabular import TabularAgent, TabularConfig, TabularMDP, shaped_value_iteration
 from sim_nodes.gridworld import (
+    GOAL_CHOICES_7x8,
     GridworldTask,
     WindyGridworldEnv,
     base_task,
     changed_size_goal_task,
     changed_wind_task,
-    proportional_state_map,
+    classic_task,
+    goal_state_map,
+    shortest_path_length,
 )
 
 
@@ -159,12 +162,75 @@ def test_task_generators_follow_the_paper_and_are_seeded() -> None:
     assert (big.rows, big.cols) == (7, 8)
 
 
-def test_proportional_state_map_keeps_corners_and_order() -> None:
-    small, big = base_task(), changed_size_goal_task(np.random.default_rng(0))
-    m = proportional_state_map(big, small)
-    assert m[big.index((0, 0))] == small.index((0, 0))
-    assert m[big.index((6, 7))] == small.index((4, 5))
-    assert m.min() >= 0 and m.max() < small.n_states
+def _walls(task: GridworldTask, cell: tuple[int, int]) -> set[str]:
+    r, c = cell
+    return {name for name, hit in (("N", r == 0), ("S", r == task.rows - 1), ("W", c == 0),
+                                   ("E", c == task.cols - 1)) if hit}
+
+
+def _side(cell: tuple[int, int], goal: tuple[int, int]) -> tuple[int, int]:
+    return int(np.sign(cell[0] - goal[0])), int(np.sign(cell[1] - goal[1]))
+
+
+@pytest.mark.parametrize("goal", GOAL_CHOICES_7x8)
+def test_goal_state_map_sends_the_goal_to_the_goal_and_keeps_walls_wind_and_sides(goal) -> None:
+    source = base_task()
+    target = GridworldTask(7, 8, source.start, goal, source.wind)
+    m = goal_state_map(target, source)
+    g_s = source.index(source.goal)
+    # the source goal (its row of Q' is 0, amid negative values) is the image of the target goal only
+    assert [target.cell(s) for s in np.flatnonzero(m == g_s)] == [goal]
+    windy_s = dict(source.wind)
+    for s in range(target.n_states):
+        cell, image = target.cell(s), source.cell(int(m[s]))
+        # a move into a wall of the target is a move into the same wall of the source
+        assert _walls(target, cell) <= _walls(source, image), (cell, image)
+        # a cell on one side of the target goal maps to the same side of the source goal
+        assert _side(cell, target.goal) == _side(image, source.goal), (cell, image)
+        # the windy block both grids share maps onto itself, with the same wind
+        if cell in dict(target.wind) and cell != goal:
+            assert windy_s.get(image) == dict(target.wind)[cell], (cell, image)
+    # cells away from the goal and the far walls keep their coordinates
+    assert m[target.index((1, 2))] == source.index((1, 2))
+    assert m[target.index(target.start)] in {source.index((2, 0)), source.index(source.start)}
+
+
+def test_goal_state_map_refuses_a_source_goal_on_a_wall_the_target_goal_is_not_on() -> None:
+    source = GridworldTask(5, 6, (3, 0), (0, 4))
+    target = GridworldTask(7, 8, (3, 0), (4, 4))
+    with pytest.raises(ValueError, match="goal_state_map.*rows"):
+        goal_state_map(target, source)
+
+
+def test_classic_task_is_sutton_and_bartos_with_strong_winds() -> None:
+    task = classic_task()
+    assert (task.rows, task.cols, task.start, task.goal) == (7, 10, (3, 0), (3, 7))
+    assert shortest_path_length(task) == 15
+    assert task.move((3, 6), 2) == (1, 7)  # strength 2: east, then two cells north
+    assert task.move((1, 7), 0) == (0, 7)  # clipped at the top wall
+    assert shortest_path_length(base_task()) == 6
+    # a west wind in the first windy column pushes back every move out of it: no path at all
+    walled = GridworldTask(7, 10, (3, 0), (3, 7), tuple((cell, "W" if cell[1] == 3 else d)
+                                                        for cell, d in task.wind), 200)
+    assert shortest_path_length(walled) is None
+    with pytest.raises(ValueError, match="wind 'NS'"):
+        GridworldTask(wind=(((1, 1), "NS"),))
+
+
+def test_changed_wind_by_column_changes_whole_columns_and_keeps_strength() -> None:
+    rng = np.random.default_rng(1)
+    base = classic_task()
+    seen = set()
+    for _ in range(50):
+        t = changed_wind_task(rng, base, by_column=True)
+        by_col: dict[int, set[str]] = {}
+        for (_, c), d in t.wind:
+            by_col.setdefault(c, set()).add(d)
+        assert all(len(v) == 1 for v in by_col.values())
+        assert all(len(d) == (2 if c in (6, 7) else 1) for c, v in by_col.items() for d in v)
+        assert all(sum(1 for (_, c2), _d in t.wind if c2 == c) == 7 for c in by_col)
+        seen |= {d for v in by_col.values() for d in v}
+    assert {"N", "S", "E", "W", "NN"} <= seen
 
 
 def test_model_matches_the_environment() -> None:
@@ -324,3 +390,91 @@ def test_a_capped_guard_needs_several_bad_steps() -> None:
     assert unexplained_share(np.zeros(2), m, np.ones(2)) == 0.0
     with pytest.raises(ValueError, match="change_moment"):
         unexplained_share(np.zeros(2), np.zeros(2), np.ones(2))
+
+
+def _pair(task: GridworldTask, table: np.ndarray, optimal_steps: int | None = None) -> dict:
+    return {"target": task.describe(), "table": table.tolist(), "guard_reference": 0.0,
+            "optimal_return": 10.0 - 0.1 * (shortest_path_length(task) - 1),
+            "optimal_steps": optimal_steps or shortest_path_length(task)}
+
+
+def test_evaluating_the_greedy_policy_does_not_change_what_the_agent_learns() -> None:
+    task = changed_wind_task(np.random.default_rng(2))
+    runs = []
+    for evaluate in (False, True):
+        env = WindyGridworldEnv(task)
+        agent = TabularAgent(task.n_states, 4, TabularConfig(), np.random.default_rng(4))
+        for _ in range(25):
+            agent.run_episode(env)
+            if evaluate:
+                out = agent.evaluate(env)
+                assert out["steps"] <= task.max_steps
+        runs.append(agent.Q.copy())
+    assert np.array_equal(runs[0], runs[1])
+
+
+def test_near_optimal_test_needs_five_greedy_paths_within_the_factor_in_a_row() -> None:
+    from dataclasses import asdict
+
+    from rlks_ros.experiments.gridworld import GridworldConfig, run_one
+
+    task = base_task()
+    _, Q = _q_star(task)
+    cfg = asdict(GridworldConfig(episodes=30))
+    exact = run_one("model", None, "wind", 0, 1, cfg, _pair(task, Q))
+    assert exact["success_near"] and exact["episodes_near"] == 5  # the floor: 5 evaluations
+    assert exact["trace"]["greedy_steps"] == [6] * 30
+    assert exact["success"] and exact["episodes"] == 10
+    # the same 6-step path against a claimed optimum of 5: 6 > 1.1 x 5, the paper's test still passes
+    strict = run_one("model", None, "wind", 0, 1, cfg, _pair(task, Q, optimal_steps=5))
+    assert not strict["success_near"] and strict["episodes_near"] == 30
+    assert strict["success"]
+    with pytest.raises(ValueError, match="near_factor = 0.9"):
+        GridworldConfig(near_factor=0.9)
+    with pytest.raises(ValueError, match="check_tolerance = -1"):
+        GridworldConfig(check_tolerance=-1)
+
+
+def test_check_trusts_knowledge_whose_greedy_episode_reaches_the_goal_else_runs_naive() -> None:
+    from dataclasses import asdict
+
+    from rlks_ros.experiments.gridworld import GridworldConfig, moved_goal_task, run_one
+
+    task = base_task()
+    _, Q = _q_star(task)
+    _, wrong = _q_star(moved_goal_task(task))
+    cfg = asdict(GridworldConfig(episodes=40))
+    good = run_one("ks-init+check", None, "wind", 0, 3, cfg, _pair(task, Q))
+    assert good["check"]["passed"] and good["check"]["reached"] and good["check"]["steps"] == 6
+    assert good["episodes_near"] == 5  # the check episode is counted, and Q' was used from the start
+    bad = run_one("ks-init+check", None, "wind", 0, 3, cfg, _pair(task, wrong))
+    naive = run_one("naive", None, "wind", 0, 3, cfg, _pair(task, wrong))
+    assert not bad["check"]["passed"] and not bad["check"]["reached"]
+    # rejected knowledge: one wasted episode, then exactly naive Q-learning on the same seed
+    assert bad["trace"]["returns"][1:] == naive["trace"]["returns"][:-1]
+    assert bad["trace"]["returns"][0] == pytest.approx(-0.1 * task.max_steps)
+    unchecked = run_one("ks-init", None, "wind", 0, 3, cfg, _pair(task, wrong))
+    assert unchecked["trace"]["returns"] != naive["trace"]["returns"]
+    # a tolerance on the residual: even knowledge that reaches the goal is refused if it mispredicts
+    tight = asdict(GridworldConfig(episodes=40, check_tolerance=0.0))
+    off = run_one("ks-init+check", None, "wind", 0, 3, tight, _pair(task, Q * 1.5))
+    assert off["check"]["reached"] and not off["check"]["passed"]
+
+
+def test_select_pair_gives_every_sources_knowledge_on_the_chosen_target() -> None:
+    from rlks_ros.experiments.gridworld import GridworldConfig, build_jobs, select_pair
+
+    cfg = GridworldConfig(n_tasks=3, source_episodes=200, episodes=20)
+    p = select_pair("size", cfg, 0.8, 4)
+    i, j = p["pair"]
+    assert len(p["sources"]) == 3 and len(p["D"]) == 3 and len(p["D"][0]) == 3
+    assert sorted(s["D_rank"] for s in p["sources"]) == [1, 2, 3] and p["sources"][i]["D_rank"] == 1
+    assert all(s["D"] == p["D"][k][j] for k, s in enumerate(p["sources"]))
+    target = GridworldTask(**{k: tuple(v) if k in ("start", "goal") else v
+                              for k, v in p["target"].items() if k != "wind"})
+    assert all(np.shape(s["table"]) == (target.n_states, 4) for s in p["sources"])
+    jobs = build_jobs(["naive", "ks-init"], [0.8], ["size"], 2, 0, cfg, {"size": p})
+    assert [(j_["method"], j_["source"]) for j_ in jobs] == (
+        [("naive", None)] * 2 + [("ks-init", k) for k in range(3) for _ in range(2)])
+    assert [j_["paper_pair"] for j_ in jobs if j_["source"] is not None] == [k == i for k in range(3)
+                                                                             for _ in range(2)]

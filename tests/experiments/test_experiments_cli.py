@@ -23,28 +23,43 @@ def test_gridworld_experiment_writes_records_and_plot(tmp_path: Path) -> None:
     out = tmp_path / "gw"
     from rlks_ros.experiments import gridworld as gw
 
+    methods = ["naive", "rlks", "cost-scaled", "ks-init", "ks-init+check", "ks-guided+guard"]
     p = rlks("experiment", "gridworld", "--quick", "--runs", "2", "--episodes", "30", "--jobs", "1",
-             "--wrong", "--out", str(out))
+             "--wrong", "--methods", ",".join(methods), "--out", str(out))
     assert p.returncode == 0, p.stderr
     records = load_results(out)
     source = [r for r in records if r["knowledge"] == "source"]
     wrong = [r for r in records if r["knowledge"] == "wrong"]
-    assert {r["method"] for r in source} == set(gw.DEFAULT_METHODS)
+    assert {r["method"] for r in source} == set(methods)
     assert {r["method"] for r in wrong} == set(gw.WRONG_METHODS) - {"naive"}
     assert {r["target"] for r in records} == {"wind", "size"}
+    # every knowledge method ran with each of the 3 sources (--quick), the others once per target
+    for r in source:
+        assert (r["source"] is None) == (r["method"] in gw.SOURCE_FREE_METHODS)
+    assert {(r["target"], r["source"]) for r in source if r["method"] == "ks-init"} == {
+        (t, k) for t in ("wind", "size") for k in range(3)}
     # the guard judged the moved goal's knowledge wrong in every guarded run
     assert all(r["guard_tripped_at"] is not None for r in wrong if r["method"].endswith("+guard"))
     assert all(r["guard_tripped_at"] is None for r in source if not r["method"].endswith("+guard"))
     for r in records:
         for key in ("experiment", "method", "alpha0", "target", "run", "seed", "success", "samples",
-                    "episodes", "curve"):
+                    "episodes", "success_near", "samples_near", "episodes_near", "trace"):
             assert key in r
-        assert len(r["curve"]) == 30
-    for m in ("rlks", "rlks-shuffled", "cost-scaled"):
+        assert len(r["trace"]["returns"]) == len(r["trace"]["greedy_steps"]) == 30
+        assert ("check" in r) == r["method"].endswith("+check")
+    for m in ("rlks", "cost-scaled"):
         assert {r["alpha0"] for r in source if r["method"] == m} == {0.5, 0.8}
     assert (out / "fig2_gridworld.png").stat().st_size > 10_000
     meta = json.loads((out / "results.meta.json").read_text())
     assert set(meta["pairs"]) == {"wind", "size"}
+    assert all(len(p["sources"]) == 3 and "table" not in p["sources"][0] for p in meta["pairs"].values())
+    assert "every source task, near-optimal path" in p.stdout
+    # the per-episode series are in the side file, every results file small
+    assert (out / "results.detail.json.gz").exists()
+    from rlks_ros.experiments.report import report
+
+    tables = report(out)
+    assert "Spearman rho, D rank vs ratio" in tables and "(paper's pair)" in tables
 
 
 def test_cartpole_experiment_and_replot(tmp_path: Path) -> None:

@@ -66,7 +66,7 @@ def test_local_and_ray_give_the_same_records(tmp_path):
         subprocess.run(cmd, check=True, capture_output=True, timeout=300)
         outs[backend] = load_results(out)
         assert not (out / "records.jsonl").exists()  # finished: nothing left to resume
-    assert len(outs["local"]) == 6
+    assert len(outs["local"]) == 2 + 2 * 2 * 3  # naive once, rlks and ks-init with each of 3 sources
     assert _strip(outs["local"]) == _strip(outs["ray"])
     as_text = {k: json.dumps(_strip(v), sort_keys=True) for k, v in outs.items()}
     assert as_text["local"] == as_text["ray"]

@@ -98,16 +98,24 @@ def test_gridworld_run_reproduces() -> None:
     from rlks_ros.experiments import gridworld as gw
 
     records, meta = _load("gridworld")
-    pair = gw.select_pair("size", gw.GridworldConfig(**meta["config"]), max(meta["args"]["alphas"]),
-                          meta["args"]["seed"])
-    wrong = gw.wrong_jobs(meta["args"]["alphas"], ["size"], 1, meta["args"]["seed"],
-                          gw.GridworldConfig(**meta["config"]), {"size": pair})
-    for method, knowledge, job_pair in (("rlks", "source", gw._pair_for_job(pair)),
-                                        ("ks-guided", "source", gw._pair_for_job(pair)),
-                                        ("ks-init+guard", "wrong", wrong[0]["pair"])):
+    cfg = gw.GridworldConfig(**meta["config"])
+    pair = gw.select_pair("size", cfg, max(meta["args"]["alphas"]), meta["args"]["seed"])
+    committed = meta["pairs"]["size"]["sources"]
+    for k, s in enumerate(pair["sources"]):  # every source's D, C and greedy check on the target
+        assert {key: v for key, v in s.items() if key != "table"} == committed[k]
+    wrong = gw.wrong_jobs(meta["args"]["alphas"], ["size"], 1, meta["args"]["seed"], cfg, {"size": pair})
+    paper = pair["pair"][0]
+    other = next(k for k in range(len(pair["sources"])) if k != paper)
+    runs = (("rlks", "source", paper, gw._pair_for_job(pair)),
+            ("ks-guided", "source", other, gw._pair_for_job(pair, other)),
+            ("ks-init+check", "source", other, gw._pair_for_job(pair, other)),
+            ("ks-init+guard", "wrong", paper, wrong[0]["pair"]))
+    for method, knowledge, source, job_pair in runs:
         rec = next(r for r in records if r["method"] == method and r["target"] == "size"
-                   and r["knowledge"] == knowledge)
+                   and r["knowledge"] == knowledge and r["source"] == source)
         again = gw.run_one(rec["method"], rec["alpha0"], rec["target"], rec["run"], rec["seed"],
-                           meta["config"], job_pair)
-        assert again["curve"] == rec["curve"]
+                           meta["config"], job_pair, rec["source"], rec["paper_pair"])
+        assert again["trace"] == rec["trace"]
+        assert (again["episodes"], again["episodes_near"]) == (rec["episodes"], rec["episodes_near"])
         assert again["guard_tripped_at"] == rec["guard_tripped_at"]
+        assert again.get("check") == rec.get("check")

@@ -7,7 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from rlks_ros.core.stats import MIN_N, bootstrap_ci, paired_ratio_ci, rate_ci
+from rlks_ros.core.stats import (
+    MIN_N,
+    bootstrap_ci,
+    geometric_mean_ci,
+    paired_ratio_ci,
+    rank_correlation_ci,
+    rate_ci,
+)
 from rlks_ros.experiments.common import summary_rows
 from rlks_ros.experiments.report import markdown_pooled, markdown_summary, markdown_transfer, pooled_rows
 from rlks_ros.experiments.transfer_report import transfer_rows
@@ -56,6 +63,62 @@ def test_paired_ratio_counts_only_pairs_where_both_succeeded() -> None:
     assert est.fmt(2) == "0.50, interval n/a (3 pairs)"
     with pytest.raises(ValueError, match="paired"):
         paired_ratio_ci([1.0], [1.0, 2.0])
+
+
+def test_rank_correlation_is_spearmans_with_an_interval_over_the_pairs() -> None:
+    from scipy.stats import spearmanr
+
+    rng = np.random.default_rng(3)
+    x = np.arange(12.0)
+    y = x + rng.normal(0.0, 4.0, 12)
+    est = rank_correlation_ci(x, y)
+    assert est.value == pytest.approx(spearmanr(x, y).statistic) and est.n == 12
+    assert est.low < est.value < est.high <= 1.0
+    assert rank_correlation_ci(x, y) == est  # seeded
+    assert rank_correlation_ci(x, -x**3).fmt(2) == "-1.00 [-1.00, -1.00] (12 pairs)"
+    few = rank_correlation_ci([1.0, 2.0, 3.0, 4.0], [2.0, 1.0, 4.0, 3.0])
+    assert few.value == pytest.approx(0.6) and not few.has_interval
+    assert math.isnan(rank_correlation_ci([1.0] * 6, x[:6]).value)  # no variation: no correlation
+    assert rank_correlation_ci(np.r_[x, np.nan], np.r_[y, 1.0]).n == 12
+    with pytest.raises(ValueError, match="rank_correlation_ci"):
+        rank_correlation_ci([1.0, 2.0], [1.0])
+
+
+def test_geometric_mean_interval_comes_from_the_logs() -> None:
+    est = geometric_mean_ci([0.5, 2.0, 1.0, 4.0, 0.25, float("nan"), 0.0])
+    assert est.value == pytest.approx(1.0) and est.n == 5 and est.low < 1.0 < est.high
+
+
+def test_gridworld_source_rows_over_sources_with_d_rank_and_check() -> None:
+    from rlks_ros.experiments.report import gridworld_source_rows, markdown_gridworld_sources
+
+    recs, sources = [], {"wind": []}
+    factors = [0.25, 0.5, 1.0, 2.0, 4.0, 8.0]
+    for k in range(len(factors)):
+        sources["wind"].append({"D_rank": k + 1, "benefit_C": 1.0 - k, "greedy": {"reached": k < 3}})
+    for run in range(6):
+        base = {"experiment": "gridworld", "alpha0": None, "target": "wind", "run": run,
+                "knowledge": "source"}
+        naive = 20 + run
+        recs.append(dict(base, method="naive", source=None, success=True, episodes=naive,
+                         success_near=True, episodes_near=2 * naive, samples_near=0))
+        for k, f in enumerate(factors):
+            failed = k == 5 and run == 0  # counted at the budget (200), which is all it says
+            recs.append(dict(base, method="ks-init", source=k, success=True, episodes=f * naive,
+                             success_near=not failed, episodes_near=200 if failed else f * 2 * naive,
+                             samples_near=0))
+    rows = gridworld_source_rows(recs, sources, "return")
+    assert len(rows) == 1
+    row = rows[0]
+    assert [it["ratio"].value for it in row["per_source"]] == pytest.approx(factors)
+    assert row["geo"].value == pytest.approx(np.exp(np.mean(np.log(factors)))) and row["geo"].n == 6
+    assert row["rho_D"].value == pytest.approx(1.0) and row["rho_C"].value == pytest.approx(-1.0)
+    assert (row["better"], row["worse"], row["reaching"]) == (2, 3, 3)
+    assert row["geo_reaching"].value == pytest.approx(0.5) and not row["geo_reaching"].has_interval
+    near = gridworld_source_rows(recs, sources, "near")[0]
+    assert near["successes"] == 35 and near["per_source"][5]["ratio"].value < 8.0
+    table = markdown_gridworld_sources(rows)
+    assert "| wind | ks-init | 36/36 | 1.50 [0.25, 8.00] |" in table and "2/3 of 6" in table
 
 
 def records(n: int = 6) -> list[dict]:
