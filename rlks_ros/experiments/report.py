@@ -285,7 +285,7 @@ def markdown_gridworld(records: Sequence[dict[str, Any]], meta: dict[str, Any],
     for t, label in GRIDWORLD_TESTS.items():
         parts.append(f"#### gridworld, the paper's pair, all targets pooled, {label} ({f})\n\n"
                      + markdown_pooled([as_test(r, t) for r in pair], "gridworld", "episodes",
-                                       BUDGETS.get("gridworld"), "episodes"))
+                                       float(meta["config"]["episodes"]), "episodes"))
     parts.append(f"#### gridworld, the paper's pair: transfer measures vs naive ({f})\n\n"
                  + markdown_transfer(pair, "gridworld", TAUS["gridworld"], CURVES["gridworld"]))
     for kind, title in (("oracle", "knowledge = the target's own Q*"),
@@ -304,8 +304,9 @@ def markdown_gridworld(records: Sequence[dict[str, Any]], meta: dict[str, Any],
 
 
 TAUS = {"gridworld": 10.0, "cartpole": 25.0, "prosthesis": 6.0}
-BUDGETS = {"prosthesis": 200.0, "gridworld": 200.0}
-"""Where a failed run is counted at the budget in the pooled mean (gait cycles, episodes)."""
+BUDGETS = {"prosthesis": 200.0}
+"""Where a failed run is counted at the budget in the pooled mean (gait cycles; the gridworld uses
+its own run length, `config.episodes`)."""
 CURVES = {"gridworld": "return", "cartpole": "trial length", "prosthesis": "phases in tolerance"}
 VALUES = {"gridworld": [("episodes", "episodes")],
           "cartpole": [("samples", "samples"), ("samples_before", "samples before the last trial")],
