@@ -278,11 +278,11 @@ def select_pair(change: str, cfg: GridworldConfig, alpha0: float, seed: int) -> 
     for k, (s, kn) in enumerate(zip(sources, kns, strict=True)):
         table = knowledge_q_table(mapped(kn, s, tgt), tgt.n_states, 4)
         C = exact_benefit(mdp, table, sched, cfg.gamma, 0, cfg.horizon)
-        check = greedy_check(tgt, table, cfg.gamma)
+        rollout = greedy_check(tgt, table, cfg.gamma)
         per_source.append({
             "source": s.describe(), "table": table.tolist(), "D": float(D[k, j]),
             "D_mean_abs": float(D_abs[k, j]), "D_rank": order.index(k) + 1, "benefit_C": float(C[s0].max()),
-            "greedy": {key_: check[key_] for key_ in ("reached", "steps", "residual")},
+            "greedy": {key_: rollout[key_] for key_ in ("reached", "steps", "residual")},
             "guard_reference": residual_level(s, kn.table, cfg, int(rng.integers(2**31)))})
     wrong_src = moved_goal_task(src)
     wrong_kn = learn_source(wrong_src, cfg, int(rng.integers(2**31)))
@@ -338,8 +338,10 @@ def _knowledge_kwargs(base: str, alpha0: float | None, table: np.ndarray, cfg: G
 def run_one(method: str, alpha0: float | None, target: str, run: int, seed: int,
             config: dict[str, Any], pair: dict[str, Any], source: int | None = None,
             paper_pair: bool | None = None) -> dict[str, Any]:
-    """One learning run on the selected target task; `target` names the task change, `source` the
-    source whose knowledge `pair` carries (None for the methods that use none)."""
+    """One learning run on the selected target task (Q-learning, eq. 19, with the method's use of
+    the knowledge: eq. 16 for `rlks`, eq. 17 at i = 0 for `ks-init`); `target` names the task
+    change, `source` the source whose knowledge `pair` carries (None for the methods that use none).
+    Both success tests are scored from the same run."""
     cfg = GridworldConfig(**config)
     t0 = time.perf_counter()
     task = _task_from(pair["target"])
@@ -355,11 +357,11 @@ def run_one(method: str, alpha0: float | None, target: str, run: int, seed: int,
     check = None
     if checked:
         # the check is an episode on the target like any other: it is counted
-        check = greedy_check(task, table, cfg.gamma)
-        returns.append(check["return"])
-        steps.append(check["steps"])
-        check = {"passed": knowledge_passes(check, table, cfg.check_tolerance),
-                 **{k: check[k] for k in ("reached", "steps", "residual")}}
+        rollout = greedy_check(task, table, cfg.gamma)
+        returns.append(rollout["return"])
+        steps.append(rollout["steps"])
+        check = {"passed": knowledge_passes(rollout, table, cfg.check_tolerance),
+                 **{k: rollout[k] for k in ("reached", "steps", "residual")}}
     use_knowledge = check is None or check["passed"]
     kw = _knowledge_kwargs(base, alpha0, table, cfg, seed) if use_knowledge else {}
     if base == "model":
@@ -403,12 +405,6 @@ def run_one(method: str, alpha0: float | None, target: str, run: int, seed: int,
     if check is not None:
         rec["check"] = check
     return rec
-
-
-def curve(record: dict[str, Any]) -> list[float]:
-    """A gridworld run's episode returns (kept in the record's trace, which the results' side file
-    holds)."""
-    return record["trace"]["returns"]
 
 
 def _task_from(d: dict[str, Any]) -> GridworldTask:
