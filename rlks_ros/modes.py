@@ -5,7 +5,8 @@ name): what it takes from the source task, what it asks the knowledge per update
 negative-transfer guard can watch it, and which experiments (and the tuner node) run it. Every list
 of modes (CLI choices, the node's parameter constraint, the experiments' method lists) and every
 "does this mode use knowledge" question is answered here. A mode with the guard on is written with
-the suffix ``+guard`` (``ks-init+guard``).
+the suffix ``+guard`` (``ks-init+guard``), one whose knowledge is checked by a greedy rollout before it
+is used with ``+check`` (the gridworld's tables).
 
 This module imports nothing of the project; the learners read the spec (`use`) to configure
 themselves (`rlks_ros.tuning.learner.mode_config`, the experiments' agents).
@@ -16,8 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
-__all__ = ["Use", "ModeSpec", "Resolved", "MODES", "GUARD_SUFFIX", "DOMAINS", "PRODUCT_MODE",
-           "resolve", "names", "spec"]
+__all__ = ["Use", "ModeSpec", "Resolved", "MODES", "GUARD_SUFFIX", "CHECK_SUFFIX", "DOMAINS",
+           "PRODUCT_MODE", "resolve", "names", "spec"]
 
 
 class Use(Enum):
@@ -65,6 +66,9 @@ class ModeSpec:
     guard: frozenset[str] = frozenset()
     """Where the negative-transfer guard can watch it (``+guard``): the tables of the gridworld,
     the coupled F_s of the cart-pole and the prosthesis."""
+    check: frozenset[str] = frozenset()
+    """Where its knowledge can be checked before it is used (``+check``: one greedy rollout of Q' on
+    the target decides whether the learner starts from it)."""
     coupled: bool = False
     """Prosthesis and cart-pole: its knowledge is the coupled source model F_s (else per-phase Q')."""
     shuffled: bool = False
@@ -83,7 +87,10 @@ class ModeSpec:
 
 
 def _m(name: str, use: Use, summary: str, domains: str, guard: str = "", **kw: object) -> ModeSpec:
-    return ModeSpec(name, use, summary, frozenset(domains.split()), guard=frozenset(guard.split()),
+    """A spec; a mode the guard watches in the gridworld can also be checked there (``+check``)."""
+    g = frozenset(guard.split())
+    check = frozenset({"gridworld"}) & g
+    return ModeSpec(name, use, summary, frozenset(domains.split()), guard=g, check=check,
                     **kw)  # type: ignore[arg-type]
 
 
@@ -115,6 +122,7 @@ MODES: dict[str, ModeSpec] = {m.name: m for m in (
 """Every mode, in table order."""
 
 GUARD_SUFFIX = "+guard"
+CHECK_SUFFIX = "+check"
 PRODUCT_MODE = "ks-init"
 """The default of the tuner node and `rlks session` (`make run`): the mode that did best on the
 source subject and the validation weight (README), never chosen on reported targets."""
@@ -126,30 +134,36 @@ class Resolved:
 
     spec: ModeSpec
     guard: bool = False
+    check: bool = False
 
     @property
     def name(self) -> str:
-        return self.spec.name + (GUARD_SUFFIX if self.guard else "")
+        return self.spec.name + (GUARD_SUFFIX if self.guard else "") + (CHECK_SUFFIX if self.check else "")
 
 
 def resolve(name: str, domain: str | None = None) -> Resolved:
     """``'ks-init+guard'`` -> (the ks-init spec, guard on); ValueError naming what is allowed."""
-    base, guard = (name[: -len(GUARD_SUFFIX)], True) if name.endswith(GUARD_SUFFIX) else (name, False)
-    allowed = names(domain) if domain is not None else list(MODES)
+    base, guard, check = name, False, False
+    if base.endswith(CHECK_SUFFIX):
+        base, check = base[: -len(CHECK_SUFFIX)], True
+    elif base.endswith(GUARD_SUFFIX):
+        base, guard = base[: -len(GUARD_SUFFIX)], True
+    where = f" in {domain}" if domain else ""
     if base not in MODES or (domain is not None and domain not in MODES[base].domains):
-        raise ValueError(f"mode = {name!r} is not allowed{f' in {domain}' if domain else ''}: one of "
-                         f"{allowed}")
-    if guard and not (MODES[base].guard & ({domain} if domain is not None else set(DOMAINS))):
-        where = sorted(MODES[base].guard)
-        raise ValueError(f"mode = {name!r} is not allowed{f' in {domain}' if domain else ''}: the guard "
-                         f"watches {base!r} " + (f"only in {where}" if where else "nowhere (it uses no "
-                                                 "knowledge the guard can check)"))
-    return Resolved(MODES[base], guard)
+        allowed = names(domain, guarded=True, checked=True) if domain is not None else list(MODES)
+        raise ValueError(f"mode = {name!r} is not allowed{where}: one of {allowed}")
+    domains = {domain} if domain is not None else set(DOMAINS)
+    m = MODES[base]
+    for on, suffix, ok in ((guard, GUARD_SUFFIX, m.guard), (check, CHECK_SUFFIX, m.check)):
+        if on and not ok & domains:
+            raise ValueError(f"mode = {name!r} is not allowed{where}: {suffix} goes with {base!r} "
+                             + (f"only in {sorted(ok)}" if ok else "nowhere (it uses no knowledge to watch)"))
+    return Resolved(m, guard, check)
 
 
-def names(domain: str, guarded: bool = False, paper: bool = False) -> list[str]:
-    """The modes of ``domain`` in table order; with ``guarded`` also every ``+guard`` variant
-    (after its mode); with ``paper`` only the paper's method and its baselines."""
+def names(domain: str, guarded: bool = False, paper: bool = False, checked: bool = False) -> list[str]:
+    """The modes of ``domain`` in table order; with ``guarded`` (``checked``) also every ``+guard``
+    (``+check``) variant, after its mode; with ``paper`` only the paper's method and its baselines."""
     if domain not in DOMAINS:
         raise ValueError(f"domain = {domain!r} is not allowed: one of {DOMAINS}")
     out = []
@@ -158,6 +172,8 @@ def names(domain: str, guarded: bool = False, paper: bool = False) -> list[str]:
             out.append(m.name)
             if guarded and domain in m.guard:
                 out.append(m.name + GUARD_SUFFIX)
+            if checked and domain in m.check:
+                out.append(m.name + CHECK_SUFFIX)
     return out
 
 

@@ -19,6 +19,7 @@ from typing import Any
 
 from rlks_ros.contract import BODY_WEIGHT_RANGE
 from rlks_ros.interrupts import interrupted
+from rlks_ros.modes import PRODUCT_MODE, names
 
 __all__ = ["add_ros_commands", "dispatch_ros"]
 
@@ -57,13 +58,12 @@ def add_ros_commands(sub: Any, bench_sub: Any) -> None:
     s = sub.add_parser("session", help="a tuning session: all nodes in one process, recorded to MCAP",
                        description="Gait sim, tuner, knowledge server and recorder on one executor. "
                        "Default: knowledge from the simulated source subject 0.10, target 0.08, "
-                       "RL-KS alpha0 0.8, until success or 200 cycles.")
+                       f"the product's mode ({PRODUCT_MODE}), until success or 200 cycles.")
     s.add_argument("--target-weight", type=_weight, default=0.08, help="target body weight (0.08)")
     s.add_argument("--source-weight", type=_weight, default=0.10,
                    help="source body weight of the simulated knowledge (0.10)")
-    s.add_argument("--mode", default=None, choices=["naive", "rlks", "ks-init", "ks-guided", "ks-init+guided",
-                                                    "model"],
-                   help="how the source knowledge is used (default: the product's, ks-init)")
+    s.add_argument("--mode", default=None, choices=names("node"),
+                   help=f"how the source knowledge is used (default: the product's, {PRODUCT_MODE})")
     s.add_argument("--alpha0", type=_alpha, default=0.8, help="knowledge weight alpha0; 0 = naive (0.8)")
     s.add_argument("--cycles", type=_positive, default=200, help="cycle budget (200)")
     s.add_argument("--seed", type=int, default=0, help="seed of the plant noise, tuner and knowledge (0)")

@@ -24,12 +24,11 @@ from rich.table import Table
 
 from rlks_ros.core.stats import bootstrap_ci, paired_ratio_ci, rate_ci
 from rlks_ros.experiments.engine import Engine, execute
-from rlks_ros.modes import GUARD_SUFFIX, MODES
+from rlks_ros.modes import GUARD_SUFFIX, MODES, resolve
 
 __all__ = [
     "METHODS",
     "ALPHA_METHODS",
-    "split_guard",
     "method_rank",
     "GUARD_SUFFIX",
     "run_seed",
@@ -55,17 +54,13 @@ ALPHA_METHODS = tuple(name for name, m in MODES.items() if m.alpha_sweep)
 """Methods run once per alpha_0 of `--alphas` (the others have one fixed weight or none)."""
 
 
-def split_guard(method: str) -> tuple[str, bool]:
-    """'ks-init+guard' -> ('ks-init', True); 'ks-init' -> ('ks-init', False)."""
-    if method.endswith(GUARD_SUFFIX):
-        return method[: -len(GUARD_SUFFIX)], True
-    return method, False
-
-
 def method_rank(method: str) -> float:
-    """Table order of a method name (unknown names last; a guarded method after its method)."""
-    base, guarded = split_guard(method)
-    return (METHODS.index(base) if base in METHODS else 99) + (0.5 if guarded else 0.0)
+    """Table order of a method name (unknown names last; a guarded or checked method after its method)."""
+    try:
+        m = resolve(method)
+    except ValueError:
+        return 99.0
+    return METHODS.index(m.spec.name) + (0.5 if m.guard else 0.0) + (0.75 if m.check else 0.0)
 
 
 def run_seed(seed: int, run: int) -> int:
@@ -86,16 +81,16 @@ def expand_jobs(methods: Sequence[str], alphas: Sequence[float], targets: Sequen
         for run in range(runs):
             s = run_seed(seed, run)
             for method in methods:
-                for a in (alphas if split_guard(method)[0] in ALPHA_METHODS else [None]):
+                for a in (alphas if resolve(method).spec.alpha_sweep else [None]):
                     jobs.append({"method": method, "alpha0": a, "target": target, "run": run, "seed": s,
                                  **fields})
     return jobs
 
 
 def method_label(method: str, alpha0: float | None) -> str:
-    base, guarded = split_guard(method)
-    if base in ALPHA_METHODS and alpha0 is not None:
-        return f"{base}(a0={alpha0:g})" + (GUARD_SUFFIX if guarded else "")
+    m = resolve(method)
+    if m.spec.alpha_sweep and alpha0 is not None:
+        return f"{m.spec.name}(a0={alpha0:g})" + method[len(m.spec.name):]
     return method
 
 

@@ -59,6 +59,7 @@ from rlks_ros.core.tabular import (
     shaped_value_iteration,
 )
 from rlks_ros.core.transfer import exact_benefit, exact_similarity, time_to_threshold
+from rlks_ros.modes import CHECK_SUFFIX, GUARD_SUFFIX, names, resolve, spec
 from sim_nodes.gridworld import (
     GridworldTask,
     WindyGridworldEnv,
@@ -69,23 +70,20 @@ from sim_nodes.gridworld import (
     shortest_path_length,
 )
 
-from .common import ALPHA_METHODS, expand_jobs, split_guard
+from .common import ALPHA_METHODS, expand_jobs
 
 __all__ = ["GridworldConfig", "select_pair", "run_one", "TASK_CHANGES", "build_jobs", "METHODS_GRIDWORLD",
            "moved_goal_task", "split_method", "knowledge_passes", "SOURCE_FREE_METHODS"]
 
 TASK_CHANGES = ("wind", "size", "classic")
-KNOWLEDGE_METHODS = ("rlks", "rlks-shuffled", "pbrs", "qinit", "ks-init", "ks-guided", "ks-init+guided")
+KNOWLEDGE_METHODS = tuple(n for n in names("gridworld") if "gridworld" in spec(n).guard)
 """The methods that learn with the knowledge (each also runs with `+guard` or `+check`)."""
-CHECK_SUFFIX = "+check"
-METHODS_GRIDWORLD = ("naive", *KNOWLEDGE_METHODS, "cost-scaled", "model",
-                     *(m + "+guard" for m in KNOWLEDGE_METHODS),
-                     *(m + CHECK_SUFFIX for m in KNOWLEDGE_METHODS))
-KS_MODES = ("ks-init", "ks-guided", "ks-init+guided")
+METHODS_GRIDWORLD = tuple(names("gridworld", guarded=True, checked=True))
+KS_MODES = tuple(n for n in names("gridworld") if spec(n).coupled and spec(n).has_learner)
 DEFAULT_METHODS = ("naive", *KNOWLEDGE_METHODS, "cost-scaled", "model",
-                   *(m + "+guard" for m in KS_MODES), *(m + CHECK_SUFFIX for m in KS_MODES))
+                   *(m + GUARD_SUFFIX for m in KS_MODES), *(m + CHECK_SUFFIX for m in KS_MODES))
 """What `rlks experiment gridworld` runs by default (every guarded variant runs with `--wrong`)."""
-SOURCE_FREE_METHODS = ("naive", "cost-scaled")
+SOURCE_FREE_METHODS = tuple(n for n in names("gridworld") if not spec(n).uses_knowledge)
 """Methods that use no knowledge: run once per target, paired with the runs of every source."""
 
 
@@ -154,9 +152,8 @@ class GridworldConfig:
 
 def split_method(method: str) -> tuple[str, bool, bool]:
     """'ks-init+check' -> ('ks-init', False, True); 'ks-init+guard' -> ('ks-init', True, False)."""
-    checked = method.endswith(CHECK_SUFFIX)
-    base, guarded = split_guard(method[: -len(CHECK_SUFFIX)] if checked else method)
-    return base, guarded, checked
+    m = resolve(method, "gridworld")
+    return m.spec.name, m.guard, m.check
 
 
 def _reachable_wind_task(rng: np.random.Generator, base: GridworldTask, by_column: bool) -> GridworldTask:
@@ -463,7 +460,7 @@ def oracle_jobs(methods: list[str], alphas: list[float], changes: list[str], run
     return out
 
 
-WRONG_METHODS = ("naive", *KNOWLEDGE_METHODS, "model", *(m + "+guard" for m in KNOWLEDGE_METHODS),
+WRONG_METHODS = ("naive", *KNOWLEDGE_METHODS, "model", *(m + GUARD_SUFFIX for m in KNOWLEDGE_METHODS),
                  *(m + CHECK_SUFFIX for m in KS_MODES))
 """What the wrong-knowledge ablation runs: every knowledge method with and without the guard, and
 the knowledge modes with the check."""
