@@ -1,16 +1,25 @@
-"""`rlks`: experiments, benchmarks and the tuning session from the command line."""
+"""`rlks`: experiments, benchmarks and the tuning session from the command line.
+
+The parser is built here; every command is a row of `COMMANDS`, (command, subcommand) -> its
+handler in `rlks_ros.app.commands`.
+"""
 
 from __future__ import annotations
 
 import argparse
-import math
 import sys
-from dataclasses import replace
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+from rlks_ros.app import commands
+from rlks_ros.contract import BODY_WEIGHT_RANGE
 from rlks_ros.interrupts import install_sigterm, interrupted, stop_requested
+from rlks_ros.modes import PRODUCT_MODE, names
 
-__all__ = ["main"]
+__all__ = ["main", "build_parser", "dispatch", "COMMANDS"]
+
+DISCOVERY_RANGES = ("localhost", "subnet")
 
 
 def _floats(s: str) -> list[float]:
@@ -55,21 +64,26 @@ def _engine_options(p: argparse.ArgumentParser) -> None:
                    help="reuse the finished runs in OUT/records.jsonl (an interrupted sweep goes on)")
 
 
-def _engine(args: argparse.Namespace) -> object:
-    """The runs' engine from the common options (`experiments.engine.Engine`); its record store
-    (OUT/records.jsonl) is removed once the results are written (`_finished`)."""
-    from rlks_ros.experiments.engine import RECORDS_FILE, Engine, RecordStore
+def _weight(s: str) -> float:
+    v = float(s)
+    lo, hi = BODY_WEIGHT_RANGE
+    if not lo <= v <= hi:
+        raise argparse.ArgumentTypeError(f"{s!r}: body weight must be in {lo} .. {hi} (normalised)")
+    return v
 
-    return Engine(workers=args.jobs, backend=args.backend, address=args.address,
-                  store=RecordStore(Path(args.out) / RECORDS_FILE, resume=args.resume))
+
+def _alpha(s: str) -> float:
+    v = float(s)
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"{s!r}: alpha0 must be in [0, 1) (0 = naive)")
+    return v
 
 
-def _finished(args: argparse.Namespace) -> int:
-    """The sweep is written to results.json: nothing left to resume."""
-    from rlks_ros.experiments.engine import RECORDS_FILE
-
-    (Path(args.out) / RECORDS_FILE).unlink(missing_ok=True)
-    return 0
+def _nonneg(s: str) -> float:
+    v = float(s)
+    if not 0.0 <= v <= 100.0:
+        raise argparse.ArgumentTypeError(f"{s!r} must be in 0 .. 100")
+    return v
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -167,10 +181,119 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--out", type=Path, default=Path("out/bench"))
     bs.add_argument("--quick", action="store_true")
 
-    from rlks_ros.app.cli_ros import add_ros_commands
-
-    add_ros_commands(sub, bsub)
+    _ros_commands(sub, bsub)
     return ap
+
+
+def _ros_commands(sub: Any, bench_sub: Any) -> None:
+    """The ROS subcommands of `rlks` (`sub`) and of `rlks bench` (`bench_sub`)."""
+    s = sub.add_parser("session", help="a tuning session: all nodes in one process, recorded to MCAP",
+                       description="Gait sim, tuner, knowledge server and recorder on one executor. "
+                       "Default: knowledge from the simulated source subject 0.10, target 0.08, "
+                       f"the product's mode ({PRODUCT_MODE}), until success or 200 cycles.")
+    s.add_argument("--target-weight", type=_weight, default=0.08, help="target body weight (0.08)")
+    s.add_argument("--source-weight", type=_weight, default=0.10,
+                   help="source body weight of the simulated knowledge (0.10)")
+    s.add_argument("--mode", default=None, choices=names("node"),
+                   help=f"how the source knowledge is used (default: the product's, {PRODUCT_MODE})")
+    s.add_argument("--alpha0", type=_alpha, default=0.8, help="knowledge weight alpha0; 0 = naive (0.8)")
+    s.add_argument("--cycles", type=_positive, default=200, help="cycle budget (200)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the plant noise, tuner and knowledge (0)")
+    s.add_argument("--knowledge", default="", metavar="FILE|BAG",
+                   help="knowledge npz, or a source session's .mcap bag (default: simulate the source)")
+    s.add_argument("--knowledge-samples", type=_positive, default=50,
+                   help="source cycles when the knowledge is simulated (50)")
+    s.add_argument("--real-time-factor", type=_nonneg, default=0.0,
+                   help="0 = as fast as possible (default), 1 = one cycle per simulated second")
+    s.add_argument("--init-noise", type=float, default=0.1, help="initial impedance noise (0.1)")
+    s.add_argument("--variability", type=_nonneg, default=0.0,
+                   help="the subject's stride-to-stride variation: 0 none, 1 typical, 2 twice (0)")
+    s.add_argument("--namespace", default="", help="ROS namespace of every node, e.g. /subject1")
+    s.add_argument("--bag", default="", metavar="NAME|PATH",
+                   help="bags/<NAME>.mcap, or a path (default bags/session_<UTC time>.mcap)")
+    s.add_argument("--step", action="store_true", help="approve every command at the terminal (y/n)")
+    s.add_argument("--knowledge-timeout", type=float, default=0.2, help="query timeout, s (0.2)")
+    s.add_argument("--no-stop-on-success", action="store_true", help="run the whole cycle budget")
+    s.add_argument("--quiet", action="store_true", help="no progress line")
+    s.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="stream the session to Foxglove over a WebSocket on 127.0.0.1:PORT (8765); "
+                        "watch only: viewers cannot publish or call services")
+    s.add_argument("--discovery", choices=DISCOVERY_RANGES, default="localhost",
+                   help="ROS discovery range: localhost (default: only this machine's processes can "
+                        "reach the session) or subnet (any host on the network segment and domain can "
+                        "publish features or call the tuner's services: see the README)")
+
+    r = sub.add_parser("replay", help="republish a bag, or re-tune its recorded features (--retune)")
+    r.add_argument("bag", type=Path)
+    r.add_argument("--fast", action="store_true", help="publish as fast as possible")
+    r.add_argument("--rate", type=float, default=1.0, help="speed factor of the original timing (1)")
+    r.add_argument("--topics", nargs="+", default=None, help="only these (fully qualified) topics")
+    r.add_argument("--retune", action="store_true",
+                   help="feed gait_features to a fresh tuner (config from the bag) and compare commands")
+    r.add_argument("--knowledge", default="", help="knowledge npz for --retune of bags without one")
+    r.add_argument("--json", action="store_true", help="print the --retune report as JSON")
+
+    la = sub.add_parser("launch", help="each subject's gait sim, tuner, knowledge server and recorder "
+                        "as separate processes, supervised")
+    la.add_argument("--namespace", action="append", default=None, metavar="NS",
+                    help="a subject's namespace (repeat for several; default /subject1)")
+    la.add_argument("--params-file", action="append", default=[], metavar="YAML",
+                    help="ROS parameters for every node, after the shipped ones (repeatable)")
+    la.add_argument("--cycles", type=int, default=0, help="gait cycles per subject (0 = until Ctrl-C)")
+    la.add_argument("--bag-dir", default="bags", help="bags/<subject>.mcap (default bags)")
+    la.add_argument("--discovery", choices=DISCOVERY_RANGES, default="localhost",
+                    help="ROS discovery range of the nodes (default localhost)")
+    la.add_argument("--knowledge", default="", metavar="FILE|BAG",
+                    help="the knowledge server's knowledge (npz, or a source session's bag); default: "
+                         "built by simulation of the source subject into BAG_DIR/source_knowledge.npz")
+
+    b = sub.add_parser("bag", help="MCAP bag tools")
+    bs = b.add_subparsers(dest="bag_command", required=True)
+    bi = bs.add_parser("info", help="topics, types, counts, duration (like ros2 bag info)")
+    bi.add_argument("bag", type=Path)
+    bi.add_argument("--json", action="store_true")
+    bp = bs.add_parser("plot", help="per phase: errors with tolerance bands and impedance per cycle (PNG)")
+    bp.add_argument("bag", type=Path)
+    bp.add_argument("--out", type=Path, default=None, help="PNG path (default: the bag's, .png)")
+
+    br = bench_sub.add_parser("ros", help="tuner latency (features in -> command out) and session cycles/s")
+    br.add_argument("--cycles", type=_positive, default=1000, help="latency cycles (1000)")
+    br.add_argument("--session-cycles", type=_positive, default=100, help="session cycles (100)")
+    br.add_argument("--seed", type=int, default=0)
+    br.add_argument("--out", type=Path, default=Path("out/bench"))
+
+
+
+COMMANDS: dict[tuple[str, ...], Callable[[argparse.Namespace], int]] = {
+    ("run",): commands.run,
+    ("demo",): commands.demo,
+    ("experiment", "gridworld"): commands.experiment_gridworld,
+    ("experiment", "cartpole"): commands.experiment_cartpole,
+    ("experiment", "prosthesis"): commands.experiment_prosthesis,
+    ("experiment", "ablation"): commands.experiment_ablation,
+    ("experiment", "all"): commands.experiment_all,
+    ("plot",): commands.plot,
+    ("report",): commands.report,
+    ("bench", "cartpole"): commands.bench_cartpole,
+    ("bench", "gait"): commands.bench_gait,
+    ("bench", "steps"): commands.bench_steps,
+    ("bench", "ros"): commands.bench_ros,
+    ("session",): commands.session,
+    ("replay",): commands.replay,
+    ("launch",): commands.launch,
+    ("bag", "info"): commands.bag_info,
+    ("bag", "plot"): commands.bag_plot,
+}
+"""Every command: (command, subcommand) -> its handler."""
+
+_SUBCOMMAND = {"experiment": "experiment", "bench": "bench", "bag": "bag_command"}
+
+
+def dispatch(args: argparse.Namespace) -> int:
+    """Run the handler of the parsed command."""
+    key = (args.command,) + ((getattr(args, _SUBCOMMAND[args.command]),) if args.command in _SUBCOMMAND
+                             else ())
+    return COMMANDS[key](args)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -178,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     a session closes its bag and prints its summary first."""
     install_sigterm()
     try:
-        return _dispatch(build_parser().parse_args(argv))
+        return dispatch(build_parser().parse_args(argv))
     except ValueError as e:
         print(f"rlks: error: {e}", file=sys.stderr)
         return 2
@@ -188,160 +311,6 @@ def main(argv: list[str] | None = None) -> int:
         if not stop_requested():
             raise
         return interrupted()  # e.g. an import cut short by the signal
-
-
-def _dispatch(args: argparse.Namespace) -> int:
-    from rlks_ros.app.cli_ros import dispatch_ros
-    from rlks_ros.experiments.common import parse_methods
-
-    handled = dispatch_ros(args)
-    if handled is not None:
-        return handled
-
-    if args.command == "run":
-        from rlks_ros.app.session import SessionConfig, run_session
-
-        return interrupted() if run_session(SessionConfig(), progress=True).interrupted else 0
-    if args.command == "demo":
-        from rlks_ros.experiments.demo import cartpole_demo
-
-        cartpole_demo()
-        return 0
-    if args.command == "experiment" and args.experiment == "gridworld":
-        from rlks_ros.experiments import gridworld as gw
-        from rlks_ros.experiments.runner import run_gridworld
-
-        cfg = gw.GridworldConfig()
-        if args.quick:
-            cfg = replace(cfg, episodes=60, n_tasks=3, source_episodes=300)
-        if args.episodes:
-            cfg = replace(cfg, episodes=args.episodes)
-        changes = [c.strip() for c in args.targets.split(",") if c.strip()]
-        bad = [c for c in changes if c not in gw.TASK_CHANGES]
-        if bad:
-            raise ValueError(f"--targets = {args.targets!r}: {bad} not allowed; "
-                             f"choose from {gw.TASK_CHANGES}")
-        methods = (list(gw.DEFAULT_METHODS) if args.methods is None
-                   else parse_methods(args.methods, gw.METHODS_GRIDWORLD))
-        run_gridworld(3 if args.quick and args.runs == 10 else args.runs, args.seed, changes, args.out,
-                      _engine(args), methods, args.alphas, cfg, oracle=args.oracle, wrong=args.wrong)
-        return _finished(args)
-    if args.command == "experiment" and args.experiment == "cartpole":
-        from rlks_ros.experiments import cartpole as cp
-        from rlks_ros.experiments.runner import quick_cartpole, run_cartpole
-
-        cfg = cp.CartPoleConfig()
-        if args.quick:
-            cfg = quick_cartpole(cfg)
-        if args.max_trials:
-            cfg = replace(cfg, max_trials=args.max_trials)
-        if args.success_steps:
-            cfg = replace(cfg, success_steps=args.success_steps)
-        if args.alpha_index:
-            cfg = replace(cfg, dhdp=replace(cfg.dhdp, alpha_index=args.alpha_index))
-        targets = args.targets or ([0.4, 0.6] if args.quick else list(cp.TARGETS))
-        for t in targets:
-            if not 0.05 <= t <= 5.0:
-                raise ValueError(f"--targets: half pole length {t!r} m is not allowed: use 0.05 .. 5.0 m")
-        runs = 2 if args.quick and args.runs == 10 else args.runs
-        if args.flip_source_actions:
-            cfg = replace(cfg, source_action_sign=-1.0)
-        methods = parse_methods(args.methods, cp.ALLOWED_METHODS)
-        if args.methods is None:
-            methods = list(cp.PAPER_METHODS)  # the knowledge modes: --methods naive,ks-init,...,model
-        run_cartpole(runs, args.seed, targets, args.out, _engine(args), methods,
-                     args.alphas, cfg, trajectories=not args.no_trajectories,
-                     trajectory_steps=1000 if args.quick else 5000)
-        return _finished(args)
-    if args.command == "experiment" and args.experiment == "prosthesis":
-        from rlks_ros.experiments import prosthesis as pr
-        from rlks_ros.experiments.runner import run_prosthesis
-        from rlks_ros.tuning.learner import TunerConfig
-
-        cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner))
-        if args.quick:
-            cfg = replace(cfg, max_cycles=30, source_samples=15)
-        if args.max_cycles:
-            cfg = replace(cfg, max_cycles=args.max_cycles)
-        if args.knowledge_weight is not None:
-            if not (math.isfinite(args.knowledge_weight) and args.knowledge_weight > 0):
-                raise ValueError(f"--knowledge-weight = {args.knowledge_weight!r} is not allowed: > 0")
-            cfg = replace(cfg, knowledge_weight=args.knowledge_weight)
-        if args.schedule:
-            from rlks_ros.core.shaping import SCHEDULES
-
-            name, _, param = args.schedule.partition(":")
-            if name not in SCHEDULES:
-                raise ValueError(f"--schedule = {args.schedule!r}: {name!r} not allowed; choose from "
-                                 f"{sorted(SCHEDULES)}")
-            cfg = replace(cfg, tuner=replace(cfg.tuner, schedule=name,
-                                             schedule_param=float(param) if param else None))
-        targets = args.targets or ([0.08] if args.quick else list(pr.TARGETS))
-        for t in targets:
-            if not 0.05 <= t <= 0.15:
-                raise ValueError(f"--targets: body weight {t!r} is not allowed: use 0.05 .. 0.15")
-        runs = 1 if args.quick and args.runs == 10 else args.runs
-        if args.shift_source_phases % 4:
-            cfg = replace(cfg, source_phase_shift=int(args.shift_source_phases % 4))
-        if args.source_weight is not None:
-            if not 0.05 <= args.source_weight <= 0.15:
-                raise ValueError(f"--source-weight = {args.source_weight!r} is not allowed: use 0.05 .. 0.15")
-            cfg = replace(cfg, source_weight=args.source_weight)
-        methods = (list(pr.PROSTHESIS_METHODS) if args.methods is None
-                   else parse_methods(args.methods, pr.ALLOWED_METHODS))
-        run_prosthesis(runs, args.seed, targets, args.out, _engine(args), methods,
-                       args.alphas, cfg, trajectories=not args.no_trajectories)
-        return _finished(args)
-    if args.command == "experiment" and args.experiment == "ablation":
-        from rlks_ros.experiments.runner import run_ablation
-
-        if args.modes and args.out == Path("out/prosthesis_learner_ablation"):
-            args.out = Path("out/prosthesis_mode_validation")
-        run_ablation(1 if args.quick and args.runs == 10 else args.runs, args.out, _engine(args),
-                     quick=args.quick, modes=args.modes)
-        return _finished(args)
-    if args.command == "experiment" and args.experiment == "all":
-        from rlks_ros.experiments.studies import STUDIES, run_all
-
-        if args.list:
-            for name, argv in STUDIES.items():
-                print(f"{name}: rlks experiment {' '.join(argv)}")
-            return 0
-        engine = ["--backend", args.backend, *(["--address", args.address] if args.address else []),
-                  *(["--jobs", str(args.jobs)] if args.jobs else []), *(["--resume"] if args.resume else [])]
-        names = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
-        run_all(lambda argv: _dispatch(build_parser().parse_args(argv)), args.out, names, args.runs,
-                engine, args.quick)
-        return 0
-    if args.command == "plot":
-        from rlks_ros.experiments.common import console, load_results
-        from rlks_ros.experiments.plots import draw_all
-
-        out = args.out or (args.results if args.results.is_dir() else args.results.parent)
-        for p in draw_all(load_results(args.results), out):
-            console.print(f"plot: {p}")
-        return 0
-    if args.command == "report":
-        from rlks_ros.experiments.report import report
-
-        print(report(args.results))
-        return 0
-    if args.command == "bench" and args.bench == "gait":
-        from rlks_ros.app.bench import bench_gait
-
-        bench_gait(args.out, args.cycles, args.sensitivity)
-        return 0
-    if args.command == "bench" and args.bench == "steps":
-        from rlks_ros.app.bench import bench_steps
-
-        bench_steps(args.out, quick=args.quick)
-        return 0
-    if args.command == "bench" and args.bench == "cartpole":
-        from rlks_ros.app.bench import bench_cartpole
-
-        bench_cartpole(args.runs, args.seed, args.targets, args.out, args.jobs, args.quick)
-        return 0
-    raise ValueError(f"unknown command {args.command!r}")
 
 
 if __name__ == "__main__":

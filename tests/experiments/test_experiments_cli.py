@@ -181,3 +181,14 @@ def test_bench_gait_writes_speed(tmp_path: Path) -> None:
     assert p.returncode == 0, p.stderr
     res = json.loads((tmp_path / "bench_gait.json").read_text())
     assert res["n_cycles"] == 5 and res["cycles_per_second"] > 0
+
+
+def test_every_command_of_the_parser_has_its_handler_in_the_table():
+    from rlks_ros.app.cli import COMMANDS, build_parser
+
+    top = build_parser()._subparsers._group_actions[0]
+    keys = set()
+    for name, parser in top.choices.items():
+        subs = [a for a in parser._actions if isinstance(a, type(top))]
+        keys |= {(name, s) for s in subs[0].choices} if subs else {(name,)}
+    assert keys == set(COMMANDS)

@@ -1,0 +1,296 @@
+"""The handlers of the `rlks` commands, one function each (the table is `rlks_ros.app.cli.COMMANDS`).
+
+Each takes the parsed arguments and returns the exit code; it imports what it needs when it runs,
+so `rlks --help` stays fast. Bad input is a ValueError naming the option.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from rlks_ros.interrupts import interrupted
+
+
+def _engine(args: argparse.Namespace) -> object:
+    """The runs' engine from the common options (`experiments.engine.Engine`); its record store
+    (OUT/records.jsonl) is removed once the results are written (`_finished`)."""
+    from rlks_ros.experiments.engine import RECORDS_FILE, Engine, RecordStore
+
+    return Engine(workers=args.jobs, backend=args.backend, address=args.address,
+                  store=RecordStore(Path(args.out) / RECORDS_FILE, resume=args.resume))
+
+
+def _finished(args: argparse.Namespace) -> int:
+    """The sweep is written to results.json: nothing left to resume."""
+    from rlks_ros.experiments.engine import RECORDS_FILE
+
+    (Path(args.out) / RECORDS_FILE).unlink(missing_ok=True)
+    return 0
+
+
+def _bag(args: argparse.Namespace) -> Path:
+    _bag(args)
+    return args.bag
+
+
+def run(args: argparse.Namespace) -> int:
+    """`rlks run`: the main job on its embedded default (= `rlks session`)."""
+    from rlks_ros.app.session import SessionConfig, run_session
+
+    return interrupted() if run_session(SessionConfig(), progress=True).interrupted else 0
+
+
+def demo(args: argparse.Namespace) -> int:
+    """`rlks demo cartpole`."""
+    from rlks_ros.experiments.demo import cartpole_demo
+
+    cartpole_demo()
+    return 0
+
+
+def experiment_gridworld(args: argparse.Namespace) -> int:
+    """`rlks experiment gridworld`: the windy gridworld (Fig. 2)."""
+    from rlks_ros.experiments import gridworld as gw
+    from rlks_ros.experiments.common import parse_methods
+    from rlks_ros.experiments.runner import run_gridworld
+
+    cfg = gw.GridworldConfig()
+    if args.quick:
+        cfg = replace(cfg, episodes=60, n_tasks=3, source_episodes=300)
+    if args.episodes:
+        cfg = replace(cfg, episodes=args.episodes)
+    changes = [c.strip() for c in args.targets.split(",") if c.strip()]
+    bad = [c for c in changes if c not in gw.TASK_CHANGES]
+    if bad:
+        raise ValueError(f"--targets = {args.targets!r}: {bad} not allowed; "
+                         f"choose from {gw.TASK_CHANGES}")
+    methods = (list(gw.DEFAULT_METHODS) if args.methods is None
+               else parse_methods(args.methods, gw.METHODS_GRIDWORLD))
+    run_gridworld(3 if args.quick and args.runs == 10 else args.runs, args.seed, changes, args.out,
+                  _engine(args), methods, args.alphas, cfg, oracle=args.oracle, wrong=args.wrong)
+    return _finished(args)
+
+
+def experiment_cartpole(args: argparse.Namespace) -> int:
+    """`rlks experiment cartpole`: the changed pole length (Figs. 4-5)."""
+    from rlks_ros.experiments import cartpole as cp
+    from rlks_ros.experiments.common import parse_methods
+    from rlks_ros.experiments.runner import quick_cartpole, run_cartpole
+
+    cfg = cp.CartPoleConfig()
+    if args.quick:
+        cfg = quick_cartpole(cfg)
+    if args.max_trials:
+        cfg = replace(cfg, max_trials=args.max_trials)
+    if args.success_steps:
+        cfg = replace(cfg, success_steps=args.success_steps)
+    if args.alpha_index:
+        cfg = replace(cfg, dhdp=replace(cfg.dhdp, alpha_index=args.alpha_index))
+    targets = args.targets or ([0.4, 0.6] if args.quick else list(cp.TARGETS))
+    for t in targets:
+        if not 0.05 <= t <= 5.0:
+            raise ValueError(f"--targets: half pole length {t!r} m is not allowed: use 0.05 .. 5.0 m")
+    runs = 2 if args.quick and args.runs == 10 else args.runs
+    if args.flip_source_actions:
+        cfg = replace(cfg, source_action_sign=-1.0)
+    methods = parse_methods(args.methods, cp.ALLOWED_METHODS)
+    if args.methods is None:
+        methods = list(cp.PAPER_METHODS)  # the knowledge modes: --methods naive,ks-init,...,model
+    run_cartpole(runs, args.seed, targets, args.out, _engine(args), methods,
+                 args.alphas, cfg, trajectories=not args.no_trajectories,
+                 trajectory_steps=1000 if args.quick else 5000)
+    return _finished(args)
+
+
+def experiment_prosthesis(args: argparse.Namespace) -> int:
+    """`rlks experiment prosthesis`: impedance tuning across body weights (Figs. 6-7)."""
+    from rlks_ros.experiments import prosthesis as pr
+    from rlks_ros.experiments.common import parse_methods
+    from rlks_ros.experiments.runner import run_prosthesis
+    from rlks_ros.tuning.learner import TunerConfig
+
+    cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner))
+    if args.quick:
+        cfg = replace(cfg, max_cycles=30, source_samples=15)
+    if args.max_cycles:
+        cfg = replace(cfg, max_cycles=args.max_cycles)
+    if args.knowledge_weight is not None:
+        if not (math.isfinite(args.knowledge_weight) and args.knowledge_weight > 0):
+            raise ValueError(f"--knowledge-weight = {args.knowledge_weight!r} is not allowed: > 0")
+        cfg = replace(cfg, knowledge_weight=args.knowledge_weight)
+    if args.schedule:
+        from rlks_ros.core.shaping import SCHEDULES
+
+        name, _, param = args.schedule.partition(":")
+        if name not in SCHEDULES:
+            raise ValueError(f"--schedule = {args.schedule!r}: {name!r} not allowed; choose from "
+                             f"{sorted(SCHEDULES)}")
+        cfg = replace(cfg, tuner=replace(cfg.tuner, schedule=name,
+                                         schedule_param=float(param) if param else None))
+    targets = args.targets or ([0.08] if args.quick else list(pr.TARGETS))
+    for t in targets:
+        if not 0.05 <= t <= 0.15:
+            raise ValueError(f"--targets: body weight {t!r} is not allowed: use 0.05 .. 0.15")
+    runs = 1 if args.quick and args.runs == 10 else args.runs
+    if args.shift_source_phases % 4:
+        cfg = replace(cfg, source_phase_shift=int(args.shift_source_phases % 4))
+    if args.source_weight is not None:
+        if not 0.05 <= args.source_weight <= 0.15:
+            raise ValueError(f"--source-weight = {args.source_weight!r} is not allowed: use 0.05 .. 0.15")
+        cfg = replace(cfg, source_weight=args.source_weight)
+    methods = (list(pr.PROSTHESIS_METHODS) if args.methods is None
+               else parse_methods(args.methods, pr.ALLOWED_METHODS))
+    run_prosthesis(runs, args.seed, targets, args.out, _engine(args), methods,
+                   args.alphas, cfg, trajectories=not args.no_trajectories)
+    return _finished(args)
+
+
+def experiment_ablation(args: argparse.Namespace) -> int:
+    """`rlks experiment ablation [--modes]`."""
+    from rlks_ros.experiments.runner import run_ablation
+
+    if args.modes and args.out == Path("out/prosthesis_learner_ablation"):
+        args.out = Path("out/prosthesis_mode_validation")
+    run_ablation(1 if args.quick and args.runs == 10 else args.runs, args.out, _engine(args),
+                 quick=args.quick, modes=args.modes)
+    return _finished(args)
+
+
+def experiment_all(args: argparse.Namespace) -> int:
+    """`rlks experiment all`: every study behind results/."""
+    from rlks_ros.experiments.studies import STUDIES, run_all
+
+    if args.list:
+        for name, argv in STUDIES.items():
+            print(f"{name}: rlks experiment {' '.join(argv)}")
+        return 0
+    engine = ["--backend", args.backend, *(["--address", args.address] if args.address else []),
+              *(["--jobs", str(args.jobs)] if args.jobs else []), *(["--resume"] if args.resume else [])]
+    names = [n.strip() for n in args.only.split(",") if n.strip()] if args.only else None
+    from rlks_ros.app.cli import build_parser, dispatch
+
+    run_all(lambda argv: dispatch(build_parser().parse_args(argv)), args.out, names, args.runs,
+            engine, args.quick)
+    return 0
+
+
+def plot(args: argparse.Namespace) -> int:
+    """`rlks plot RESULTS`."""
+    from rlks_ros.experiments.common import console, load_results
+    from rlks_ros.experiments.plots import draw_all
+
+    out = args.out or (args.results if args.results.is_dir() else args.results.parent)
+    for p in draw_all(load_results(args.results), out):
+        console.print(f"plot: {p}")
+    return 0
+
+
+def report(args: argparse.Namespace) -> int:
+    """`rlks report RESULTS`."""
+    from rlks_ros.experiments.report import report
+
+    print(report(args.results))
+    return 0
+
+
+def bench_gait(args: argparse.Namespace) -> int:
+    """`rlks bench gait`."""
+    from rlks_ros.app.bench import bench_gait
+
+    bench_gait(args.out, args.cycles, args.sensitivity)
+    return 0
+
+
+def bench_steps(args: argparse.Namespace) -> int:
+    """`rlks bench steps`."""
+    from rlks_ros.app.bench import bench_steps
+
+    bench_steps(args.out, quick=args.quick)
+    return 0
+
+
+def bench_cartpole(args: argparse.Namespace) -> int:
+    """`rlks bench cartpole`."""
+    from rlks_ros.app.bench import bench_cartpole
+
+    bench_cartpole(args.runs, args.seed, args.targets, args.out, args.jobs, args.quick)
+    return 0
+
+
+def session(args: argparse.Namespace) -> int:
+    """`rlks session`: every node in one process, recorded to MCAP."""
+    from rlks_ros.app.session import SessionConfig, run_session
+
+    mode = {"mode": args.mode} if args.mode else {}
+    cfg = SessionConfig(
+        **mode, target_weight=args.target_weight, source_weight=args.source_weight, alpha0=args.alpha0,
+        cycles=args.cycles, seed=args.seed, knowledge=args.knowledge,
+        knowledge_samples=args.knowledge_samples, real_time_factor=args.real_time_factor,
+        init_noise=args.init_noise, variability=args.variability, namespace=args.namespace,
+        bag=args.bag, step=args.step,
+        knowledge_timeout=args.knowledge_timeout, stop_on_success=not args.no_stop_on_success,
+        discovery=args.discovery, live=args.live)
+    result = run_session(cfg, progress=not args.quiet)
+    # an interrupted session (Ctrl-C, SIGTERM) is a clean exit too: bag closed, summary shown
+    return interrupted() if result.interrupted else 0
+
+
+def replay(args: argparse.Namespace) -> int:
+    """`rlks replay BAG [--retune]`."""
+    _bag(args)
+    if args.retune:
+        from rlks_ros.app.replay import retune
+
+        kn = None
+        if args.knowledge:
+            from rlks_ros.core.knowledge import load_knowledge
+
+            kn = load_knowledge(args.knowledge)
+        report = retune(args.bag, knowledge=kn)
+        sys.stdout.write(json.dumps(report.to_dict(), indent=2) + "\n" if args.json else report.format())
+        return 0 if report.identical else 1
+    from rlks_ros.app.replay import replay
+
+    replay(args.bag, fast=args.fast, rate=args.rate, topics=args.topics, out=sys.stdout.write)
+    return 0
+
+
+def launch(args: argparse.Namespace) -> int:
+    """`rlks launch`: the nodes as supervised processes."""
+    from rlks_ros.app.launch import LaunchConfig, launch
+
+    return launch(LaunchConfig(namespaces=tuple(args.namespace or ["/subject1"]),
+                               params_files=tuple(args.params_file), cycles=args.cycles,
+                               bag_dir=args.bag_dir, discovery=args.discovery, knowledge=args.knowledge))
+
+
+def bag_plot(args: argparse.Namespace) -> int:
+    """`rlks bag plot BAG`."""
+    from rlks_ros.app.session_plot import plot_session
+
+    _bag(args)
+    print(plot_session(args.bag, args.out))
+    return 0
+
+
+def bag_info(args: argparse.Namespace) -> int:
+    """`rlks bag info BAG`."""
+    from rlks_ros import bag
+
+    _bag(args)
+    summary = bag.info(args.bag)
+    print(json.dumps(summary, indent=2) if args.json else bag.format_info(summary))
+    return 0
+
+
+def bench_ros(args: argparse.Namespace) -> int:
+    """`rlks bench ros`."""
+    from rlks_ros.app.bench_ros import bench_ros
+
+    bench_ros(args.out, latency_cycles=args.cycles, session_cycles=args.session_cycles, seed=args.seed)
+    return 0
