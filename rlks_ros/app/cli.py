@@ -162,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("report", help="markdown tables from results.json files")
     rp.add_argument("results", type=Path, help="a results.json or a folder searched for them")
+    rp.add_argument("--docs", nargs="+", type=Path, default=None, metavar="MD",
+                    help="rewrite the generated tables (<!-- report: TITLE --> blocks) of these files")
+    rp.add_argument("--check", action="store_true", help="with --docs: only list the stale tables (exit 1)")
 
     b = sub.add_parser("bench", help="benchmarks (results written to files)")
     bsub = b.add_subparsers(dest="bench", required=True)

@@ -191,7 +191,17 @@ def plot(args: argparse.Namespace) -> int:
 
 
 def report(args: argparse.Namespace) -> int:
-    """`rlks report RESULTS`."""
+    """`rlks report RESULTS [--docs MD ... [--check]]`."""
+    if args.docs:
+        from rlks_ros.experiments import docs
+
+        if args.check:
+            bad = docs.stale(args.docs, args.results)
+            print("\n".join(bad) if bad else "every generated table matches the records")
+            return 1 if bad else 0
+        for f in docs.update(args.docs, args.results):
+            print(f"updated: {f}")
+        return 0
     from rlks_ros.experiments.report import report
 
     print(report(args.results))

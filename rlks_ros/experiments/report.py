@@ -14,13 +14,15 @@ from rlks_ros.core.stats import (
     paired_ratio_ci,
     rank_correlation_ci,
 )
+from rlks_ros.modes import Use, resolve
 
 from .common import load_results, method_label, method_rank, summary_rows
 from .gridworld import SOURCE_FREE_METHODS, TASK_CHANGES, split_method
 from .learner_ablation import markdown_table
 from .transfer_report import transfer_rows
 
-__all__ = ["markdown_summary", "markdown_transfer", "report", "gridworld_source_rows", "markdown_gridworld"]
+__all__ = ["markdown_summary", "markdown_transfer", "report", "report_sections", "gridworld_source_rows",
+           "markdown_gridworld", "markdown_glance", "with_totals"]
 
 
 def _num(x: float, digits: int = 0) -> str:
@@ -314,10 +316,17 @@ VALUES = {"gridworld": [("episodes", "episodes")],
 
 
 def report(path: str | Path) -> str:
-    """Markdown tables for every experiment in a results.json (or a folder of them)."""
+    """Markdown tables for every experiment in a results.json (or a folder of them), each under a
+    ``#### <title>`` heading (`report_sections`)."""
+    return "\n\n".join(f"#### {title}\n\n{table}" for title, table in report_sections(path))
+
+
+def report_sections(path: str | Path) -> list[tuple[str, str]]:
+    """(title, markdown table) of every table of every results.json under ``path``; a title names
+    its results file, so it is a stable key (the documentation's generated tables use it)."""
     p = Path(path)
     files = sorted(p.rglob("results.json")) if p.is_dir() else [p]
-    parts = []
+    parts: list[str] = []
     gridworlds: dict[int, list[tuple[Path, list[dict[str, Any]], dict[str, Any]]]] = {}
     for f in files:
         records = load_results(f)
@@ -334,11 +343,16 @@ def report(path: str | Path) -> str:
             gridworlds.setdefault(meta["args"]["seed"], []).append((f, records, meta))
             continue
         for exp in sorted({r["experiment"] for r in records} & set(TAUS)):
-            recs = [r for r in records if r.get("knowledge", "source") == "source"]
+            recs = [with_totals(r) for r in records if r.get("knowledge", "source") == "source"]
             for value, label in VALUES[exp]:
                 parts.append(f"#### {exp}: {label} ({f})\n\n" + markdown_summary(recs, exp, value, label))
             parts.append(f"#### {exp}: all targets pooled ({f})\n\n"
                          + markdown_pooled(recs, exp, VALUES[exp][0][0], BUDGETS.get(exp), VALUES[exp][0][1]))
+            if exp == "cartpole":
+                parts.append(f"#### {exp}: {TOTAL_LABEL} ({f})\n\n"
+                             + markdown_summary(recs, exp, "samples_total", "total samples"))
+                parts.append(f"#### {exp}: all targets pooled, {TOTAL_LABEL} ({f})\n\n"
+                             + markdown_pooled(recs, exp, "samples_total"))
             parts.append(f"#### {exp}: transfer measures vs naive ({f})\n\n"
                          + markdown_transfer(recs, exp, TAUS[exp], CURVES[exp]))
             for kind, title in (("oracle", "knowledge = the target's own Q*"),
@@ -351,7 +365,68 @@ def report(path: str | Path) -> str:
                                  + markdown_summary([dict(r, knowledge="source") for r in sub], exp,
                                                     VALUES[exp][0][0], VALUES[exp][0][1]))
     parts.extend(markdown_gridworld_studies(gridworlds))
-    return "\n\n".join(parts)
+    if p.is_dir() and all((p / name / "results.json").exists() for name in GLANCE_SOURCES.values()):
+        parts.append(f"#### {GLANCE_TITLE} ({p})\n\n" + markdown_glance(p))
+    out = []
+    for part in parts:
+        head, _, table = part.partition("\n\n")
+        out.append((head.removeprefix("#### "), table))
+    return out
+
+
+TOTAL_LABEL = "total samples, the source's included"
+"""The cart-pole's samples with the source samples every knowledge method took (`with_totals`)."""
+
+
+def with_totals(r: dict[str, Any]) -> dict[str, Any]:
+    """A cart-pole record with ``samples_total`` = its samples + the source samples it took."""
+    if r.get("experiment") != "cartpole":
+        return r
+    return dict(r, samples_total=r["samples"] + r.get("source_samples", 0))
+
+
+GLANCE_TITLE = "every knowledge mode and the model baseline at a glance"
+GLANCE_SOURCES = {"gridworld": "gridworld", "cartpole": "cartpole", "cartpole_modes": "cartpole_modes",
+                  "prosthesis": "prosthesis"}
+"""The results folders the glance table reads (the cart-pole column merges the paper's methods and
+the knowledge modes; naive comes from the first)."""
+
+
+def _cell(row: dict[str, Any] | None) -> str:
+    if row is None:
+        return "-"
+    cell = f"{row['successes']}/{row['runs']}, median {_num(row['median'])}"
+    ratio = "-" if row["method"] == "naive" else row["ratio"].fmt(2)
+    return cell if ratio == "-" else f"{cell}, {ratio}"
+
+
+def markdown_glance(results: str | Path) -> str:
+    """Per method (table order), pooled over each experiment's targets: successes, the median of
+    the successful runs and the paired ratio to naive. The gridworld: episodes to a near-optimal
+    path on the paper's pair; the cart-pole: total samples, the source's included; the
+    prosthesis: gait cycles."""
+    results = Path(results)
+    load = {k: load_results(results / name / "results.json") for k, name in GLANCE_SOURCES.items()}
+    columns = {
+        "gridworld": pooled_rows([as_test(r, "near") for r in paper_pair_records(load["gridworld"])],
+                                 "gridworld", "episodes"),
+        "cartpole": pooled_rows([with_totals(r) for r in load["cartpole"]], "cartpole", "samples_total")
+        + [row for row in pooled_rows([with_totals(r) for r in load["cartpole_modes"]], "cartpole",
+                                      "samples_total") if row["method"] != "naive"],
+        "prosthesis": pooled_rows(load["prosthesis"], "prosthesis", "samples"),
+    }
+    def key(row: dict[str, Any]) -> tuple[str, float | None]:  # ks-* carry their fixed alpha_0
+        return row["method"], row["alpha0"] if resolve(row["method"]).spec.alpha_sweep else None
+
+    by = {k: {key(r): r for r in rows} for k, rows in columns.items()}
+    plain = {k for rows in by.values() for k in rows
+             if resolve(k[0]).spec.name == k[0] and not resolve(k[0]).spec.shuffled
+             and resolve(k[0]).spec.use is not Use.COST_SCALE}  # the modes, not the controls
+    out = ["| method | windy gridworld: episodes to a near-optimal path (the paper's pair) | "
+           "cart-pole: total samples | prosthesis: gait cycles |", "|---|---|---|---|"]
+    for k in sorted(plain, key=lambda k: (method_rank(k[0]), k[1] or 0)):
+        out.append(f"| {method_label(*k)} | " + " | ".join(_cell(by[c].get(k)) for c in by) + " |")
+    return "\n".join(out)
 
 
 def markdown_gridworld_studies(studies: dict[int, list[tuple[Path, list[dict[str, Any]], dict[str, Any]]]]
