@@ -58,10 +58,6 @@ class Estimate:
             return f"{f(self.value)}, interval n/a ({self.counted()})"
         return f"{f(self.value)} [{f(self.low)}, {f(self.high)}]{tail}"
 
-    def as_list(self) -> list[float]:
-        """[value, low, high, n] for a JSON record."""
-        return [self.value, self.low, self.high, self.n]
-
 
 def bootstrap_ci(values: Sequence[float], level: float = 0.95, n_boot: int = 5000,
                  seed: int = 0, statistic: str = "mean", unit: str = "runs") -> Estimate:

@@ -58,7 +58,7 @@ from rlks_ros.core.tabular import (
     knowledge_q_table,
     shaped_value_iteration,
 )
-from rlks_ros.core.transfer import exact_benefit, exact_similarity, time_to_threshold
+from rlks_ros.core.transfer import exact_benefit, exact_similarity, is_similar, time_to_threshold
 from rlks_ros.modes import CHECK_SUFFIX, GUARD_SUFFIX, names, resolve, spec
 from sim_nodes.gridworld import (
     GridworldTask,
@@ -288,7 +288,7 @@ def select_pair(change: str, cfg: GridworldConfig, alpha0: float, seed: int) -> 
     optimal_value = shaped_value_iteration(mdp, cfg.gamma, cfg.dp_iterations)[-1][s0].min()
     return {"source": src.describe(), "target": tgt.describe(), "D": D.tolist(),
             "D_mean_abs": D_abs.tolist(),
-            "pair": [int(i), int(j)], "D_min": float(D[i, j]), "similar": bool(D[i, j] < cfg.tau),
+            "pair": [int(i), int(j)], "D_min": float(D[i, j]), "similar": is_similar(D[i, j], cfg.tau),
             "benefit_C": per_source[i]["benefit_C"], "sources": per_source,
             "wrong": {"source": wrong_src.describe(), "table": wrong_table.tolist(),
                       "guard_reference": wrong_reference},
