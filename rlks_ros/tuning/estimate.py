@@ -1,0 +1,140 @@
+"""A person's mean gait at the current impedance, estimated from the strides walked there.
+
+A person's strides vary: the features of one gait cycle are the person's mean gait plus that
+stride's variation. `GaitEstimate` keeps the cycles walked at the current impedance (a *segment*;
+`new_segment` when the impedance changes) and gives, per phase and feature,
+
+- the mean error, robust to the odd stride (a Huber mean: residuals from the median beyond
+  ``clip`` x the stride SD count as that far, no farther);
+- the stride SD, pooled over every segment so far (squared residuals from each segment's mean,
+  ``n - 1`` degrees of freedom each) with a prior of ``prior_dof`` degrees of freedom at
+  ``prior_sd``, so that a few cycles at a new impedance already have a sensible spread;
+- the standard error of the mean, SD / sqrt(n).
+
+`MeanGaitRule` is the success rule about that mean: tuning is done when at least ``min_cycles``
+cycles at the current impedance put every feature's mean inside its tolerance with the stated
+one-sided confidence (|mean| + z SE < tolerance). `task.SuccessWindow` ("7 of the last 10 cycles in
+tolerance") stays the paper's rule; at a realistic stride variation it can hardly ever be met.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import norm
+
+from rlks_ros.contract import N_PHASES, FeatureSpec
+
+__all__ = ["EstimateConfig", "GaitEstimate", "MeanGaitRule"]
+
+
+@dataclass(frozen=True)
+class EstimateConfig:
+    """Settings of the mean-gait estimate and of the success rule about it."""
+
+    prior_sd: tuple[float, float] = (float(np.deg2rad(1.0)), 0.015)
+    """Prior stride SD of (peak angle rad, duration s): about a typical person's."""
+    prior_dof: float = 1.0
+    """Weight of the prior in degrees of freedom (each cycle beyond a segment's first adds one)."""
+    clip: float = 2.5
+    """Residuals from a segment's median beyond this many stride SDs count that far (Huber)."""
+    confidence: float = 0.95
+    """One-sided confidence, per feature, that the mean is inside its tolerance."""
+    min_cycles: int = 3
+    """Cycles at the current impedance before the rule may declare success."""
+
+    def __post_init__(self) -> None:
+        if not all(math.isfinite(v) and v > 0 for v in self.prior_sd):
+            raise ValueError(f"EstimateConfig.prior_sd = {self.prior_sd!r} is not allowed: two values > 0")
+        if not (math.isfinite(self.prior_dof) and self.prior_dof > 0):
+            raise ValueError(f"EstimateConfig.prior_dof = {self.prior_dof!r} is not allowed: > 0")
+        if not (math.isfinite(self.clip) and self.clip > 0):
+            raise ValueError(f"EstimateConfig.clip = {self.clip!r} is not allowed: > 0")
+        if not 0.5 <= self.confidence < 1.0:
+            raise ValueError(f"EstimateConfig.confidence = {self.confidence!r} is not allowed: [0.5, 1)")
+        if self.min_cycles < 1:
+            raise ValueError(f"EstimateConfig.min_cycles = {self.min_cycles!r} is not allowed: >= 1")
+
+    @property
+    def z(self) -> float:
+        """The one-sided normal quantile of `confidence`."""
+        return float(norm.ppf(self.confidence))
+
+
+class GaitEstimate:
+    """The mean gait at the current impedance (module docstring); errors are (4, 2) [rad, s]."""
+
+    def __init__(self, config: EstimateConfig | None = None) -> None:
+        self.config = config or EstimateConfig()
+        prior = np.tile(np.asarray(self.config.prior_sd, dtype=np.float64), (N_PHASES, 1))
+        self._ss = self.config.prior_dof * prior**2  # pooled sum of squares, prior included
+        self._dof = float(self.config.prior_dof)
+        self._segment: list[np.ndarray] = []
+
+    @property
+    def n(self) -> int:
+        """Cycles at the current impedance."""
+        return len(self._segment)
+
+    def add(self, errors: np.ndarray) -> None:
+        self._segment.append(np.asarray(errors, dtype=np.float64).reshape(N_PHASES, 2).copy())
+
+    def new_segment(self) -> None:
+        """The impedance changes: the cycles so far go into the pooled stride SD only."""
+        if len(self._segment) > 1:
+            seg = np.stack(self._segment)
+            self._ss = self._ss + np.sum((seg - self._robust_mean(seg)) ** 2, axis=0)
+            self._dof += len(self._segment) - 1
+        self._segment = []
+
+    def sd(self) -> np.ndarray:
+        """(4, 2) pooled stride SD, the current segment included."""
+        ss, dof = self._ss, self._dof
+        if len(self._segment) > 1:
+            seg = np.stack(self._segment)
+            ss = ss + np.sum((seg - self._robust_mean(seg)) ** 2, axis=0)
+            dof += len(self._segment) - 1
+        return np.sqrt(ss / dof)
+
+    def _robust_mean(self, seg: np.ndarray) -> np.ndarray:
+        if len(seg) < 3:
+            return seg.mean(axis=0)
+        scale = self.config.clip * np.sqrt(self._ss / self._dof)
+        med = np.median(seg, axis=0)
+        return med + np.mean(np.clip(seg - med, -scale, scale), axis=0)
+
+    def mean(self) -> np.ndarray:
+        """(4, 2) mean error at the current impedance (ValueError without a cycle)."""
+        if not self._segment:
+            raise ValueError("no cycle at the current impedance yet")
+        return self._robust_mean(np.stack(self._segment))
+
+    def se(self) -> np.ndarray:
+        """(4, 2) standard error of `mean`."""
+        if not self._segment:
+            raise ValueError("no cycle at the current impedance yet")
+        return self.sd() / math.sqrt(len(self._segment))
+
+
+class MeanGaitRule:
+    """Success when the mean gait at the current impedance is within tolerance with the stated
+    confidence (module docstring)."""
+
+    def __init__(self, spec: FeatureSpec, config: EstimateConfig | None = None) -> None:
+        self.spec = spec
+        self.config = config or EstimateConfig()
+        self._tol = spec.tolerances
+
+    def margin(self, estimate: GaitEstimate) -> np.ndarray:
+        """(4, 2) tolerance - (|mean| + z SE): positive where the feature is confidently in."""
+        return self._tol - (np.abs(estimate.mean()) + self.config.z * estimate.se())
+
+    def success(self, estimate: GaitEstimate) -> bool:
+        return estimate.n >= self.config.min_cycles and bool(np.all(self.margin(estimate) > 0))
+
+    def describe(self) -> str:
+        c = self.config
+        return (f"the mean gait over at least {c.min_cycles} cycles at the impedance within tolerance "
+                f"with {c.confidence:.0%} confidence per feature")

@@ -1,0 +1,88 @@
+"""The mean-gait estimate and the success rule about it, on synthetic strides of known spread."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rlks_ros.contract import FeatureSpec
+from rlks_ros.tuning.estimate import EstimateConfig, GaitEstimate, MeanGaitRule
+
+SD = np.tile([np.deg2rad(1.0), 0.010], (4, 1))
+
+
+def _strides(rng, mean, n, sd=SD):
+    return [mean + sd * rng.standard_normal((4, 2)) for _ in range(n)]
+
+
+def test_the_pooled_stride_sd_and_the_mean_come_out_of_the_data():
+    """200 segments of 4 strides (sd 1 deg / 10 ms): the pooled SD within 10 % (exactly: a sample
+    estimate), each segment's mean within 4 SE of the truth."""
+    rng = np.random.default_rng(0)
+    est = GaitEstimate(EstimateConfig(prior_sd=(np.deg2rad(3.0), 0.05)))  # a wrong prior, outweighed
+    for _ in range(200):
+        truth = rng.normal(0, 0.02, (4, 2))
+        for e in _strides(rng, truth, 4):
+            est.add(e)
+        assert np.all(np.abs(est.mean() - truth) < 4 * est.se())
+        est.new_segment()
+    assert np.allclose(est.sd(), SD, rtol=0.1)
+
+
+def test_the_odd_stride_moves_the_robust_mean_less_than_a_plain_mean():
+    rng = np.random.default_rng(1)
+    est = GaitEstimate()
+    strides = _strides(rng, np.zeros((4, 2)), 5)
+    strides[2] = strides[2] + np.array([0.0, 0.15])  # a late STF -> STE switch: +150 ms everywhere
+    for e in strides:
+        est.add(e)
+    plain = np.mean(strides, axis=0)
+    assert np.all(np.abs(est.mean()[:, 1]) < np.abs(plain[:, 1]) / 2)  # the outlier's pull halved at least
+    assert np.allclose(est.mean()[:, 0], plain[:, 0], atol=0.6 * np.deg2rad(1.0))  # the peaks had none
+
+
+def test_deterministic_cycles_shrink_the_spread_toward_zero():
+    """Identical cycles (the plant at variability 0): the SD falls as prior_sd / sqrt(1 + dof)."""
+    est = GaitEstimate(EstimateConfig(prior_dof=1.0))
+    for _ in range(11):
+        est.add(np.full((4, 2), 0.001))
+    assert est.n == 11
+    assert np.allclose(est.sd(), np.tile(EstimateConfig().prior_sd, (4, 1)) / np.sqrt(11.0))
+
+
+def test_the_mean_gait_rule_wants_confidence_not_one_lucky_stride():
+    """Fewer than min_cycles: never. Three identical cycles (a deterministic plant): their zero
+    spread, pooled with the 1-deg prior, already gives the confidence. Three strides of a person
+    (SD 1 deg, mean 0.5 deg): not yet; 40 more: yes. A feature 1.1 deg off: never."""
+    spec = FeatureSpec()
+    rule = MeanGaitRule(spec)
+    est = GaitEstimate()
+    est.add(np.zeros((4, 2)))
+    assert not rule.success(est)
+    for _ in range(2):
+        est.add(np.zeros((4, 2)))
+    assert rule.success(est)
+    rng = np.random.default_rng(3)
+    person = GaitEstimate()
+    mean = np.tile([np.deg2rad(0.5), 0.005], (4, 1))
+    for e in _strides(rng, mean, 3):
+        person.add(e)
+    assert not rule.success(person)
+    for e in _strides(rng, mean, 40):
+        person.add(e)
+    assert rule.success(person)
+    person.new_segment()
+    off = mean.copy()
+    off[2, 0] = np.deg2rad(1.1)  # SWF peak outside the band: never a success however long
+    for e in _strides(rng, off, 60):
+        person.add(e)
+    assert not rule.success(person) and rule.margin(person)[2, 0] < 0
+
+
+def test_bad_settings_are_refused_with_the_field_named():
+    with pytest.raises(ValueError, match="confidence"):
+        EstimateConfig(confidence=1.0)
+    with pytest.raises(ValueError, match="min_cycles"):
+        EstimateConfig(min_cycles=0)
+    with pytest.raises(ValueError, match="no cycle"):
+        GaitEstimate().mean()
