@@ -50,10 +50,11 @@ from rlks_ros.core.guard import (
 from rlks_ros.core.knowledge import KnowledgeSource, values_by_agent
 from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
 
+from .estimate import EstimateConfig, GaitEstimate, MeanGaitRule
 from .interface import Learner, Query
 from .learner import ImpedanceTuner, TunerConfig, knowledge_weights
 from .model import ModelTuner, ModelTunerConfig
-from .task import Assessment, SuccessWindow, TaskConfig, assess, restart_impedance
+from .task import Assessment, SuccessWindow, TaskConfig, assess, normalised_state, restart_impedance
 
 __all__ = ["LoopConfig", "FeatureSample", "features_from_msg", "Step", "Decision", "Mode", "StepKind",
            "DecisionKind",
@@ -61,6 +62,55 @@ __all__ = ["LoopConfig", "FeatureSample", "features_from_msg", "Step", "Decision
 
 MAX_DURATION_S = 2.0
 """Longest phase duration (and |duration error|) a features message may carry, s."""
+
+
+@dataclass(frozen=True)
+class PersonConfig:
+    """How the loop meets a person whose strides vary (`LoopConfig.person`; None is the paper's
+    loop: a step after every cycle, success by the window rule).
+
+    Each cycle goes into the estimate of the mean gait at the current impedance
+    (`estimate.GaitEstimate`). The loop steps when the estimate supports it: some feature is out of
+    tolerance with the confidence of ``estimate.confidence`` (far from the target one stride says
+    enough), or ``max_hold`` cycles have been walked at the impedance; otherwise it holds the
+    impedance and walks another cycle. The learner sees the estimated mean, not the stride, each
+    feature shrunk toward 0 by z SE (soft thresholding): a feature inside its noise asks for no
+    step, so a step does not chase the noise.
+    Success is `estimate.MeanGaitRule`. With ``safeguard``, a step after which the estimated cost is
+    worse than before it, beyond the two estimates' uncertainty, is undone (back to the impedance
+    before it) and the step shrinks by ``shrink`` (down to ``min_radius`` of the learner's step); an
+    accepted step lets it grow again by ``grow`` (up to the full step)."""
+
+    estimate: EstimateConfig = field(default_factory=EstimateConfig)
+    """The estimate of the mean gait and the success rule's confidence."""
+    max_hold: int = 6
+    """Most cycles at one impedance before the loop steps on the estimate as it is."""
+    max_confirm: int = 20
+    """Most cycles at an impedance whose estimated mean is inside every tolerance, walked to confirm
+    it with the rule's confidence, before the loop steps anyway."""
+    safeguard: bool = True
+    """Undo a step after which the estimated cost got worse beyond its uncertainty."""
+    shrink: float = 0.5
+    """Factor on the step radius after an undone step."""
+    grow: float = 1.5
+    """Factor on the step radius after an accepted step (at most 1)."""
+    min_radius: float = 0.125
+    """Smallest step radius (fraction of the learner's step)."""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.max_hold <= self.max_confirm:
+            raise ValueError(f"PersonConfig.max_hold = {self.max_hold!r}, max_confirm = "
+                             f"{self.max_confirm!r}: need 1 <= max_hold <= max_confirm")
+        if not (0 < self.shrink < 1 and self.grow >= 1 and 0 < self.min_radius <= 1):
+            raise ValueError(f"PersonConfig: shrink {self.shrink!r} must be in (0, 1), grow {self.grow!r} "
+                             f">= 1, min_radius {self.min_radius!r} in (0, 1]")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PersonConfig:
+        d = dict(d)
+        est = dict(d.pop("estimate"))
+        est["prior_sd"] = tuple(est["prior_sd"])
+        return cls(estimate=EstimateConfig(**est), **d)
 
 
 @dataclass(frozen=True)
@@ -83,6 +133,9 @@ class LoopConfig:
     """The guard's reference m on F_s's `core.guard.unexplained_share` of each cycle."""
     guard_threshold: float = MODEL_THRESHOLD
     """The guard's h."""
+    person: PersonConfig | None = None
+    """Stride-to-stride variation: estimate the mean gait, hold to see it, undo a worse step,
+    success by the mean gait (`PersonConfig`); None: the paper's loop."""
 
     def __post_init__(self) -> None:
         if self.guard and self.fallback is None:
@@ -98,6 +151,8 @@ class LoopConfig:
         extra = {k: d[k] for k in ("guard", "guard_allowance", "guard_threshold") if k in d}
         if d.get("fallback") is not None:
             extra["fallback"] = TunerConfig.from_dict(d["fallback"])
+        if d.get("person") is not None:
+            extra["person"] = PersonConfig.from_dict(d["person"])
         return cls(learner=TunerConfig.from_dict(d["learner"]),
                    task=TaskConfig(spec=FeatureSpec(**spec), **task),
                    safety=SafetyLimits(**d["safety"]), seed=int(d["seed"]), **extra)
@@ -166,6 +221,8 @@ class StepKind(StrEnum):
     """A learning update."""
     RETURN = "return"
     """A cycle while steering back to the restart impedance."""
+    ESTIMATE = "estimate"
+    """Another cycle at the same impedance, for the estimate of the mean gait (`PersonConfig`)."""
 
 
 class DecisionKind(StrEnum):
@@ -178,6 +235,10 @@ class DecisionKind(StrEnum):
     RETURN = "return"
     HOLD = "hold"
     """Paused: the command stays."""
+    ESTIMATE = "estimate"
+    """The impedance is held for another cycle of the mean-gait estimate."""
+    UNDO = "undo"
+    """The safeguard undid the last step: back to the impedance before it."""
     REJECT = "reject"
     """The operator rejected the command."""
 
@@ -265,6 +326,16 @@ class TuningLoop:
         self.last_safe: np.ndarray | None = None
         self.target: np.ndarray | None = None
         self.window = SuccessWindow(self.task.success_window, self.task.success_count)
+        person = self.config.person
+        self.estimate = GaitEstimate(person.estimate) if person is not None else None
+        self.rule = MeanGaitRule(self.spec, person.estimate) if person is not None else None
+        self.radius = 1.0
+        """The step's radius, a fraction of the learner's step (`PersonConfig.safeguard`)."""
+        self.best: tuple[np.ndarray, float, float] | None = None
+        """The best impedance seen, its estimated cost and z x the cost's SD (`PersonConfig`): the
+        first one, replaced only by one whose cost is lower with confidence (its upper bound below
+        the best's lower bound). Where a session that ends without success leaves the person."""
+        self._before: tuple[np.ndarray, float, float] | None = None  # impedance, cost, its variance
         self.guard: NegativeTransferGuard | None = None
         self._guard_weights: np.ndarray | None = None
         self._new_tuner(tuner)
@@ -285,6 +356,9 @@ class TuningLoop:
         self.trial = 1
         self.mode = Mode.IDLE
         self.window.clear()
+        if self.estimate is not None:
+            self.estimate.new_segment()
+            self.radius, self._before = 1.0, None
         self._arm_guard()
 
     def _arm_guard(self) -> None:
@@ -303,6 +377,8 @@ class TuningLoop:
     def _watch(self, step: Step) -> str | None:
         """Feed the guard with this cycle's prediction error; on a trip, switch to the fallback
         learner (a new trial from where the device is) and return a note."""
+        if step.kind is StepKind.ESTIMATE:
+            return None  # the pending step's outcome is still being estimated
         prev, self._guard_prev = self._guard_prev, None
         if self.guard is None or self.guard.tripped or prev is None or step.kind is not StepKind.UPDATE:
             return None
@@ -360,19 +436,76 @@ class TuningLoop:
         if self.current is None:
             raise RuntimeError("TuningLoop.set_initial() was not called")
         a = assess(sample.errors, sample.fell, sample.reason, self.spec)
-        success = self.window.add(a)
-        kind = _STEP_IN[self.mode]
-        step = Step(sample, kind, a, success)
-        if kind is StepKind.UPDATE:
-            step.query = self.tuner.query(a.x, self.current, a.in_tolerance)
+        if self.estimate is None:
+            step = Step(sample, _STEP_IN[self.mode], a, self.window.add(a))
+        else:
+            step = self._observe_person(sample, a)
+        if step.kind is StepKind.UPDATE:
+            x = step.assessment
+            step.query = self.tuner.query(x.x, self.current, x.in_tolerance)
             step.query_kind = self.tuner.query_kind
         return step
+
+    def _observe_person(self, sample: FeatureSample, a: Assessment) -> Step:
+        """`PersonConfig`: the cycle into the estimate; the step's state is the estimated mean."""
+        est, kind = self.estimate, _STEP_IN[self.mode]
+        if a.failed or kind is StepKind.RETURN:
+            est.new_segment()  # a failed stride says nothing of the mean gait; returning moves on
+            return Step(sample, kind, a, False)
+        est.add(sample.errors)
+        success = self.rule.success(est)
+        c, v = self._estimated_cost()
+        spread = self.rule.config.z * math.sqrt(v)
+        if (self.best is None or np.array_equal(self.best[0], self.current)
+                or c + spread < self.best[1] - self.best[2]):  # confidently better than the best
+            self.best = (self.current.copy(), c, spread)
+        mean, se = est.mean(), est.se()
+        tol, z = self.spec.tolerances, self.rule.config.z
+        # what the estimate supports: each mean shrunk toward 0 by z SE (soft thresholding), so a
+        # feature still inside its noise asks for no step
+        shrunk = np.sign(mean) * np.maximum(0.0, np.abs(mean) - z * se)
+        seen = Assessment(normalised_state(shrunk, self.spec), False, np.zeros(N_PHASES, dtype=bool), "",
+                          np.all(np.abs(mean) < tol, axis=1))
+        out = bool(np.any(np.abs(mean) - z * se > tol))
+        inside = bool(np.all(seen.in_tolerance))  # every mean inside: walk on to confirm it
+        person = self.config.person
+        ready = not success and (out or est.n >= (person.max_confirm if inside else person.max_hold))
+        return Step(sample, kind if ready else StepKind.ESTIMATE, seen, success)
+
+    def leave(self) -> np.ndarray:
+        """Where a session that ends without success leaves the device: with `PersonConfig`, the
+        best impedance seen (`best`: the start, unless another was better with confidence, so the
+        person does not end worse off than they started); else the current impedance."""
+        return (self.best[0] if self.best is not None else self.current).copy()
+
+    def _estimated_cost(self) -> tuple[float, float]:
+        """The stage cost of the estimated mean gait and its variance (delta method, with the
+        squared-noise term)."""
+        bounds = self.spec.failure_bounds
+        x = np.clip(self.estimate.mean() / bounds, -1.0, 1.0)
+        s = self.estimate.se() / bounds
+        w = self.task.cost_weight
+        return float(w * np.sum(x**2)), float(w**2 * np.sum(4 * x**2 * s**2 + 2 * s**4))
 
     def handle(self, sample: FeatureSample, knowledge: KnowledgeSource | None = None) -> Decision:
         """``observe`` + the knowledge values from a local source (None: without) + ``finish``."""
         step = self.observe(sample)
         values = answer_query(knowledge, step) if knowledge is not None else None
         return self.finish(step, values)
+
+    def _remember_before(self) -> None:
+        """Before a step: the impedance and its estimated cost, for the safeguard."""
+        if self.estimate is not None and self.config.person.safeguard and self.estimate.n:
+            self._before = (self.current.copy(), *self._estimated_cost())
+
+    def _worse_than_before(self) -> bool:
+        """The safeguard's test: the cost estimated now exceeds the one before the last step by more
+        than z times the two estimates' combined SD."""
+        if self._before is None or self.estimate is None or not self.estimate.n:
+            return False
+        c_now, v_now = self._estimated_cost()
+        _, c_before, v_before = self._before
+        return c_now - c_before > self.rule.config.z * math.sqrt(v_now + v_before)
 
     def _begin_return(self, notes: list[str], why: str) -> Any:
         self.target = restart_impedance(self.tuner.restart, self.initial, self.last_safe)
@@ -402,12 +535,18 @@ class TuningLoop:
             self.trial += 1
             kind = DecisionKind.FAIL
             result = self._begin_return(notes, failure + " at the trial's start")
+        elif step.kind is StepKind.ESTIMATE:
+            result = self.safety.apply(self.current, self.current)
+            kind = DecisionKind.ESTIMATE
+            notes.insert(0, f"{self.estimate.n} cycle(s) at this impedance: held for the mean gait")
         elif step.kind is StepKind.START:
             u = self.tuner.start(a.x, self.current, a.in_tolerance)
-            result = self.safety.apply(self.current, self.tuner.adjust(self.current, u, a.in_tolerance))
+            result = self.safety.apply(self.current, self.tuner.adjust(self.current, u * self.radius,
+                                                                       a.in_tolerance))
             self.mode = Mode.RUNNING
             kind = DecisionKind.START
             notes.insert(0, f"trial {self.trial} starts")
+            self._remember_before()
         elif step.kind is StepKind.UPDATE:
             if values is not None:
                 values = np.asarray(values, dtype=np.float64).reshape(-1)
@@ -421,9 +560,23 @@ class TuningLoop:
                 self.trial += 1
                 kind = DecisionKind.FAIL
                 result = self._begin_return(notes, failure)
+            elif self._worse_than_before():
+                imp, c_before, _ = self._before
+                c_now, _ = self._estimated_cost()
+                self._before = None
+                self.radius = max(self.config.person.min_radius, self.radius * self.config.person.shrink)
+                self.mode = Mode.IDLE  # the agents re-synchronise at the next step (as after a reject)
+                kind = DecisionKind.UNDO
+                result = self.safety.step_toward(self.current, imp)
+                notes.insert(0, f"safeguard: the estimated cost rose from {c_before:.2f} to {c_now:.2f}: "
+                                f"step undone, the next ones at {self.radius:.3g} of the learner's")
             else:
                 kind = DecisionKind.UPDATE
-                result = self.safety.apply(self.current, self.tuner.adjust(self.current, u, a.in_tolerance))
+                if self.estimate is not None:
+                    self.radius = min(1.0, self.radius * self.config.person.grow)
+                result = self.safety.apply(self.current, self.tuner.adjust(self.current, u * self.radius,
+                                                                           a.in_tolerance))
+                self._remember_before()
         else:  # return
             result = self.safety.step_toward(self.current, self.target)
             kind = DecisionKind.RETURN
@@ -440,6 +593,8 @@ class TuningLoop:
             notes.append("restart impedance reached: next cycle starts a trial")
         if not result.ok or result.reason:
             notes.append(f"safety: {result.reason}")
+        if self.estimate is not None and not np.array_equal(result.command, self.current):
+            self.estimate.new_segment()
         self.current = result.command.copy()
         return Decision(step.sample.cycle, result.command.copy(), result.clipped.copy(), kind,
                         self.trial, self.tuner.iteration, alpha, used, np.asarray(cost, dtype=float),
@@ -448,7 +603,14 @@ class TuningLoop:
     def hold(self, sample: FeatureSample, note: str = "paused") -> Decision:
         """Paused: no learning, the command stays at the current impedance."""
         a = assess(sample.errors, sample.fell, sample.reason, self.spec)
-        success = self.window.add(a)
+        if self.estimate is None:
+            success = self.window.add(a)
+        elif a.failed:
+            self.estimate.new_segment()
+            success = False
+        else:
+            self.estimate.add(sample.errors)
+            success = self.rule.success(self.estimate)
         cost = self.tuner.stage_cost(a.x, np.zeros((N_PHASES, 3)))
         return Decision(sample.cycle, self.current.copy(), np.zeros((N_PHASES, 3), dtype=bool),
                         DecisionKind.HOLD, self.trial, self.tuner.iteration, 0.0, False, cost,
@@ -483,6 +645,7 @@ class TuningOutcome:
     in_tolerance_phases: list[int]
     """Phases in tolerance per gait cycle, the first included."""
     final_impedance: np.ndarray
+    """Where the run leaves the device: the last command after a success, else `TuningLoop.leave`."""
     final_errors: np.ndarray
     errors: list[list[list[float]]] = field(default_factory=list)
     """Per cycle (initial first) the (4, 2) errors, when recorded."""
@@ -518,5 +681,6 @@ def run_tuning(loop: TuningLoop, plant: Plant, first: FeatureSample, max_cycles:
         if record:
             errors.append(sample.errors.tolist())
         success = decision.success
-    return TuningOutcome(success, cycles, loop.trial, clipped, in_tol, loop.current.copy(),
+    final = loop.current.copy() if success else loop.leave()
+    return TuningOutcome(success, cycles, loop.trial, clipped, in_tol, final,
                          np.asarray(sample.errors, dtype=float).copy(), errors, commands)
