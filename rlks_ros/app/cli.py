@@ -126,6 +126,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="alpha schedule of rlks/pbrs, e.g. power (default) or exponential:50 (half-life)")
     pr.add_argument("--knowledge-weight", type=float, default=None, metavar="W",
                     help="w of Q' = w ||F_s||^2 (default: the stage cost's weight, 25; 1 = unweighted)")
+    pr.add_argument("--variability", type=float, default=0.0, metavar="LEVEL",
+                    help="the subjects' stride-to-stride variation: 0 none (default), 1 typical, 2 twice")
+    pr.add_argument("--person", action="store_true",
+                    help="the loop for a person: estimate the mean gait, hold to see it, undo a worse "
+                         "step, success by the mean gait (tuning.loop.PersonConfig)")
     pr.add_argument("--learner", choices=["fixed", "paper"], default="fixed",
                     help="the learner's settings: fixed (default) or paper (the paper-literal dHDP)")
     pr.add_argument("--source-weight", type=float, default=None,

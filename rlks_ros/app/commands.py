@@ -113,8 +113,12 @@ def experiment_prosthesis(args: argparse.Namespace) -> int:
     from rlks_ros.experiments.common import parse_methods
     from rlks_ros.experiments.runner import run_prosthesis
     from rlks_ros.tuning.learner import TunerConfig
+    from rlks_ros.tuning.loop import PersonConfig
 
-    cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner))
+    if not 0.0 <= args.variability <= 5.0:
+        raise ValueError(f"--variability = {args.variability!r} is not allowed: use 0 .. 5")
+    cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner), variability=args.variability,
+                              person=PersonConfig() if args.person else None)
     if args.quick:
         cfg = replace(cfg, max_cycles=30, source_samples=15)
     if args.max_cycles:

@@ -34,11 +34,11 @@ import numpy as np
 from rlks_ros.contract import N_PHASES, prescribed_impedance
 from rlks_ros.knowledge.prosthesis import fit_coupled_model, fit_phase_knowledge
 from rlks_ros.modes import Use, names, resolve
-from rlks_ros.tasks.prosthesis import collect_source_samples
+from rlks_ros.tasks.prosthesis import collect_source_samples, true_mean_errors
 from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig, mode_config
-from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop, run_tuning
+from rlks_ros.tuning.loop import FeatureSample, LoopConfig, PersonConfig, TuningLoop, run_tuning
 from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
-from rlks_ros.tuning.task import TaskConfig, assess
+from rlks_ros.tuning.task import TaskConfig, assess, errors_cost
 from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
 
 from .common import expand_jobs, run_seed
@@ -66,6 +66,13 @@ class ProsthesisConfig:
     init_noise: float = 0.20
     """Initial impedance = prescribed x (1 + U(-init_noise, init_noise)): the paper's "20 %"; with
     the lab's 10 % most stance phases of this plant would start inside tolerance."""
+    variability: float = 0.0
+    """The subjects' stride-to-stride variation (`sim_nodes.prosthesis.walker.StrideVariability`:
+    0 none, the paper's deterministic plant; 1 typical), their strides drawn from the run's seed."""
+    person: PersonConfig | None = None
+    """How the loop meets the variation (`tuning.loop.PersonConfig`); None: the paper's loop."""
+    truth_cycles: int = 3
+    """Cycles of the noise-free plant that give each record's true mean gait (initial, final)."""
     model_ridge: float = 1e-3
     """Ridge penalty of the coupled F_s's least-squares fit (on the 12 step coefficients)."""
     source_phase_shift: int = 0
@@ -96,8 +103,8 @@ class ProsthesisConfig:
         d = dict(d)
         d.pop("pbrs_alpha0", None)  # retired with the decaying potential; pbrs's weight is 1
         loop = LoopConfig.from_dict({"learner": d.pop("tuner"), "task": d.pop("task"),
-                                     "safety": d.pop("safety"), "seed": 0})
-        return cls(tuner=loop.learner, task=loop.task, safety=loop.safety, **d)
+                                     "safety": d.pop("safety"), "seed": 0, "person": d.pop("person", None)})
+        return cls(tuner=loop.learner, task=loop.task, safety=loop.safety, person=loop.person, **d)
 
 
 def sample_of(cycle: PlantCycle) -> FeatureSample:
@@ -126,18 +133,29 @@ def draw_start(plant: GaitPlant, rng: np.random.Generator, noise: float,
 
 def tune_subject(loop: TuningLoop, body_weight: float, rng: np.random.Generator, noise: float,
                  max_cycles: int, knowledge: Any = None, fixed_start: np.ndarray | None = None,
-                 record: bool = False) -> dict[str, Any]:
-    """One tuning run of ``loop`` on a simulated subject; returns the record's outcome fields."""
-    with GaitPlant(body_weight) as plant:
+                 record: bool = False, variability: float = 0.0, stride_seed: int = 0,
+                 truth_cycles: int = 3) -> dict[str, Any]:
+    """One tuning run of ``loop`` on a simulated subject (strides varying at ``variability``, drawn
+    with ``stride_seed``); returns the record's outcome fields, the truth included: the noise-free
+    mean gait at the initial and the final impedance (`tasks.prosthesis.true_mean_errors`), whether
+    the final one is truly within tolerance, and whether it is further from the target than the
+    start (the task's cost of the errors, `task.errors_cost`)."""
+    with GaitPlant(body_weight, variability=variability, seed=stride_seed) as plant:
         start, first, redraws = draw_start(plant, rng, noise, loop.safety, fixed_start)
         loop.set_initial(start)
         out = run_tuning(loop, lambda imp: sample_of(plant.run(imp)), sample_of(first), max_cycles,
                          knowledge, record=record)
+    true_start, _ = true_mean_errors(body_weight, start, truth_cycles, loop.spec)
+    true_final, final_failed = true_mean_errors(body_weight, out.final_impedance, truth_cycles, loop.spec)
+    tol = loop.spec.tolerances
     rec = {"success": out.success, "samples": out.cycles, "trials": out.trials,
            "clipped_cycles": out.clipped_cycles, "initial_redraws": redraws,
            "in_tolerance_phases": out.in_tolerance_phases,
            "initial_impedance": start.tolist(),
-           "final_impedance": out.final_impedance.tolist(), "final_errors": out.final_errors.tolist()}
+           "final_impedance": out.final_impedance.tolist(), "final_errors": out.final_errors.tolist(),
+           "true_initial_errors": true_start.tolist(), "true_final_errors": true_final.tolist(),
+           "truly_in_tolerance": bool(not final_failed and np.all(np.abs(true_final) < tol)),
+           "worse_than_start": bool(errors_cost(true_final, loop.task) > errors_cost(true_start, loop.task))}
     if record:
         rec["errors"] = out.errors
         rec["commands"] = [c.tolist() for c in out.commands]
@@ -162,7 +180,8 @@ def _pretrain(config: str, agent_seed: int, src_seed: int) -> tuple[ImpedanceTun
     loop = TuningLoop(prescribed_impedance(), LoopConfig(learner=tcfg, task=cfg.task, safety=cfg.safety,
                                                          seed=agent_seed), tuner=tuner)
     pre = tune_subject(loop, cfg.source_weight, np.random.default_rng(src_seed), cfg.init_noise,
-                       cfg.source_samples)
+                       cfg.source_samples, variability=cfg.variability, stride_seed=src_seed,
+                       truth_cycles=cfg.truth_cycles)
     tuner.agent.trials[:] = 0
     tuner.agent.steps[:] = 0
     return tuner, bool(pre["success"])
@@ -181,8 +200,8 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     prescribed = prescribed_impedance()
     knowledge, src, model = None, None, None
     if spec.uses_knowledge:
-        X, U, Xn = collect_source_samples(cfg.source_weight, cfg.source_samples, src_seed,
-                                          {"init_noise": cfg.init_noise})
+        env = {"init_noise": cfg.init_noise} | ({"variability": cfg.variability} if cfg.variability else {})
+        X, U, Xn = collect_source_samples(cfg.source_weight, cfg.source_samples, src_seed, env)
         if cfg.source_phase_shift:
             U = np.roll(U, cfg.source_phase_shift, axis=1)
         if spec.coupled:
@@ -199,7 +218,7 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
         alpha0 = None  # none, or pbrs's constant weight 1 (`mode_config`)
     tcfg = mode_config(tcfg, spec, alpha0)
     loop_cfg = LoopConfig(learner=tcfg, task=cfg.task, safety=cfg.safety, seed=agent_seed, guard=guarded,
-                          fallback=mode_config(cfg.tuner, "naive") if guarded else None)
+                          fallback=mode_config(cfg.tuner, "naive") if guarded else None, person=cfg.person)
     tuner = None  # the loop builds the mode's tuner; two baselines prepare their own
     extra: dict[str, Any] = {}
     if spec.use is Use.PRETRAIN:
@@ -217,7 +236,8 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     loop = TuningLoop(prescribed, loop_cfg, uses_knowledge=queried, tuner=tuner, model=model)
     fixed = prescribed * cfg.initial_scale if cfg.initial_scale is not None else None
     out = tune_subject(loop, target, np.random.default_rng(env_seed), cfg.init_noise, cfg.max_cycles,
-                       knowledge if queried else None, fixed, record=experiment == "prosthesis_trajectories")
+                       knowledge if queried else None, fixed, record=experiment == "prosthesis_trajectories",
+                       variability=cfg.variability, stride_seed=env_seed, truth_cycles=cfg.truth_cycles)
     if guarded:
         extra["guard_tripped_at"] = loop.guard.tripped_at if loop.guard is not None else None
     rec = {"experiment": experiment, "method": mode.name,

@@ -51,7 +51,7 @@ from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
 from sim_nodes.prosthesis.walker import WalkerConfig
 
 __all__ = ["TuningEnvConfig", "ProsthesisTuningEnv", "errors_to_observation", "observation_to_errors",
-           "collect_source_samples"]
+           "collect_source_samples", "true_mean_errors"]
 
 
 @dataclass(frozen=True)
@@ -103,7 +103,11 @@ class ProsthesisTuningEnv(gym.Env):
         prescribed: ArrayLike | None = None,
         render_mode: str | None = None,
         gui: bool = False,
+        variability: float = 0.0,
+        stride_seed: int = 0,
     ) -> None:
+        """``variability``: the subject's stride-to-stride variation (0 none, 1 typical), its strides
+        drawn with ``stride_seed``."""
         self.config = config or TuningEnvConfig()
         self.task = self.config.task
         if max_cycles is not None:
@@ -132,7 +136,8 @@ class ProsthesisTuningEnv(gym.Env):
         self.feature_spec = self.task.spec
         self.observation_space = spaces.Box(-1.0, 1.0, shape=(N_PHASES, 2), dtype=np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(N_PHASES, 3), dtype=np.float32)
-        self._plant = GaitPlant(self.body_weight, None, walker_config, self.feature_spec, gui=gui)
+        self._plant = GaitPlant(self.body_weight, None, walker_config, self.feature_spec, gui=gui,
+                                variability=variability if variability else None, seed=stride_seed)
         self._window = SuccessWindow(self.task.success_window, self.task.success_count)
         self._impedance = self.prescribed.copy()
         self._trial_start = self.prescribed.copy()
@@ -260,7 +265,7 @@ def collect_source_samples(body_weight: float, n: int, seed: int,
 @functools.lru_cache(maxsize=16)
 def _collect(body_weight: float, n: int, seed: int, env_kwargs: str) -> tuple[np.ndarray, ...]:
     rng = np.random.default_rng(seed)
-    env = ProsthesisTuningEnv(body_weight=body_weight, **json.loads(env_kwargs))
+    env = ProsthesisTuningEnv(body_weight=body_weight, stride_seed=seed, **json.loads(env_kwargs))
     try:
         x, _ = env.reset(seed=int(rng.integers(2**31)))
         X, U, Xn = [], [], []
@@ -282,3 +287,16 @@ def _collect(body_weight: float, n: int, seed: int, env_kwargs: str) -> tuple[np
     for a in out:
         a.setflags(write=False)
     return out
+
+
+def true_mean_errors(body_weight: float, impedance: ArrayLike, cycles: int = 3,
+                     spec: FeatureSpec | None = None) -> tuple[NDArray[np.float64], bool]:
+    """The truth a simulator knows and a clinic does not: the noise-free mean gait's errors (4, 2)
+    at ``impedance`` (the deterministic plant, variability 0, over ``cycles`` cycles after its
+    warm-up), and whether any of those cycles failed."""
+    spec = spec or FeatureSpec()
+    imp = validate_impedance(impedance, "impedance")
+    with GaitPlant(body_weight, imp, spec=spec, variability=0.0) as plant:
+        runs = [plant.run(imp) for _ in range(int(cycles))]
+    failed = any(assess(r.errors, r.fell, r.reason, spec).failed for r in runs)
+    return np.mean([r.errors for r in runs], axis=0), failed

@@ -83,6 +83,9 @@ class PersonConfig:
 
     estimate: EstimateConfig = field(default_factory=EstimateConfig)
     """The estimate of the mean gait and the success rule's confidence."""
+    aim: float = 0.5
+    """The band the loop aims for, a fraction of each tolerance: it steps as soon as some feature's
+    mean is outside it with the rule's confidence (the success test then has a margin)."""
     max_hold: int = 6
     """Most cycles at one impedance before the loop steps on the estimate as it is."""
     max_confirm: int = 20
@@ -101,6 +104,8 @@ class PersonConfig:
         if not 1 <= self.max_hold <= self.max_confirm:
             raise ValueError(f"PersonConfig.max_hold = {self.max_hold!r}, max_confirm = "
                              f"{self.max_confirm!r}: need 1 <= max_hold <= max_confirm")
+        if not 0 < self.aim <= 1:
+            raise ValueError(f"PersonConfig.aim = {self.aim!r} is not allowed: (0, 1]")
         if not (0 < self.shrink < 1 and self.grow >= 1 and 0 < self.min_radius <= 1):
             raise ValueError(f"PersonConfig: shrink {self.shrink!r} must be in (0, 1), grow {self.grow!r} "
                              f">= 1, min_radius {self.min_radius!r} in (0, 1]")
@@ -466,10 +471,12 @@ class TuningLoop:
         shrunk = np.sign(mean) * np.maximum(0.0, np.abs(mean) - z * se)
         seen = Assessment(normalised_state(shrunk, self.spec), False, np.zeros(N_PHASES, dtype=bool), "",
                           np.all(np.abs(mean) < tol, axis=1))
-        out = bool(np.any(np.abs(mean) - z * se > tol))
-        inside = bool(np.all(seen.in_tolerance))  # every mean inside: walk on to confirm it
         person = self.config.person
-        ready = not success and (out or est.n >= (person.max_confirm if inside else person.max_hold))
+        # step when some feature is, with confidence, outside the band the tuner aims for (a part of
+        # the tolerance: the success test needs a margin), else hold to see the mean gait better
+        off = bool(np.any(np.abs(mean) - z * se > person.aim * tol))
+        inside = bool(np.all(seen.in_tolerance))  # every mean inside: walk on to confirm it
+        ready = not success and (off or est.n >= (person.max_confirm if inside else person.max_hold))
         return Step(sample, kind if ready else StepKind.ESTIMATE, seen, success)
 
     def leave(self) -> np.ndarray:

@@ -29,8 +29,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from rlks_ros.contract import FEATURE_COLUMNS, N_PHASES, PHASE_NAMES, FeatureSpec
 
-__all__ = ["TaskConfig", "Assessment", "assess", "normalised_state", "stage_cost", "SuccessWindow",
-           "adjust_impedance", "restart_impedance", "RESTARTS", "Restart"]
+__all__ = ["TaskConfig", "Assessment", "assess", "normalised_state", "stage_cost", "errors_cost",
+           "SuccessWindow", "adjust_impedance", "restart_impedance", "RESTARTS", "Restart"]
 
 Restart = Literal["last_safe", "trial_start"]
 RESTARTS: tuple[str, ...] = ("last_safe", "trial_start")
@@ -128,6 +128,13 @@ def stage_cost(x: ArrayLike, u: ArrayLike, cfg: TaskConfig) -> NDArray[np.float6
     x = np.asarray(x, dtype=np.float64).reshape(N_PHASES, -1)[:, :2]
     u = np.asarray(u, dtype=np.float64).reshape(N_PHASES, 3)
     return cfg.cost_weight * (np.sum(x**2, axis=1) + cfg.action_cost * np.sum(u**2, axis=1))
+
+
+def errors_cost(errors: ArrayLike, cfg: TaskConfig) -> float:
+    """The stage cost of a gait's errors (4, 2) [rad, s], all phases, no action: how far a gait is
+    from the target in the task's own measure (a truth for the records, `stage_cost` with u = 0)."""
+    x = normalised_state(errors, cfg.spec)
+    return float(stage_cost(x, np.zeros((N_PHASES, 3)), cfg).sum())
 
 
 class SuccessWindow:
