@@ -36,7 +36,7 @@ class EstimateConfig:
 
     prior_sd: tuple[float, float] = (float(np.deg2rad(1.0)), 0.015)
     """Prior stride SD of (peak angle rad, duration s): about a typical person's."""
-    prior_dof: float = 1.0
+    prior_dof: float = 0.5
     """Weight of the prior in degrees of freedom (each cycle beyond a segment's first adds one)."""
     clip: float = 2.5
     """Residuals from a segment's median beyond this many stride SDs count that far (Huber)."""

@@ -74,8 +74,8 @@ class PersonConfig:
     tolerance with the confidence of ``estimate.confidence`` (far from the target one stride says
     enough), or ``max_hold`` cycles have been walked at the impedance; otherwise it holds the
     impedance and walks another cycle. The learner sees the estimated mean, not the stride, each
-    feature shrunk toward 0 by z SE (soft thresholding): a feature inside its noise asks for no
-    step, so a step does not chase the noise.
+    feature shrunk toward 0 by its noise (positive-part James-Stein): a feature inside its noise
+    asks for no step, so a step does not chase the noise.
     Success is `estimate.MeanGaitRule`. With ``safeguard``, a step after which the estimated cost is
     worse than before it, beyond the two estimates' uncertainty, is undone (back to the impedance
     before it) and the step shrinks by ``shrink`` (down to ``min_radius`` of the learner's step); an
@@ -466,9 +466,11 @@ class TuningLoop:
             self.best = (self.current.copy(), c, spread)
         mean, se = est.mean(), est.se()
         tol, z = self.spec.tolerances, self.rule.config.z
-        # what the estimate supports: each mean shrunk toward 0 by z SE (soft thresholding), so a
-        # feature still inside its noise asks for no step
-        shrunk = np.sign(mean) * np.maximum(0.0, np.abs(mean) - z * se)
+        # what the estimate supports: each mean shrunk toward 0 by its noise (positive-part
+        # James-Stein, m (1 - SE^2 / m^2)+), so a feature inside its noise asks for no step and one
+        # well outside it for nearly its whole step
+        ratio = np.divide(se**2, mean**2, out=np.full_like(mean, np.inf), where=mean != 0)
+        shrunk = mean * np.maximum(0.0, 1.0 - ratio)
         seen = Assessment(normalised_state(shrunk, self.spec), False, np.zeros(N_PHASES, dtype=bool), "",
                           np.all(np.abs(mean) < tol, axis=1))
         person = self.config.person
