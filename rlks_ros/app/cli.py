@@ -128,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="w of Q' = w ||F_s||^2 (default: the stage cost's weight, 25; 1 = unweighted)")
     pr.add_argument("--variability", type=float, default=0.0, metavar="LEVEL",
                     help="the subjects' stride-to-stride variation: 0 none (default), 1 typical, 2 twice")
+    pr.add_argument("--truth", action="store_true",
+                    help="every record also carries the truth: the noise-free mean gait at the initial and "
+                         "the final impedance, truly in tolerance, worse than the start")
     pr.add_argument("--person", action="store_true",
                     help="the loop for a person: estimate the mean gait, hold to see it, undo a worse "
                          "step, success by the mean gait (tuning.loop.PersonConfig)")

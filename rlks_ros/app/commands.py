@@ -118,7 +118,8 @@ def experiment_prosthesis(args: argparse.Namespace) -> int:
     if not 0.0 <= args.variability <= 5.0:
         raise ValueError(f"--variability = {args.variability!r} is not allowed: use 0 .. 5")
     cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner), variability=args.variability,
-                              person=PersonConfig() if args.person else None)
+                              person=PersonConfig() if args.person else None,
+                              truth_cycles=3 if args.truth else 0)
     if args.quick:
         cfg = replace(cfg, max_cycles=30, source_samples=15)
     if args.max_cycles:

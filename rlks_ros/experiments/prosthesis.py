@@ -71,8 +71,9 @@ class ProsthesisConfig:
     0 none, the paper's deterministic plant; 1 typical), their strides drawn from the run's seed."""
     person: PersonConfig | None = None
     """How the loop meets the variation (`tuning.loop.PersonConfig`); None: the paper's loop."""
-    truth_cycles: int = 3
-    """Cycles of the noise-free plant that give each record's true mean gait (initial, final)."""
+    truth_cycles: int = 0
+    """Cycles of the noise-free plant that give each record's true mean gait at the initial and the
+    final impedance (3 for the studies of a person; 0: no truth fields, the paper's records)."""
     model_ridge: float = 1e-3
     """Ridge penalty of the coupled F_s's least-squares fit (on the 12 step coefficients)."""
     source_phase_shift: int = 0
@@ -134,28 +135,29 @@ def draw_start(plant: GaitPlant, rng: np.random.Generator, noise: float,
 def tune_subject(loop: TuningLoop, body_weight: float, rng: np.random.Generator, noise: float,
                  max_cycles: int, knowledge: Any = None, fixed_start: np.ndarray | None = None,
                  record: bool = False, variability: float = 0.0, stride_seed: int = 0,
-                 truth_cycles: int = 3) -> dict[str, Any]:
+                 truth_cycles: int = 0) -> dict[str, Any]:
     """One tuning run of ``loop`` on a simulated subject (strides varying at ``variability``, drawn
     with ``stride_seed``); returns the record's outcome fields, the truth included: the noise-free
     mean gait at the initial and the final impedance (`tasks.prosthesis.true_mean_errors`), whether
     the final one is truly within tolerance, and whether it is further from the target than the
     start (the task's cost of the errors, `task.errors_cost`)."""
-    with GaitPlant(body_weight, variability=variability, seed=stride_seed) as plant:
+    with GaitPlant(body_weight, variability=variability or None, seed=stride_seed) as plant:
         start, first, redraws = draw_start(plant, rng, noise, loop.safety, fixed_start)
         loop.set_initial(start)
         out = run_tuning(loop, lambda imp: sample_of(plant.run(imp)), sample_of(first), max_cycles,
                          knowledge, record=record)
-    true_start, _ = true_mean_errors(body_weight, start, truth_cycles, loop.spec)
-    true_final, final_failed = true_mean_errors(body_weight, out.final_impedance, truth_cycles, loop.spec)
-    tol = loop.spec.tolerances
     rec = {"success": out.success, "samples": out.cycles, "trials": out.trials,
            "clipped_cycles": out.clipped_cycles, "initial_redraws": redraws,
            "in_tolerance_phases": out.in_tolerance_phases,
            "initial_impedance": start.tolist(),
-           "final_impedance": out.final_impedance.tolist(), "final_errors": out.final_errors.tolist(),
-           "true_initial_errors": true_start.tolist(), "true_final_errors": true_final.tolist(),
-           "truly_in_tolerance": bool(not final_failed and np.all(np.abs(true_final) < tol)),
-           "worse_than_start": bool(errors_cost(true_final, loop.task) > errors_cost(true_start, loop.task))}
+           "final_impedance": out.final_impedance.tolist(), "final_errors": out.final_errors.tolist()}
+    if truth_cycles:
+        true_start, _ = true_mean_errors(body_weight, start, truth_cycles, loop.spec)
+        true_final, failed = true_mean_errors(body_weight, out.final_impedance, truth_cycles, loop.spec)
+        inside = not failed and bool(np.all(np.abs(true_final) < loop.spec.tolerances))
+        worse = errors_cost(true_final, loop.task) > errors_cost(true_start, loop.task)
+        rec |= {"true_initial_errors": true_start.tolist(), "true_final_errors": true_final.tolist(),
+                "truly_in_tolerance": inside, "worse_than_start": bool(worse)}
     if record:
         rec["errors"] = out.errors
         rec["commands"] = [c.tolist() for c in out.commands]
