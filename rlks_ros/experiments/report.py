@@ -330,30 +330,31 @@ def report_sections(path: str | Path) -> list[tuple[str, str]]:
     gridworlds: dict[int, list[tuple[Path, list[dict[str, Any]], dict[str, Any]]]] = {}
     for f in files:
         records = load_results(f)
+        name = Path(p.name) / f.relative_to(p) if p.is_dir() else f  # the same title from any cwd
         if any(r.get("experiment") == "prosthesis_learner_ablation" for r in records):
-            parts.append(f"#### prosthesis learner, one fix at a time ({f})\n\n" + markdown_table(records))
+            parts.append(f"#### prosthesis learner, one fix at a time ({name})\n\n" + markdown_table(records))
             continue
         if any(r.get("experiment") == "prosthesis_mode_validation" for r in records):
-            parts.append(f"#### prosthesis knowledge modes on the validation data ({f})\n\n"
+            parts.append(f"#### prosthesis knowledge modes on the validation data ({name})\n\n"
                          + markdown_table(records))
             continue
         if any(r.get("experiment") == "gridworld" for r in records):
             meta = _gridworld_meta(f)
-            parts.extend(markdown_gridworld(records, meta, f))
-            gridworlds.setdefault(meta["args"]["seed"], []).append((f, records, meta))
+            parts.extend(markdown_gridworld(records, meta, name))
+            gridworlds.setdefault(meta["args"]["seed"], []).append((name, records, meta))
             continue
         for exp in sorted({r["experiment"] for r in records} & set(TAUS)):
             recs = [with_totals(r) for r in records if r.get("knowledge", "source") == "source"]
             for value, label in VALUES[exp]:
-                parts.append(f"#### {exp}: {label} ({f})\n\n" + markdown_summary(recs, exp, value, label))
-            parts.append(f"#### {exp}: all targets pooled ({f})\n\n"
+                parts.append(f"#### {exp}: {label} ({name})\n\n" + markdown_summary(recs, exp, value, label))
+            parts.append(f"#### {exp}: all targets pooled ({name})\n\n"
                          + markdown_pooled(recs, exp, VALUES[exp][0][0], BUDGETS.get(exp), VALUES[exp][0][1]))
             if exp == "cartpole":
-                parts.append(f"#### {exp}: {TOTAL_LABEL} ({f})\n\n"
+                parts.append(f"#### {exp}: {TOTAL_LABEL} ({name})\n\n"
                              + markdown_summary(recs, exp, "samples_total", "total samples"))
-                parts.append(f"#### {exp}: all targets pooled, {TOTAL_LABEL} ({f})\n\n"
+                parts.append(f"#### {exp}: all targets pooled, {TOTAL_LABEL} ({name})\n\n"
                              + markdown_pooled(recs, exp, "samples_total"))
-            parts.append(f"#### {exp}: transfer measures vs naive ({f})\n\n"
+            parts.append(f"#### {exp}: transfer measures vs naive ({name})\n\n"
                          + markdown_transfer(recs, exp, TAUS[exp], CURVES[exp]))
             for kind, title in (("oracle", "knowledge = the target's own Q*"),
                                 ("wrong", "wrong knowledge (the source's goal moved)")):
@@ -361,12 +362,12 @@ def report_sections(path: str | Path) -> list[tuple[str, str]]:
                        (r["method"] == "naive" and r["experiment"] == exp and
                         r.get("knowledge", "source") == "source")]
                 if any(r.get("knowledge") == kind for r in sub):
-                    parts.append(f"#### {exp}, {title} ({f})\n\n"
+                    parts.append(f"#### {exp}, {title} ({name})\n\n"
                                  + markdown_summary([dict(r, knowledge="source") for r in sub], exp,
                                                     VALUES[exp][0][0], VALUES[exp][0][1]))
     parts.extend(markdown_gridworld_studies(gridworlds))
     if p.is_dir() and all((p / name / "results.json").exists() for name in GLANCE_SOURCES.values()):
-        parts.append(f"#### {GLANCE_TITLE} ({p})\n\n" + markdown_glance(p))
+        parts.append(f"#### {GLANCE_TITLE} ({p.name})\n\n" + markdown_glance(p))
     out = []
     for part in parts:
         head, _, table = part.partition("\n\n")

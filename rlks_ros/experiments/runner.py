@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from rlks_ros import numerics
+
 from . import cartpole as cp
 from . import gridworld as gw
 from . import learner_ablation as la
@@ -28,9 +30,12 @@ TAU_PROSTHESIS = 6.0
 
 
 def _meta(name: str, args: dict[str, Any], config: Any, seconds: float) -> dict[str, Any]:
+    for problem in numerics.problems():
+        console.print(f"[yellow]note: these records may not reproduce on another machine: {problem}[/]")
     return {"experiment": name, "args": args, "config": config, "wall_time_s": seconds,
             "finished": datetime.now(UTC).isoformat(timespec="seconds"),
-            "python": platform.python_version(), "machine": platform.machine()}
+            "python": platform.python_version(), "machine": platform.machine(),
+            "numerics": numerics.fingerprint()}
 
 
 def run_gridworld(runs: int, seed: int, changes: list[str], out: Path, workers: int | Engine,

@@ -18,6 +18,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from rlks_ros import numerics
+
 from .common import Timer, console
 from .report import report
 
@@ -93,7 +95,8 @@ def run_all(run: Callable[[list[str]], int], out: Path, names: Sequence[str] | N
     total = Timer()
     timing: dict[str, Any] = {"wall_time_s": None, "studies_s": {}, "runs": runs, "quick": quick,
                               "engine": list(engine), "cpus": os.cpu_count(), "machine": platform.machine(),
-                              "python": platform.python_version(), "studies": names, "finished": None}
+                              "python": platform.python_version(), "studies": names, "finished": None,
+                              "numerics": numerics.fingerprint()}
     for i, name in enumerate(names, 1):
         console.rule(f"[bold]{i}/{len(names)} {name}[/]")
         t = Timer()
