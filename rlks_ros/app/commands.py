@@ -34,7 +34,9 @@ def _finished(args: argparse.Namespace) -> int:
 
 
 def _bag(args: argparse.Namespace) -> Path:
-    _bag(args)
+    """The BAG argument, which must name an existing file."""
+    if not args.bag.is_file():
+        raise ValueError(f"bag {str(args.bag)!r} does not exist")
     return args.bag
 
 

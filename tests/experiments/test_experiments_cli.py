@@ -192,3 +192,13 @@ def test_every_command_of_the_parser_has_its_handler_in_the_table():
         subs = [a for a in parser._actions if isinstance(a, type(top))]
         keys |= {(name, s) for s in subs[0].choices} if subs else {(name,)}
     assert keys == set(COMMANDS)
+
+
+@pytest.mark.parametrize("argv", [("bag", "info"), ("bag", "plot"), ("replay",), ("replay", "--retune")])
+def test_a_missing_bag_is_a_clear_error(argv: tuple[str, ...], tmp_path: Path, capsys) -> None:
+    from rlks_ros.app.cli import main
+
+    missing = tmp_path / "no_such.mcap"
+    assert main([*argv[:2], str(missing), *argv[2:]] if argv[0] == "bag" else [argv[0], str(missing), *argv[1:]]) == 2
+    err = capsys.readouterr().err
+    assert f"bag {str(missing)!r} does not exist" in err
