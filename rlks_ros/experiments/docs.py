@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterable
+from functools import lru_cache
 from pathlib import Path
 
 from .report import report_sections
@@ -31,7 +32,18 @@ def blocks(text: str) -> list[tuple[str, str]]:
 
 
 def _sections(results: str | Path) -> dict[str, str]:
-    return dict(report_sections(results))
+    p = Path(results)
+    files = sorted(p.rglob("results*.json")) if p.is_dir() else [p]
+    stamp = tuple((str(f), f.stat().st_mtime_ns, f.stat().st_size) for f in files)
+    return _sections_of(str(p.resolve()), str(p), stamp)
+
+
+@lru_cache(maxsize=4)
+def _sections_of(where: str, given: str, stamp: tuple) -> dict[str, str]:
+    """The report's tables of one results tree (``where``, as ``given``), made once while its files
+    are unchanged (``stamp``: every results file with its modification time and size)."""
+    del where, stamp  # the cache key only
+    return dict(report_sections(given))
 
 
 def _render(text: str, sections: dict[str, str], where: str) -> str:
