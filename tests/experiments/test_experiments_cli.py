@@ -199,6 +199,7 @@ def test_a_missing_bag_is_a_clear_error(argv: tuple[str, ...], tmp_path: Path, c
     from rlks_ros.app.cli import main
 
     missing = tmp_path / "no_such.mcap"
-    assert main([*argv[:2], str(missing), *argv[2:]] if argv[0] == "bag" else [argv[0], str(missing), *argv[1:]]) == 2
+    head = 2 if argv[0] == "bag" else 1
+    assert main([*argv[:head], str(missing), *argv[head:]]) == 2
     err = capsys.readouterr().err
     assert f"bag {str(missing)!r} does not exist" in err
