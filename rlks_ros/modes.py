@@ -75,6 +75,9 @@ class ModeSpec:
     """A control: Q' with its states shuffled (the knowledge's structure destroyed)."""
     paper: bool = False
     """The paper's method or one of its baselines (every experiment runs these by default)."""
+    all_errors: bool = False
+    """Prosthesis: every phase's learner sees all eight errors, as the ks-* modes' learners do (a
+    control without knowledge for their wider input)."""
 
     @property
     def uses_knowledge(self) -> bool:
@@ -98,6 +101,8 @@ _ALL = "gridworld cartpole prosthesis node"
 _EXPERIMENTS = "gridworld cartpole prosthesis"
 MODES: dict[str, ModeSpec] = {m.name: m for m in (
     _m("naive", Use.NONE, "the learner alone, from scratch", _ALL, paper=True),
+    _m("naive8", Use.NONE, "control: the learner alone, seeing all eight errors as the ks-* modes do",
+       "prosthesis", all_errors=True),
     _m("pretrained", Use.PRETRAIN, "the learner first trained on the source task", "cartpole prosthesis",
        paper=True),
     _m("rlks", Use.SHAPING, "the paper's RL-KS: R' = R + alpha_i [Q'(x, u) - gamma Q'(x', u')]", _ALL,

@@ -51,3 +51,16 @@ def test_a_name_resolves_once_and_bad_names_say_what_is_allowed():
     with pytest.raises(ValueError, match="nowhere"):
         resolve("naive+guard")
     assert modes.PRODUCT_MODE in names("node")
+
+
+def test_naive8_is_naive_with_the_ks_modes_eight_inputs():
+    """The control for the ks-* modes' wider input: their learner (all eight errors in), no knowledge."""
+    from rlks_ros.tuning.learner import TunerConfig, mode_config
+
+    base = TunerConfig()
+    n8, ks, naive = (mode_config(base, m) for m in ("naive8", "ks-init", "naive"))
+    assert not MODES["naive8"].uses_knowledge and MODES["naive8"].use is modes.Use.NONE
+    assert n8.full_state and n8.dhdp == ks.dhdp and n8.dhdp.state_dim == 8
+    assert n8.alpha0 is None and n8.knowledge_use == "shaping" == base.knowledge_use
+    assert not naive.full_state and naive.dhdp.state_dim == 2
+    assert "naive8" in names("prosthesis") and "naive8" not in names("node")

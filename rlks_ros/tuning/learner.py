@@ -487,8 +487,11 @@ def mode_config(base: TunerConfig, mode: str | ModeSpec, alpha0: float | None = 
     use = spec.use
     if use is Use.CONTROL:
         return replace(base, alpha0=None, knowledge_use="model")
-    if use in (Use.NONE, Use.PRETRAIN, Use.VALUE_INIT):
+    if use in (Use.NONE, Use.PRETRAIN, Use.VALUE_INIT) and not spec.all_errors:
         return replace(base, alpha0=None)
+    if use is Use.NONE:  # naive8: naive's learner with the ks-* modes' eight inputs
+        dh = replace(base.dhdp, state_dim=2 * N_PHASES, state_scale=(1.0,) * (2 * N_PHASES))
+        return replace(base, alpha0=None, full_state=True, impedance_state=False, dhdp=dh)
     if use is Use.SHAPING:
         return replace(base, alpha0=alpha0, shaping="rlks", knowledge_use="shaping")
     if use is Use.POTENTIAL:  # policy-invariant: a constant weight 1, no decay (``alpha0`` is not used)
