@@ -53,6 +53,34 @@ def markdown_summary(records: Sequence[dict[str, Any]], experiment: str, value: 
     return "\n".join(out)
 
 
+def markdown_person(records: Sequence[dict[str, Any]]) -> str:
+    """A person's outcome, per target and method and pooled over the targets (records with the
+    truth, `--truth`): declared successes; final impedances truly in tolerance (the noise-free mean
+    gait there, every run); the share of declared successes that are true; runs that ended further
+    from the target than they started (noise-free cost); the median gait cycles of declared
+    successes."""
+    groups: dict[tuple[Any, str], list[dict[str, Any]]] = {}
+    for r in records:
+        if "truly_in_tolerance" in r and r["experiment"] == "prosthesis":  # not the figures' runs
+            key = (r["target"], method_label(r["method"], r.get("alpha0")))
+            groups.setdefault(key, []).append(r)
+            groups.setdefault(("all", key[1]), []).append(r)
+    out = ["| target | method | declared success | truly in tolerance at the end | declared and true "
+           "| ended worse than it started | median cycles (declared) |", "|---|---|---|---|---|---|---|"]
+    order = sorted(groups, key=lambda k: (k[0] == "all", 0.0 if k[0] == "all" else float(k[0]),
+                                          method_rank(groups[k][0]["method"])))
+    for key in order:
+        rs = groups[key]
+        n, declared = len(rs), [r for r in rs if r["success"]]
+        true = sum(r["truly_in_tolerance"] for r in rs)
+        both = sum(r["truly_in_tolerance"] for r in declared)
+        worse = sum(r["worse_than_start"] for r in rs)
+        med = _num(float(np.median([r["samples"] for r in declared]))) if declared else "-"
+        out.append(f"| {_target(key[0])} | {key[1]} | {len(declared)}/{n} | {true}/{n} | "
+                   f"{both}/{len(declared)} | {worse}/{n} | {med} |")
+    return "\n".join(out)
+
+
 def pooled_rows(records: Sequence[dict[str, Any]], experiment: str, value: str = "samples",
                 budget: float | None = None) -> list[dict[str, Any]]:
     """All targets together, per method: successes, the mean `value` with failed runs counted at
@@ -356,6 +384,9 @@ def report_sections(path: str | Path) -> list[tuple[str, str]]:
                              + markdown_pooled(recs, exp, "samples_total"))
             parts.append(f"#### {exp}: transfer measures vs naive ({name})\n\n"
                          + markdown_transfer(recs, exp, TAUS[exp], CURVES[exp]))
+            if exp == "prosthesis" and any("truly_in_tolerance" in r for r in recs):
+                parts.append(f"#### prosthesis: a person's outcome, declared and true ({name})\n\n"
+                             + markdown_person(recs))
             for kind, title in (("oracle", "knowledge = the target's own Q*"),
                                 ("wrong", "wrong knowledge (the source's goal moved)")):
                 sub = [r for r in records if r.get("knowledge") == kind or

@@ -61,6 +61,9 @@ STUDIES: dict[str, tuple[str, ...]] = {
                                              "--methods", _PROSTHESIS_GUARDED, "--no-trajectories"),
     "prosthesis_opposite_source/from_0.12": ("prosthesis", "--source-weight", "0.12", "--targets", "0.08",
                                              "--methods", _PROSTHESIS_GUARDED, "--no-trajectories"),
+    "prosthesis_person_validation": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
+                                     "--variability", "1", "--person", "--truth", "--methods",
+                                     "naive,naive8,ks-init,ks-init+guided,model", "--no-trajectories"),
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 

@@ -166,3 +166,24 @@ def test_transfer_rows_jump_start() -> None:
     assert rows["qinit"]["jump_start"].value == pytest.approx(1.0 - 2.8)
     table = markdown_transfer(records(), "toy", 6.0, "phases in tolerance")
     assert "+1.20 [+1.20, +1.20] (6 pairs)" in table
+
+
+def test_person_table_counts_declared_true_and_worse() -> None:
+    """Declared success, truth at the end (every run), the declared ones that are true, the runs that
+    ended worse than they started, the median cycles of the declared ones; the figures' runs left out."""
+    from rlks_ros.experiments.report import markdown_person
+
+    def rec(method, target, success, samples, true, worse, experiment="prosthesis"):
+        return {"experiment": experiment, "method": method, "alpha0": None, "target": target,
+                "success": success, "samples": samples, "truly_in_tolerance": true, "worse_than_start": worse}
+
+    records = [rec("model", 0.1, True, 10, True, False), rec("model", 0.1, True, 20, False, False),
+               rec("model", 0.1, False, 200, False, True), rec("model", 0.105, True, 30, True, False),
+               rec("naive", 0.1, False, 200, True, False),
+               rec("model", 0.08, True, 5, True, False, experiment="prosthesis_trajectories")]
+    rows = markdown_person(records).splitlines()[2:]
+    assert rows == ["| 0.1 | naive | 0/1 | 1/1 | 0/0 | 0/1 | - |",
+                    "| 0.1 | model | 2/3 | 1/3 | 1/2 | 1/3 | 15 |",
+                    "| 0.105 | model | 1/1 | 1/1 | 1/1 | 0/1 | 30 |",
+                    "| all | naive | 0/1 | 1/1 | 0/0 | 0/1 | - |",
+                    "| all | model | 3/4 | 2/4 | 2/3 | 1/4 | 20 |"]
