@@ -33,7 +33,7 @@ import numpy as np
 
 from rlks_ros.contract import N_PHASES, prescribed_impedance
 from rlks_ros.knowledge.prosthesis import fit_coupled_model, fit_phase_knowledge
-from rlks_ros.modes import Use, names, resolve
+from rlks_ros.modes import MODES, Use, names, resolve
 from rlks_ros.tasks.prosthesis import collect_source_samples, true_mean_errors
 from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig, mode_config
 from rlks_ros.tuning.loop import FeatureSample, LoopConfig, PersonConfig, TuningLoop, run_tuning
@@ -47,8 +47,9 @@ __all__ = ["ProsthesisConfig", "run_one", "build_jobs", "TARGETS", "draw_start",
            "PROSTHESIS_METHODS", "ALLOWED_METHODS"]
 
 TARGETS = (0.08, 0.09, 0.10, 0.11, 0.12)
-PROSTHESIS_METHODS = tuple(names("prosthesis"))
-"""What `rlks experiment prosthesis` runs by default (`rlks_ros.modes`)."""
+PROSTHESIS_METHODS = tuple(m for m in names("prosthesis") if not MODES[m].all_errors)
+"""What `rlks experiment prosthesis` runs by default (`rlks_ros.modes`); the control naive8 runs
+when it is named (``--methods``)."""
 ALLOWED_METHODS = tuple(names("prosthesis", guarded=True))
 """Also the coupled-model modes with the negative-transfer guard on (`tuning.loop`)."""
 
