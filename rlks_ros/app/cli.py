@@ -138,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the learner's settings: fixed (default) or paper (the paper-literal dHDP)")
     pr.add_argument("--source-weight", type=float, default=None,
                     help="body weight of the source subject whose knowledge is used (default 0.10)")
+    pr.add_argument("--source-cycles", type=_positive, default=None, metavar="N",
+                    help="gait cycles the source subject walks under random adjustments for the "
+                         "knowledge (and the pretrained baseline's source tuning); default 50")
     pr.add_argument("--shift-source-phases", type=int, default=0, metavar="N",
                     help="deliberately wrong knowledge: the source's steps logged with their phases "
                          "shifted by N")

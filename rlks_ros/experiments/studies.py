@@ -64,6 +64,10 @@ STUDIES: dict[str, tuple[str, ...]] = {
     "prosthesis_person_validation": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
                                      "--variability", "1", "--person", "--truth", "--methods",
                                      "naive,naive8,ks-init,ks-init+guided,model", "--no-trajectories"),
+    "prosthesis_person_validation_source200": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
+                                               "--variability", "1", "--person", "--truth",
+                                               "--source-cycles", "200", "--methods",
+                                               "naive,ks-init,ks-init+guided,model", "--no-trajectories"),
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 
