@@ -487,16 +487,18 @@ def mode_config(base: TunerConfig, mode: str | ModeSpec, alpha0: float | None = 
     use = spec.use
     if use is Use.CONTROL:
         return replace(base, alpha0=None, knowledge_use="model")
-    if use in (Use.NONE, Use.PRETRAIN, Use.VALUE_INIT) and not spec.all_errors:
-        return replace(base, alpha0=None)
-    if use is Use.NONE:  # naive8: naive's learner with the ks-* modes' eight inputs
-        dh = replace(base.dhdp, state_dim=2 * N_PHASES, state_scale=(1.0,) * (2 * N_PHASES))
-        return replace(base, alpha0=None, full_state=True, impedance_state=False, dhdp=dh)
+    if use in (Use.NONE, Use.PRETRAIN, Use.VALUE_INIT):
+        cfg = replace(base, alpha0=None)
+        return _all_errors(cfg) if spec.all_errors else cfg  # naive8: the ks-* modes' inputs
     if use is Use.SHAPING:
         return replace(base, alpha0=alpha0, shaping="rlks", knowledge_use="shaping")
     if use is Use.POTENTIAL:  # policy-invariant: a constant weight 1, no decay (``alpha0`` is not used)
         return replace(base, alpha0=1.0, schedule="constant", schedule_param=None, shaping="pbrs",
                        knowledge_use="shaping")
-    dh = replace(base.dhdp, state_dim=2 * N_PHASES, state_scale=(1.0,) * (2 * N_PHASES))
-    return replace(base, alpha0=alpha0, knowledge_use=_KNOWLEDGE_USE[use], full_state=True,
-                   impedance_state=False, dhdp=dh)
+    return _all_errors(replace(base, alpha0=alpha0, knowledge_use=_KNOWLEDGE_USE[use]))
+
+
+def _all_errors(cfg: TunerConfig) -> TunerConfig:
+    """``cfg`` with every phase's agent seeing all eight errors (the coupled model's state)."""
+    dh = replace(cfg.dhdp, state_dim=2 * N_PHASES, state_scale=(1.0,) * (2 * N_PHASES))
+    return replace(cfg, full_state=True, impedance_state=False, dhdp=dh)
