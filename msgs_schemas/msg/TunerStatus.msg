@@ -58,6 +58,15 @@ bool paused
 # The next command waits for a person's approval before it is sent.
 bool awaiting_approval
 
+# A person whose strides vary (the tuner's person loop): the mean gait estimated at the impedance
+# this cycle was walked at, from the estimate_cycles cycles walked there, this one included
+# (0: no estimate, the paper's loop or a failed cycle; the two arrays are then 0).
+# mean_error: per phase [peak angle error rad, duration error s], phase-major (index 2 * phase + j).
+uint32 estimate_cycles
+float64[8] mean_error
+# The standard errors of mean_error, same layout (rad, s).
+float64[8] mean_error_se
+
 # What happened at this cycle: a sum of EVENT_* bits (0 = EVENT_NONE).
 uint16 events
 

@@ -129,8 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--variability", type=float, default=0.0, metavar="LEVEL",
                     help="the subjects' stride-to-stride variation: 0 none (default), 1 typical, 2 twice")
     pr.add_argument("--truth", action="store_true",
-                    help="every record also carries the truth: the noise-free mean gait at the initial and "
-                         "the final impedance, truly in tolerance, worse than the start")
+                    help="every record also carries the truth: the noise-free mean gait (and, with a "
+                         "variability, the person's long-run mean gait) at the initial and the final "
+                         "impedance, truly in tolerance, worse than the start")
     pr.add_argument("--person", action="store_true",
                     help="the loop for a person: estimate the mean gait, hold to see it, undo a worse "
                          "step, success by the mean gait (tuning.loop.PersonConfig)")
@@ -215,13 +216,16 @@ def _ros_commands(sub: Any, bench_sub: Any) -> None:
     s.add_argument("--seed", type=int, default=0, help="seed of the plant noise, tuner and knowledge (0)")
     s.add_argument("--knowledge", default="", metavar="FILE|BAG",
                    help="knowledge npz, or a source session's .mcap bag (default: simulate the source)")
-    s.add_argument("--knowledge-samples", type=_positive, default=50,
-                   help="source cycles when the knowledge is simulated (50)")
+    s.add_argument("--knowledge-samples", type=_positive, default=200,
+                   help="source cycles when the knowledge is simulated (200)")
     s.add_argument("--real-time-factor", type=_nonneg, default=0.0,
                    help="0 = as fast as possible (default), 1 = one cycle per simulated second")
     s.add_argument("--init-noise", type=float, default=0.1, help="initial impedance noise (0.1)")
-    s.add_argument("--variability", type=_nonneg, default=0.0,
-                   help="the subject's stride-to-stride variation: 0 none, 1 typical, 2 twice (0)")
+    s.add_argument("--variability", type=_nonneg, default=1.0,
+                   help="the subject's stride-to-stride variation: 0 none, 1 typical (default), 2 twice")
+    s.add_argument("--paper-loop", action="store_true",
+                   help="the paper's loop (a step every cycle, success by 7 of the last 10 cycles) instead "
+                        "of the loop for a person (the mean gait estimated, success by it)")
     s.add_argument("--namespace", default="", help="ROS namespace of every node, e.g. /subject1")
     s.add_argument("--bag", default="", metavar="NAME|PATH",
                    help="bags/<NAME>.mcap, or a path (default bags/session_<UTC time>.mcap)")

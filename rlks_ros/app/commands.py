@@ -121,7 +121,9 @@ def experiment_prosthesis(args: argparse.Namespace) -> int:
         raise ValueError(f"--variability = {args.variability!r} is not allowed: use 0 .. 5")
     cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner), variability=args.variability,
                               person=PersonConfig() if args.person else None,
-                              truth_cycles=3 if args.truth else 0)
+                              truth_cycles=3 if args.truth else 0,
+                              person_truth_cycles=(pr.PERSON_TRUTH_CYCLES
+                                                   if args.truth and args.variability else 0))
     if args.quick:
         cfg = replace(cfg, max_cycles=30, source_samples=15)
     if args.max_cycles:
@@ -250,7 +252,8 @@ def session(args: argparse.Namespace) -> int:
         **mode, target_weight=args.target_weight, source_weight=args.source_weight, alpha0=args.alpha0,
         cycles=args.cycles, seed=args.seed, knowledge=args.knowledge,
         knowledge_samples=args.knowledge_samples, real_time_factor=args.real_time_factor,
-        init_noise=args.init_noise, variability=args.variability, namespace=args.namespace,
+        init_noise=args.init_noise, variability=args.variability, person=not args.paper_loop,
+        namespace=args.namespace,
         bag=args.bag, step=args.step,
         knowledge_timeout=args.knowledge_timeout, stop_on_success=not args.no_stop_on_success,
         discovery=args.discovery, live=args.live)

@@ -25,8 +25,10 @@ def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: i
 
 
 def load_or_build(path: str = "", body_weight: float = 0.10, samples: int = 50, seed: int = 0,
-                  coupled: bool = False) -> KnowledgeSource:
-    """The knowledge in ``path`` (npz, or a recorded session .mcap), else built by simulation."""
+                  coupled: bool = False, variability: float = 0.0) -> KnowledgeSource:
+    """The knowledge in ``path`` (npz, or a recorded session .mcap), else built by simulation (the
+    source subject's strides varying at ``variability``)."""
     if path:
         return load_source(path, coupled=coupled)
-    return build_source_knowledge(body_weight, samples, seed, coupled=coupled)
+    env = {"variability": float(variability)} if variability else None
+    return build_source_knowledge(body_weight, samples, seed, env, coupled=coupled)

@@ -5,6 +5,9 @@ Per phase (columns STF, STE, SWF, SWE): the peak-angle error (deg) and the durat
 against the gait cycle with the tolerance band shaded, and the commanded stiffness K, damping B
 and equilibrium angle theta_e against the cycle. Failed cycles are marked with a red x, the first
 cycle of success with a green line, resets with a grey dashed line (from TunerStatus.events).
+With the person loop (TunerStatus.estimate_cycles > 0) the raw strides are drawn light and the
+tuner's estimate of the mean gait at each impedance over them, with its band of +- 1.96 standard
+errors.
 """
 
 from __future__ import annotations
@@ -36,6 +39,9 @@ class SessionTrace:
         self.initial: np.ndarray | None = None
         self.success_cycle: int | None = None
         self.reset_cycles: list[int] = []
+        self.estimate_cycles: list[int] = []
+        self.mean: list[np.ndarray] = []  # (4, 2) the estimated mean errors [peak rad, duration s]
+        self.se: list[np.ndarray] = []  # (4, 2) their standard errors
 
 
 def _is(topic: str, name: str) -> bool:
@@ -65,6 +71,10 @@ def read_trace(path: str | Path) -> SessionTrace:
                 t.success_cycle = int(msg.cycle)
             if msg.events & TunerStatus.EVENT_RESET:
                 t.reset_cycles.append(int(msg.cycle))
+            if getattr(msg, "estimate_cycles", 0) > 0 and not msg.awaiting_approval:
+                t.estimate_cycles.append(int(msg.cycle))
+                t.mean.append(np.asarray(msg.mean_error, dtype=float).reshape(4, 2))
+                t.se.append(np.asarray(msg.mean_error_se, dtype=float).reshape(4, 2))
     return t
 
 
@@ -88,12 +98,22 @@ def plot_session(path: str | Path, out: str | Path | None = None, spec: FeatureS
         kc, cmd = np.concatenate([[k[0]], kc]), np.concatenate([t.initial[None], cmd])
     params = [("K (N m/rad)", cmd[:, :, 0]), ("B (N m s/rad)", cmd[:, :, 1]),
               ("theta_e (deg)", np.rad2deg(cmd[:, :, 2]))]
+    ke = np.asarray(t.estimate_cycles)
+    est = len(ke) > 0
+    if est:
+        scale = np.array([np.rad2deg(1.0), 1e3])
+        mean, se = np.asarray(t.mean) * scale, np.asarray(t.se) * scale
     fig, axes = plt.subplots(5, 4, figsize=(14, 11), sharex=True)
     for p, phase in enumerate(PHASE_NAMES):
         for r, (label, values, band) in enumerate(rows):
             ax = axes[r, p]
             ax.axhspan(-band[p], band[p], color="#2ca02c", alpha=0.15, lw=0)
-            ax.plot(k, values[:, p], ".-", color="#1f77b4", lw=1, ms=3)
+            ax.plot(k, values[:, p], ".-", color="#1f77b4", lw=0.6 if est else 1, ms=3,
+                    alpha=0.35 if est else 1)
+            if est:
+                m, s = mean[:, p, r], 1.96 * se[:, p, r]
+                ax.fill_between(ke, m - s, m + s, step="mid", color="#9467bd", alpha=0.3, lw=0)
+                ax.step(ke, m, where="mid", color="#9467bd", lw=1.2)
             if fell.any():
                 ax.plot(k[fell], values[fell, p], "x", color="#d62728", ms=6)
             ax.axhline(0.0, color="#888888", lw=0.5)
@@ -115,7 +135,9 @@ def plot_session(path: str | Path, out: str | Path | None = None, spec: FeatureS
                 ax.axvline(c, color="#777777", lw=1, ls="--")
     what = f"success at cycle {t.success_cycle}" if t.success_cycle is not None else "no success"
     fig.suptitle(f"{path.name}: {len(k)} gait cycles, {int(fell.sum())} failed, {what} "
-                 "(band: tolerance; red x: failed cycle; green line: success; dashed: reset)")
+                 "(band: tolerance; red x: failed cycle; green line: success; dashed: reset"
+                 + ("; purple: the estimated mean gait +- 1.96 SE, light blue: the strides"
+                    if est else "") + ")")
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     fig.savefig(out, dpi=90)
     plt.close(fig)

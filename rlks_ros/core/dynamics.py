@@ -102,6 +102,9 @@ class LinearDynamics(DynamicsModel):
         self.change_moment = (None if change_moment is None
                               else np.asarray(change_moment, dtype=np.float64).reshape(state_dim))
         """(n,) mean of (x' - x)^2 over the fitted samples: the size of a typical source step, or None."""
+        self.heldout: Any = None
+        """`core.guard.HeldOut`: the fit's residuals on held-out source samples, where the fit
+        computed them (the guard's allowance for a person's strides), or None."""
         self.state_dim = state_dim
         self.action_dim = action_dim
         self._wx = np.ascontiguousarray(weights[:, :state_dim].T)

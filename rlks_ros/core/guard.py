@@ -17,12 +17,14 @@ grows by about (e - m) per step and trips after h / (e - m) steps.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 __all__ = ["NegativeTransferGuard", "UnexplainedShare", "unexplained_share", "MODEL_ALLOWANCE",
-           "MODEL_THRESHOLD", "MODEL_CAP"]
+           "MODEL_THRESHOLD", "MODEL_CAP", "HeldOut", "heldout_residuals", "standardized_miss"]
 
 MODEL_ALLOWANCE = 0.5
 """m for a dynamics model's `unexplained_share`: a step counts as evidence against F_s once F_s
@@ -119,3 +121,54 @@ class UnexplainedShare:
 def unexplained_share(residual: np.ndarray, change_moment: np.ndarray, weights: np.ndarray) -> float:
     """`UnexplainedShare` for one step."""
     return UnexplainedShare(change_moment, weights)(residual)
+
+
+def standardized_miss(residual: np.ndarray, variance: np.ndarray, weights: np.ndarray) -> float:
+    """A step's miss in units of its own expected noise, for a person's strides:
+
+        e = sum_j w_j r_j^2 / sum_j w_j v_j
+
+    with r = x' - F_s(x, u) and v the variance r has where F_s is right (the noise of the two mean
+    gaits it compares plus the model's own misfit). Where F_s is right e is about 1 whatever the
+    step's size; a model that is wrong by more than the noise gives more. Unlike
+    `unexplained_share` it is not a share of a typical source step, so small steps do not hide a
+    wrong model: they only carry less evidence, as their noise says."""
+    r = np.asarray(residual, dtype=np.float64).reshape(-1)
+    v = np.asarray(variance, dtype=np.float64).reshape(-1)
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+    den = float(np.sum(w * v))
+    if not den > 0.0:
+        raise ValueError(f"the step's expected noise has size {den!r}: the variances must be > 0")
+    return float(np.sum(w * r * r) / den)
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    """F_s's residuals on the source's own held-out samples (`heldout_residuals`)."""
+
+    moment: np.ndarray
+    """(n,) mean squared held-out residual of each output: the one-step error of a single cycle."""
+    allowance: float
+    """m for `standardized_miss`: the mean plus one SD of the held-out samples' own standardized miss
+    (each with the variance ``moment``)."""
+    samples: int
+
+
+def heldout_residuals(fit: Callable[[np.ndarray, np.ndarray, np.ndarray], Any], x: np.ndarray, u: np.ndarray,
+                      x_next: np.ndarray, weights: np.ndarray, folds: int = 5) -> HeldOut:
+    """K-fold held-out residuals of the model ``fit`` builds on (x, u, x_next) (contiguous folds,
+    each predicted by the model fitted on the others); the guard's allowance is calibrated on them."""
+    x, u, x_next = (np.asarray(a, dtype=np.float64) for a in (x, u, x_next))
+    n = x.shape[0]
+    if not 2 <= folds <= n:
+        raise ValueError(f"folds = {folds!r} is not allowed for {n} samples: 2 .. {n}")
+    res = np.empty_like(x_next)
+    for idx in np.array_split(np.arange(n), folds):
+        keep = np.ones(n, dtype=bool)
+        keep[idx] = False
+        model = fit(x[keep], u[keep], x_next[keep])
+        res[idx] = x_next[idx] - model.predict(x[idx], u[idx])
+    moment = np.mean(res**2, axis=0)
+    w = np.asarray(weights, dtype=np.float64).reshape(-1)
+    z = (res**2 @ w) / float(w @ moment)
+    return HeldOut(moment, float(z.mean() + z.std(ddof=1)), n)

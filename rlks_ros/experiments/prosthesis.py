@@ -34,7 +34,7 @@ import numpy as np
 from rlks_ros.contract import N_PHASES, prescribed_impedance
 from rlks_ros.knowledge.prosthesis import fit_coupled_model, fit_phase_knowledge
 from rlks_ros.modes import MODES, Use, names, resolve
-from rlks_ros.tasks.prosthesis import collect_source_samples, true_mean_errors
+from rlks_ros.tasks.prosthesis import collect_source_samples, person_mean_errors, true_mean_errors
 from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig, mode_config
 from rlks_ros.tuning.loop import FeatureSample, LoopConfig, PersonConfig, TuningLoop, run_tuning
 from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
@@ -44,9 +44,12 @@ from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
 from .common import expand_jobs, run_seed
 
 __all__ = ["ProsthesisConfig", "run_one", "build_jobs", "TARGETS", "draw_start", "tune_subject",
-           "PROSTHESIS_METHODS", "ALLOWED_METHODS"]
+           "PROSTHESIS_METHODS", "ALLOWED_METHODS", "PERSON_TRUTH_CYCLES"]
 
 TARGETS = (0.08, 0.09, 0.10, 0.11, 0.12)
+PERSON_TRUTH_CYCLES = 60
+"""Strides that give a record the person's long-run mean gait (``--truth`` with a variability): at a
+typical variability its standard error is about 0.1 deg in a peak and 3 ms in a duration."""
 PROSTHESIS_METHODS = tuple(m for m in names("prosthesis") if not MODES[m].all_errors)
 """What `rlks experiment prosthesis` runs by default (`rlks_ros.modes`); the control naive8 runs
 when it is named (``--methods``)."""
@@ -75,6 +78,10 @@ class ProsthesisConfig:
     truth_cycles: int = 0
     """Cycles of the noise-free plant that give each record's true mean gait at the initial and the
     final impedance (3 for the studies of a person; 0: no truth fields, the paper's records)."""
+    person_truth_cycles: int = 0
+    """With ``variability``: strides of the same person, one stride sequence for the initial and the
+    final impedance, that give each record the person's long-run mean gait at both
+    (`tasks.prosthesis.person_mean_errors`; 0: none)."""
     model_ridge: float = 1e-3
     """Ridge penalty of the coupled F_s's least-squares fit (on the 12 step coefficients)."""
     source_phase_shift: int = 0
@@ -136,12 +143,14 @@ def draw_start(plant: GaitPlant, rng: np.random.Generator, noise: float,
 def tune_subject(loop: TuningLoop, body_weight: float, rng: np.random.Generator, noise: float,
                  max_cycles: int, knowledge: Any = None, fixed_start: np.ndarray | None = None,
                  record: bool = False, variability: float = 0.0, stride_seed: int = 0,
-                 truth_cycles: int = 0) -> dict[str, Any]:
+                 truth_cycles: int = 0, person_truth_cycles: int = 0) -> dict[str, Any]:
     """One tuning run of ``loop`` on a simulated subject (strides varying at ``variability``, drawn
     with ``stride_seed``); returns the record's outcome fields, the truth included: the noise-free
     mean gait at the initial and the final impedance (`tasks.prosthesis.true_mean_errors`), whether
     the final one is truly within tolerance, and whether it is further from the target than the
-    start (the task's cost of the errors, `task.errors_cost`)."""
+    start (the task's cost of the errors, `task.errors_cost`); with ``person_truth_cycles`` and a
+    variability, the same for the person's long-run mean gait (`tasks.prosthesis.person_mean_errors`,
+    the ``person_*`` fields)."""
     with GaitPlant(body_weight, variability=variability or None, seed=stride_seed) as plant:
         start, first, redraws = draw_start(plant, rng, noise, loop.safety, fixed_start)
         loop.set_initial(start)
@@ -159,6 +168,16 @@ def tune_subject(loop: TuningLoop, body_weight: float, rng: np.random.Generator,
         worse = errors_cost(true_final, loop.task) > errors_cost(true_start, loop.task)
         rec |= {"true_initial_errors": true_start.tolist(), "true_final_errors": true_final.tolist(),
                 "truly_in_tolerance": inside, "worse_than_start": bool(worse)}
+    if person_truth_cycles and variability:
+        seed = int(np.random.SeedSequence([stride_seed, 1]).generate_state(1)[0])  # not the tuning's strides
+        p_start, p_final = (person_mean_errors(body_weight, imp, person_truth_cycles, variability, seed,
+                                               loop.spec) for imp in (start, out.final_impedance))
+        rec |= {"person_initial_errors": p_start.errors.tolist(),
+                "person_final_errors": p_final.errors.tolist(),
+                "person_final_se": p_final.se.tolist(), "person_failed_share": p_final.failed_share,
+                "person_in_tolerance": p_final.in_tolerance(loop.spec),
+                "person_worse_than_start": bool(not np.isfinite(p_final.errors).all() or errors_cost(
+                    p_final.errors, loop.task) > errors_cost(p_start.errors, loop.task))}
     if record:
         rec["errors"] = out.errors
         rec["commands"] = [c.tolist() for c in out.commands]
@@ -240,7 +259,8 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     fixed = prescribed * cfg.initial_scale if cfg.initial_scale is not None else None
     out = tune_subject(loop, target, np.random.default_rng(env_seed), cfg.init_noise, cfg.max_cycles,
                        knowledge if queried else None, fixed, record=experiment == "prosthesis_trajectories",
-                       variability=cfg.variability, stride_seed=env_seed, truth_cycles=cfg.truth_cycles)
+                       variability=cfg.variability, stride_seed=env_seed, truth_cycles=cfg.truth_cycles,
+                       person_truth_cycles=cfg.person_truth_cycles)
     if guarded:
         extra["guard_tripped_at"] = loop.guard.tripped_at if loop.guard is not None else None
     rec = {"experiment": experiment, "method": mode.name,

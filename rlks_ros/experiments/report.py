@@ -55,29 +55,42 @@ def markdown_summary(records: Sequence[dict[str, Any]], experiment: str, value: 
 
 def markdown_person(records: Sequence[dict[str, Any]]) -> str:
     """A person's outcome, per target and method and pooled over the targets (records with the
-    truth, `--truth`): declared successes; final impedances truly in tolerance (the noise-free mean
-    gait there, every run); the share of declared successes that are true; runs that ended further
-    from the target than they started (noise-free cost); the median gait cycles of declared
-    successes."""
+    truth, `--truth`): declared successes; final impedances truly in tolerance, judged twice: by
+    the person's long-run mean gait there (``person_*`` fields, where the records have them) and by
+    the noise-free gait; the share of declared successes that are true (the person's mean where
+    known); runs that ended further from the target than they started (either truth); the median
+    gait cycles of declared successes."""
     groups: dict[tuple[Any, str], list[dict[str, Any]]] = {}
     for r in records:
         if "truly_in_tolerance" in r and r["experiment"] == "prosthesis":  # not the figures' runs
             key = (r["target"], method_label(r["method"], r.get("alpha0")))
             groups.setdefault(key, []).append(r)
             groups.setdefault(("all", key[1]), []).append(r)
-    out = ["| target | method | declared success | truly in tolerance at the end | declared and true "
-           "| ended worse than it started | median cycles (declared) |", "|---|---|---|---|---|---|---|"]
+    person = any("person_in_tolerance" in r for r in records)
+    head = ("| target | method | declared success | the person's mean in tolerance at the end "
+            "| the noise-free gait in tolerance at the end | declared and true "
+            "| ended worse than it started (person / noise-free) | median cycles (declared) |")
+    out = [head, "|---|---|---|---|---|---|---|---|"] if person else [
+        "| target | method | declared success | truly in tolerance at the end | declared and true "
+        "| ended worse than it started | median cycles (declared) |", "|---|---|---|---|---|---|---|"]
     order = sorted(groups, key=lambda k: (k[0] == "all", 0.0 if k[0] == "all" else float(k[0]),
                                           method_rank(groups[k][0]["method"])))
     for key in order:
         rs = groups[key]
         n, declared = len(rs), [r for r in rs if r["success"]]
         true = sum(r["truly_in_tolerance"] for r in rs)
-        both = sum(r["truly_in_tolerance"] for r in declared)
         worse = sum(r["worse_than_start"] for r in rs)
         med = _num(float(np.median([r["samples"] for r in declared]))) if declared else "-"
-        out.append(f"| {_target(key[0])} | {key[1]} | {len(declared)}/{n} | {true}/{n} | "
-                   f"{both}/{len(declared)} | {worse}/{n} | {med} |")
+        if person:
+            p_true = sum(bool(r.get("person_in_tolerance")) for r in rs)
+            both = sum(bool(r.get("person_in_tolerance")) for r in declared)
+            p_worse = sum(bool(r.get("person_worse_than_start")) for r in rs)
+            out.append(f"| {_target(key[0])} | {key[1]} | {len(declared)}/{n} | {p_true}/{n} | {true}/{n} | "
+                       f"{both}/{len(declared)} | {p_worse}/{n} / {worse}/{n} | {med} |")
+        else:
+            both = sum(r["truly_in_tolerance"] for r in declared)
+            out.append(f"| {_target(key[0])} | {key[1]} | {len(declared)}/{n} | {true}/{n} | "
+                       f"{both}/{len(declared)} | {worse}/{n} | {med} |")
     return "\n".join(out)
 
 

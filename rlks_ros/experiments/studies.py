@@ -27,6 +27,10 @@ __all__ = ["STUDIES", "study_argv", "run_all", "TIMING_FILE"]
 
 _CARTPOLE_MODES = "naive,model,ks-init,ks-guided,ks-init+guided,model+guard,ks-init+guided+guard"
 _PROSTHESIS_GUARDED = "naive,ks-init,ks-init+guard,model,model+guard"
+_PERSON = ("--variability", "1", "--person", "--truth", "--source-cycles", "200")
+"""A person whose strides vary typically, the loop for a person, the truth in every record, the
+source subject walking 200 cycles (chosen on the validation subjects, docs/prosthesis.md)."""
+_PERSON_MODES = "naive,naive8,pretrained,rlks,pbrs,qinit,ks-init,ks-guided,ks-init+guided,model"
 
 STUDIES: dict[str, tuple[str, ...]] = {
     "gridworld": ("gridworld", "--oracle", "--wrong"),
@@ -68,6 +72,13 @@ STUDIES: dict[str, tuple[str, ...]] = {
                                                "--variability", "1", "--person", "--truth",
                                                "--source-cycles", "200", "--methods",
                                                "naive,ks-init,ks-init+guided,model", "--no-trajectories"),
+    "prosthesis_person": ("prosthesis", *_PERSON, "--methods", _PERSON_MODES, "--no-trajectories"),
+    "prosthesis_person_outside": ("prosthesis", *_PERSON, "--targets", "0.06,0.14", "--methods",
+                                  "naive,ks-init,ks-init+guided,model,ks-init+guided+guard,model+guard",
+                                  "--no-trajectories"),
+    "prosthesis_person_wrong_knowledge": ("prosthesis", *_PERSON, "--shift-source-phases", "1", "--methods",
+                                          "naive,ks-init+guided,ks-init+guided+guard,model,model+guard",
+                                          "--no-trajectories"),
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 

@@ -15,7 +15,9 @@ from typing import Any
 import numpy as np
 
 from rlks_ros.core.dynamics import LinearDynamics
+from rlks_ros.core.guard import heldout_residuals
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
+from rlks_ros.tuning.learner import knowledge_weights
 from rlks_ros.tuning.task import TaskConfig
 
 __all__ = ["fit_phase_knowledge", "fit_coupled_model", "coupled_knowledge", "COST_WEIGHT"]
@@ -59,8 +61,15 @@ def fit_coupled_model(X: np.ndarray, U: np.ndarray, Xn: np.ndarray, ridge: float
     if n < 13:
         raise ValueError(f"{n} samples are too few for the coupled F_s (12 parameters per output): "
                          "give at least 13")
-    return LinearDynamics.fit(X.reshape(n, 8), U.reshape(n, 12), Xn.reshape(n, 8), ridge=ridge,
-                              incremental=True, offset=False)
+    def fit(x: np.ndarray, u: np.ndarray, xn: np.ndarray) -> LinearDynamics:
+        return LinearDynamics.fit(x, u, xn, ridge=ridge, incremental=True, offset=False)
+
+    x, u, xn = X.reshape(n, 8), U.reshape(n, 12), Xn.reshape(n, 8)
+    model = fit(x, u, xn)
+    if n >= 14:  # each fold's fit keeps at least 13 samples: 5 folds, or one sample out at a time
+        folds = 5 if n >= 17 else n
+        model.heldout = heldout_residuals(fit, x, u, xn, knowledge_weights(TaskConfig()) ** 2, folds=folds)
+    return model
 
 
 def coupled_knowledge(X: np.ndarray, U: np.ndarray, Xn: np.ndarray, meta: dict[str, Any] | None = None,

@@ -15,7 +15,7 @@ from rlks_ros.core.knowledge import load_knowledge
 from rlks_ros.modes import ModeSpec, Use, names, resolve
 from rlks_ros.rosutil import frange, irange, param
 from rlks_ros.tuning.learner import LEARNERS, TunerConfig, mode_config
-from rlks_ros.tuning.loop import Decision, LoopConfig
+from rlks_ros.tuning.loop import Decision, LoopConfig, PersonConfig
 from rlks_ros.tuning.safety import SafetyLimits
 from rlks_ros.tuning.task import TaskConfig
 
@@ -64,6 +64,11 @@ class TunerNodeConfig:
     success_count: int = field(default=7, metadata=param(
         "cycles with every phase in tolerance needed within the window for success",
         integer_range=irange(1, 1000)))
+    person: bool = field(default=False, metadata=param(
+        "the loop for a person whose strides vary (tuning.loop.PersonConfig): estimate the mean gait "
+        "at each impedance, hold it to see the mean, undo a step that made it worse, success when the "
+        "mean gait is within tolerance with 95 % confidence; false: the paper's loop (a step every "
+        "cycle, success by success_count of the last success_window cycles)"))
     autostart: bool = field(default=True, metadata=param(
         "rlks-tuner configures and activates the lifecycle node at start-up (false: a lifecycle "
         "manager does; commands are sent only while active)"))
@@ -129,7 +134,8 @@ class TunerNodeConfig:
         """The loop's settings; ``task`` (e.g. a recorded one) supplies the feature spec."""
         base = task or TaskConfig()
         task = dataclasses.replace(base, success_window=self.success_window, success_count=self.success_count)
-        return LoopConfig(learner=self.tuner_config(), task=task, safety=self.safety_limits(), seed=self.seed)
+        return LoopConfig(learner=self.tuner_config(), task=task, safety=self.safety_limits(), seed=self.seed,
+                          person=PersonConfig() if self.person else None)
 
     def prescribed(self) -> np.ndarray:
         if self.prescribed_impedance:
@@ -164,6 +170,10 @@ def status_msg(decision: Decision, *, knowledge: bool, paused: bool, awaiting: b
     st.paused = bool(paused)
     st.awaiting_approval = bool(awaiting)
     st.events = int(events) | (TunerStatus.EVENT_FAILURE if decision.failed else 0)
+    if decision.estimate is not None:
+        st.estimate_cycles = int(decision.estimate.cycles)
+        st.mean_error = [float(v) for v in decision.estimate.mean.reshape(-1)]
+        st.mean_error_se = [float(v) for v in decision.estimate.se.reshape(-1)]
     st.message = message
     return st
 

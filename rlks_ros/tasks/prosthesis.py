@@ -51,7 +51,7 @@ from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
 from sim_nodes.prosthesis.walker import WalkerConfig
 
 __all__ = ["TuningEnvConfig", "ProsthesisTuningEnv", "errors_to_observation", "observation_to_errors",
-           "collect_source_samples", "true_mean_errors"]
+           "collect_source_samples", "true_mean_errors", "PersonTruth", "person_mean_errors"]
 
 
 @dataclass(frozen=True)
@@ -300,3 +300,44 @@ def true_mean_errors(body_weight: float, impedance: ArrayLike, cycles: int = 3,
         runs = [plant.run(imp) for _ in range(int(cycles))]
     failed = any(assess(r.errors, r.fell, r.reason, spec).failed for r in runs)
     return np.mean([r.errors for r in runs], axis=0), failed
+
+
+@dataclass(frozen=True)
+class PersonTruth:
+    """A person's long-run mean gait at one impedance (`person_mean_errors`)."""
+
+    errors: NDArray[np.float64]
+    """(4, 2) mean errors over the strides that did not fail."""
+    se: NDArray[np.float64]
+    """(4, 2) their standard errors."""
+    failed_share: float
+    """The share of strides that failed."""
+
+    def in_tolerance(self, spec: FeatureSpec) -> bool:
+        """Every feature's mean inside its tolerance, and at most 1 stride in 20 failed."""
+        return self.failed_share <= 0.05 and bool(np.all(np.abs(self.errors) < spec.tolerances))
+
+
+def person_mean_errors(body_weight: float, impedance: ArrayLike, cycles: int, variability: float,
+                       seed: int, spec: FeatureSpec | None = None) -> PersonTruth:
+    """The truth about a person whose strides vary: their mean gait at ``impedance`` over ``cycles``
+    strides drawn with ``seed`` (the same seed at two impedances gives the same strides, so their
+    difference is measured with common random numbers). A clinic sees only the strides walked; the
+    simulator can walk the same person as long as it likes."""
+    return _person_mean(float(body_weight), validate_impedance(impedance, "impedance").tobytes(), int(cycles),
+                        float(variability), int(seed), spec or FeatureSpec())
+
+
+@functools.lru_cache(maxsize=64)
+def _person_mean(body_weight: float, impedance: bytes, cycles: int, variability: float, seed: int,
+                 spec: FeatureSpec) -> PersonTruth:
+    imp = np.frombuffer(impedance, dtype=np.float64).reshape(4, 3)
+    with GaitPlant(body_weight, imp, spec=spec, variability=variability, seed=seed) as plant:
+        runs = [plant.run(imp) for _ in range(cycles)]
+    ok = [r.errors for r in runs if not assess(r.errors, r.fell, r.reason, spec).failed]
+    share = 1.0 - len(ok) / len(runs)
+    if len(ok) < 2:
+        nan = np.full((4, 2), np.nan)
+        return PersonTruth(nan, nan, share)
+    e = np.asarray(ok, dtype=np.float64)
+    return PersonTruth(e.mean(axis=0), e.std(axis=0, ddof=1) / np.sqrt(len(e)), share)

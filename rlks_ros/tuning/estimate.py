@@ -27,7 +27,7 @@ from scipy.stats import norm
 
 from rlks_ros.contract import N_PHASES, FeatureSpec
 
-__all__ = ["EstimateConfig", "GaitEstimate", "MeanGaitRule"]
+__all__ = ["EstimateConfig", "GaitEstimate", "MeanGait", "MeanGaitRule"]
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,10 @@ class EstimateConfig:
     clip: float = 2.5
     """Residuals from a segment's median beyond this many stride SDs count that far (Huber)."""
     confidence: float = 0.95
-    """One-sided confidence, per feature, that the mean is inside its tolerance."""
+    """One-sided confidence, per feature, that the mean is inside its tolerance (the success rule)."""
+    step_confidence: float = 0.95
+    """One-sided confidence of the loop's own tests (`tuning.loop.PersonConfig`): a feature outside
+    the band it aims for, a step that made the cost worse, an impedance better than the best."""
     min_cycles: int = 3
     """Cycles at the current impedance before the rule may declare success."""
 
@@ -52,8 +55,9 @@ class EstimateConfig:
             raise ValueError(f"EstimateConfig.prior_dof = {self.prior_dof!r} is not allowed: > 0")
         if not (math.isfinite(self.clip) and self.clip > 0):
             raise ValueError(f"EstimateConfig.clip = {self.clip!r} is not allowed: > 0")
-        if not 0.5 <= self.confidence < 1.0:
-            raise ValueError(f"EstimateConfig.confidence = {self.confidence!r} is not allowed: [0.5, 1)")
+        for name in ("confidence", "step_confidence"):
+            if not 0.5 <= getattr(self, name) < 1.0:
+                raise ValueError(f"EstimateConfig.{name} = {getattr(self, name)!r} is not allowed: [0.5, 1)")
         if self.min_cycles < 1:
             raise ValueError(f"EstimateConfig.min_cycles = {self.min_cycles!r} is not allowed: >= 1")
 
@@ -61,6 +65,21 @@ class EstimateConfig:
     def z(self) -> float:
         """The one-sided normal quantile of `confidence`."""
         return float(norm.ppf(self.confidence))
+
+    @property
+    def z_step(self) -> float:
+        """The one-sided normal quantile of `step_confidence`."""
+        return float(norm.ppf(self.step_confidence))
+
+
+@dataclass(frozen=True)
+class MeanGait:
+    """What the estimate says after a cycle: the mean errors at the impedance walked, their standard
+    errors (both (4, 2) [rad, s]) and the cycles walked there."""
+
+    mean: np.ndarray
+    se: np.ndarray
+    cycles: int
 
 
 class GaitEstimate:
@@ -110,6 +129,12 @@ class GaitEstimate:
         if not self._segment:
             raise ValueError("no cycle at the current impedance yet")
         return self._robust_mean(np.stack(self._segment))
+
+    def snapshot(self) -> MeanGait | None:
+        """The mean, its standard error and the cycles at the current impedance (None: no cycle)."""
+        if not self._segment:
+            return None
+        return MeanGait(self.mean(), self.se(), self.n)
 
     def se(self) -> np.ndarray:
         """(4, 2) standard error of `mean`."""

@@ -45,12 +45,13 @@ from rlks_ros.core.guard import (
     MODEL_CAP,
     MODEL_THRESHOLD,
     NegativeTransferGuard,
+    standardized_miss,
     unexplained_share,
 )
 from rlks_ros.core.knowledge import KnowledgeSource, values_by_agent
 from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
 
-from .estimate import EstimateConfig, GaitEstimate, MeanGaitRule
+from .estimate import EstimateConfig, GaitEstimate, MeanGait, MeanGaitRule
 from .interface import Learner, Query
 from .learner import ImpedanceTuner, TunerConfig, knowledge_weights
 from .model import ModelTuner, ModelTunerConfig
@@ -71,7 +72,7 @@ class PersonConfig:
 
     Each cycle goes into the estimate of the mean gait at the current impedance
     (`estimate.GaitEstimate`). The loop steps when the estimate supports it: some feature is out of
-    tolerance with the confidence of ``estimate.confidence`` (far from the target one stride says
+    tolerance with the confidence of ``estimate.step_confidence`` (far from the target one stride says
     enough), or ``max_hold`` cycles have been walked at the impedance; otherwise it holds the
     impedance and walks another cycle. The learner sees the estimated mean, not the stride, each
     feature shrunk toward 0 by its noise (positive-part James-Stein): a feature inside its noise
@@ -85,7 +86,7 @@ class PersonConfig:
     """The estimate of the mean gait and the success rule's confidence."""
     aim: float = 0.5
     """The band the loop aims for, a fraction of each tolerance: it steps as soon as some feature's
-    mean is outside it with the rule's confidence (the success test then has a margin)."""
+    mean is outside it with ``estimate.step_confidence`` (the success test then has a margin)."""
     max_hold: int = 6
     """Most cycles at one impedance before the loop steps on the estimate as it is."""
     max_confirm: int = 20
@@ -300,6 +301,9 @@ class Decision:
     message: str
     prev_current: np.ndarray | None = None
     prev_mode: Mode = Mode.IDLE
+    estimate: MeanGait | None = None
+    """`PersonConfig`: the mean gait estimated at the impedance this cycle was walked at, with this
+    cycle (None: the paper's loop, or a cycle that said nothing of the mean gait)."""
 
 
 def answer_query(knowledge: KnowledgeSource, step: Step) -> np.ndarray | None:
@@ -376,6 +380,16 @@ class TuningLoop:
         if getattr(self.model, "change_moment", None) is None:
             raise ValueError("the guard needs the source model's step size (change_moment: a fitted model)")
         self._guard_weights = knowledge_weights(self.task) ** 2
+        if self.config.person is not None:
+            # a person's strides: each step's miss in units of its own noise, the allowance from the
+            # source's held-out residuals (`core.guard.standardized_miss`, `HeldOut`)
+            held = getattr(self.model, "heldout", None)
+            if held is None:
+                raise ValueError("the guard for a person needs the source model's held-out residuals "
+                                 "(model.heldout: a coupled F_s fitted from at least 14 samples)")
+            m, h = held.allowance, self.config.guard_threshold
+            self.guard = NegativeTransferGuard(m, h, m + 0.6 * h)  # no single step trips it
+            return
         self.guard = NegativeTransferGuard(self.config.guard_allowance, self.config.guard_threshold,
                                            MODEL_CAP)
 
@@ -395,12 +409,58 @@ class TuningLoop:
         e = unexplained_share(r, self.model.change_moment, self._guard_weights)
         if self.guard.update(e):
             return None
-        assert self.config.fallback is not None
+        return self._fall_back()
+
+    def _fall_back(self) -> str:
+        assert self.config.fallback is not None and self.guard is not None
         self.tuner = ImpedanceTuner(self.prescribed, self.config.fallback, False, seed=self.config.seed,
                                     task=self.task)
         self.mode = Mode.IDLE
         return (f"guard: the source model's predictions are off ({self.guard.steps} cycles watched): "
                 "knowledge off, plain RL from here")
+
+    def _seen_now(self, a: Assessment, step: Step) -> tuple[np.ndarray, np.ndarray] | None:
+        """`PersonConfig`: the normalised mean gait at the current impedance and its variance (the
+        estimate's, or one stride's when the cycle did not go into it), for the guard."""
+        bounds = self.spec.failure_bounds.reshape(-1)
+        sd = self.estimate.sd().reshape(-1) / bounds
+        snap = self.estimate.snapshot()
+        if snap is not None and step.kind is not StepKind.RETURN and not a.failed:
+            x = np.clip(snap.mean.reshape(-1) / bounds, -1.0, 1.0)
+            return x, (snap.se.reshape(-1) / bounds) ** 2
+        if a.failed:
+            return None
+        return np.asarray(a.x, dtype=np.float64).reshape(-1), sd**2
+
+    def _watch_person(self, step: Step, a: Assessment) -> str | None:
+        """`PersonConfig`: feed the guard with the last step's outcome, once it is known: a failed
+        cycle after any step counts as the largest miss; else the miss of F_s's prediction between
+        the mean gaits before and after the step (`core.guard.standardized_miss`, the two estimates'
+        variances and the model's own held-out misfit as its noise). Steps back after a failure and
+        undone steps are watched as well: F_s predicts them too. On a trip: the fallback learner."""
+        if self.guard is None or self.guard.tripped:
+            return None
+        if step.kind is StepKind.ESTIMATE and not a.failed:
+            return None  # the step's outcome is still being estimated
+        prev, self._guard_prev = self._guard_prev, None
+        if prev is None:
+            return None
+        x, v, before, after = prev
+        if a.failed:
+            e = math.inf if self.guard.cap is None else self.guard.cap
+        else:
+            now = self._seen_now(a, step)
+            assert now is not None
+            x_next, v_next = now
+            width = self.task.action_scale * np.abs(self.prescribed)
+            u = np.divide(after - before, width, out=np.zeros_like(width), where=width > 0).reshape(-1)
+            r = x_next - self.model.predict(x.reshape(1, -1), u.reshape(1, -1))[0]
+            stride = (self.estimate.sd().reshape(-1) / self.spec.failure_bounds.reshape(-1)) ** 2
+            misfit = np.maximum(0.0, self.model.heldout.moment - 2.0 * stride)
+            e = standardized_miss(r, v + v_next + misfit, self._guard_weights)
+        if self.guard.update(e):
+            return None
+        return self._fall_back()
 
     @property
     def uses_knowledge(self) -> bool:
@@ -460,12 +520,12 @@ class TuningLoop:
         est.add(sample.errors)
         success = self.rule.success(est)
         c, v = self._estimated_cost()
-        spread = self.rule.config.z * math.sqrt(v)
+        spread = self.rule.config.z_step * math.sqrt(v)
         if (self.best is None or np.array_equal(self.best[0], self.current)
                 or c + spread < self.best[1] - self.best[2]):  # confidently better than the best
             self.best = (self.current.copy(), c, spread)
         mean, se = est.mean(), est.se()
-        tol, z = self.spec.tolerances, self.rule.config.z
+        tol, z = self.spec.tolerances, self.rule.config.z_step
         # what the estimate supports: each mean shrunk toward 0 by its noise (positive-part
         # James-Stein, m (1 - SE^2 / m^2)+), so a feature inside its noise asks for no step and one
         # well outside it for nearly its whole step
@@ -514,7 +574,7 @@ class TuningLoop:
             return False
         c_now, v_now = self._estimated_cost()
         _, c_before, v_before = self._before
-        return c_now - c_before > self.rule.config.z * math.sqrt(v_now + v_before)
+        return c_now - c_before > self.rule.config.z_step * math.sqrt(v_now + v_before)
 
     def _begin_return(self, notes: list[str], why: str) -> Any:
         self.target = restart_impedance(self.tuner.restart, self.initial, self.last_safe)
@@ -529,7 +589,10 @@ class TuningLoop:
         prev_current, prev_mode = self.current.copy(), self.mode
         notes = list(step.notes)
         a = step.assessment
-        note = self._watch(step) if not a.failed else None
+        if self.estimate is not None:
+            note = self._watch_person(step, a)
+        else:
+            note = self._watch(step) if not a.failed else None
         if note is not None:
             notes.append(note)
             self.trial += 1
@@ -593,7 +656,13 @@ class TuningLoop:
         if not a.failed and step.kind is not StepKind.RETURN:
             self.last_safe = self.current.copy()
         watching = self.guard is not None and not self.guard.tripped
-        if kind in (DecisionKind.START, DecisionKind.UPDATE) and watching:
+        if self.estimate is not None:
+            # a person: every step is watched (steps back and undone steps too), from the mean gait
+            # it left; a cycle that failed left none
+            seen = self._seen_now(a, step) if watching else None
+            if seen is not None and not np.array_equal(result.command, self.current):
+                self._guard_prev = (*seen, self.current.copy(), result.command.copy())
+        elif kind in (DecisionKind.START, DecisionKind.UPDATE) and watching:
             self._guard_prev = (np.asarray(a.x, dtype=np.float64).reshape(-1).copy(), self.current.copy(),
                                 result.command.copy())
         returning = kind in (DecisionKind.FAIL, DecisionKind.RETURN)
@@ -602,12 +671,14 @@ class TuningLoop:
             notes.append("restart impedance reached: next cycle starts a trial")
         if not result.ok or result.reason:
             notes.append(f"safety: {result.reason}")
+        seen = self.estimate.snapshot() if self.estimate is not None else None
         if self.estimate is not None and not np.array_equal(result.command, self.current):
             self.estimate.new_segment()
         self.current = result.command.copy()
         return Decision(step.sample.cycle, result.command.copy(), result.clipped.copy(), kind,
                         self.trial, self.tuner.iteration, alpha, used, np.asarray(cost, dtype=float),
-                        a.in_tolerance, step.success, a.failed, "; ".join(notes), prev_current, prev_mode)
+                        a.in_tolerance, step.success, a.failed, "; ".join(notes), prev_current, prev_mode,
+                        seen)
 
     def hold(self, sample: FeatureSample, note: str = "paused") -> Decision:
         """Paused: no learning, the command stays at the current impedance."""
@@ -623,7 +694,8 @@ class TuningLoop:
         cost = self.tuner.stage_cost(a.x, np.zeros((N_PHASES, 3)))
         return Decision(sample.cycle, self.current.copy(), np.zeros((N_PHASES, 3), dtype=bool),
                         DecisionKind.HOLD, self.trial, self.tuner.iteration, 0.0, False, cost,
-                        a.in_tolerance, success, a.failed, note, self.current.copy(), self.mode)
+                        a.in_tolerance, success, a.failed, note, self.current.copy(), self.mode,
+                        self.estimate.snapshot() if self.estimate is not None else None)
 
     def reject(self, decision: Decision) -> Decision:
         """The operator rejected ``decision``: the device stays at the impedance before it. A

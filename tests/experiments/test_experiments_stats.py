@@ -187,3 +187,21 @@ def test_person_table_counts_declared_true_and_worse() -> None:
                     "| 0.105 | model | 1/1 | 1/1 | 1/1 | 0/1 | 30 |",
                     "| all | naive | 0/1 | 1/1 | 0/0 | 0/1 | - |",
                     "| all | model | 3/4 | 2/4 | 2/3 | 1/4 | 20 |"]
+
+
+def test_person_table_judges_by_the_persons_mean_where_records_have_it() -> None:
+    """With the person's long-run mean in the records, "declared and true" and the first truth
+    column are the person's; the noise-free gait is its own column, and both worse counts show."""
+    from rlks_ros.experiments.report import markdown_person
+
+    def rec(success, samples, nf_true, p_true, nf_worse, p_worse):
+        return {"experiment": "prosthesis", "method": "model", "alpha0": None, "target": 0.1,
+                "success": success, "samples": samples, "truly_in_tolerance": nf_true,
+                "worse_than_start": nf_worse, "person_in_tolerance": p_true,
+                "person_worse_than_start": p_worse}
+
+    records = [rec(True, 10, False, True, False, False), rec(True, 30, True, False, False, False),
+               rec(False, 200, False, False, True, False)]
+    rows = markdown_person(records).splitlines()
+    assert "the person's mean in tolerance" in rows[0] and rows[1].count("|") == 9
+    assert rows[2] == "| 0.1 | model | 2/3 | 1/3 | 1/3 | 1/2 | 0/3 / 1/3 | 20 |"

@@ -148,3 +148,23 @@ def test_error_state_responds_smoothly_to_actions(phase, param, sign):
         assert np.all(steps > 0), xs
     finally:
         e.close()
+
+
+def test_the_persons_long_run_mean_is_seeded_and_judged_by_every_feature():
+    """`person_mean_errors`: the same seed gives bitwise the same mean (cached or not), another seed
+    another one; the truth is inside tolerance only when every mean is (strictly) and at most 1 in
+    20 strides failed."""
+    from rlks_ros.contract import prescribed_impedance
+    from rlks_ros.tasks.prosthesis import PersonTruth, person_mean_errors
+
+    p = prescribed_impedance()
+    a = person_mean_errors(0.1, p, 4, 1.0, seed=5)
+    assert a.errors.shape == a.se.shape == (4, 2) and a.failed_share == 0.0
+    np.testing.assert_array_equal(person_mean_errors(0.1, p.copy(), 4, 1.0, seed=5).errors, a.errors)
+    assert not np.array_equal(person_mean_errors(0.1, p, 4, 1.0, seed=6).errors, a.errors)
+    tol = FeatureSpec().tolerances
+    inside = PersonTruth(0.5 * tol, tol, 0.05)
+    assert inside.in_tolerance(FeatureSpec())
+    assert not PersonTruth(0.5 * tol, tol, 0.06).in_tolerance(FeatureSpec())
+    assert not PersonTruth(tol * np.where(np.arange(8).reshape(4, 2) == 3, 1.0, 0.0), tol, 0.0).in_tolerance(
+        FeatureSpec())

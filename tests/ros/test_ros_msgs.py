@@ -29,7 +29,7 @@ def test_phase_constants_in_order():
         (GaitFeatures, {"peak_angle": 4, "duration": 4, "peak_angle_error": 4,
                         "duration_error": 4}),
         (ImpedanceCommand, {"stiffness": 4, "damping": 4, "equilibrium_angle": 4}),
-        (TunerStatus, {"cost": 4, "in_tolerance": 4, "clipped": 12}),
+        (TunerStatus, {"cost": 4, "in_tolerance": 4, "clipped": 12, "mean_error": 8, "mean_error_se": 8}),
     ],
 )
 def test_fixed_arrays_have_their_sizes_and_reject_others(cls, arrays):

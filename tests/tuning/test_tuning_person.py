@@ -79,3 +79,64 @@ def test_the_safeguard_undoes_steps_of_a_wrong_model_and_never_ends_worse():
         loop, plant, target, kinds, d = tune(wrong, seed, cycles=60)
         assert DecisionKind.UNDO in kinds, seed
         assert _true_cost(plant, loop.leave()) <= _true_cost(plant, P), seed
+
+
+def test_each_decision_carries_the_estimate_it_was_made_on():
+    """While the impedance is held, the decision's estimate counts the cycles walked there and its
+    mean is theirs (exactly: fewer than 3 cycles give the plain mean); a new impedance starts again
+    at one cycle; the paper's loop carries none."""
+    plant = noisy_plant(P, SD, 3)
+    loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"), person=PersonConfig()),
+                      model=true_model())
+    loop.set_initial(P)
+    sample, seen = plant(P), []
+    for _ in range(12):
+        d = loop.handle(sample)
+        seen.append((sample.errors, d))
+        sample = plant(d.command)
+    held = [e for e, d in seen[:2]]
+    assert seen[0][1].estimate.cycles == 1
+    if seen[0][1].kind is DecisionKind.ESTIMATE:
+        assert seen[1][1].estimate.cycles == 2
+        np.testing.assert_array_equal(seen[1][1].estimate.mean, np.mean(held, axis=0))
+    for (_, prev), (_, d) in zip(seen, seen[1:], strict=False):
+        moved = not np.array_equal(prev.command, prev.prev_current)
+        assert d.estimate.cycles == (1 if moved else prev.estimate.cycles + 1)
+        assert np.all(d.estimate.se > 0)
+    paper = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "naive")))
+    paper.set_initial(P)
+    assert paper.handle(plant(P)).estimate is None
+
+
+def _source_model(sign: float, seed: int):
+    """F_s fitted on 200 noisy cycles of random steps of a subject whose J has this sign (the fit
+    computes its own held-out residuals, `core.guard.HeldOut`)."""
+    from rlks_ros.knowledge.prosthesis import fit_coupled_model
+
+    rng = np.random.default_rng(seed)
+    U = 0.5 * rng.uniform(-1, 1, size=(200, 12))  # steps in units of action_scale x |prescribed|
+    clean = np.vstack([np.zeros(8), np.cumsum(U @ (sign * J).T, axis=0)])  # x_{k+1} = x_k + J u_k
+    seen = clean + (SD / BOUNDS).reshape(8) * rng.standard_normal(clean.shape)  # each stride's noise
+    X, Xn = seen[:-1], seen[1:]
+    return fit_coupled_model(X.reshape(-1, 4, 2), U.reshape(-1, 4, 3), Xn.reshape(-1, 4, 2))
+
+
+def test_the_persons_guard_trips_on_wrong_knowledge_and_holds_on_right():
+    """The guard of the person loop (`standardized_miss`, allowance from held-out source residuals):
+    a source whose effects are the wrong way round trips it within 60 cycles, in 3 of 3 subjects; a
+    right one (fitted on the same kind of noisy source cycles) does not trip it in 100 cycles."""
+    for seed in range(3):
+        for sign, trips in ((-1.0, True), (1.0, False)):
+            model = _source_model(sign, 10 + seed)
+            assert model.heldout is not None and model.heldout.allowance > 1.0
+            target = P * (1 + np.random.default_rng(seed).uniform(-0.12, 0.12, P.shape))
+            plant = noisy_plant(target, SD, seed)
+            cfg = LoopConfig(learner=mode_config(TunerConfig(), "model"), person=PersonConfig(), guard=True,
+                             fallback=mode_config(TunerConfig(), "naive"))
+            loop = TuningLoop(P, cfg, model=model)
+            loop.set_initial(P)
+            sample = plant(P)
+            for _ in range(60 if trips else 100):
+                d = loop.handle(sample)
+                sample = plant(d.command)
+            assert loop.guard.tripped is trips, (seed, sign, loop.guard.statistic, loop.guard.steps)

@@ -32,12 +32,17 @@ class SessionConfig:
     seed: int = 0
     knowledge: str = ""
     """Knowledge npz, or a source session's MCAP bag; empty: simulate the source subject."""
-    knowledge_samples: int = 50
+    knowledge_samples: int = 200
+    """Source cycles when the knowledge is simulated (the source subject walks at ``variability``
+    too); 200 at a typical variability was chosen on the validation subjects (docs/prosthesis.md)."""
     real_time_factor: float = 0.0
     init_noise: float = 0.1
-    variability: float = 0.0
+    variability: float = 1.0
     """The subject's stride-to-stride variation (0 none, 1 typical: `sim_nodes.prosthesis.walker.
-    StrideVariability`), its strides drawn with ``seed``."""
+    StrideVariability`), its strides drawn with ``seed``: a person's strides vary."""
+    person: bool = True
+    """The tuner's loop for a person (`tuning.loop.PersonConfig`: the mean gait estimated, success by
+    it); False: the paper's loop (a step every cycle, 7 of the last 10 cycles in tolerance)."""
     namespace: str = ""
     bag: str = ""
     """Bag path, or a name for bags/<name>.mcap; empty: bags/session_<UTC time>.mcap."""

@@ -45,10 +45,27 @@ def terminal_approver(prompt: str) -> bool | None:
             return None
 
 
+def estimate_of(st: Any) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """A status's mean-gait estimate (the person loop): mean errors and standard errors (4, 2) in
+    deg and ms, and the cycles behind them; None when it carries none."""
+    n = int(getattr(st, "estimate_cycles", 0))
+    if n <= 0:
+        return None
+    scale = np.array([np.rad2deg(1.0), 1e3])
+    mean = np.asarray(st.mean_error, dtype=float).reshape(4, 2) * scale
+    return mean, np.asarray(st.mean_error_se, dtype=float).reshape(4, 2) * scale, n
+
+
 def _progress_line(st: Any, feats: Any | None) -> str:
     tol = sum(bool(v) for v in st.in_tolerance)
     line = f"cycle {st.cycle:4d} | trial {st.trial:2d}"
-    if feats is not None:
+    est = estimate_of(st)
+    if est is not None:  # the person's mean gait, with its standard error
+        mean, se, n = est
+        pe = " ".join(f"{m:+4.1f}+-{s:.1f}" for m, s in zip(mean[:, 0], se[:, 0], strict=True))
+        de = " ".join(f"{m:+3.0f}+-{s:.0f}" for m, s in zip(mean[:, 1], se[:, 1], strict=True))
+        line += f" | mean of {n:2d}: peak err [{pe}] deg | dur err [{de}] ms"
+    elif feats is not None:
         pe = " ".join(f"{np.rad2deg(v):+5.1f}" for v in feats.peak_angle_error)
         de = " ".join(f"{1e3 * v:+4.0f}" for v in feats.duration_error)
         line += f" | peak err [{pe}] deg | dur err [{de}] ms"
@@ -64,14 +81,23 @@ def _progress_table(st: Any, feats: Any | None, cfg: SessionConfig) -> Table:
     title = (f"cycle {st.cycle} of at most {cfg.cycles} | trial {st.trial} | alpha {st.alpha:.3f} | "
              f"knowledge {'yes' if st.knowledge_available else 'no'}"
              + (" | [bold green]SUCCESS[/]" if st.success else ""))
-    table = Table(title=title, title_justify="left")
-    for col in ("phase", "peak error (deg)", "duration error (ms)", "in tolerance", "cost"):
+    est = estimate_of(st)
+    table = Table(title=title + (f" | mean gait of {est[2]} cycles at this impedance" if est else ""),
+                  title_justify="left")
+    cols = ["phase", "peak error (deg)", "duration error (ms)"]
+    if est is not None:
+        cols += ["mean peak error +- SE (deg)", "mean duration error +- SE (ms)"]
+    for col in (*cols, "in tolerance", "cost"):
         table.add_column(col, justify="right")
     for p, name in enumerate(PHASE_NAMES):
         pe = f"{np.rad2deg(feats.peak_angle_error[p]):+.2f}" if feats is not None else "-"
         de = f"{1e3 * feats.duration_error[p]:+.0f}" if feats is not None else "-"
         ok = "[green]yes[/]" if st.in_tolerance[p] else "[red]no[/]"
-        table.add_row(name, pe, de, ok, f"{st.cost[p]:.3f}")
+        row = [name, pe, de]
+        if est is not None:
+            mean, se, _ = est
+            row += [f"{mean[p, 0]:+.2f} +- {se[p, 0]:.2f}", f"{mean[p, 1]:+.0f} +- {se[p, 1]:.0f}"]
+        table.add_row(*row, ok, f"{st.cost[p]:.3f}")
     return table
 
 

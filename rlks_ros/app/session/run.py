@@ -55,16 +55,18 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     tuner_cfg = TunerNodeConfig(mode=cfg.mode, alpha0=cfg.alpha0, seed=cfg.seed,
                                 knowledge_timeout=cfg.knowledge_timeout,
                                 safety_band=cfg.safety_band, max_step=cfg.max_step, step_mode=cfg.step,
+                                person=cfg.person,
                                 prescribed_impedance=tuple(float(v) for v in prescribed.reshape(-1)))
     coupled = tuner_cfg.uses_model  # the knowledge lives in the tuner (ks-*, model) ...
     use_knowledge = tuner_cfg.spec.uses_knowledge  # ... or in the server (rlks)
     if use_knowledge and knowledge is None:
         src = cfg.knowledge or f"simulation of the source subject ({cfg.source_weight}, " \
-                              f"{cfg.knowledge_samples} cycles)"
+                              f"{cfg.knowledge_samples} cycles" \
+                              + (f", variability {cfg.variability:g})" if cfg.variability else ")")
         out(f"knowledge: loading/building {'the coupled F_s' if coupled else 'Q'} from {src} ...\n")
         t0 = time.monotonic()
         knowledge = load_or_build(cfg.knowledge, cfg.source_weight, cfg.knowledge_samples, cfg.seed,
-                                  coupled=coupled)
+                                  coupled=coupled, variability=cfg.variability)
         out(f"knowledge: {knowledge.fingerprint()} ({describe_knowledge(knowledge)}) in "
             f"{time.monotonic() - t0:.1f} s\n")
     version = knowledge.fingerprint() if use_knowledge else ""
