@@ -30,7 +30,9 @@ _PROSTHESIS_GUARDED = "naive,ks-init,ks-init+guard,model,model+guard"
 _PERSON = ("--variability", "1", "--person", "--truth", "--source-cycles", "200")
 """A person whose strides vary typically, the loop for a person, the truth in every record, the
 source subject walking 200 cycles (chosen on the validation subjects, docs/prosthesis.md)."""
-_PERSON_MODES = "naive,naive8,pretrained,rlks,pbrs,qinit,ks-init,ks-guided,ks-init+guided,model"
+_PERSON_MODES = "naive,naive8,ks-init,ks-init+guided,model"
+"""The baselines, the control for the knowledge modes' input, and the modes that use the coupled F_s
+best on the deterministic plant; the paper's modes and ks-guided are `prosthesis_person_paper_modes`."""
 
 STUDIES: dict[str, tuple[str, ...]] = {
     "gridworld": ("gridworld", "--oracle", "--wrong"),
@@ -73,6 +75,8 @@ STUDIES: dict[str, tuple[str, ...]] = {
                                                "--source-cycles", "200", "--methods",
                                                "naive,ks-init,ks-init+guided,model", "--no-trajectories"),
     "prosthesis_person": ("prosthesis", *_PERSON, "--methods", _PERSON_MODES, "--no-trajectories"),
+    "prosthesis_person_paper_modes": ("prosthesis", *_PERSON, "--methods",
+                                      "naive,pretrained,rlks,pbrs,qinit,ks-guided", "--no-trajectories"),
     "prosthesis_person_outside": ("prosthesis", *_PERSON, "--targets", "0.06,0.14", "--methods",
                                   "naive,ks-init,ks-init+guided,model,ks-init+guided+guard,model+guard",
                                   "--no-trajectories"),

@@ -143,6 +143,13 @@ class LoopConfig:
     """Stride-to-stride variation: estimate the mean gait, hold to see it, undo a worse step,
     success by the mean gait (`PersonConfig`); None: the paper's loop."""
 
+    @property
+    def success_rule(self) -> str:
+        """The success rule in words: the mean gait's (`PersonConfig`) or the paper's window."""
+        if self.person is not None:
+            return MeanGaitRule(self.task.spec, self.person.estimate).describe()
+        return self.task.success_rule
+
     def __post_init__(self) -> None:
         if self.guard and self.fallback is None:
             raise ValueError("LoopConfig.guard needs a fallback learner (LoopConfig.fallback)")

@@ -22,7 +22,7 @@ def test_experiment_path_and_node_path_send_identical_commands(tmp_path):
     path = tmp_path / "node_path.mcap"
     cycles = 40
     cfg = SessionConfig(mode="rlks", target_weight=0.09, cycles=cycles, seed=3, init_noise=0.2, bag=str(path),
-                        stop_on_success=False, knowledge_timeout=10.0)
+                        stop_on_success=False, knowledge_timeout=10.0, variability=1.0, person=True)
     run_session(cfg, domain_id=domain_id(), knowledge=kn, out=io.StringIO().write, progress=False)
     applied = [impedance_from_msg(m.message) for m in bag.read_messages(path, "/applied_impedance")]
     node_commands = [impedance_from_msg(m.message) for m in bag.read_messages(path, "/impedance_command")]
@@ -30,10 +30,10 @@ def test_experiment_path_and_node_path_send_identical_commands(tmp_path):
     assert len(node_commands) == cycles and any(s.knowledge_available for s in statuses)
 
     # the experiment's path: the same loop settings, seed, start, plant and knowledge, no ROS
-    node_cfg = TunerNodeConfig(alpha0=cfg.alpha0, seed=cfg.seed)
+    node_cfg = TunerNodeConfig(alpha0=cfg.alpha0, seed=cfg.seed, person=True)
     loop = TuningLoop(prescribed_impedance(), node_cfg.loop_config(), uses_knowledge=True)
     rec = tune_subject(loop, cfg.target_weight, np.random.default_rng(0), 0.0, cycles, kn,
-                       fixed_start=applied[0], record=True)
+                       fixed_start=applied[0], record=True, variability=cfg.variability, stride_seed=cfg.seed)
     exp_commands = [np.asarray(c) for c in rec["commands"]]
     assert len(exp_commands) >= 10, len(exp_commands)
     for k, (a, b) in enumerate(zip(exp_commands, node_commands, strict=False)):

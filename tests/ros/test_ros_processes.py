@@ -183,7 +183,7 @@ def test_sigterm_during_start_up_never_aborts(tmp_path, rounds):
 
 def test_launch_runs_two_subjects_as_processes_and_stops_cleanly(processes, tmp_path):
     """`rlks launch` with two namespaces: eight processes, two readable bags, each tuner reaching
-    success (the product's mode, ks-init, from a coupled-model file given in a params file); a
+    success (mode ks-init, from a coupled-model file given in a params file, the paper's loop); a
     launch stopped by SIGTERM exits 0 with its bag closed."""
     from rlks_ros.app.knowledge import build_source_knowledge
 

@@ -197,9 +197,10 @@ def test_bag_names():
 
 
 def test_the_embedded_default_session_reaches_success(tmp_path):
-    """`make run`: the default session (the coupled F_s from 50 simulated cycles of the 0.10 source
-    subject, target 0.08, the product's mode, seed 0) tunes all four phases into tolerance, leaves a
-    readable bag, and a retune of it sends the same commands."""
+    """`make run`: the default session (a subject whose strides vary typically, the person loop, the
+    coupled F_s from 200 varying cycles of the 0.10 source subject, target 0.08, the product's mode,
+    seed 0) declares success by the mean gait, leaves a readable bag whose statuses carry the
+    estimate, and a retune of it sends the same commands."""
     path = tmp_path / "default.mcap"
     out = io.StringIO()
     result = run_session(SessionConfig(bag=str(path)), domain_id=domain_id(), out=out.write)
@@ -208,10 +209,38 @@ def test_the_embedded_default_session_reaches_success(tmp_path):
     report = retune(path)
     assert report.identical, report.format()
     assert result.cycles_to_success is not None and result.cycles_to_success <= 200
-    # success needs 7 of the last 10 cycles in tolerance, so the last one is at least near it
-    assert np.all(np.abs(result.final_errors) < [np.radians(2.0), 0.04])
+    # success by the mean gait: its estimate at the end is inside every tolerance with its margin
+    mean, se, n = result.final_estimate
+    tol = np.array([1.0, 20.0])  # deg, ms
+    assert n >= 3 and np.all(np.abs(mean) + 1.6 * se < tol), (mean, se)
+    assert "mean gait over the last" in out.getvalue() and "mean gait over at least" in result.success_rule
     assert result.knowledge_version  # ks-init: the knowledge is in the initial weights, not in queries
     summary = bag.info(path)
     counts = {t["topic"]: t["message_count"] for t in summary["topics"]}
     assert counts["/gait_features"] >= result.cycles
+    statuses = [m.message for m in bag.read_messages(path, "/tuner_status")]
+    assert all(s.estimate_cycles >= 1 for s in statuses if not s.events & s.EVENT_FAILURE)
     assert "success after" in out.getvalue()
+    assert result.picture is not None and result.picture.stat().st_size > 0
+
+
+def test_the_progress_shows_the_estimated_mean_gait_with_its_uncertainty():
+    """A status with an estimate: the progress line and the rich table give each phase's estimated
+    mean error +- SE in deg and ms (exactly the status's values, rounded); without one, the stride's."""
+    from rich.console import Console
+
+    from rlks_ros.app.session.monitor import _progress_line, _progress_table, estimate_of
+
+    st = TunerStatus(cycle=12, trial=1, estimate_cycles=4)
+    st.mean_error = [np.radians(0.5), 0.004, np.radians(-1.25), -0.010, 0.0, 0.0, 0.0, 0.0]
+    st.mean_error_se = [np.radians(0.25), 0.002, np.radians(0.5), 0.005, 0.01, 0.001, 0.01, 0.001]
+    feats = GaitFeatures(cycle=12)
+    mean, se, n = estimate_of(st)
+    assert n == 4 and np.allclose(mean[:2], [[0.5, 4.0], [-1.25, -10.0]]) and np.allclose(se[1], [0.5, 5.0])
+    line = _progress_line(st, feats)
+    assert "mean of  4" in line and "+0.5+-0.2" in line and "-10+-5" in line
+    console = Console(width=200, record=True)
+    console.print(_progress_table(st, feats, SessionConfig()))
+    text = console.export_text()
+    assert "mean peak error +- SE" in text and "-1.25 +- 0.50" in text
+    assert estimate_of(TunerStatus()) is None and "mean of" not in _progress_line(TunerStatus(), feats)

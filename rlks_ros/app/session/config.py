@@ -102,11 +102,17 @@ class SessionResult:
     """The rule the success was judged by."""
     picture: Path | None = None
     """The session's PNG beside the bag (`session_plot.plot_session`), when drawn."""
+    final_estimate: tuple[np.ndarray, np.ndarray, int] | None = None
+    """The person loop: the mean gait estimated at the final impedance, its standard errors (both
+    (4, 2), deg and ms) and the cycles behind them (`monitor.estimate_of`); None: the paper's loop."""
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["bag"] = str(self.bag)
         d["final_errors"] = None if self.final_errors is None else self.final_errors.tolist()
+        if self.final_estimate is not None:
+            mean, se, n = self.final_estimate
+            d["final_estimate"] = {"mean": mean.tolist(), "se": se.tolist(), "cycles": n}
         return d
 
 

@@ -32,7 +32,7 @@ from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
 from .bagmeta import SESSION_TOPICS, write_session_metadata
 from .config import SessionConfig, SessionResult, bag_path
-from .monitor import Approver, _Monitor, _write, terminal_approver
+from .monitor import Approver, _Monitor, _write, estimate_of, terminal_approver
 
 
 def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain_id: int | None = None,
@@ -192,7 +192,8 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         knowledge_version=version, trials=monitor.trials if monitor else 0,
         knowledge_cycles=monitor.knowledge_cycles if monitor else 0, interrupted=interrupted,
         message_counts=counts, sim_cpu_ms_per_cycle=sim_ms, mode=cfg.mode,
-        success_rule=tuner_cfg.loop_config().task.success_rule)
+        success_rule=tuner_cfg.loop_config().success_rule,
+        final_estimate=estimate_of(st) if st is not None else None)
     if handled and cfg.picture:
         try:
             result.picture = plot_session(path)
@@ -213,6 +214,12 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
         parts = [f"{ph} {np.rad2deg(e[0]):+.2f} deg {1e3 * e[1]:+.0f} ms"
                  for ph, e in zip(PHASE_NAMES, r.final_errors, strict=True)]
         lines.append("  final errors: " + ", ".join(parts))
+    if r.final_estimate is not None:
+        mean, se, n = r.final_estimate
+        parts = [f"{ph} {m[0]:+.2f}+-{s[0]:.2f} deg {m[1]:+.0f}+-{s[1]:.0f} ms"
+                 for ph, m, s in zip(PHASE_NAMES, mean, se, strict=True)]
+        lines.append(f"  mean gait over the last {n} cycles at the final impedance (+- SE): "
+                     + ", ".join(parts))
     where = {Use.POLICY_INIT: "the initial actors and critics", Use.CONTROL: "every command"}.get(
         resolve(r.mode).spec.use)
     lines.append(f"  knowledge: {r.knowledge_version or 'none'} ("
