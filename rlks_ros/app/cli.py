@@ -129,12 +129,16 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--variability", type=float, default=0.0, metavar="LEVEL",
                     help="the subjects' stride-to-stride variation: 0 none (default), 1 typical, 2 twice")
     pr.add_argument("--truth", action="store_true",
-                    help="every record also carries the truth: the noise-free mean gait (and, with a "
-                         "variability, the person's long-run mean gait) at the initial and the final "
-                         "impedance, truly in tolerance, worse than the start")
+                    help="every record also carries the truth: the noise-free mean gait at the initial "
+                         "and the final impedance, truly in tolerance, worse than the start")
+    pr.add_argument("--person-truth", action="store_true",
+                    help="with --variability: every record also carries the person's long-run mean gait "
+                         "(60 strides) at the initial and the final impedance, in tolerance, worse")
     pr.add_argument("--person", action="store_true",
                     help="the loop for a person: estimate the mean gait, hold to see it, undo a worse "
                          "step, success by the mean gait (tuning.loop.PersonConfig)")
+    pr.add_argument("--confidence", type=float, default=None, metavar="P",
+                    help="with --person: the success rule's one-sided confidence per feature (0.95)")
     pr.add_argument("--learner", choices=["fixed", "paper"], default="fixed",
                     help="the learner's settings: fixed (default) or paper (the paper-literal dHDP)")
     pr.add_argument("--source-weight", type=float, default=None,

@@ -122,10 +122,19 @@ def experiment_prosthesis(args: argparse.Namespace) -> int:
     cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner), variability=args.variability,
                               person=PersonConfig() if args.person else None,
                               truth_cycles=3 if args.truth else 0,
-                              person_truth_cycles=(pr.PERSON_TRUTH_CYCLES
-                                                   if args.truth and args.variability else 0))
+                              person_truth_cycles=pr.PERSON_TRUTH_CYCLES if args.person_truth else 0)
+    if args.person_truth and not args.variability:
+        raise ValueError("--person-truth is the truth about strides that vary: give --variability > 0 too")
+    if args.confidence is not None:
+        if cfg.person is None:
+            raise ValueError("--confidence is the success rule of the loop for a person: give --person too")
+        if not 0.5 <= args.confidence < 1.0:
+            raise ValueError(f"--confidence = {args.confidence!r} is not allowed: 0.5 <= P < 1")
+        cfg = replace(cfg, person=replace(cfg.person, estimate=replace(cfg.person.estimate,
+                                                                      confidence=args.confidence)))
     if args.quick:
-        cfg = replace(cfg, max_cycles=30, source_samples=15)
+        cfg = replace(cfg, max_cycles=30, source_samples=15,
+                      person_truth_cycles=min(cfg.person_truth_cycles, 5))
     if args.max_cycles:
         cfg = replace(cfg, max_cycles=args.max_cycles)
     if args.source_cycles:

@@ -27,7 +27,7 @@ __all__ = ["STUDIES", "study_argv", "run_all", "TIMING_FILE"]
 
 _CARTPOLE_MODES = "naive,model,ks-init,ks-guided,ks-init+guided,model+guard,ks-init+guided+guard"
 _PROSTHESIS_GUARDED = "naive,ks-init,ks-init+guard,model,model+guard"
-_PERSON = ("--variability", "1", "--person", "--truth", "--source-cycles", "200")
+_PERSON = ("--variability", "1", "--person", "--truth", "--person-truth", "--source-cycles", "200")
 """A person whose strides vary typically, the loop for a person, the truth in every record, the
 source subject walking 200 cycles (chosen on the validation subjects, docs/prosthesis.md)."""
 _PERSON_MODES = "naive,naive8,ks-init,ks-init+guided,model"
@@ -74,6 +74,12 @@ STUDIES: dict[str, tuple[str, ...]] = {
                                                "--variability", "1", "--person", "--truth",
                                                "--source-cycles", "200", "--methods",
                                                "naive,ks-init,ks-init+guided,model", "--no-trajectories"),
+    "prosthesis_person_validation_confidence_0.975": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
+                                                      *_PERSON, "--confidence", "0.975", "--methods",
+                                                      "ks-init+guided,model", "--no-trajectories"),
+    "prosthesis_person_validation_confidence_0.99": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
+                                                     *_PERSON, "--confidence", "0.99", "--methods",
+                                                     "ks-init+guided,model", "--no-trajectories"),
     "prosthesis_person": ("prosthesis", *_PERSON, "--methods", _PERSON_MODES, "--no-trajectories"),
     "prosthesis_person_paper_modes": ("prosthesis", *_PERSON, "--methods",
                                       "naive,pretrained,rlks,pbrs,qinit,ks-guided", "--no-trajectories"),

@@ -127,6 +127,9 @@ def test_bench_cartpole_writes_its_numbers(tmp_path: Path) -> None:
     (("experiment", "cartpole", "--methods", "magic"), "--methods"),
     (("experiment", "prosthesis", "--knowledge-weight", "-1"), "--knowledge-weight"),
     (("experiment", "prosthesis", "--learner", "clever"), "--learner"),
+    (("experiment", "prosthesis", "--person-truth"), "--person-truth"),
+    (("experiment", "prosthesis", "--confidence", "0.9"), "--confidence"),
+    (("experiment", "prosthesis", "--person", "--confidence", "1.5"), "--confidence"),
 ])
 def test_bad_options_are_rejected_with_the_field_named(args: tuple[str, ...], field: str) -> None:
     p = rlks(*args, "--out", "/nonexistent/never-written")
@@ -203,3 +206,24 @@ def test_a_missing_bag_is_a_clear_error(argv: tuple[str, ...], tmp_path: Path, c
     assert main([*argv[:head], str(missing), *argv[head:]]) == 2
     err = capsys.readouterr().err
     assert f"bag {str(missing)!r} does not exist" in err
+
+
+def test_a_persons_study_records_both_truths(tmp_path: Path) -> None:
+    """``--variability 1 --person --truth --person-truth``: each record carries the noise-free truth
+    and the person's long-run mean (its SE, the share of failed strides) at the final impedance, the
+    two worse-than-start flags, and the loop's settings in the study's config."""
+    out = tmp_path / "person"
+    p = rlks("experiment", "prosthesis", "--quick", "--runs", "1", "--max-cycles", "8", "--jobs", "1",
+             "--targets", "0.1", "--methods", "naive,model+guard", "--variability", "1", "--person", "--truth",
+             "--person-truth", "--confidence", "0.975", "--no-trajectories", "--out", str(out), timeout=600)
+    assert p.returncode == 0, p.stderr
+    records = load_results(out)
+    assert sorted(r["method"] for r in records) == ["model+guard", "naive"]
+    for r in records:
+        assert np.asarray(r["person_final_errors"]).shape == np.asarray(r["person_final_se"]).shape == (4, 2)
+        assert np.all(np.asarray(r["person_final_se"]) > 0) and 0.0 <= r["person_failed_share"] <= 1.0
+        assert isinstance(r["person_in_tolerance"], bool) and isinstance(r["person_worse_than_start"], bool)
+        assert isinstance(r["truly_in_tolerance"], bool)
+    meta = json.loads((out / "results.meta.json").read_text())
+    assert meta["config"]["person"]["estimate"]["confidence"] == 0.975
+    assert meta["config"]["person_truth_cycles"] > 0 and meta["config"]["variability"] == 1.0

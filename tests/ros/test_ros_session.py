@@ -145,11 +145,15 @@ def test_step_mode_with_an_operator(tmp_path, knowledge_file):
         return len(answers) % 3 != 0  # reject every third command
 
     path = tmp_path / "step.mcap"
+    out = io.StringIO()
     result = run_session(SessionConfig(mode="rlks", cycles=7, knowledge=str(knowledge_file), bag=str(path),
                                        step=True,
                                        stop_on_success=False), domain_id=domain_id(), approver=operator,
-                         out=io.StringIO().write)
+                         out=out.write)
     assert result.cycles == 7 and len(answers) >= 7
+    # 7 cycles of a person are too few for success: the summary says where to leave the device
+    assert not result.success and result.leave_impedance is not None
+    assert "leave the device at the best impedance confirmed" in out.getvalue()
     assert "awaiting approval" in answers[0] and "K=[" in answers[0]
     statuses = [m.message for m in bag.read_messages(path, "/tuner_status")]
     assert any(s.awaiting_approval for s in statuses)

@@ -102,6 +102,9 @@ class SessionResult:
     """The rule the success was judged by."""
     picture: Path | None = None
     """The session's PNG beside the bag (`session_plot.plot_session`), when drawn."""
+    leave_impedance: np.ndarray | None = None
+    """The person loop without success: the impedance to leave the device at (`TuningLoop.leave`:
+    the best one confirmed, the start unless another was better with confidence)."""
     final_estimate: tuple[np.ndarray, np.ndarray, int] | None = None
     """The person loop: the mean gait estimated at the final impedance, its standard errors (both
     (4, 2), deg and ms) and the cycles behind them (`monitor.estimate_of`); None: the paper's loop."""
@@ -110,6 +113,8 @@ class SessionResult:
         d = dataclasses.asdict(self)
         d["bag"] = str(self.bag)
         d["final_errors"] = None if self.final_errors is None else self.final_errors.tolist()
+        if self.leave_impedance is not None:
+            d["leave_impedance"] = self.leave_impedance.tolist()
         if self.final_estimate is not None:
             mean, se, n = self.final_estimate
             d["final_estimate"] = {"mean": mean.tolist(), "se": se.tolist(), "cycles": n}

@@ -23,6 +23,7 @@ from rlks_ros.modes import Use, resolve
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.recorder import Recorder, RecorderConfig
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
+from rlks_ros.nodes.tuner_params import format_impedance
 from rlks_ros.rosutil import (
     LATCHED_TOPICS,
     set_discovery,
@@ -87,7 +88,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     nodes: list[Any] = []
     kw = {"context": context, "namespace": cfg.namespace or None}
     kw = {k: v for k, v in kw.items() if v is not None}
-    recorder = gait = None
+    recorder = gait = tuner = None
     monitor = None
     interrupted = False
     live = None
@@ -165,6 +166,9 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         except KeyboardInterrupt:
             interrupted = True
         counts = dict(recorder.message_counts) if recorder is not None else {}
+        loop = tuner.loop if tuner is not None else None
+        leave = (loop.leave() if loop is not None and cfg.person and loop.current is not None
+                 and (monitor is None or monitor.success_cycle is None) else None)
         sim_ms = 1e3 * gait.cycle_cpu_s / gait.cycles if gait is not None and gait.cycles else float("nan")
         with deferred():  # a second interrupt does not cut the bag's closing short
             if executor is not None:
@@ -193,7 +197,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         knowledge_cycles=monitor.knowledge_cycles if monitor else 0, interrupted=interrupted,
         message_counts=counts, sim_cpu_ms_per_cycle=sim_ms, mode=cfg.mode,
         success_rule=tuner_cfg.loop_config().success_rule,
-        final_estimate=estimate_of(st) if st is not None else None)
+        final_estimate=estimate_of(st) if st is not None else None, leave_impedance=leave)
     if handled and cfg.picture:
         try:
             result.picture = plot_session(path)
@@ -210,6 +214,9 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
         lines.append(f"  success after {r.cycles_to_success} cycles ({r.success_rule})")
     else:
         lines.append("  no success within the run")
+        if r.leave_impedance is not None:
+            lines.append("  leave the device at the best impedance confirmed (the start unless another was "
+                         "confidently better): " + format_impedance(r.leave_impedance))
     if r.final_errors is not None:
         parts = [f"{ph} {np.rad2deg(e[0]):+.2f} deg {1e3 * e[1]:+.0f} ms"
                  for ph, e in zip(PHASE_NAMES, r.final_errors, strict=True)]
