@@ -215,7 +215,8 @@ def test_a_persons_study_records_both_truths(tmp_path: Path) -> None:
     out = tmp_path / "person"
     p = rlks("experiment", "prosthesis", "--quick", "--runs", "1", "--max-cycles", "8", "--jobs", "1",
              "--targets", "0.1", "--methods", "naive,model+guard", "--variability", "1", "--person",
-             "--truth", "--person-truth", "--confidence", "0.975", "--no-trajectories", "--out", str(out), timeout=600)
+             "--truth", "--person-truth", "--confidence", "0.975", "--no-trajectories", "--out", str(out),
+             timeout=600)
     assert p.returncode == 0, p.stderr
     records = load_results(out)
     assert sorted(r["method"] for r in records) == ["model+guard", "naive"]
