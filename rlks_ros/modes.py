@@ -128,13 +128,15 @@ MODES: dict[str, ModeSpec] = {m.name: m for m in (
 
 GUARD_SUFFIX = "+guard"
 CHECK_SUFFIX = "+check"
-PRODUCT_MODE = "ks-init+guided"
+PRODUCT_MODE = "model"
 """The default of `rlks session` (`make run`): the mode that did best on the validation subjects
 (0.10 and 0.105, their own seeds) at a typical stride variability with the loop for a person, never
 chosen on reported targets. The rule: the most runs whose final impedance puts the person's long-run
 mean gait inside tolerance, among the modes with at least 95 % of their declared successes true;
-then the lowest median cycles to declared success (docs/prosthesis.md). On the deterministic plant
-with the paper's loop the same rule picked ks-init (docs/knowledge_modes.md)."""
+then the lowest median cycles to declared success (docs/prosthesis.md). There the model-based tuner
+on the source's F_s (20 of 20, median 38) beat every learner (the best, ks-init+guided: 18 of 20,
+median 42). On the deterministic plant with the paper's loop the same rule picked ks-init
+(docs/knowledge_modes.md)."""
 
 
 @dataclass(frozen=True)

@@ -6,14 +6,18 @@ stride's variation. `GaitEstimate` keeps the cycles walked at the current impeda
 
 - the mean error, robust to the odd stride (a Huber mean: residuals from the median beyond
   ``clip`` x the stride SD count as that far, no farther);
-- the stride SD, pooled over every segment so far (squared residuals from each segment's mean,
-  ``n - 1`` degrees of freedom each) with a prior of ``prior_dof`` degrees of freedom at
-  ``prior_sd``, so that a few cycles at a new impedance already have a sensible spread;
-- the standard error of the mean, SD / sqrt(n).
+- the stride SD at the current impedance: the segment's own spread (``n - 1`` degrees of freedom)
+  with a prior of ``prior_dof`` degrees of freedom at the spread pooled over every segment so far,
+  never more than a typical person's ``prior_sd`` (the spread depends on the impedance: far from
+  the target a subject's strides can switch between gait patterns, and that spread says nothing of
+  a good impedance); at a segment's first cycle the pooled spread itself;
+- the standard error of the mean, SD / sqrt(n), and the Student-t quantile of its degrees of
+  freedom (`quantile`), so that a few cycles' spread is not trusted like many cycles'.
 
 `MeanGaitRule` is the success rule about that mean: tuning is done when at least ``min_cycles``
 cycles at the current impedance put every feature's mean inside its tolerance with the stated
-one-sided confidence (|mean| + z SE < tolerance). `task.SuccessWindow` ("7 of the last 10 cycles in
+one-sided confidence (|mean| + t SE < tolerance, t the Student-t quantile at the estimate's degrees
+of freedom). `task.SuccessWindow` ("7 of the last 10 cycles in
 tolerance") stays the paper's rule; at a realistic stride variation it can hardly ever be met.
 """
 
@@ -24,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import norm
+from scipy.stats import t as student_t
 
 from rlks_ros.contract import N_PHASES, FeatureSpec
 
@@ -37,9 +42,11 @@ class EstimateConfig:
     prior_sd: tuple[float, float] = (float(np.deg2rad(1.0)), 0.015)
     """Prior stride SD of (peak angle rad, duration s): about a typical person's."""
     prior_dof: float = 0.5
-    """Weight of the prior in degrees of freedom (each cycle beyond a segment's first adds one)."""
+    """Weight of the prior in degrees of freedom: of ``prior_sd`` in the pooled spread, and of the
+    pooled spread in a segment's (each cycle beyond a segment's first adds one)."""
     clip: float = 2.5
-    """Residuals from a segment's median beyond this many stride SDs count that far (Huber)."""
+    """Residuals from a segment's median beyond this many stride SDs (the segment's robust spread,
+    at least the prior spread) count that far (Huber)."""
     confidence: float = 0.95
     """One-sided confidence, per feature, that the mean is inside its tolerance (the success rule)."""
     step_confidence: float = 0.95
@@ -108,8 +115,8 @@ class GaitEstimate:
             self._dof += len(self._segment) - 1
         self._segment = []
 
-    def sd(self) -> np.ndarray:
-        """(4, 2) pooled stride SD, the current segment included."""
+    def pooled_sd(self) -> np.ndarray:
+        """(4, 2) stride SD pooled over every segment, the current one included (with the prior)."""
         ss, dof = self._ss, self._dof
         if len(self._segment) > 1:
             seg = np.stack(self._segment)
@@ -117,11 +124,36 @@ class GaitEstimate:
             dof += len(self._segment) - 1
         return np.sqrt(ss / dof)
 
+    def _prior_var(self) -> np.ndarray:
+        typical = np.tile(np.asarray(self.config.prior_sd, dtype=np.float64), (N_PHASES, 1)) ** 2
+        return np.minimum(self._ss / self._dof, typical)
+
+    @property
+    def dof(self) -> float:
+        """Degrees of freedom of `sd` (of the pooled spread at a segment's first cycle)."""
+        n = len(self._segment)
+        return self.config.prior_dof + n - 1 if n > 1 else self._dof
+
+    def sd(self) -> np.ndarray:
+        """(4, 2) stride SD at the current impedance (module docstring)."""
+        n = len(self._segment)
+        if n < 2:
+            return np.sqrt(self._ss / self._dof)
+        seg = np.stack(self._segment)
+        own = np.sum((seg - self._robust_mean(seg)) ** 2, axis=0)
+        k = self.config.prior_dof
+        return np.sqrt((k * self._prior_var() + own) / (k + n - 1))
+
+    def quantile(self, confidence: float) -> float:
+        """The one-sided Student-t quantile of ``confidence`` at `dof`."""
+        return float(student_t.ppf(confidence, self.dof))
+
     def _robust_mean(self, seg: np.ndarray) -> np.ndarray:
         if len(seg) < 3:
             return seg.mean(axis=0)
-        scale = self.config.clip * np.sqrt(self._ss / self._dof)
         med = np.median(seg, axis=0)
+        mad_sd = 1.4826 * np.median(np.abs(seg - med), axis=0)  # robust to the odd stride itself
+        scale = self.config.clip * np.sqrt(np.maximum(self._prior_var(), mad_sd**2))
         return med + np.mean(np.clip(seg - med, -scale, scale), axis=0)
 
     def mean(self) -> np.ndarray:
@@ -153,8 +185,9 @@ class MeanGaitRule:
         self._tol = spec.tolerances
 
     def margin(self, estimate: GaitEstimate) -> np.ndarray:
-        """(4, 2) tolerance - (|mean| + z SE): positive where the feature is confidently in."""
-        return self._tol - (np.abs(estimate.mean()) + self.config.z * estimate.se())
+        """(4, 2) tolerance - (|mean| + t SE): positive where the feature is confidently in."""
+        t = estimate.quantile(self.config.confidence)
+        return self._tol - (np.abs(estimate.mean()) + t * estimate.se())
 
     def success(self, estimate: GaitEstimate) -> bool:
         return estimate.n >= self.config.min_cycles and bool(np.all(self.margin(estimate) > 0))

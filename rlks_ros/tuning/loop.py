@@ -430,7 +430,7 @@ class TuningLoop:
         """`PersonConfig`: the normalised mean gait at the current impedance and its variance (the
         estimate's, or one stride's when the cycle did not go into it), for the guard."""
         bounds = self.spec.failure_bounds.reshape(-1)
-        sd = self.estimate.sd().reshape(-1) / bounds
+        sd = self.estimate.pooled_sd().reshape(-1) / bounds
         snap = self.estimate.snapshot()
         if snap is not None and step.kind is not StepKind.RETURN and not a.failed:
             x = np.clip(snap.mean.reshape(-1) / bounds, -1.0, 1.0)
@@ -462,7 +462,7 @@ class TuningLoop:
             width = self.task.action_scale * np.abs(self.prescribed)
             u = np.divide(after - before, width, out=np.zeros_like(width), where=width > 0).reshape(-1)
             r = x_next - self.model.predict(x.reshape(1, -1), u.reshape(1, -1))[0]
-            stride = (self.estimate.sd().reshape(-1) / self.spec.failure_bounds.reshape(-1)) ** 2
+            stride = (self.estimate.pooled_sd().reshape(-1) / self.spec.failure_bounds.reshape(-1)) ** 2
             misfit = np.maximum(0.0, self.model.heldout.moment - 2.0 * stride)
             e = standardized_miss(r, v + v_next + misfit, self._guard_weights)
         if self.guard.update(e):

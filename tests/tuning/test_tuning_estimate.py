@@ -17,16 +17,37 @@ def _strides(rng, mean, n, sd=SD):
 
 def test_the_pooled_stride_sd_and_the_mean_come_out_of_the_data():
     """200 segments of 4 strides (sd 1 deg / 10 ms): the pooled SD within 10 % (exactly: a sample
-    estimate), each segment's mean within 4 SE of the truth."""
+    estimate); each segment's mean within its 99.99 % Student-t bound of the truth (a segment's own
+    spread of 4 strides, 3.5 degrees of freedom); the 95 % one-sided bound covers the truth in at least
+    90 % of the 1,600 features (a sample: 95 % expected)."""
     rng = np.random.default_rng(0)
     est = GaitEstimate(EstimateConfig(prior_sd=(np.deg2rad(3.0), 0.05)))  # a wrong prior, outweighed
+    covered = []
     for _ in range(200):
         truth = rng.normal(0, 0.02, (4, 2))
         for e in _strides(rng, truth, 4):
             est.add(e)
-        assert np.all(np.abs(est.mean() - truth) < 4 * est.se())
+        assert est.dof == 3.5
+        assert np.all(np.abs(est.mean() - truth) < est.quantile(0.99995) * est.se())
+        covered.append(est.mean() - truth < est.quantile(0.95) * est.se())
         est.new_segment()
-    assert np.allclose(est.sd(), SD, rtol=0.1)
+    assert np.allclose(est.sd(), SD, rtol=0.1) and np.allclose(est.pooled_sd(), SD, rtol=0.1)
+    assert np.mean(covered) >= 0.90
+
+
+def test_a_segments_spread_is_its_own_not_the_pooled_one():
+    """Strides that switch between gait patterns far from the target (SD 5 deg) do not widen the
+    spread at a good impedance (SD 1 deg): after 10 strides there, the segment's SD is within 40 % of
+    1 deg, the pooled one over 3 deg."""
+    rng = np.random.default_rng(4)
+    est = GaitEstimate()
+    for _ in range(10):
+        for e in _strides(rng, np.zeros((4, 2)), 4, sd=5 * SD):
+            est.add(e)
+        est.new_segment()
+    for e in _strides(rng, np.zeros((4, 2)), 10):
+        est.add(e)
+    assert np.all(np.abs(est.sd() / SD - 1) < 0.4) and np.all(est.pooled_sd() > 3 * SD)
 
 
 def test_the_odd_stride_moves_the_robust_mean_less_than_a_plain_mean():
