@@ -134,11 +134,11 @@ def plot_session(path: str | Path, out: str | Path | None = None, spec: FeatureS
             for c in t.reset_cycles:
                 ax.axvline(c, color="#777777", lw=1, ls="--")
     what = f"success at cycle {t.success_cycle}" if t.success_cycle is not None else "no success"
-    fig.suptitle(f"{path.name}: {len(k)} gait cycles, {int(fell.sum())} failed, {what} "
-                 "(band: tolerance; red x: failed cycle; green line: success; dashed: reset"
-                 + ("; purple: the estimated mean gait +- 1.96 SE, light blue: the strides"
+    fig.suptitle(f"{path.name}: {len(k)} gait cycles, {int(fell.sum())} failed, {what}\n"
+                 "(green band: tolerance; red x: failed cycle; green line: success; dashed: reset"
+                 + ("; purple: the estimated mean gait +- 1.96 SE; light blue: the strides"
                     if est else "") + ")")
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     fig.savefig(out, dpi=90)
     plt.close(fig)
     return out

@@ -32,7 +32,8 @@ _PERSON = ("--variability", "1", "--person", "--truth", "--person-truth", "--sou
 source subject walking 200 cycles (chosen on the validation subjects, docs/prosthesis.md)."""
 _PERSON_MODES = "naive,naive8,ks-init,ks-init+guided,model"
 """The baselines, the control for the knowledge modes' input, and the modes that use the coupled F_s
-best on the deterministic plant; the paper's modes and ks-guided are `prosthesis_person_paper_modes`."""
+best on the deterministic plant (the paper's modes and ks-guided at a typical variability are not
+recorded yet)."""
 
 STUDIES: dict[str, tuple[str, ...]] = {
     "gridworld": ("gridworld", "--oracle", "--wrong"),
@@ -68,27 +69,13 @@ STUDIES: dict[str, tuple[str, ...]] = {
     "prosthesis_opposite_source/from_0.12": ("prosthesis", "--source-weight", "0.12", "--targets", "0.08",
                                              "--methods", _PROSTHESIS_GUARDED, "--no-trajectories"),
     "prosthesis_person_validation": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
-                                     "--variability", "1", "--person", "--truth", "--methods",
-                                     "naive,naive8,ks-init,ks-init+guided,model", "--no-trajectories"),
+                                     "--variability", "1", "--person", "--truth", "--person-truth",
+                                     "--methods", "naive,naive8,ks-init,ks-init+guided,model",
+                                     "--no-trajectories"),
     "prosthesis_person_validation_source200": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
-                                               "--variability", "1", "--person", "--truth",
-                                               "--source-cycles", "200", "--methods",
-                                               "naive,ks-init,ks-init+guided,model", "--no-trajectories"),
-    "prosthesis_person_validation_confidence_0.975": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
-                                                      *_PERSON, "--confidence", "0.975", "--methods",
-                                                      "ks-init+guided,model", "--no-trajectories"),
-    "prosthesis_person_validation_confidence_0.99": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
-                                                     *_PERSON, "--confidence", "0.99", "--methods",
-                                                     "ks-init+guided,model", "--no-trajectories"),
+                                               *_PERSON, "--methods", "naive,ks-init,ks-init+guided,model",
+                                               "--no-trajectories"),
     "prosthesis_person": ("prosthesis", *_PERSON, "--methods", _PERSON_MODES, "--no-trajectories"),
-    "prosthesis_person_paper_modes": ("prosthesis", *_PERSON, "--methods",
-                                      "naive,pretrained,rlks,pbrs,qinit,ks-guided", "--no-trajectories"),
-    "prosthesis_person_outside": ("prosthesis", *_PERSON, "--targets", "0.06,0.14", "--methods",
-                                  "naive,ks-init,ks-init+guided,model,ks-init+guided+guard,model+guard",
-                                  "--no-trajectories"),
-    "prosthesis_person_wrong_knowledge": ("prosthesis", *_PERSON, "--shift-source-phases", "1", "--methods",
-                                          "naive,ks-init+guided,ks-init+guided+guard,model,model+guard",
-                                          "--no-trajectories"),
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 

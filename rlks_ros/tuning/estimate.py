@@ -4,8 +4,8 @@ A person's strides vary: the features of one gait cycle are the person's mean ga
 stride's variation. `GaitEstimate` keeps the cycles walked at the current impedance (a *segment*;
 `new_segment` when the impedance changes) and gives, per phase and feature,
 
-- the mean error, robust to the odd stride (a Huber mean: residuals from the median beyond
-  ``clip`` x the stride SD count as that far, no farther);
+- the mean error (with ``clip``, a Huber mean instead: residuals from the median beyond ``clip`` x
+  the stride SD count as that far, no farther);
 - the stride SD at the current impedance: the segment's own spread (``n - 1`` degrees of freedom)
   with a prior of ``prior_dof`` degrees of freedom at the spread pooled over every segment so far,
   never more than a typical person's ``prior_sd`` (the spread depends on the impedance: far from
@@ -44,9 +44,12 @@ class EstimateConfig:
     prior_dof: float = 0.5
     """Weight of the prior in degrees of freedom: of ``prior_sd`` in the pooled spread, and of the
     pooled spread in a segment's (each cycle beyond a segment's first adds one)."""
-    clip: float = 2.5
-    """Residuals from a segment's median beyond this many stride SDs (the segment's robust spread,
-    at least the prior spread) count that far (Huber)."""
+    clip: float | None = None
+    """None: the plain mean (the person's mean gait, odd strides and all). A number: a Huber mean,
+    residuals from a segment's median beyond this many stride SDs (the segment's robust spread, at
+    least the prior spread) counting that far; where a subject's strides switch between gait
+    patterns now and then it estimates another location than the mean (on the validation subjects
+    2.5 made the model-based tuner slower, median 38 against 31 gait cycles, docs/prosthesis.md)."""
     confidence: float = 0.95
     """One-sided confidence, per feature, that the mean is inside its tolerance (the success rule)."""
     step_confidence: float = 0.95
@@ -60,8 +63,9 @@ class EstimateConfig:
             raise ValueError(f"EstimateConfig.prior_sd = {self.prior_sd!r} is not allowed: two values > 0")
         if not (math.isfinite(self.prior_dof) and self.prior_dof > 0):
             raise ValueError(f"EstimateConfig.prior_dof = {self.prior_dof!r} is not allowed: > 0")
-        if not (math.isfinite(self.clip) and self.clip > 0):
-            raise ValueError(f"EstimateConfig.clip = {self.clip!r} is not allowed: > 0")
+        if self.clip is not None and not (math.isfinite(self.clip) and self.clip > 0):
+            raise ValueError(f"EstimateConfig.clip = {self.clip!r} is not allowed: > 0, or None "
+                             "(the plain mean)")
         for name in ("confidence", "step_confidence"):
             if not 0.5 <= getattr(self, name) < 1.0:
                 raise ValueError(f"EstimateConfig.{name} = {getattr(self, name)!r} is not allowed: [0.5, 1)")
@@ -149,7 +153,7 @@ class GaitEstimate:
         return float(student_t.ppf(confidence, self.dof))
 
     def _robust_mean(self, seg: np.ndarray) -> np.ndarray:
-        if len(seg) < 3:
+        if self.config.clip is None or len(seg) < 3:
             return seg.mean(axis=0)
         med = np.median(seg, axis=0)
         mad_sd = 1.4826 * np.median(np.abs(seg - med), axis=0)  # robust to the odd stride itself

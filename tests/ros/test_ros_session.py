@@ -218,7 +218,7 @@ def test_the_embedded_default_session_reaches_success(tmp_path):
     tol = np.array([1.0, 20.0])  # deg, ms
     assert n >= 3 and np.all(np.abs(mean) + 1.6 * se < tol), (mean, se)
     assert "mean gait over the last" in out.getvalue() and "mean gait over at least" in result.success_rule
-    assert result.knowledge_version  # ks-init: the knowledge is in the initial weights, not in queries
+    assert result.knowledge_version  # the coupled F_s is in the tuner (every model command), not queried
     summary = bag.info(path)
     counts = {t["topic"]: t["message_count"] for t in summary["topics"]}
     assert counts["/gait_features"] >= result.cycles

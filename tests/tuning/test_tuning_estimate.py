@@ -51,8 +51,9 @@ def test_a_segments_spread_is_its_own_not_the_pooled_one():
 
 
 def test_the_odd_stride_moves_the_robust_mean_less_than_a_plain_mean():
+    """With ``clip`` (a Huber mean); by default the mean is the plain one, odd strides and all."""
     rng = np.random.default_rng(1)
-    est = GaitEstimate()
+    est = GaitEstimate(EstimateConfig(clip=2.5))
     strides = _strides(rng, np.zeros((4, 2)), 5)
     strides[2] = strides[2] + np.array([0.0, 0.15])  # a late STF -> STE switch: +150 ms everywhere
     for e in strides:
@@ -60,6 +61,10 @@ def test_the_odd_stride_moves_the_robust_mean_less_than_a_plain_mean():
     plain = np.mean(strides, axis=0)
     assert np.all(np.abs(est.mean()[:, 1]) < np.abs(plain[:, 1]) / 2)  # the outlier's pull halved at least
     assert np.allclose(est.mean()[:, 0], plain[:, 0], atol=0.6 * np.deg2rad(1.0))  # the peaks had none
+    default = GaitEstimate()
+    for e in strides:
+        default.add(e)
+    np.testing.assert_array_equal(default.mean(), np.mean(np.stack(strides), axis=0))
 
 
 def test_deterministic_cycles_shrink_the_spread_toward_zero():
