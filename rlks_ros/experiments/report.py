@@ -53,18 +53,19 @@ def markdown_summary(records: Sequence[dict[str, Any]], experiment: str, value: 
     return "\n".join(out)
 
 
-def markdown_person(records: Sequence[dict[str, Any]]) -> str:
+def markdown_person(records: Sequence[dict[str, Any]], pooled_only: bool = False) -> str:
     """A person's outcome, per target and method and pooled over the targets (records with the
     truth, `--truth`): declared successes; final impedances truly in tolerance, judged twice: by
     the person's long-run mean gait there (``person_*`` fields, where the records have them) and by
     the noise-free gait; the share of declared successes that are true (the person's mean where
     known); runs that ended further from the target than they started (either truth); the median
-    gait cycles of declared successes."""
+    gait cycles of declared successes. ``pooled_only``: only the rows of all targets together."""
     groups: dict[tuple[Any, str], list[dict[str, Any]]] = {}
     for r in records:
         if "truly_in_tolerance" in r and r["experiment"] == "prosthesis":  # not the figures' runs
             key = (r["target"], method_label(r["method"], r.get("alpha0")))
-            groups.setdefault(key, []).append(r)
+            if not pooled_only:
+                groups.setdefault(key, []).append(r)
             groups.setdefault(("all", key[1]), []).append(r)
     person = any("person_in_tolerance" in r for r in records)
     head = ("| target | method | declared success | the person's mean in tolerance at the end "
@@ -400,6 +401,8 @@ def report_sections(path: str | Path) -> list[tuple[str, str]]:
             if exp == "prosthesis" and any("truly_in_tolerance" in r for r in recs):
                 parts.append(f"#### prosthesis: a person's outcome, declared and true ({name})\n\n"
                              + markdown_person(recs))
+                parts.append(f"#### prosthesis: a person's outcome, all weights pooled ({name})\n\n"
+                             + markdown_person(recs, pooled_only=True))
             for kind, title in (("oracle", "knowledge = the target's own Q*"),
                                 ("wrong", "wrong knowledge (the source's goal moved)")):
                 sub = [r for r in records if r.get("knowledge") == kind or

@@ -181,6 +181,8 @@ def test_person_table_counts_declared_true_and_worse() -> None:
                rec("model", 0.1, False, 200, False, True), rec("model", 0.105, True, 30, True, False),
                rec("naive", 0.1, False, 200, True, False),
                rec("model", 0.08, True, 5, True, False, experiment="prosthesis_trajectories")]
+    assert markdown_person(records, pooled_only=True).splitlines()[2:] == [
+        "| all | naive | 0/1 | 1/1 | 0/0 | 0/1 | - |", "| all | model | 3/4 | 2/4 | 2/3 | 1/4 | 20 |"]
     rows = markdown_person(records).splitlines()[2:]
     assert rows == ["| 0.1 | naive | 0/1 | 1/1 | 0/0 | 0/1 | - |",
                     "| 0.1 | model | 2/3 | 1/3 | 1/2 | 1/3 | 15 |",
