@@ -71,7 +71,7 @@ __all__ = [
     "LATCHED_QOS", "LATCHED_SUB_QOS", "DEVICE_SUB_QOS", "STREAM_QOS", "subscribe_device_topic", "qos",
     "DISCOVERY", "set_discovery",
     "param", "frange", "irange", "declare_config",
-    "impedance_from_msg", "fill_impedance", "decode", "spin_node",
+    "impedance_from_msg", "estimate_of", "fill_impedance", "decode", "spin_node",
 ]
 
 def qos(spec: QosSpec) -> QoSProfile:
@@ -206,6 +206,17 @@ def impedance_from_msg(msg: Any) -> np.ndarray:
     if not np.all(np.isfinite(imp)):
         raise ValueError(f"non-finite impedance {imp.tolist()}")
     return imp
+
+
+def estimate_of(st: Any) -> tuple[np.ndarray, np.ndarray, int] | None:
+    """A status's mean-gait estimate (the person loop): mean errors and standard errors (4, 2) in
+    deg and ms, and the cycles behind them; None when it carries none."""
+    n = int(getattr(st, "estimate_cycles", 0))
+    if n <= 0:
+        return None
+    scale = np.array([np.rad2deg(1.0), 1e3])
+    mean = np.asarray(st.mean_error, dtype=float).reshape(4, 2) * scale
+    return mean, np.asarray(st.mean_error_se, dtype=float).reshape(4, 2) * scale, n
 
 
 def fill_impedance(msg: Any, impedance: np.ndarray) -> Any:

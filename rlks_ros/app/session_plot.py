@@ -23,6 +23,7 @@ from rlks_msgs.msg import TunerStatus  # noqa: E402
 
 from rlks_ros.bag import read_messages  # noqa: E402
 from rlks_ros.contract import APPLIED, COMMAND, FEATURES, PHASE_NAMES, STATUS, FeatureSpec  # noqa: E402
+from rlks_ros.rosutil import estimate_of  # noqa: E402
 
 __all__ = ["SessionTrace", "read_trace", "plot_session"]
 
@@ -40,7 +41,7 @@ class SessionTrace:
         self.success_cycle: int | None = None
         self.reset_cycles: list[int] = []
         self.estimate_cycles: list[int] = []
-        self.mean: list[np.ndarray] = []  # (4, 2) the estimated mean errors [peak rad, duration s]
+        self.mean: list[np.ndarray] = []  # (4, 2) the estimated mean errors [peak deg, duration ms]
         self.se: list[np.ndarray] = []  # (4, 2) their standard errors
 
 
@@ -71,10 +72,11 @@ def read_trace(path: str | Path) -> SessionTrace:
                 t.success_cycle = int(msg.cycle)
             if msg.events & TunerStatus.EVENT_RESET:
                 t.reset_cycles.append(int(msg.cycle))
-            if getattr(msg, "estimate_cycles", 0) > 0 and not msg.awaiting_approval:
+            est = estimate_of(msg)
+            if est is not None and not msg.awaiting_approval:
                 t.estimate_cycles.append(int(msg.cycle))
-                t.mean.append(np.asarray(msg.mean_error, dtype=float).reshape(4, 2))
-                t.se.append(np.asarray(msg.mean_error_se, dtype=float).reshape(4, 2))
+                t.mean.append(est[0])
+                t.se.append(est[1])
     return t
 
 
@@ -100,9 +102,7 @@ def plot_session(path: str | Path, out: str | Path | None = None, spec: FeatureS
               ("theta_e (deg)", np.rad2deg(cmd[:, :, 2]))]
     ke = np.asarray(t.estimate_cycles)
     est = len(ke) > 0
-    if est:
-        scale = np.array([np.rad2deg(1.0), 1e3])
-        mean, se = np.asarray(t.mean) * scale, np.asarray(t.se) * scale
+    mean, se = np.asarray(t.mean), np.asarray(t.se)
     fig, axes = plt.subplots(5, 4, figsize=(14, 11), sharex=True)
     for p, phase in enumerate(PHASE_NAMES):
         for r, (label, values, band) in enumerate(rows):

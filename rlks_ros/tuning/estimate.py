@@ -73,11 +73,6 @@ class EstimateConfig:
             raise ValueError(f"EstimateConfig.min_cycles = {self.min_cycles!r} is not allowed: >= 1")
 
     @property
-    def z(self) -> float:
-        """The one-sided normal quantile of `confidence`."""
-        return float(norm.ppf(self.confidence))
-
-    @property
     def z_step(self) -> float:
         """The one-sided normal quantile of `step_confidence`."""
         return float(norm.ppf(self.step_confidence))
@@ -111,21 +106,21 @@ class GaitEstimate:
     def add(self, errors: np.ndarray) -> None:
         self._segment.append(np.asarray(errors, dtype=np.float64).reshape(N_PHASES, 2).copy())
 
+    def _with_segment(self) -> tuple[np.ndarray, float]:
+        """The pooled sum of squares and degrees of freedom with the current segment's added."""
+        if len(self._segment) < 2:
+            return self._ss, self._dof
+        seg = np.stack(self._segment)
+        return self._ss + np.sum((seg - self._robust_mean(seg)) ** 2, axis=0), self._dof + len(seg) - 1
+
     def new_segment(self) -> None:
         """The impedance changes: the cycles so far go into the pooled stride SD only."""
-        if len(self._segment) > 1:
-            seg = np.stack(self._segment)
-            self._ss = self._ss + np.sum((seg - self._robust_mean(seg)) ** 2, axis=0)
-            self._dof += len(self._segment) - 1
+        self._ss, self._dof = self._with_segment()
         self._segment = []
 
     def pooled_sd(self) -> np.ndarray:
         """(4, 2) stride SD pooled over every segment, the current one included (with the prior)."""
-        ss, dof = self._ss, self._dof
-        if len(self._segment) > 1:
-            seg = np.stack(self._segment)
-            ss = ss + np.sum((seg - self._robust_mean(seg)) ** 2, axis=0)
-            dof += len(self._segment) - 1
+        ss, dof = self._with_segment()
         return np.sqrt(ss / dof)
 
     def _prior_var(self) -> np.ndarray:

@@ -426,20 +426,20 @@ class TuningLoop:
         return (f"guard: the source model's predictions are off ({self.guard.steps} cycles watched): "
                 "knowledge off, plain RL from here")
 
-    def _seen_now(self, a: Assessment, step: Step) -> tuple[np.ndarray, np.ndarray] | None:
+    def _seen_now(self, a: Assessment, step: Step,
+                  snap: MeanGait | None) -> tuple[np.ndarray, np.ndarray] | None:
         """`PersonConfig`: the normalised mean gait at the current impedance and its variance (the
-        estimate's, or one stride's when the cycle did not go into it), for the guard."""
-        bounds = self.spec.failure_bounds.reshape(-1)
-        sd = self.estimate.pooled_sd().reshape(-1) / bounds
-        snap = self.estimate.snapshot()
-        if snap is not None and step.kind is not StepKind.RETURN and not a.failed:
-            x = np.clip(snap.mean.reshape(-1) / bounds, -1.0, 1.0)
-            return x, (snap.se.reshape(-1) / bounds) ** 2
+        estimate ``snap``'s, or one stride's when the cycle did not go into it), for the guard."""
         if a.failed:
             return None
+        bounds = self.spec.failure_bounds.reshape(-1)
+        if snap is not None and step.kind is not StepKind.RETURN:
+            x = np.clip(snap.mean.reshape(-1) / bounds, -1.0, 1.0)
+            return x, (snap.se.reshape(-1) / bounds) ** 2
+        sd = self.estimate.pooled_sd().reshape(-1) / bounds
         return np.asarray(a.x, dtype=np.float64).reshape(-1), sd**2
 
-    def _watch_person(self, step: Step, a: Assessment) -> str | None:
+    def _watch_person(self, step: Step, a: Assessment, snap: MeanGait | None) -> str | None:
         """`PersonConfig`: feed the guard with the last step's outcome, once it is known: a failed
         cycle after any step counts as the largest miss; else the miss of F_s's prediction between
         the mean gaits before and after the step (`core.guard.standardized_miss`, the two estimates'
@@ -456,7 +456,7 @@ class TuningLoop:
         if a.failed:
             e = math.inf if self.guard.cap is None else self.guard.cap
         else:
-            now = self._seen_now(a, step)
+            now = self._seen_now(a, step, snap)
             assert now is not None
             x_next, v_next = now
             width = self.task.action_scale * np.abs(self.prescribed)
@@ -596,8 +596,10 @@ class TuningLoop:
         prev_current, prev_mode = self.current.copy(), self.mode
         notes = list(step.notes)
         a = step.assessment
+        # the mean gait at the impedance walked: nothing below changes the estimate before the end
+        seen = self.estimate.snapshot() if self.estimate is not None else None
         if self.estimate is not None:
-            note = self._watch_person(step, a)
+            note = self._watch_person(step, a, seen)
         else:
             note = self._watch(step) if not a.failed else None
         if note is not None:
@@ -666,9 +668,9 @@ class TuningLoop:
         if self.estimate is not None:
             # a person: every step is watched (steps back and undone steps too), from the mean gait
             # it left; a cycle that failed left none
-            seen = self._seen_now(a, step) if watching else None
-            if seen is not None and not np.array_equal(result.command, self.current):
-                self._guard_prev = (*seen, self.current.copy(), result.command.copy())
+            left = self._seen_now(a, step, seen) if watching else None
+            if left is not None and not np.array_equal(result.command, self.current):
+                self._guard_prev = (*left, self.current.copy(), result.command.copy())
         elif kind in (DecisionKind.START, DecisionKind.UPDATE) and watching:
             self._guard_prev = (np.asarray(a.x, dtype=np.float64).reshape(-1).copy(), self.current.copy(),
                                 result.command.copy())
@@ -678,7 +680,6 @@ class TuningLoop:
             notes.append("restart impedance reached: next cycle starts a trial")
         if not result.ok or result.reason:
             notes.append(f"safety: {result.reason}")
-        seen = self.estimate.snapshot() if self.estimate is not None else None
         if self.estimate is not None and not np.array_equal(result.command, self.current):
             self.estimate.new_segment()
         self.current = result.command.copy()

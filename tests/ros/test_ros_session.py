@@ -233,7 +233,8 @@ def test_the_progress_shows_the_estimated_mean_gait_with_its_uncertainty():
     mean error +- SE in deg and ms (exactly the status's values, rounded); without one, the stride's."""
     from rich.console import Console
 
-    from rlks_ros.app.session.monitor import _progress_line, _progress_table, estimate_of
+    from rlks_ros.app.session.monitor import _progress_line, _progress_table
+    from rlks_ros.rosutil import estimate_of
 
     st = TunerStatus(cycle=12, trial=1, estimate_cycles=4)
     st.mean_error = [np.radians(0.5), 0.004, np.radians(-1.25), -0.010, 0.0, 0.0, 0.0, 0.0]

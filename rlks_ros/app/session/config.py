@@ -107,7 +107,7 @@ class SessionResult:
     the best one confirmed, the start unless another was better with confidence)."""
     final_estimate: tuple[np.ndarray, np.ndarray, int] | None = None
     """The person loop: the mean gait estimated at the final impedance, its standard errors (both
-    (4, 2), deg and ms) and the cycles behind them (`monitor.estimate_of`); None: the paper's loop."""
+    (4, 2), deg and ms) and the cycles behind them (`rosutil.estimate_of`); None: the paper's loop."""
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)

@@ -22,6 +22,7 @@ from rlks_ros.rosutil import (
     FEATURES,
     STATUS,
     STREAM_QOS,
+    estimate_of,
 )
 
 from .config import SessionConfig
@@ -43,17 +44,6 @@ def terminal_approver(prompt: str) -> bool | None:
             return False
         if answer in ("q", "quit"):
             return None
-
-
-def estimate_of(st: Any) -> tuple[np.ndarray, np.ndarray, int] | None:
-    """A status's mean-gait estimate (the person loop): mean errors and standard errors (4, 2) in
-    deg and ms, and the cycles behind them; None when it carries none."""
-    n = int(getattr(st, "estimate_cycles", 0))
-    if n <= 0:
-        return None
-    scale = np.array([np.rad2deg(1.0), 1e3])
-    mean = np.asarray(st.mean_error, dtype=float).reshape(4, 2) * scale
-    return mean, np.asarray(st.mean_error_se, dtype=float).reshape(4, 2) * scale, n
 
 
 def _progress_line(st: Any, feats: Any | None) -> str:

@@ -26,6 +26,7 @@ from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
 from rlks_ros.nodes.tuner_params import format_impedance
 from rlks_ros.rosutil import (
     LATCHED_TOPICS,
+    estimate_of,
     set_discovery,
     start_lifecycle,
 )
@@ -33,7 +34,7 @@ from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
 from .bagmeta import SESSION_TOPICS, write_session_metadata
 from .config import SessionConfig, SessionResult, bag_path
-from .monitor import Approver, _Monitor, _write, estimate_of, terminal_approver
+from .monitor import Approver, _Monitor, _write, terminal_approver
 
 
 def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain_id: int | None = None,
