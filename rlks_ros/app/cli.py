@@ -139,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "step, success by the mean gait (tuning.loop.PersonConfig)")
     pr.add_argument("--confidence", type=float, default=None, metavar="P",
                     help="with --person: the success rule's one-sided confidence per feature (0.95)")
+    pr.add_argument("--person-set", action="append", default=[], metavar="KEY=VALUE",
+                    help="with --person: one setting of the loop for a person (tuning.loop.PersonConfig; "
+                         "estimate.* for its estimate), e.g. estimate.guard_band=0.2; repeatable")
     pr.add_argument("--learner", choices=["fixed", "paper"], default="fixed",
                     help="the learner's settings: fixed (default) or paper (the paper-literal dHDP)")
     pr.add_argument("--source-weight", type=float, default=None,

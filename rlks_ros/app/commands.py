@@ -7,11 +7,13 @@ so `rlks --help` stays fast. Bad input is a ValueError naming the option.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from rlks_ros.interrupts import interrupted
 
@@ -109,6 +111,36 @@ def experiment_cartpole(args: argparse.Namespace) -> int:
     return _finished(args)
 
 
+def person_settings(person: Any, items: list[str]) -> Any:
+    """``person`` (a `tuning.loop.PersonConfig`) with ``KEY=VALUE`` settings (``estimate.KEY`` for
+    its `tuning.estimate.EstimateConfig`); the value is read as YAML. ValueError naming the key."""
+    import yaml
+
+    for item in items:
+        key, sep, text = item.partition("=")
+        target = person.estimate if key.startswith("estimate.") else person
+        name = key.removeprefix("estimate.")
+        allowed = [f.name for f in dataclasses.fields(target) if f.name != "estimate"]
+        if not sep or name not in allowed:
+            prefix = "estimate." if target is person.estimate else ""
+            raise ValueError(f"--person-set {item!r} is not allowed: KEY=VALUE with KEY one of "
+                             f"{[prefix + a for a in allowed]} (estimate.* for the estimate)")
+        value, now = yaml.safe_load(text), getattr(target, name)
+        if isinstance(value, list):
+            value = tuple(value)
+        numeric = isinstance(now, float) and isinstance(value, int) and not isinstance(value, bool)
+        if not (numeric or now is None or value is None or type(value) is type(now)):
+            raise ValueError(f"--person-set {item!r} is not allowed: {key} is a {type(now).__name__} "
+                             f"(now {now!r}), not a {type(value).__name__}")
+        if numeric:
+            value = float(value)
+        if target is person.estimate:
+            person = replace(person, estimate=replace(person.estimate, **{name: value}))
+        else:
+            person = replace(person, **{name: value})
+    return person
+
+
 def experiment_prosthesis(args: argparse.Namespace) -> int:
     """`rlks experiment prosthesis`: impedance tuning across body weights (Figs. 6-7)."""
     from rlks_ros.experiments import prosthesis as pr
@@ -132,6 +164,10 @@ def experiment_prosthesis(args: argparse.Namespace) -> int:
             raise ValueError(f"--confidence = {args.confidence!r} is not allowed: 0.5 <= P < 1")
         cfg = replace(cfg, person=replace(cfg.person, estimate=replace(cfg.person.estimate,
                                                                       confidence=args.confidence)))
+    if args.person_set:
+        if cfg.person is None:
+            raise ValueError("--person-set sets the loop for a person: give --person too")
+        cfg = replace(cfg, person=person_settings(cfg.person, args.person_set))
     if args.quick:
         cfg = replace(cfg, max_cycles=30, source_samples=15,
                       person_truth_cycles=min(cfg.person_truth_cycles, 5))

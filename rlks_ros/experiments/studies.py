@@ -35,6 +35,13 @@ _PERSON_MODES = "naive,naive8,ks-init,ks-init+guided,model"
 best on the deterministic plant (the paper's modes and ks-guided at a typical variability are not
 recorded yet)."""
 
+_PERSON_SETTINGS = {
+    "default": (),
+    "guard_band_0.2": ("--person-set", "estimate.guard_band=0.2"),
+}
+"""Settings of the loop for a person compared on more validation runs (seeds 101 and 102, 20 runs per
+validation weight each; docs/prosthesis.md has the others measured the same way)."""
+
 STUDIES: dict[str, tuple[str, ...]] = {
     "gridworld": ("gridworld", "--oracle", "--wrong"),
     "gridworld_validation": ("gridworld", "--seed", "100", "--wrong"),
@@ -76,6 +83,10 @@ STUDIES: dict[str, tuple[str, ...]] = {
                                                *_PERSON, "--methods", "naive,ks-init,ks-init+guided,model",
                                                "--no-trajectories"),
     "prosthesis_person": ("prosthesis", *_PERSON, "--methods", _PERSON_MODES, "--no-trajectories"),
+    **{f"prosthesis_person_settings/{name}_seed{seed}": (
+        "prosthesis", "--seed", str(seed), "--runs", "20", "--targets", "0.1,0.105", *_PERSON,
+        "--methods", "model", *settings, "--no-trajectories")
+       for name, settings in _PERSON_SETTINGS.items() for seed in (101, 102)},
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 

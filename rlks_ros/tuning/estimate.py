@@ -54,9 +54,14 @@ class EstimateConfig:
     """One-sided confidence, per feature, that the mean is inside its tolerance (the success rule)."""
     step_confidence: float = 0.95
     """One-sided confidence of the loop's own tests (`tuning.loop.PersonConfig`): a feature outside
-    the band it aims for, a step that made the cost worse, an impedance better than the best."""
+    the band it aims for, a step that made the cost worse."""
     min_cycles: int = 3
     """Cycles at the current impedance before the rule may declare success."""
+    guard_band: float = 0.0
+    """A fraction of each tolerance kept clear of the mean's confidence bound: success needs
+    |mean| + t SE < (1 - guard_band) x tolerance (acceptance limits inside the specification, the
+    guard band of a conformity test: it covers what the stated SE leaves out, such as strides that
+    switch gait patterns too rarely to show in a few cycles)."""
 
     def __post_init__(self) -> None:
         if not all(math.isfinite(v) and v > 0 for v in self.prior_sd):
@@ -69,6 +74,8 @@ class EstimateConfig:
         for name in ("confidence", "step_confidence"):
             if not 0.5 <= getattr(self, name) < 1.0:
                 raise ValueError(f"EstimateConfig.{name} = {getattr(self, name)!r} is not allowed: [0.5, 1)")
+        if not (math.isfinite(self.guard_band) and 0 <= self.guard_band < 1):
+            raise ValueError(f"EstimateConfig.guard_band = {self.guard_band!r} is not allowed: [0, 1)")
         if self.min_cycles < 1:
             raise ValueError(f"EstimateConfig.min_cycles = {self.min_cycles!r} is not allowed: >= 1")
 
@@ -181,17 +188,19 @@ class MeanGaitRule:
     def __init__(self, spec: FeatureSpec, config: EstimateConfig | None = None) -> None:
         self.spec = spec
         self.config = config or EstimateConfig()
-        self._tol = spec.tolerances
+        self.limit = spec.tolerances * (1.0 - self.config.guard_band)
+        """(4, 2) acceptance limits: the tolerances less the guard band."""
 
     def margin(self, estimate: GaitEstimate) -> np.ndarray:
-        """(4, 2) tolerance - (|mean| + t SE): positive where the feature is confidently in."""
+        """(4, 2) limit - (|mean| + t SE): positive where the feature is confidently in."""
         t = estimate.quantile(self.config.confidence)
-        return self._tol - (np.abs(estimate.mean()) + t * estimate.se())
+        return self.limit - (np.abs(estimate.mean()) + t * estimate.se())
 
     def success(self, estimate: GaitEstimate) -> bool:
         return estimate.n >= self.config.min_cycles and bool(np.all(self.margin(estimate) > 0))
 
     def describe(self) -> str:
         c = self.config
-        return (f"the mean gait over at least {c.min_cycles} cycles at the impedance within tolerance "
-                f"with {c.confidence:.0%} confidence per feature")
+        band = f" (less a guard band of {c.guard_band:.0%})" if c.guard_band else ""
+        return (f"the mean gait over at least {c.min_cycles} cycles at the impedance within tolerance"
+                f"{band} with {c.confidence:.0%} confidence per feature")

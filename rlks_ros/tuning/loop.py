@@ -92,6 +92,12 @@ class PersonConfig:
     max_confirm: int = 20
     """Most cycles at an impedance whose estimated mean is inside every tolerance, walked to confirm
     it with the rule's confidence, before the loop steps anyway."""
+    hold_confirmable: bool = False
+    """Where every mean is inside its tolerance and the success test would pass within
+    ``max_confirm`` cycles if mean and spread stayed as estimated (each feature's (t SD / (tolerance
+    - |mean|))^2), hold to confirm even with a feature outside the aim band: a step from an
+    impedance that is nearly confirmed risks it for a margin (False: step whenever outside the aim
+    band)."""
     safeguard: bool = True
     """Undo a step after which the estimated cost got worse beyond its uncertainty."""
     shrink: float = 0.5
@@ -347,10 +353,6 @@ class TuningLoop:
         self.rule = MeanGaitRule(self.spec, person.estimate) if person is not None else None
         self.radius = 1.0
         """The step's radius, a fraction of the learner's step (`PersonConfig.safeguard`)."""
-        self.best: tuple[np.ndarray, float, float] | None = None
-        """The best impedance seen, its estimated cost and z x the cost's SD (`PersonConfig`): the
-        first one, replaced only by one whose cost is lower with confidence (its upper bound below
-        the best's lower bound). Where a session that ends without success leaves the person."""
         self._before: tuple[np.ndarray, float, float] | None = None  # impedance, cost, its variance
         self.guard: NegativeTransferGuard | None = None
         self._guard_weights: np.ndarray | None = None
@@ -526,11 +528,6 @@ class TuningLoop:
             return Step(sample, kind, a, False)
         est.add(sample.errors)
         success = self.rule.success(est)
-        c, v = self._estimated_cost()
-        spread = self.rule.config.z_step * math.sqrt(v)
-        if (self.best is None or np.array_equal(self.best[0], self.current)
-                or c + spread < self.best[1] - self.best[2]):  # confidently better than the best
-            self.best = (self.current.copy(), c, spread)
         mean, se = est.mean(), est.se()
         tol, z = self.spec.tolerances, self.rule.config.z_step
         # what the estimate supports: each mean shrunk toward 0 by its noise (positive-part
@@ -544,15 +541,23 @@ class TuningLoop:
         # step when some feature is, with confidence, outside the band the tuner aims for (a part of
         # the tolerance: the success test needs a margin), else hold to see the mean gait better
         off = bool(np.any(np.abs(mean) - z * se > person.aim * tol))
-        inside = bool(np.all(seen.in_tolerance))  # every mean inside: walk on to confirm it
+        limit = self.rule.limit
+        inside = bool(np.all(np.abs(mean) < limit))  # every mean inside: walk on to confirm it
+        if inside and person.hold_confirmable and off:
+            # cycles the success test needs if mean and spread stay as estimated
+            t = est.quantile(self.rule.config.confidence)
+            need = float(np.max((t * est.sd() / (limit - np.abs(mean))) ** 2))
+            off = need > person.max_confirm
         ready = not success and (off or est.n >= (person.max_confirm if inside else person.max_hold))
         return Step(sample, kind if ready else StepKind.ESTIMATE, seen, success)
 
     def leave(self) -> np.ndarray:
         """Where a session that ends without success leaves the device: with `PersonConfig`, the
-        best impedance seen (`best`: the start, unless another was better with confidence, so the
-        person does not end worse off than they started); else the current impedance."""
-        return (self.best[0] if self.best is not None else self.current).copy()
+        impedance it started at (no other was confirmed: a person is never left further from the
+        target than they started, whatever the strides of a search said); else the current one."""
+        if self.config.person is not None and self.initial is not None:
+            return self.initial.copy()
+        return self.current.copy()
 
     def _estimated_cost(self) -> tuple[float, float]:
         """The stage cost of the estimated mean gait and its variance (delta method, with the

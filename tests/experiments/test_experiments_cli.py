@@ -130,6 +130,10 @@ def test_bench_cartpole_writes_its_numbers(tmp_path: Path) -> None:
     (("experiment", "prosthesis", "--person-truth"), "--person-truth"),
     (("experiment", "prosthesis", "--confidence", "0.9"), "--confidence"),
     (("experiment", "prosthesis", "--person", "--confidence", "1.5"), "--confidence"),
+    (("experiment", "prosthesis", "--person-set", "aim=0.4"), "--person-set"),
+    (("experiment", "prosthesis", "--person", "--person-set", "estimate.nope=1"), "estimate.guard_band"),
+    (("experiment", "prosthesis", "--person", "--person-set", "hold_confirmable=3"), "hold_confirmable"),
+    (("experiment", "prosthesis", "--person", "--person-set", "estimate.guard_band=2"), "guard_band"),
 ])
 def test_bad_options_are_rejected_with_the_field_named(args: tuple[str, ...], field: str) -> None:
     p = rlks(*args, "--out", "/nonexistent/never-written")
@@ -215,7 +219,8 @@ def test_a_persons_study_records_both_truths(tmp_path: Path) -> None:
     out = tmp_path / "person"
     p = rlks("experiment", "prosthesis", "--quick", "--runs", "1", "--max-cycles", "8", "--jobs", "1",
              "--targets", "0.1", "--methods", "naive,model+guard", "--variability", "1", "--person",
-             "--truth", "--person-truth", "--confidence", "0.975", "--no-trajectories", "--out", str(out),
+             "--truth", "--person-truth", "--confidence", "0.975", "--person-set", "estimate.guard_band=0.25",
+             "--person-set", "max_hold=5", "--no-trajectories", "--out", str(out),
              timeout=600)
     assert p.returncode == 0, p.stderr
     records = load_results(out)
@@ -227,4 +232,6 @@ def test_a_persons_study_records_both_truths(tmp_path: Path) -> None:
         assert isinstance(r["truly_in_tolerance"], bool)
     meta = json.loads((out / "results.meta.json").read_text())
     assert meta["config"]["person"]["estimate"]["confidence"] == 0.975
+    person = meta["config"]["person"]
+    assert person["estimate"]["guard_band"] == 0.25 and person["max_hold"] == 5
     assert meta["config"]["person_truth_cycles"] > 0 and meta["config"]["variability"] == 1.0

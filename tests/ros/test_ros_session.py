@@ -153,7 +153,7 @@ def test_step_mode_with_an_operator(tmp_path, knowledge_file):
     assert result.cycles == 7 and len(answers) >= 7
     # 7 cycles of a person are too few for success: the summary says where to leave the device
     assert not result.success and result.leave_impedance is not None
-    assert "leave the device at the best impedance confirmed" in out.getvalue()
+    assert "leave the device at the one it started at" in out.getvalue()
     assert "awaiting approval" in answers[0] and "K=[" in answers[0]
     statuses = [m.message for m in bag.read_messages(path, "/tuner_status")]
     assert any(s.awaiting_approval for s in statuses)

@@ -72,13 +72,16 @@ def test_far_from_the_target_one_stride_says_enough():
 
 def test_the_safeguard_undoes_steps_of_a_wrong_model_and_never_ends_worse():
     """A model with the wrong sign pushes the wrong way: the safeguard undoes those steps, and the
-    impedance the loop leaves the person at (`TuningLoop.leave`) is truly no worse than the start."""
+    impedance the loop leaves the person at without success (`TuningLoop.leave`) is the start itself."""
     wrong = true_model()
     wrong.weights[:, 8:20] *= -1.0
     for seed in range(3):
         loop, plant, target, kinds, d = tune(wrong, seed, cycles=60)
         assert DecisionKind.UNDO in kinds, seed
-        assert _true_cost(plant, loop.leave()) <= _true_cost(plant, P), seed
+        if not d.success:
+            assert np.array_equal(loop.leave(), P), seed
+        end = loop.current if d.success else loop.leave()
+        assert _true_cost(plant, end) <= _true_cost(plant, P), seed
 
 
 def test_each_decision_carries_the_estimate_it_was_made_on():
@@ -140,3 +143,31 @@ def test_the_persons_guard_trips_on_wrong_knowledge_and_holds_on_right():
                 d = loop.handle(sample)
                 sample = plant(d.command)
             assert loop.guard.tripped is trips, (seed, sign, loop.guard.statistic, loop.guard.steps)
+
+
+def _walk_in_place(person: PersonConfig, cycles: int = 25) -> tuple[list[DecisionKind], bool]:
+    """The decisions of a loop fed strides of one mean gait, every mean inside its tolerance and one
+    (SWE peak, 0.8 tolerance) outside the aim band, with almost no spread: until success or a step."""
+    rng = np.random.default_rng(0)
+    mean = 0.1 * TOL
+    mean[3, 0] = 0.8 * TOL[3, 0]
+    loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"), person=person),
+                      model=true_model())
+    loop.set_initial(P)
+    kinds = []
+    for k in range(cycles):
+        d = loop.handle(FeatureSample(k, mean + 0.01 * TOL * rng.standard_normal((4, 2)), False, ""))
+        kinds.append(d.kind)
+        if d.success or not np.array_equal(d.command, P):
+            break
+    return kinds, d.success
+
+
+def test_a_nearly_confirmed_impedance_is_held_to_confirm_it():
+    """`PersonConfig.hold_confirmable`: where every mean is inside and the success test would pass
+    within max_confirm cycles, the loop holds to confirm (success without a step); without it, the
+    feature outside the aim band makes the loop step away before the test can pass."""
+    kinds, success = _walk_in_place(PersonConfig(hold_confirmable=True))
+    assert success and set(kinds) == {DecisionKind.ESTIMATE}, kinds
+    kinds, success = _walk_in_place(PersonConfig(hold_confirmable=False))
+    assert not success and kinds[-1] is DecisionKind.START and len(kinds) >= 3, kinds

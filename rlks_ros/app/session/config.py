@@ -104,7 +104,7 @@ class SessionResult:
     """The session's PNG beside the bag (`session_plot.plot_session`), when drawn."""
     leave_impedance: np.ndarray | None = None
     """The person loop without success: the impedance to leave the device at (`TuningLoop.leave`:
-    the best one confirmed, the start unless another was better with confidence)."""
+    the one it started at: no other was confirmed)."""
     final_estimate: tuple[np.ndarray, np.ndarray, int] | None = None
     """The person loop: the mean gait estimated at the final impedance, its standard errors (both
     (4, 2), deg and ms) and the cycles behind them (`rosutil.estimate_of`); None: the paper's loop."""

@@ -216,8 +216,8 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
     else:
         lines.append("  no success within the run")
         if r.leave_impedance is not None:
-            lines.append("  leave the device at the best impedance confirmed (the start unless another was "
-                         "confidently better): " + format_impedance(r.leave_impedance))
+            lines.append("  no impedance was confirmed: leave the device at the one it started at: "
+                         + format_impedance(r.leave_impedance))
     if r.final_errors is not None:
         parts = [f"{ph} {np.rad2deg(e[0]):+.2f} deg {1e3 * e[1]:+.0f} ms"
                  for ph, e in zip(PHASE_NAMES, r.final_errors, strict=True)]
