@@ -75,14 +75,14 @@ STUDIES: dict[str, tuple[str, ...]] = {
                                              "--methods", _PROSTHESIS_GUARDED, "--no-trajectories"),
     "prosthesis_opposite_source/from_0.12": ("prosthesis", "--source-weight", "0.12", "--targets", "0.08",
                                              "--methods", _PROSTHESIS_GUARDED, "--no-trajectories"),
-    "prosthesis_person_validation": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
-                                     "--variability", "1", "--person", "--truth", "--person-truth",
-                                     "--methods", "naive,naive8,ks-init,ks-init+guided,model",
-                                     "--no-trajectories"),
     "prosthesis_person_validation_source200": ("prosthesis", "--seed", "100", "--targets", "0.1,0.105",
                                                *_PERSON, "--methods", "naive,ks-init,ks-init+guided,model",
                                                "--no-trajectories"),
     "prosthesis_person": ("prosthesis", *_PERSON, "--methods", _PERSON_MODES, "--no-trajectories"),
+    "prosthesis_person_outside": ("prosthesis", *_PERSON, "--targets", "0.06,0.14", "--methods",
+                                  "naive,ks-init,model,model+guard", "--no-trajectories"),
+    "prosthesis_person_wrong_knowledge": ("prosthesis", *_PERSON, "--shift-source-phases", "1", "--runs", "4",
+                                          "--methods", "naive,model,model+guard", "--no-trajectories"),
     **{f"prosthesis_person_settings/{name}_seed{seed}": (
         "prosthesis", "--seed", str(seed), "--runs", "20", "--targets", "0.1,0.105", *_PERSON,
         "--methods", "model", *settings, "--no-trajectories")
