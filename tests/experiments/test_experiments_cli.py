@@ -215,7 +215,8 @@ def test_a_missing_bag_is_a_clear_error(argv: tuple[str, ...], tmp_path: Path, c
 def test_a_persons_study_records_both_truths(tmp_path: Path) -> None:
     """``--variability 1 --person --truth --person-truth``: each record carries the noise-free truth
     and the person's long-run mean (its SE, the share of failed strides) at the final impedance, the
-    two worse-than-start flags, and the loop's settings in the study's config."""
+    two worse-than-start flags (a run without success ends exactly at its start), and the loop's
+    settings in the study's config."""
     out = tmp_path / "person"
     p = rlks("experiment", "prosthesis", "--quick", "--runs", "1", "--max-cycles", "8", "--jobs", "1",
              "--targets", "0.1", "--methods", "naive,model+guard", "--variability", "1", "--person",
@@ -230,6 +231,9 @@ def test_a_persons_study_records_both_truths(tmp_path: Path) -> None:
         assert np.all(np.asarray(r["person_final_se"]) > 0) and 0.0 <= r["person_failed_share"] <= 1.0
         assert isinstance(r["person_in_tolerance"], bool) and isinstance(r["person_worse_than_start"], bool)
         assert isinstance(r["truly_in_tolerance"], bool)
+        if not r["success"]:  # left where it started: exactly the start, never worse
+            assert r["final_impedance"] == r["initial_impedance"]
+            assert not r["worse_than_start"] and not r["person_worse_than_start"]
     meta = json.loads((out / "results.meta.json").read_text())
     assert meta["config"]["person"]["estimate"]["confidence"] == 0.975
     person = meta["config"]["person"]
