@@ -134,10 +134,13 @@ def person_settings(person: Any, items: list[str]) -> Any:
                              f"(now {now!r}), not a {type(value).__name__}")
         if numeric:
             value = float(value)
-        if target is person.estimate:
-            person = replace(person, estimate=replace(person.estimate, **{name: value}))
-        else:
-            person = replace(person, **{name: value})
+        try:
+            if target is person.estimate:
+                person = replace(person, estimate=replace(person.estimate, **{name: value}))
+            else:
+                person = replace(person, **{name: value})
+        except TypeError as exc:  # e.g. a number field given null, or an optional one a word
+            raise ValueError(f"--person-set {item!r} is not allowed: {key} (now {now!r}): {exc}") from None
     return person
 
 

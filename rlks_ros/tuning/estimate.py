@@ -64,7 +64,7 @@ class EstimateConfig:
     switch gait patterns too rarely to show in a few cycles)."""
 
     def __post_init__(self) -> None:
-        if not all(math.isfinite(v) and v > 0 for v in self.prior_sd):
+        if len(self.prior_sd) != 2 or not all(math.isfinite(v) and v > 0 for v in self.prior_sd):
             raise ValueError(f"EstimateConfig.prior_sd = {self.prior_sd!r} is not allowed: two values > 0")
         if not (math.isfinite(self.prior_dof) and self.prior_dof > 0):
             raise ValueError(f"EstimateConfig.prior_dof = {self.prior_dof!r} is not allowed: > 0")

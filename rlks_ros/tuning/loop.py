@@ -93,11 +93,11 @@ class PersonConfig:
     """Most cycles at an impedance whose estimated mean is inside every tolerance, walked to confirm
     it with the rule's confidence, before the loop steps anyway."""
     hold_confirmable: bool = False
-    """Where every mean is inside its tolerance and the success test would pass within
-    ``max_confirm`` cycles if mean and spread stayed as estimated (each feature's (t SD / (tolerance
-    - |mean|))^2), hold to confirm even with a feature outside the aim band: a step from an
-    impedance that is nearly confirmed risks it for a margin (False: step whenever outside the aim
-    band)."""
+    """Where every mean is inside its limit and the success test would pass within ``max_confirm``
+    cycles if mean and spread stayed as estimated (each feature's (t SD / (limit - |mean|))^2, the
+    limit the tolerance less the rule's guard band), hold to confirm even with a feature outside the
+    aim band: a step from an impedance that is nearly confirmed risks it for a margin (False: step
+    whenever outside the aim band)."""
     safeguard: bool = True
     """Undo a step after which the estimated cost got worse beyond its uncertainty."""
     shrink: float = 0.5

@@ -134,6 +134,8 @@ def test_bench_cartpole_writes_its_numbers(tmp_path: Path) -> None:
     (("experiment", "prosthesis", "--person", "--person-set", "estimate.nope=1"), "estimate.guard_band"),
     (("experiment", "prosthesis", "--person", "--person-set", "hold_confirmable=3"), "hold_confirmable"),
     (("experiment", "prosthesis", "--person", "--person-set", "estimate.guard_band=2"), "guard_band"),
+    (("experiment", "prosthesis", "--person", "--person-set", "estimate.guard_band=null"), "guard_band"),
+    (("experiment", "prosthesis", "--person", "--person-set", "estimate.prior_sd=[0.01]"), "prior_sd"),
 ])
 def test_bad_options_are_rejected_with_the_field_named(args: tuple[str, ...], field: str) -> None:
     p = rlks(*args, "--out", "/nonexistent/never-written")
