@@ -30,6 +30,11 @@ _PROSTHESIS_GUARDED = "naive,ks-init,ks-init+guard,model,model+guard"
 _PERSON = ("--variability", "1", "--person", "--truth", "--person-truth", "--source-cycles", "200")
 """A person whose strides vary typically, the loop for a person, the truth in every record, the
 source subject walking 200 cycles (chosen on the validation subjects, docs/prosthesis.md)."""
+_PERSON_NOISE_FREE = ("--variability", "0", *_PERSON[2:4], *_PERSON[5:])
+"""The same loop for a person on the deterministic plant (no person's mean to know: the noise-free
+gait is the truth)."""
+_PERSON_TWICE = ("--variability", "2", *_PERSON[2:])
+"""The same at twice a typical variability (the source subject too)."""
 _PERSON_MODES = "naive,naive8,ks-init,ks-init+guided,model"
 """The baselines, the control for the knowledge modes' input, and the modes that use the coupled F_s
 best on the deterministic plant (the paper's modes and ks-guided at a typical variability are not
@@ -79,6 +84,9 @@ STUDIES: dict[str, tuple[str, ...]] = {
                                                *_PERSON, "--methods", "naive,ks-init,ks-init+guided,model",
                                                "--no-trajectories"),
     "prosthesis_person": ("prosthesis", *_PERSON, "--methods", _PERSON_MODES, "--no-trajectories"),
+    "prosthesis_person_noise_free": ("prosthesis", *_PERSON_NOISE_FREE, "--methods", _PERSON_MODES,
+                                     "--no-trajectories"),
+    "prosthesis_person_twice": ("prosthesis", *_PERSON_TWICE, "--methods", _PERSON_MODES, "--no-trajectories"),
     "prosthesis_person_outside": ("prosthesis", *_PERSON, "--targets", "0.06,0.14", "--methods",
                                   "naive,ks-init,model,model+guard", "--no-trajectories"),
     "prosthesis_person_wrong_knowledge": ("prosthesis", *_PERSON, "--shift-source-phases", "1", "--runs", "4",
