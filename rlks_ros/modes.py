@@ -75,6 +75,8 @@ class ModeSpec:
     """A control: Q' with its states shuffled (the knowledge's structure destroyed)."""
     paper: bool = False
     """The paper's method or one of its baselines (every experiment runs these by default)."""
+    adapts: bool = False
+    """Mode model-adapt: the model-based tuner also learns the subject's J from its own steps."""
     all_errors: bool = False
     """Prosthesis: every phase's learner sees all eight errors, as the ks-* modes' learners do (a
     control without knowledge for their wider input)."""
@@ -123,6 +125,8 @@ MODES: dict[str, ModeSpec] = {m.name: m for m in (
        coupled=True),
     _m("model", Use.CONTROL, "no learning: the knowledge acts (Gauss-Newton, LQR, greedy in Q')", _ALL,
        "cartpole prosthesis", coupled=True),
+    _m("model-adapt", Use.CONTROL, "no learner: Gauss-Newton on F_s, its J learnt from the subject's steps",
+       "prosthesis node", "prosthesis", coupled=True, adapts=True),
 )}
 """Every mode, in table order."""
 

@@ -50,9 +50,9 @@ TARGETS = (0.08, 0.09, 0.10, 0.11, 0.12)
 PERSON_TRUTH_CYCLES = 60
 """Strides that give a record the person's long-run mean gait (``--person-truth``): at a
 typical variability its standard error is about 0.1 deg in a peak and 3 ms in a duration."""
-PROSTHESIS_METHODS = tuple(m for m in names("prosthesis") if not MODES[m].all_errors)
-"""What `rlks experiment prosthesis` runs by default (`rlks_ros.modes`); the control naive8 runs
-when it is named (``--methods``)."""
+PROSTHESIS_METHODS = tuple(m for m in names("prosthesis") if not (MODES[m].all_errors or MODES[m].adapts))
+"""What `rlks experiment prosthesis` runs by default (`rlks_ros.modes`); the control naive8 and
+model-adapt (made for the loop for a person) run when they are named (``--methods``)."""
 ALLOWED_METHODS = tuple(names("prosthesis", guarded=True))
 """Also the coupled-model modes with the negative-transfer guard on (`tuning.loop`)."""
 

@@ -40,7 +40,7 @@ from rlks_ros.core.shaping import AlphaSchedule, make_schedule, potential_shaped
 from rlks_ros.modes import ModeSpec, Use, resolve
 
 from .interface import Query, UpdateResult
-from .model import check_coupled, gauss_newton, tolerance_weights
+from .model import MODEL_ADAPT, check_coupled, gauss_newton, tolerance_weights
 from .task import RESTARTS, TaskConfig, adjust_impedance, stage_cost
 
 __all__ = ["TunerConfig", "ImpedanceTuner", "LEARNERS", "Query", "mode_config"]
@@ -120,6 +120,9 @@ class TunerConfig:
     teacher_damping: float = 0.3
     """lambda of the Gauss-Newton policy the knowledge-initialised actor is fitted to (and of the
     model baseline; chosen on the validation weight from 0.1, 0.3 and 1)."""
+    model_adapt: float = 0.0
+    """Mode model-adapt: the prior SD of the subject's J about the source's, a multiple of each
+    row's RMS entry (`tuning.model.ModelTunerConfig.adapt`; 0: the source's F_s as it is)."""
     init_states: int = 400
     """States drawn to fit the knowledge-initialised actor and critic."""
     init_spread: float = 0.6
@@ -128,6 +131,8 @@ class TunerConfig:
     """Adam steps of each fit."""
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.model_adapt) and self.model_adapt >= 0):
+            raise ValueError(f"TunerConfig.model_adapt = {self.model_adapt!r} is not allowed: >= 0")
         if self.shaping not in ("rlks", "pbrs"):
             raise ValueError(f"TunerConfig.shaping = {self.shaping!r} is not allowed: 'rlks' or 'pbrs'")
         top_ok = self.schedule == "constant" and self.alpha0 == 1.0  # a constant weight 1 (pbrs)
@@ -486,7 +491,7 @@ def mode_config(base: TunerConfig, mode: str | ModeSpec, alpha0: float | None = 
     spec = mode if isinstance(mode, ModeSpec) else resolve(mode, "prosthesis").spec
     use = spec.use
     if use is Use.CONTROL:
-        return replace(base, alpha0=None, knowledge_use="model")
+        return replace(base, alpha0=None, knowledge_use="model", model_adapt=MODEL_ADAPT if spec.adapts else 0.0)
     if use in (Use.NONE, Use.PRETRAIN, Use.VALUE_INIT):
         cfg = replace(base, alpha0=None)
         return _all_errors(cfg) if spec.all_errors else cfg  # naive8: the ks-* modes' inputs

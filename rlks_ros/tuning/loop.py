@@ -365,7 +365,8 @@ class TuningLoop:
         elif learner.knowledge_use == "model":
             if self.model is None:
                 raise ValueError("mode model needs the coupled source model (model=...)")
-            cfg = ModelTunerConfig(damping=learner.teacher_damping, restart=learner.restart)
+            cfg = ModelTunerConfig(damping=learner.teacher_damping, restart=learner.restart,
+                                   adapt=learner.model_adapt)
             self.tuner = ModelTuner(self.prescribed, self.model, cfg, self.task,
                                     bounds=(self.safety.lower, self.safety.upper))
         else:
@@ -408,12 +409,17 @@ class TuningLoop:
         if step.kind is StepKind.ESTIMATE:
             return None  # the pending step's outcome is still being estimated
         prev, self._guard_prev = self._guard_prev, None
-        if self.guard is None or self.guard.tripped or prev is None or step.kind is not StepKind.UPDATE:
+        if prev is None or step.kind is not StepKind.UPDATE:
             return None
         x, before, after = prev
         width = self.task.action_scale * np.abs(self.prescribed)
         u = np.divide(after - before, width, out=np.zeros_like(width), where=width > 0)
         x_next = np.asarray(step.assessment.x, dtype=np.float64).reshape(-1)
+        if self._adapting():  # one stride: the source's own one-step error as its noise
+            pv = self.model.prediction_variance
+            self.tuner.learn_step(x, u.reshape(-1), x_next, np.full(x.size, 1e-6) if pv is None else 2 * pv)
+        if self.guard is None or self.guard.tripped:
+            return None
         r = x_next - self.model.predict(x.reshape(1, -1), u.reshape(1, -1))[0]
         e = unexplained_share(r, self.model.change_moment, self._guard_weights)
         if self.guard.update(e):
@@ -441,13 +447,19 @@ class TuningLoop:
         sd = self.estimate.pooled_sd().reshape(-1) / bounds
         return np.asarray(a.x, dtype=np.float64).reshape(-1), sd**2
 
+    def _adapting(self) -> bool:
+        """The tuner learns from the steps' outcomes (mode model-adapt: `tuning.model.ModelTuner.learn_step`)."""
+        return isinstance(self.tuner, ModelTuner) and self.tuner.config.adapt > 0
+
     def _watch_person(self, step: Step, a: Assessment, snap: MeanGait | None) -> str | None:
-        """`PersonConfig`: feed the guard with the last step's outcome, once it is known: a failed
-        cycle after any step counts as the largest miss; else the miss of F_s's prediction between
-        the mean gaits before and after the step (`core.guard.standardized_miss`, the two estimates'
-        variances and the model's own held-out misfit as its noise). Steps back after a failure and
-        undone steps are watched as well: F_s predicts them too. On a trip: the fallback learner."""
-        if self.guard is None or self.guard.tripped:
+        """`PersonConfig`: feed the last step's outcome, once it is known, to the guard and to a
+        tuner that learns from it (mode model-adapt). For the guard a failed cycle after
+        any step counts as the largest miss; else the miss of F_s's prediction between the mean gaits
+        before and after the step (`core.guard.standardized_miss`, the two estimates' variances and
+        the model's own held-out misfit as its noise). Steps back after a failure and undone steps
+        are watched as well: F_s predicts them too. On a trip: the fallback learner."""
+        watching = self.guard is not None and not self.guard.tripped
+        if not (watching or self._adapting()):
             return None
         if step.kind is StepKind.ESTIMATE and not a.failed:
             return None  # the step's outcome is still being estimated
@@ -456,6 +468,8 @@ class TuningLoop:
             return None
         x, v, before, after = prev
         if a.failed:
+            if not watching:
+                return None
             e = math.inf if self.guard.cap is None else self.guard.cap
         else:
             now = self._seen_now(a, step, snap)
@@ -463,6 +477,10 @@ class TuningLoop:
             x_next, v_next = now
             width = self.task.action_scale * np.abs(self.prescribed)
             u = np.divide(after - before, width, out=np.zeros_like(width), where=width > 0).reshape(-1)
+            if self._adapting():
+                self.tuner.learn_step(x, u, x_next, v + v_next)
+            if not watching:
+                return None
             r = x_next - self.model.predict(x.reshape(1, -1), u.reshape(1, -1))[0]
             stride = (self.estimate.pooled_sd().reshape(-1) / self.spec.failure_bounds.reshape(-1)) ** 2
             misfit = np.maximum(0.0, self.model.heldout.moment - 2.0 * stride)
@@ -673,10 +691,10 @@ class TuningLoop:
         if self.estimate is not None:
             # a person: every step is watched (steps back and undone steps too), from the mean gait
             # it left; a cycle that failed left none
-            left = self._seen_now(a, step, seen) if watching else None
+            left = self._seen_now(a, step, seen) if watching or self._adapting() else None
             if left is not None and not np.array_equal(result.command, self.current):
                 self._guard_prev = (*left, self.current.copy(), result.command.copy())
-        elif kind in (DecisionKind.START, DecisionKind.UPDATE) and watching:
+        elif kind in (DecisionKind.START, DecisionKind.UPDATE) and (watching or self._adapting()):
             self._guard_prev = (np.asarray(a.x, dtype=np.float64).reshape(-1).copy(), self.current.copy(),
                                 result.command.copy())
         returning = kind in (DecisionKind.FAIL, DecisionKind.RETURN)

@@ -17,6 +17,17 @@ feature, a swing parameter the stance duration.
 with W the errors in units of their tolerance (failure bound / tolerance per feature), so every
 feature counts by how far it is from its tolerance. It has the learners' interface, so the one loop
 drives it with the same envelope, failure handling and success rule.
+
+With ``ModelTunerConfig.adapt`` > 0 the tuner also learns the subject's own J from the steps it takes
+(`ModelTuner.learn_step`, fed by the loop for a person with the mean gaits before and after each
+step): Bayesian linear regression per feature, the source's row of J_W as the prior mean with an
+SD of ``adapt`` times that row's RMS entry, each step's change of the mean gait an observation with
+the variance of the two estimates (recursive least squares):
+
+    k = P u / (u^T P u + s^2),   J_W,i += k (y_i - J_W,i u),   P -= k u^T P,
+
+y_i the step's change of feature i in tolerance units less F_s's offset. The source's knowledge
+starts the search and the subject's steps correct it where the two differ.
 """
 
 from __future__ import annotations
@@ -33,11 +44,14 @@ from rlks_ros.core.dynamics import LinearDynamics
 from .interface import UpdateResult
 from .task import RESTARTS, TaskConfig, adjust_impedance, stage_cost
 
-__all__ = ["STATE_DIM", "ACTION_DIM", "tolerance_weights", "gauss_newton", "ModelTunerConfig",
+__all__ = ["STATE_DIM", "ACTION_DIM", "MODEL_ADAPT", "tolerance_weights", "gauss_newton", "ModelTunerConfig",
            "ModelTuner", "check_coupled"]
 
 STATE_DIM = 2 * N_PHASES
 ACTION_DIM = 3 * N_PHASES
+MODEL_ADAPT = 1.0
+"""Mode model-adapt's prior SD of the subject's J about the source's (`ModelTunerConfig.adapt`),
+chosen on the validation subjects (docs/prosthesis.md)."""
 
 
 def check_coupled(model: Any) -> LinearDynamics:
@@ -84,8 +98,13 @@ class ModelTunerConfig:
     is not repeated as it was."""
     restart: str = "last_safe"
     """Where a trial restarts after a failure (`task.restart_impedance`)."""
+    adapt: float = 0.0
+    """0: F_s as the source gave it. > 0: J learnt from the subject's steps (module docstring), the
+    prior SD of each entry this many times the RMS entry of its row of J_W."""
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.adapt) and self.adapt >= 0):
+            raise ValueError(f"ModelTunerConfig.adapt = {self.adapt!r} is not allowed: >= 0")
         if not (np.isfinite(self.damping) and self.damping > 0):
             raise ValueError(f"ModelTunerConfig.damping = {self.damping!r} is not allowed: > 0")
         if not (np.isfinite(self.failure_damping) and self.failure_damping >= 1):
@@ -118,6 +137,36 @@ class ModelTuner:
         self.bounds = None if bounds is None else (np.asarray(bounds[0], dtype=np.float64),
                                                    np.asarray(bounds[1], dtype=np.float64))
         self.result: UpdateResult | None = None
+        self.adapted = 0
+        """Steps `learn_step` has learnt from."""
+        self._jw = self.model.B * self._w[:, None]  # J in tolerance units, per unit action
+        rms = np.sqrt(np.mean(self._jw**2, axis=1))
+        self._p = np.stack([np.eye(ACTION_DIM) * (self.config.adapt * r) ** 2 for r in rms])
+
+    def learn_step(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, variance: np.ndarray) -> None:
+        """Learn J from one step (module docstring): the normalised mean gait ``x`` before it, the
+        action ``u`` (12,) it took, the mean gait ``x_next`` after it and the (8,) variance of
+        ``x_next - x`` (normalised). Nothing without ``ModelTunerConfig.adapt``."""
+        if self.config.adapt <= 0:
+            return
+        u = np.asarray(u, dtype=np.float64).reshape(ACTION_DIM)
+        dx = np.asarray(x_next, dtype=np.float64).reshape(STATE_DIM) - np.asarray(x, dtype=np.float64).reshape(-1)
+        var = np.asarray(variance, dtype=np.float64).reshape(STATE_DIM)
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(dx)) and np.all(np.isfinite(var))) or not u.any():
+            return
+        y = self._w * (dx - self.model.c)
+        s2 = np.maximum(self._w**2 * var, 1e-12)
+        pu = self._p @ u  # (8, 12)
+        k = pu / (pu @ u + s2)[:, None]
+        self._jw += k * (y - self._jw @ u)[:, None]
+        self._p -= k[:, :, None] * pu[:, None, :]
+        weights = self.model.weights.copy()
+        weights[:, STATE_DIM:STATE_DIM + ACTION_DIM] = self._jw / self._w[:, None]
+        learnt = LinearDynamics(weights, STATE_DIM, ACTION_DIM, self.model.prediction_variance,
+                                self.model.change_moment)
+        learnt.heldout = self.model.heldout
+        self.model = learnt
+        self.adapted += 1
 
     @property
     def restart(self) -> str:

@@ -234,3 +234,26 @@ def test_pbrs_has_a_constant_weight_and_aims_the_actor_at_minus_the_potential() 
         expect = cost + cfg.dhdp.gamma * v[4:] - v[:4]
         assert np.allclose(tuner.result.shaped_cost, expect)
         assert np.allclose(seen["actor_target"], -v[4:] / cfg.value_scale)
+
+
+def test_the_model_tuner_learns_the_subjects_J_from_its_steps() -> None:
+    """`ModelTuner.learn_step` (recursive least squares, the source's J as the prior): with a source
+    J that differs from the subject's, 40 exact observations along random steps bring J to the
+    subject's (to 1e-3 of its size); noisier observations move it less; adapt 0 leaves F_s as it is."""
+    source = LinearDynamics(np.hstack([np.eye(8), 0.5 * J[:, ::-1], np.zeros((8, 1))]), 8, 12)
+    rng = np.random.default_rng(3)
+    steps = rng.uniform(-1, 1, (40, 12))
+    still = ModelTuner(P, source)
+    learnt = ModelTuner(P, source, replace(ModelTuner(P, source).config, adapt=1.0))
+    noisy = ModelTuner(P, source, replace(still.config, adapt=1.0))
+    x = np.zeros(8)
+    for u in steps:
+        for tuner, var in ((still, 1e-12), (learnt, 1e-12), (noisy, 1.0)):
+            tuner.learn_step(x, u, x + J @ u, np.full(8, var))
+    assert still.model is source and still.adapted == 0
+    assert learnt.adapted == 40 and np.abs(learnt.model.B - J).max() < 1e-3 * np.abs(J).max()
+    before = np.abs(source.B - J).max()
+    assert np.abs(learnt.model.B - J).max() < np.abs(noisy.model.B - J).max() < before
+    assert np.array_equal(learnt.model.c, source.c) and np.array_equal(learnt.model.A, source.A)
+    with pytest.raises(ValueError, match="adapt"):
+        replace(still.config, adapt=-1.0)
