@@ -40,7 +40,7 @@ _PERSON_MODES = "naive,naive8,ks-init,ks-init+guided,model"
 best on the deterministic plant (the paper's modes and ks-guided at a typical variability are not
 recorded yet)."""
 _PERSON_MODES_ADAPT = _PERSON_MODES + ",model-adapt"
-"""The same and the model-based tuner that learns the subject's J (the studies made after it was)."""
+"""The same and the model-based tuner that learns the subject's J (mode model-adapt)."""
 
 _PERSON_SETTINGS = {
     "default": (),
@@ -88,8 +88,7 @@ STUDIES: dict[str, tuple[str, ...]] = {
     "prosthesis_person": ("prosthesis", *_PERSON, "--methods", _PERSON_MODES, "--no-trajectories"),
     "prosthesis_person_noise_free": ("prosthesis", *_PERSON_NOISE_FREE, "--methods", _PERSON_MODES_ADAPT,
                                      "--no-trajectories"),
-    "prosthesis_person_twice": ("prosthesis", *_PERSON_TWICE, "--methods", _PERSON_MODES_ADAPT,
-                                "--no-trajectories"),
+    "prosthesis_person_twice": ("prosthesis", *_PERSON_TWICE, "--methods", _PERSON_MODES, "--no-trajectories"),
     "prosthesis_person_outside": ("prosthesis", *_PERSON, "--targets", "0.06,0.14", "--methods",
                                   "naive,ks-init,model,model+guard", "--no-trajectories"),
     "prosthesis_person_wrong_knowledge": ("prosthesis", *_PERSON, "--shift-source-phases", "1", "--runs", "4",
@@ -104,13 +103,6 @@ STUDIES: dict[str, tuple[str, ...]] = {
     **{f"prosthesis_person_model_adapt/validation_seed{seed}": (
         "prosthesis", "--seed", str(seed), "--runs", "20", "--targets", "0.1,0.105", *_PERSON,
         "--methods", "model-adapt", "--no-trajectories") for seed in (101, 102)},
-    "prosthesis_person_model_adapt/typical": ("prosthesis", *_PERSON, "--methods", "model-adapt",
-                                              "--no-trajectories"),
-    "prosthesis_person_model_adapt/outside": ("prosthesis", *_PERSON, "--targets", "0.06,0.14", "--methods",
-                                              "model-adapt,model-adapt+guard", "--no-trajectories"),
-    "prosthesis_person_model_adapt/wrong_knowledge": (
-        "prosthesis", *_PERSON, "--shift-source-phases", "1", "--runs", "4", "--methods",
-        "model-adapt,model-adapt+guard", "--no-trajectories"),
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 

@@ -257,3 +257,24 @@ def test_the_model_tuner_learns_the_subjects_J_from_its_steps() -> None:
     assert np.array_equal(learnt.model.c, source.c) and np.array_equal(learnt.model.A, source.A)
     with pytest.raises(ValueError, match="adapt"):
         replace(still.config, adapt=-1.0)
+
+
+def test_model_adapt_in_the_papers_loop_learns_from_each_stride() -> None:
+    """The paper's loop on the noise-free toy plant, the source J the subject's with its columns
+    reversed and shrunk: `model` never meets the window rule in 150 cycles, model-adapt (one
+    observation per update) meets it in every one of 5 subjects within 40 cycles."""
+    source = LinearDynamics(np.hstack([np.eye(8), 0.6 * J[:, ::-1], np.zeros((8, 1))]), 8, 12)
+    for mode, budget in (("model", 150), ("model-adapt", 40)):
+        for seed in range(5):
+            target = P * (1 + np.random.default_rng(seed).uniform(-0.12, 0.12, P.shape))
+            plant = toy_plant(target)
+            loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), mode)), model=source)
+            loop.set_initial(P)
+            sample = plant(P)
+            for _ in range(budget):
+                d = loop.handle(sample)
+                if d.success:
+                    break
+                sample = plant(d.command)
+            assert d.success == (mode == "model-adapt"), (mode, seed)
+            assert (loop.tuner.adapted > 0) == (mode == "model-adapt")

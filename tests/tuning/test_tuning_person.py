@@ -8,6 +8,7 @@ import numpy as np
 from test_tuning_model import BOUNDS, J, P, true_model
 
 from rlks_ros.contract import FeatureSpec
+from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.tuning.learner import TunerConfig, mode_config
 from rlks_ros.tuning.loop import DecisionKind, FeatureSample, LoopConfig, PersonConfig, TuningLoop
 from rlks_ros.tuning.task import stage_cost
@@ -171,3 +172,32 @@ def test_a_nearly_confirmed_impedance_is_held_to_confirm_it():
     assert success and set(kinds) == {DecisionKind.ESTIMATE}, kinds
     kinds, success = _walk_in_place(PersonConfig(hold_confirmable=False))
     assert not success and kinds[-1] is DecisionKind.START and len(kinds) >= 3, kinds
+
+
+def test_model_adapt_learns_a_wrong_source_J_from_the_subjects_steps():
+    """A source J that is the subject's with its columns reversed and shrunk: Gauss-Newton on it
+    never confirms an impedance in 150 cycles (0 of 5 subjects); mode model-adapt, learning J from
+    its own steps (`ModelTuner.learn_step`), declares success in at least 3 of the same 5, every one
+    truly in tolerance."""
+    def source():
+        return LinearDynamics(np.hstack([np.eye(8), 0.6 * J[:, ::-1], np.zeros((8, 1))]), 8, 12)
+
+    outcome = {}
+    for mode in ("model", "model-adapt"):
+        for seed in range(5):
+            target = P * (1 + np.random.default_rng(seed).uniform(-0.12, 0.12, P.shape))
+            plant = noisy_plant(target, SD, seed)
+            loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), mode), person=PersonConfig()),
+                              model=source())
+            loop.set_initial(P)
+            sample = plant(P)
+            for _ in range(150):
+                d = loop.handle(sample)
+                if d.success:
+                    break
+                sample = plant(d.command)
+            true = bool(np.all(np.abs(plant.truth(loop.current)) < TOL))
+            outcome[mode, seed] = (d.success, true, loop.tuner.adapted)
+    assert not any(outcome["model", s][0] for s in range(5)) and outcome["model", 0][2] == 0
+    wins = [outcome["model-adapt", s] for s in range(5) if outcome["model-adapt", s][0]]
+    assert len(wins) >= 3 and all(true and adapted > 0 for _, true, adapted in wins), outcome
