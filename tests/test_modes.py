@@ -20,7 +20,8 @@ def test_every_spec_is_consistent():
 
 
 def test_experiment_method_lists_come_from_the_registry():
-    assert prosthesis.PROSTHESIS_METHODS == tuple(m for m in names("prosthesis") if m not in ("naive8", "model-adapt"))
+    named_only = ("naive8", "model-adapt")
+    assert prosthesis.PROSTHESIS_METHODS == tuple(m for m in names("prosthesis") if m not in named_only)
     assert "naive8" in prosthesis.ALLOWED_METHODS  # a control, run when named
     assert prosthesis.ALLOWED_METHODS == tuple(names("prosthesis", guarded=True))
     assert cartpole.ALLOWED_METHODS == tuple(names("cartpole", guarded=True))

@@ -37,8 +37,8 @@ _PERSON_TWICE = ("--variability", "2", *_PERSON[2:])
 """The same at twice a typical variability (the source subject too)."""
 _PERSON_MODES = "naive,naive8,ks-init,ks-init+guided,model"
 """The baselines, the control for the knowledge modes' input, and the modes that use the coupled F_s
-best on the deterministic plant (the paper's modes and ks-guided at a typical variability are not
-recorded yet)."""
+best on the deterministic plant (the paper's modes and ks-guided at a typical variability: their own
+study, with the paper's weight alpha_0 0.8 for RL-KS)."""
 _PERSON_MODES_ADAPT = _PERSON_MODES + ",model-adapt"
 """The same and the model-based tuner that learns the subject's J (mode model-adapt)."""
 
@@ -88,7 +88,11 @@ STUDIES: dict[str, tuple[str, ...]] = {
     "prosthesis_person": ("prosthesis", *_PERSON, "--methods", _PERSON_MODES, "--no-trajectories"),
     "prosthesis_person_noise_free": ("prosthesis", *_PERSON_NOISE_FREE, "--methods", _PERSON_MODES_ADAPT,
                                      "--no-trajectories"),
-    "prosthesis_person_twice": ("prosthesis", *_PERSON_TWICE, "--methods", _PERSON_MODES, "--no-trajectories"),
+    "prosthesis_person_twice": ("prosthesis", *_PERSON_TWICE, "--methods", _PERSON_MODES,
+                                "--no-trajectories"),
+    "prosthesis_person_paper_modes": ("prosthesis", *_PERSON, "--methods",
+                                      "pretrained,rlks,pbrs,qinit,ks-guided", "--alphas", "0.8",
+                                      "--no-trajectories"),
     "prosthesis_person_outside": ("prosthesis", *_PERSON, "--targets", "0.06,0.14", "--methods",
                                   "naive,ks-init,model,model+guard", "--no-trajectories"),
     "prosthesis_person_wrong_knowledge": ("prosthesis", *_PERSON, "--shift-source-phases", "1", "--runs", "4",

@@ -122,7 +122,8 @@ class TunerConfig:
     model baseline; chosen on the validation weight from 0.1, 0.3 and 1)."""
     model_adapt: float = 0.0
     """Mode model-adapt: the prior SD of the subject's J about the source's, a multiple of each
-    row's RMS entry (`tuning.model.ModelTunerConfig.adapt`; 0: the source's F_s as it is)."""
+    row's RMS entry (`tuning.model.ModelTunerConfig.adapt`; 0: the source's F_s as it is; the mode
+    sets `tuning.model.MODEL_ADAPT` where this is 0)."""
     init_states: int = 400
     """States drawn to fit the knowledge-initialised actor and critic."""
     init_spread: float = 0.6
@@ -491,7 +492,8 @@ def mode_config(base: TunerConfig, mode: str | ModeSpec, alpha0: float | None = 
     spec = mode if isinstance(mode, ModeSpec) else resolve(mode, "prosthesis").spec
     use = spec.use
     if use is Use.CONTROL:
-        return replace(base, alpha0=None, knowledge_use="model", model_adapt=MODEL_ADAPT if spec.adapts else 0.0)
+        adapt = (base.model_adapt or MODEL_ADAPT) if spec.adapts else 0.0
+        return replace(base, alpha0=None, knowledge_use="model", model_adapt=adapt)
     if use in (Use.NONE, Use.PRETRAIN, Use.VALUE_INIT):
         cfg = replace(base, alpha0=None)
         return _all_errors(cfg) if spec.all_errors else cfg  # naive8: the ks-* modes' inputs

@@ -448,7 +448,7 @@ class TuningLoop:
         return np.asarray(a.x, dtype=np.float64).reshape(-1), sd**2
 
     def _adapting(self) -> bool:
-        """The tuner learns from the steps' outcomes (mode model-adapt: `tuning.model.ModelTuner.learn_step`)."""
+        """The tuner learns from the outcomes of its steps (`tuning.model.ModelTuner.learn_step`)."""
         return isinstance(self.tuner, ModelTuner) and self.tuner.config.adapt > 0
 
     def _watch_person(self, step: Step, a: Assessment, snap: MeanGait | None) -> str | None:

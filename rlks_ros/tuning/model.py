@@ -150,9 +150,10 @@ class ModelTuner:
         if self.config.adapt <= 0:
             return
         u = np.asarray(u, dtype=np.float64).reshape(ACTION_DIM)
-        dx = np.asarray(x_next, dtype=np.float64).reshape(STATE_DIM) - np.asarray(x, dtype=np.float64).reshape(-1)
+        dx = (np.asarray(x_next, dtype=np.float64).reshape(STATE_DIM)
+              - np.asarray(x, dtype=np.float64).reshape(STATE_DIM))
         var = np.asarray(variance, dtype=np.float64).reshape(STATE_DIM)
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(dx)) and np.all(np.isfinite(var))) or not u.any():
+        if not all(np.all(np.isfinite(a)) for a in (u, dx, var)) or not u.any():
             return
         y = self._w * (dx - self.model.c)
         s2 = np.maximum(self._w**2 * var, 1e-12)
