@@ -139,8 +139,9 @@ chosen on reported targets. The rule: the most runs whose final impedance puts t
 mean gait inside tolerance, among the modes with at least 95 % of their declared successes true;
 then the lowest median cycles to declared success (docs/prosthesis.md). There the model-based tuner
 on the source's F_s (20 of 20, median 38) beat every learner (the best, ks-init+guided: 18 of 20,
-median 42). On the deterministic plant with the paper's loop the same rule picked ks-init
-(docs/knowledge_modes.md)."""
+median 42). The same tuner learning the subject's J from its steps (model-adapt) was truly in
+tolerance in fewer of the 100 validation runs (77 against 84), so it is not the default. On the
+deterministic plant with the paper's loop the same rule picked ks-init (docs/knowledge_modes.md)."""
 
 
 @dataclass(frozen=True)

@@ -18,11 +18,12 @@ with W the errors in units of their tolerance (failure bound / tolerance per fea
 feature counts by how far it is from its tolerance. It has the learners' interface, so the one loop
 drives it with the same envelope, failure handling and success rule.
 
-With ``ModelTunerConfig.adapt`` > 0 the tuner also learns the subject's own J from the steps it takes
-(`ModelTuner.learn_step`, fed by the loop for a person with the mean gaits before and after each
-step): Bayesian linear regression per feature, the source's row of J_W as the prior mean with an
-SD of ``adapt`` times that row's RMS entry, each step's change of the mean gait an observation with
-the variance of the two estimates (recursive least squares):
+With ``ModelTunerConfig.adapt`` > 0 the tuner also learns the subject's own J from the steps it
+takes (`ModelTuner.learn_step`, fed by the loop: for a person with the mean gaits before and after
+each step, in the paper's loop with one stride each): Bayesian linear regression per feature, the
+source's row of J_W as the prior mean with an SD of ``adapt`` times that row's RMS entry, each
+step's change of the mean gait an observation with the variance of the two estimates (recursive
+least squares):
 
     k = P u / (u^T P u + s^2),   J_W,i += k (y_i - J_W,i u),   P -= k u^T P,
 

@@ -13,7 +13,7 @@ from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.knowledge.prosthesis import fit_coupled_model
 from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig, _ModelGuide, mode_config
 from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop, run_tuning
-from rlks_ros.tuning.model import ModelTuner, check_coupled, gauss_newton, tolerance_weights
+from rlks_ros.tuning.model import ModelTuner, ModelTunerConfig, check_coupled, gauss_newton, tolerance_weights
 
 P = np.array([[800.0, 5.0, 0.18], [800.0, 10.0, 0.17], [100.0, 3.0, 0.87], [110.0, 11.0, 0.17]])
 BOUNDS = FeatureSpec().failure_bounds
@@ -244,8 +244,8 @@ def test_the_model_tuner_learns_the_subjects_J_from_its_steps() -> None:
     rng = np.random.default_rng(3)
     steps = rng.uniform(-1, 1, (40, 12))
     still = ModelTuner(P, source)
-    learnt = ModelTuner(P, source, replace(ModelTuner(P, source).config, adapt=1.0))
-    noisy = ModelTuner(P, source, replace(still.config, adapt=1.0))
+    learnt = ModelTuner(P, source, ModelTunerConfig(adapt=1.0))
+    noisy = ModelTuner(P, source, ModelTunerConfig(adapt=1.0))
     x = np.zeros(8)
     for u in steps:
         for tuner, var in ((still, 1e-12), (learnt, 1e-12), (noisy, 1.0)):
@@ -256,7 +256,7 @@ def test_the_model_tuner_learns_the_subjects_J_from_its_steps() -> None:
     assert np.abs(learnt.model.B - J).max() < np.abs(noisy.model.B - J).max() < before
     assert np.array_equal(learnt.model.c, source.c) and np.array_equal(learnt.model.A, source.A)
     with pytest.raises(ValueError, match="adapt"):
-        replace(still.config, adapt=-1.0)
+        ModelTunerConfig(adapt=-1.0)
 
 
 def test_model_adapt_in_the_papers_loop_learns_from_each_stride() -> None:
