@@ -412,12 +412,11 @@ class TuningLoop:
         if prev is None or step.kind is not StepKind.UPDATE:
             return None
         x, before, after = prev
-        width = self.task.action_scale * np.abs(self.prescribed)
-        u = np.divide(after - before, width, out=np.zeros_like(width), where=width > 0)
+        u = self._action(before, after)
         x_next = np.asarray(step.assessment.x, dtype=np.float64).reshape(-1)
         if self._adapting():  # one stride: the source's own one-step error as its noise
             pv = self.model.prediction_variance
-            self.tuner.learn_step(x, u.reshape(-1), x_next, np.full(x.size, 1e-6) if pv is None else 2 * pv)
+            self.tuner.learn_step(x, u, x_next, np.full(x.size, 1e-6) if pv is None else 2 * pv)
         if self.guard is None or self.guard.tripped:
             return None
         r = x_next - self.model.predict(x.reshape(1, -1), u.reshape(1, -1))[0]
@@ -447,6 +446,11 @@ class TuningLoop:
         sd = self.estimate.pooled_sd().reshape(-1) / bounds
         return np.asarray(a.x, dtype=np.float64).reshape(-1), sd**2
 
+    def _action(self, before: np.ndarray, after: np.ndarray) -> np.ndarray:
+        """(12,) the step from impedance ``before`` to ``after`` in the tuners' action units."""
+        width = self.task.action_scale * np.abs(self.prescribed)
+        return np.divide(after - before, width, out=np.zeros_like(width), where=width > 0).reshape(-1)
+
     def _adapting(self) -> bool:
         """The tuner learns from the outcomes of its steps (`tuning.model.ModelTuner.learn_step`)."""
         return isinstance(self.tuner, ModelTuner) and self.tuner.config.adapt > 0
@@ -475,8 +479,7 @@ class TuningLoop:
             now = self._seen_now(a, step, snap)
             assert now is not None
             x_next, v_next = now
-            width = self.task.action_scale * np.abs(self.prescribed)
-            u = np.divide(after - before, width, out=np.zeros_like(width), where=width > 0).reshape(-1)
+            u = self._action(before, after)
             if self._adapting():
                 self.tuner.learn_step(x, u, x_next, v + v_next)
             if not watching:

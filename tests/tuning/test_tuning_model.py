@@ -28,6 +28,11 @@ def true_model() -> LinearDynamics:
     return LinearDynamics(np.hstack([np.eye(8), J, np.zeros((8, 1))]), 8, 12)
 
 
+def reversed_model(scale: float) -> LinearDynamics:
+    """A wrong source: the subject's J with its columns reversed, times ``scale``."""
+    return LinearDynamics(np.hstack([np.eye(8), scale * J[:, ::-1], np.zeros((8, 1))]), 8, 12)
+
+
 def toy_plant(target: np.ndarray):
     """Errors linear in the impedance offset from `target`, in steps of 5 % of |prescribed|."""
     def plant(imp: np.ndarray) -> FeatureSample:
@@ -240,7 +245,7 @@ def test_the_model_tuner_learns_the_subjects_J_from_its_steps() -> None:
     """`ModelTuner.learn_step` (recursive least squares, the source's J as the prior): with a source
     J that differs from the subject's, 40 exact observations along random steps bring J to the
     subject's (to 1e-3 of its size); noisier observations move it less; adapt 0 leaves F_s as it is."""
-    source = LinearDynamics(np.hstack([np.eye(8), 0.5 * J[:, ::-1], np.zeros((8, 1))]), 8, 12)
+    source = reversed_model(0.5)
     rng = np.random.default_rng(3)
     steps = rng.uniform(-1, 1, (40, 12))
     still = ModelTuner(P, source)
@@ -263,18 +268,13 @@ def test_model_adapt_in_the_papers_loop_learns_from_each_stride() -> None:
     """The paper's loop on the noise-free toy plant, the source J the subject's with its columns
     reversed and shrunk: `model` never meets the window rule in 150 cycles, model-adapt (one
     observation per update) meets it in every one of 5 subjects within 40 cycles."""
-    source = LinearDynamics(np.hstack([np.eye(8), 0.6 * J[:, ::-1], np.zeros((8, 1))]), 8, 12)
+    source = reversed_model(0.6)
     for mode, budget in (("model", 150), ("model-adapt", 40)):
         for seed in range(5):
             target = P * (1 + np.random.default_rng(seed).uniform(-0.12, 0.12, P.shape))
             plant = toy_plant(target)
             loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), mode)), model=source)
             loop.set_initial(P)
-            sample = plant(P)
-            for _ in range(budget):
-                d = loop.handle(sample)
-                if d.success:
-                    break
-                sample = plant(d.command)
-            assert d.success == (mode == "model-adapt"), (mode, seed)
+            out = run_tuning(loop, plant, plant(P), max_cycles=budget)
+            assert out.success == (mode == "model-adapt"), (mode, seed)
             assert (loop.tuner.adapted > 0) == (mode == "model-adapt")

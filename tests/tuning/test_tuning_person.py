@@ -5,10 +5,9 @@ safeguard undoes a step that made things worse."""
 from __future__ import annotations
 
 import numpy as np
-from test_tuning_model import BOUNDS, J, P, true_model
+from test_tuning_model import BOUNDS, J, P, reversed_model, true_model
 
 from rlks_ros.contract import FeatureSpec
-from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.tuning.learner import TunerConfig, mode_config
 from rlks_ros.tuning.loop import DecisionKind, FeatureSample, LoopConfig, PersonConfig, TuningLoop
 from rlks_ros.tuning.task import stage_cost
@@ -32,10 +31,10 @@ def noisy_plant(target: np.ndarray, sd: np.ndarray, seed: int):
     return plant
 
 
-def tune(model, seed: int, sd: np.ndarray = SD, cycles: int = 150):
+def tune(model, seed: int, sd: np.ndarray = SD, cycles: int = 150, mode: str = "model"):
     target = P * (1 + np.random.default_rng(seed).uniform(-0.12, 0.12, P.shape))
     plant = noisy_plant(target, sd, seed)
-    loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"), person=PersonConfig()),
+    loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), mode), person=PersonConfig()),
                       model=model)
     loop.set_initial(P)
     kinds, sample = [], plant(P)
@@ -179,23 +178,10 @@ def test_model_adapt_learns_a_wrong_source_J_from_the_subjects_steps():
     never confirms an impedance in 150 cycles (0 of 5 subjects); mode model-adapt, learning J from
     its own steps (`ModelTuner.learn_step`), declares success in at least 3 of the same 5, every one
     truly in tolerance."""
-    def source():
-        return LinearDynamics(np.hstack([np.eye(8), 0.6 * J[:, ::-1], np.zeros((8, 1))]), 8, 12)
-
     outcome = {}
     for mode in ("model", "model-adapt"):
         for seed in range(5):
-            target = P * (1 + np.random.default_rng(seed).uniform(-0.12, 0.12, P.shape))
-            plant = noisy_plant(target, SD, seed)
-            loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), mode), person=PersonConfig()),
-                              model=source())
-            loop.set_initial(P)
-            sample = plant(P)
-            for _ in range(150):
-                d = loop.handle(sample)
-                if d.success:
-                    break
-                sample = plant(d.command)
+            loop, plant, _target, _kinds, d = tune(reversed_model(0.6), seed, mode=mode)
             true = bool(np.all(np.abs(plant.truth(loop.current)) < TOL))
             outcome[mode, seed] = (d.success, true, loop.tuner.adapted)
     assert not any(outcome["model", s][0] for s in range(5)) and outcome["model", 0][2] == 0
