@@ -34,7 +34,7 @@ __all__ = [
     "load_prescribed", "prescribed_impedance", "PRESCRIBED_PATH",
     "FEATURES", "APPLIED", "COMMAND", "STATUS", "QUERY", "INFO", "FETCH", "LATCHED_TOPICS",
     "QosSpec", "LATCHED", "LATCHED_SUBSCRIPTION", "DEVICE_SUBSCRIPTION", "STREAM",
-    "TUNER_SERVICES",
+    "TUNER_SERVICES", "KNEE_STATE", "KNEE_LOAD", "KNEE_STREAM",
 ]
 
 # Topic and service names, relative (a namespace, e.g. ``-r __ns:=/subject1``, moves a subject).
@@ -52,6 +52,12 @@ INFO = "get_knowledge_info"
 """rlks_msgs/GetKnowledgeInfo service of the knowledge server."""
 FETCH = "get_knowledge"
 """rlks_msgs/GetKnowledge service of the knowledge server: the knowledge file itself."""
+KNEE_STATE = "knee_state"
+"""sensor_msgs/JointState, device -> gait-cycle node, at the device's loop rate: the knee joint's
+position (flexion rad, flexion positive) and velocity (rad/s), effort (N m) where present."""
+KNEE_LOAD = "knee_load"
+"""geometry_msgs/WrenchStamped, device -> gait-cycle node, one per KNEE_STATE sample with the same
+stamp: the load cell's axial force on the prosthetic foot in force.z, N, positive when loaded."""
 LATCHED_TOPICS = (FEATURES, APPLIED)
 """Published transient_local (the last message kept) by the simulated plant; a device may publish
 them with the rclpy default QoS instead (reliable, volatile)."""
@@ -79,6 +85,9 @@ DEVICE_SUBSCRIPTION = QosSpec("reliable", "volatile", 10)
 default QoS (``create_publisher(T, topic, 10)``: reliable, volatile)."""
 STREAM = QosSpec("reliable", "volatile", 10)
 """COMMAND and STATUS, publishers and subscriptions."""
+KNEE_STREAM = QosSpec("reliable", "volatile", 100)
+"""KNEE_STATE and KNEE_LOAD: 0.2 s of samples at 500 Hz queued (a device's default reliable QoS
+matches it)."""
 
 
 class Phase(IntEnum):

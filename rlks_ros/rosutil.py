@@ -56,6 +56,9 @@ from rlks_ros.contract import (
     DEVICE_SUBSCRIPTION,
     FEATURES,
     INFO,
+    KNEE_LOAD,
+    KNEE_STATE,
+    KNEE_STREAM,
     LATCHED,
     LATCHED_SUBSCRIPTION,
     LATCHED_TOPICS,
@@ -69,6 +72,7 @@ from rlks_ros.interrupts import deferred
 __all__ = [
     "APPLIED", "COMMAND", "FEATURES", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
     "LATCHED_QOS", "LATCHED_SUB_QOS", "DEVICE_SUB_QOS", "STREAM_QOS", "subscribe_device_topic", "qos",
+    "KNEE_STATE", "KNEE_LOAD", "KNEE_STREAM_QOS", "stamp_ns",
     "DISCOVERY", "set_discovery",
     "param", "frange", "irange", "declare_config",
     "impedance_from_msg", "estimate_of", "fill_impedance", "decode", "spin_node",
@@ -85,6 +89,7 @@ LATCHED_QOS = qos(LATCHED)
 LATCHED_SUB_QOS = qos(LATCHED_SUBSCRIPTION)
 DEVICE_SUB_QOS = qos(DEVICE_SUBSCRIPTION)
 STREAM_QOS = qos(STREAM)
+KNEE_STREAM_QOS = qos(KNEE_STREAM)
 
 DISCOVERY = {"localhost": "LOCALHOST", "subnet": "SUBNET"}
 """Discovery ranges of sessions and `rlks launch` -> ROS_AUTOMATIC_DISCOVERY_RANGE."""
@@ -228,15 +233,24 @@ def fill_impedance(msg: Any, impedance: np.ndarray) -> Any:
     return msg
 
 
-def decode(data: bytes, cls: type) -> Any:
+def stamp_ns(stamp: Any) -> int:
+    """A builtin_interfaces/Time as integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def decode(data: bytes, cls: type, sized: bool = True) -> Any:
     """Deserialize CDR ``data`` into ``cls``; ValueError (with the reason) for data that does not
-    decode, or whose size differs from the decoded message's by 4 bytes or more (extra or
-    missing array elements shift the fields behind them; fixed-size arrays carry no length)."""
+    decode, or (``sized``: a message of fixed-size arrays) whose size differs from the decoded
+    message's by 4 bytes or more (extra or missing array elements shift the fields behind them;
+    fixed-size arrays carry no length). Messages of sequences (sensor_msgs/JointState) carry their
+    lengths, and their padding differs between writers: ``sized`` False."""
 
     try:
         msg = deserialize_message(data, cls)
     except Exception as exc:  # RMWError: truncated or malformed CDR
         raise ValueError(f"undecodable {cls.__name__} ({len(data)} bytes): {exc}") from None
+    if not sized:
+        return msg
     try:
         size = len(serialize_message(msg))
     except Exception as exc:  # fields that cannot serialize back (cannot happen for valid CDR)

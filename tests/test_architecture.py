@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS = {
     "rlks_ros.contract": 1, "rlks_ros.numerics": 1, "rlks_ros.interrupts": 1, "rlks_ros.modes": 1,
     "rlks_ros.params": 1, "rlks_ros.core": 1, "rlks_ros.bag": 1,
-    "rlks_ros.rosutil": 2, "rlks_ros.tuning": 2,
+    "rlks_ros.rosutil": 2, "rlks_ros.tuning": 2, "rlks_ros.gait": 2,
     "sim_nodes": 3, "rlks_ros.knowledge": 3,
     "rlks_ros.tasks": 4, "rlks_ros.nodes": 4,
     "rlks_ros.experiments": 5,

@@ -1,5 +1,5 @@
 # Features of one gait cycle of the simulated (or real) knee prosthesis, published once per
-# cycle by the gait-sim node. Every phase-indexed array has 4 entries in the fixed order
+# cycle by the gait-sim node, or by the gait-cycle node from the knee's joint-state stream. Every phase-indexed array has 4 entries in the fixed order
 # STF, STE, SWF, SWE (stance flexion, stance extension, swing flexion, swing extension);
 # the constants below give the indices.
 
@@ -34,6 +34,13 @@ bool fell
 
 # Why the cycle failed, empty when fell is false (free text, e.g. "fall", "peak_angle_error STF").
 string failure_reason
+
+# True when the cycle's samples could not be trusted (the gait-cycle node: samples missing beyond
+# its limit, a gap, stamps out of order, non-finite values): the feature arrays are then 0 and
+# invalid_reason says why. The tuner holds the impedance and learns nothing from such a cycle. A
+# device that measures its own features leaves it false.
+bool invalid
+string invalid_reason
 
 # Normalised body weight of the subject the plant simulates (dimensionless, the paper's model
 # units: 0.08 to 0.12, source subject 0.10); NaN when unknown.

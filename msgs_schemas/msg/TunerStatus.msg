@@ -19,6 +19,8 @@ uint16 EVENT_APPROVED=16
 uint16 EVENT_KNOWLEDGE_MISSING=32
 # The cycle failed (fall or failure bound): the trial restarts.
 uint16 EVENT_FAILURE=64
+# The cycle's measurement was invalid (GaitFeatures.invalid): nothing learnt, the impedance held.
+uint16 EVENT_INVALID=128
 
 # header.stamp: time the status was produced (tuner clock).
 std_msgs/Header header

@@ -15,7 +15,7 @@ from typing import NoReturn
 
 from rlks_ros.interrupts import install_sigterm, interrupted, stop_requested
 
-__all__ = ["run", "tuner", "gait_sim", "knowledge_server", "recorder", "NODES"]
+__all__ = ["run", "tuner", "gait_sim", "knowledge_server", "recorder", "gait_cycles", "NODES"]
 
 
 def run(module: str, func: str = "main") -> NoReturn:
@@ -49,7 +49,12 @@ def recorder() -> NoReturn:
     run("rlks_ros.nodes.recorder")
 
 
-NODES = {"tuner": tuner, "gait_sim": gait_sim, "knowledge_server": knowledge_server, "recorder": recorder}
+def gait_cycles() -> NoReturn:
+    run("rlks_ros.nodes.gait_cycles")
+
+
+NODES = {"tuner": tuner, "gait_sim": gait_sim, "knowledge_server": knowledge_server, "recorder": recorder,
+         "gait_cycles": gait_cycles}
 """The nodes by name: ``python -m rlks_ros.app.entry NAME [--ros-args ...]`` runs one (as `rlks launch`
 does)."""
 

@@ -6,6 +6,8 @@ replayed session re-enacts exactly what the node did:
 - the device's applied impedance for the cycle, when it differs from the last command (a lost
   command, a restarted plant), becomes the loop's current impedance: `Event.DEVICE_OVERRIDE`;
 - a requested reset gives a new learner and steers back to the initial impedance: `Event.RESET`;
+- a cycle whose measurement was invalid (`FeatureSample.invalid`) is skipped (nothing learnt or
+  judged, the command stays): `Event.INVALID`;
 - while paused, the cycle is held (no learning, the command stays): `Event.PAUSED`;
 - otherwise the loop observes the cycle (`TuningLoop.observe`), and `finish` completes it with the
   knowledge values it asked for;
@@ -38,6 +40,7 @@ class Event(IntFlag):
     APPROVED = 16
     KNOWLEDGE_MISSING = 32
     FAILURE = 64
+    INVALID = 128
 
 
 class CycleHandler:
@@ -61,6 +64,8 @@ class CycleHandler:
             self.reset_requested = False
             loop.reset()
             events |= Event.RESET
+        if sample.invalid:
+            return loop.skip(sample), events | Event.INVALID
         if self.paused:
             return loop.hold(sample, PAUSED_NOTE), events | Event.PAUSED
         return loop.observe(sample), events

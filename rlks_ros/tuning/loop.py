@@ -187,6 +187,9 @@ class FeatureSample:
     fell: bool
     """The device reported a failed cycle (the task's bounds are applied by the loop)."""
     reason: str
+    invalid: str = ""
+    """'' for a measured cycle; else why its measurement could not be trusted (a damaged stream:
+    `rlks_ros.gait.stream`): the loop skips it (`TuningLoop.skip`)."""
 
     def __post_init__(self) -> None:
         e = np.asarray(self.errors, dtype=np.float64)
@@ -228,7 +231,8 @@ def features_from_msg(msg: Any) -> FeatureSample:
             phases = ", ".join(PHASE_NAMES[i] for i in np.flatnonzero(bad))
             raise ValueError(f"{name} out of range: {text} ({phases}: {arrays[name].tolist()})")
     errors = np.stack([arrays["peak_angle_error"], arrays["duration_error"]], axis=1)
-    return FeatureSample(int(msg.cycle), errors, bool(msg.fell), str(msg.failure_reason))
+    invalid = str(getattr(msg, "invalid_reason", "") or "invalid") if getattr(msg, "invalid", False) else ""
+    return FeatureSample(int(msg.cycle), errors, bool(msg.fell), str(msg.failure_reason), invalid)
 
 
 class StepKind(StrEnum):
@@ -253,7 +257,7 @@ class DecisionKind(StrEnum):
     """The update of a failed cycle: the trial ends, steering back begins."""
     RETURN = "return"
     HOLD = "hold"
-    """Paused: the command stays."""
+    """Paused, or a cycle not measured (`TuningLoop.skip`): the command stays."""
     ESTIMATE = "estimate"
     """The impedance is held for another cycle of the mean-gait estimate."""
     UNDO = "undo"
@@ -730,6 +734,16 @@ class TuningLoop:
                         DecisionKind.HOLD, self.trial, self.tuner.iteration, 0.0, False, cost,
                         a.in_tolerance, success, a.failed, note, self.current.copy(), self.mode,
                         self.estimate.snapshot() if self.estimate is not None else None)
+
+    def skip(self, sample: FeatureSample) -> Decision:
+        """A cycle whose measurement could not be trusted (`FeatureSample.invalid`): nothing is
+        learnt or judged from it (the estimate, the window and the trial are untouched), and the
+        command stays."""
+        return Decision(sample.cycle, self.current.copy(), np.zeros((N_PHASES, 3), dtype=bool),
+                        DecisionKind.HOLD, self.trial, self.tuner.iteration, 0.0, False, np.zeros(N_PHASES),
+                        np.zeros(N_PHASES, dtype=bool), False, False,
+                        f"cycle not measured ({sample.invalid}): impedance held", self.current.copy(),
+                        self.mode, None)
 
     def reject(self, decision: Decision) -> Decision:
         """The operator rejected ``decision``: the device stays at the impedance before it. A

@@ -3,8 +3,8 @@
 - `walker.ProsthesisWalker`: planar human-prosthesis walker with a load-bearing prosthetic
   knee and event-driven gait timing; `run_cycle(impedance)`. Design and measurements:
   README.md in this folder.
-- `controller`: the finite-state impedance controller's phase machine.
-- `features.phase_features`: a cycle's peak angles and phase durations from its samples.
+- `stream.KneeStreamer`: the walker's cycles as the sample stream a powered knee publishes.
+  The phase machine and a cycle's features are the contract's (`rlks_ros.gait`).
 - `plant.GaitPlant`: the walker as a tuning plant (one gait cycle per impedance).
 - `sensitivity.sensitivity_report`, `sensitivity.initial_tolerance_fraction`,
   `sensitivity.benchmark_speed`.

@@ -22,7 +22,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rlks_ros.contract import FeatureSpec, validate_impedance
-from sim_nodes.prosthesis.walker import ProsthesisWalker, WalkerConfig
+from sim_nodes.prosthesis.stream import KneeStreamer
+from sim_nodes.prosthesis.walker import GaitCycleResult, ProsthesisWalker, WalkerConfig
 
 __all__ = ["GaitPlant", "PlantCycle"]
 
@@ -72,6 +73,8 @@ class GaitPlant:
             self._walker.reset(validate_impedance(initial_impedance, "initial_impedance"))
         self.cycle = -1
         self.falls = 0
+        self.last_result: GaitCycleResult | None = None
+        """The walker's record of the last cycle (its samples; None after a simulator error)."""
 
     def reset(self, impedance: ArrayLike) -> None:
         """Restart the walker (warmed up) at ``impedance``; the cycle counter goes on."""
@@ -85,8 +88,10 @@ class GaitPlant:
         if self._needs_reset:
             self._walker.reset(imp)
             self._needs_reset = False
+        self.last_result = None
         try:
             res = self._walker.run_cycle(imp)
+            self.last_result = res
             features = np.asarray(res.features, dtype=np.float64)
             walker_failed, reason, duration = bool(res.failed), str(res.reason), float(res.duration_s)
         except Exception as exc:  # noqa: BLE001 - a simulator error is reported as a failure
@@ -101,6 +106,12 @@ class GaitPlant:
         self.cycle += 1
         return PlantCycle(self.cycle, imp, features, features - self.spec.targets, walker_failed,
                           reason if walker_failed else "", duration, time.process_time() - cpu0)
+
+    def streamer(self, rate_hz: float | None = None, with_phase: bool = True,
+                 start_ns: int = 0) -> KneeStreamer:
+        """A `stream.KneeStreamer` of this subject's cycles (feed it `last_result` after each run)."""
+        return KneeStreamer(self._walker.config.dt, self._walker.weight_n, rate_hz, start_ns=start_ns,
+                            with_phase=with_phase)
 
     def close(self) -> None:
         self._walker.close()

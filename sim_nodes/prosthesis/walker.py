@@ -45,6 +45,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from rlks_ros.contract import N_PHASES, Phase, validate_impedance
+from rlks_ros.gait.features import cycle_features
+from rlks_ros.gait.phases import PhaseMachine, PhaseMachineConfig
 from sim_nodes.prosthesis._pybullet import pb
 from sim_nodes.prosthesis.body import (
     BodyConfig,
@@ -52,8 +54,6 @@ from sim_nodes.prosthesis.body import (
     build_walker,
     validate_body_weight,
 )
-from sim_nodes.prosthesis.controller import PhaseMachine, PhaseMachineConfig
-from sim_nodes.prosthesis.features import phase_features
 from sim_nodes.prosthesis.trajectories import GaitPatternConfig, NormativeGait
 
 GRAVITY = 9.81
@@ -270,6 +270,14 @@ class GaitCycleResult:
     """Fraction of samples with the knee torque on its limit."""
     intact_load_bw: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     """Filtered vertical load on the intact leg, fraction of body weight."""
+    knee_velocity_rad_s: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """Prosthetic knee flexion rate, rad/s (what the phase machine sees)."""
+    foot_force_n: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """Vertical contact force on the prosthetic foot, N, unfiltered (a load cell's signal)."""
+    strike: tuple[float, float, float] | None = None
+    """(knee flexion rad, its rate rad/s, foot force N) at the heel strike that ended the cycle: the
+    first sample of the next cycle, which a stream needs to close this one (None: no heel strike,
+    the cycle failed)."""
 
 
 class ProsthesisWalker:
@@ -310,6 +318,11 @@ class ProsthesisWalker:
 
     def __del__(self) -> None:
         self.close()
+
+    @property
+    def weight_n(self) -> float:
+        """The subject's weight (the whole walker's), N: the unit of the foot's load."""
+        return float(self._mg)
 
     def set_body_weight(self, body_weight: float) -> None:
         """Change the subject; takes effect at the next reset()."""
@@ -507,11 +520,13 @@ class ProsthesisWalker:
         reference_knee = reference_knee or c.reference_knee
         foot_lowest = self._foot_lowest
         zero4 = (0.0, 0.0, 0.0, 0.0)
-        # Recording: one tuple per step (theta, torque, phase, foot load, intact load, z, clock).
-        rows: list[tuple[float, float, int, float, float, float, float]] = []
+        # Recording: one tuple per step (theta, torque, phase, foot load, intact load, z, clock,
+        # omega, raw foot force).
+        rows: list[tuple[float, float, int, float, float, float, float, float, float]] = []
         row = rows.append
         clearance = math.inf
         lift_off_t = -1.0
+        strike_at: tuple[float, float, float] | None = None
         saturated = 0
         reason = ""
         swing_started = False
@@ -580,6 +595,7 @@ class ProsthesisWalker:
             else:
                 phase, strike = pm_update(theta, omega, load_r / mg)
             if strike:
+                strike_at = (theta, omega, load_r)
                 strike_pending = True
                 ph_f = 0.0
                 trail_on, tr = False, 0.0
@@ -627,7 +643,8 @@ class ProsthesisWalker:
                      forces=[t_harness, f_int, t_hr, t_hl, -t_ext, t_kl, t_ar, t_al],
                      physicsClientId=cid)
             if record:
-                row((theta, t_ext, int(phase), pm.load, lf_l / mg, z, ph_f if ph_f < n else float(n)))
+                row((theta, t_ext, int(phase), pm.load, lf_l / mg, z, ph_f if ph_f < n else float(n),
+                     omega, load_r))
                 if swing_started and load_r == 0.0 and lift_off_t < 0:
                     lift_off_t = step * dt
                 if lift_off_t >= 0 and step * dt >= lift_off_t + 0.05 and ph_f < clear_until:
@@ -655,12 +672,13 @@ class ProsthesisWalker:
             return self._failure(reason)
         if lift_off_t >= 0 and math.isfinite(clearance):
             clearance = max(0.0, clearance)
-        cols = np.array(rows, dtype=np.float64).reshape(-1, 7).T.copy()
-        extra = (cols[3], cols[5], cols[6] / n, cols[4])
-        return self._finish(cols[0], cols[1], cols[2].astype(np.int64), extra, reason, clearance, saturated)
+        cols = np.array(rows, dtype=np.float64).reshape(-1, 9).T.copy()
+        extra = (cols[3], cols[5], cols[6] / n, cols[4], cols[7], cols[8])
+        return self._finish(cols[0], cols[1], cols[2].astype(np.int64), extra, reason, clearance, saturated,
+                            None if reason else strike_at)
 
     def _finish(
-        self, theta_l, tau_l, phase_l, extra, reason, clearance, saturated
+        self, theta_l, tau_l, phase_l, extra, reason, clearance, saturated, strike=None
     ) -> GaitCycleResult:
         dt = self.config.dt
         theta = np.asarray(theta_l, dtype=np.float64)
@@ -676,20 +694,10 @@ class ProsthesisWalker:
         noise = self.config.variability.knee_noise_rad
         if noise > 0 and self._strides is not None:  # what the knee's sensor reports
             theta = theta + noise * self._strides.standard_normal(len(theta))
-        feats, present, n_segments = phase_features(t, theta, phase)
-        seq = []
-        if len(phase):
-            change = np.flatnonzero(np.diff(phase)) + 1
-            starts = np.concatenate([[0], change])
-            ends = np.concatenate([change, [len(phase)]])
-            seq = [(Phase(int(phase[s])).name, float(s * dt), float(e * dt))
-                   for s, e in zip(starts, ends, strict=True)]
-        if not reason:
-            if not present.all():
-                missing = ",".join(Phase(i).name for i in range(N_PHASES) if not present[i])
-                reason = f"missing_phase:{missing}"
-            elif n_segments != N_PHASES or [s[0] for s in seq] != [p.name for p in Phase]:
-                reason = "phase_order"
+        cf = cycle_features(t, theta, phase)
+        feats, present = cf.features, cf.present
+        seq = [(name, float(s * dt), float(e * dt)) for name, s, e in cf.segments]
+        reason = reason or cf.reason
         return GaitCycleResult(
             time_s=t, knee_angle_rad=theta, knee_torque_nm=tau, phase=phase,
             foot_load_bw=extra[0], pelvis_height_m=extra[1], clock_phase=extra[2],
@@ -697,5 +705,6 @@ class ProsthesisWalker:
             duration_s=float(len(theta) * dt), failed=bool(reason), reason=reason,
             min_swing_clearance_m=float(clearance) if math.isfinite(clearance) else 0.0,
             torque_saturation_fraction=float(saturated / max(1, len(theta))),
-            intact_load_bw=extra[3],
+            intact_load_bw=extra[3], knee_velocity_rad_s=extra[4], foot_force_n=extra[5],
+            strike=strike if not reason else None,
         )

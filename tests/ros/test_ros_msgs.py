@@ -52,9 +52,9 @@ def test_field_names_and_types():
     gait = GaitFeatures.get_fields_and_field_types()
     assert list(gait) == [
         "header", "cycle", "peak_angle", "duration", "peak_angle_error", "duration_error",
-        "fell", "failure_reason", "body_weight",
+        "fell", "failure_reason", "invalid", "invalid_reason", "body_weight",
     ]
-    assert gait["cycle"] == "uint32" and gait["fell"] == "boolean"
+    assert gait["cycle"] == "uint32" and gait["fell"] == "boolean" and gait["invalid"] == "boolean"
     cmd = ImpedanceCommand.get_fields_and_field_types()
     assert list(cmd) == ["header", "cycle", "stiffness", "damping", "equilibrium_angle"]
     status = TunerStatus.get_fields_and_field_types()
@@ -68,8 +68,8 @@ def test_field_names_and_types():
     assert not {"similarity", "similarity_threshold", "benefit"} & set(status)
     bits = [TunerStatus.EVENT_RESET, TunerStatus.EVENT_REJECTED, TunerStatus.EVENT_PAUSED,
             TunerStatus.EVENT_DEVICE_OVERRIDE, TunerStatus.EVENT_APPROVED,
-            TunerStatus.EVENT_KNOWLEDGE_MISSING, TunerStatus.EVENT_FAILURE]
-    assert TunerStatus.EVENT_NONE == 0 and sum(bits) == 127 and len(set(bits)) == len(bits)
+            TunerStatus.EVENT_KNOWLEDGE_MISSING, TunerStatus.EVENT_FAILURE, TunerStatus.EVENT_INVALID]
+    assert TunerStatus.EVENT_NONE == 0 and sum(bits) == 255 and len(set(bits)) == len(bits)
 
 
 def test_query_knowledge_service():

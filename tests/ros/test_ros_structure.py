@@ -32,11 +32,20 @@ def _imports(path: Path) -> list[str]:
 
 
 def test_sim_nodes_import_only_the_contract_of_rlks_ros():
+    contract = {"rlks_ros.contract", "rlks_ros.gait.features", "rlks_ros.gait.phases", "rlks_ros.gait.stream"}
     for path in sorted((ROOT / "sim_nodes").rglob("*.py")):
-        allowed = {"rlks_ros.contract"} | ({"rlks_ros.rosutil"} if path.name == "gait_node.py" else set())
+        allowed = contract | ({"rlks_ros.rosutil"} if path.name == "gait_node.py" else set())
         for name in _imports(path):
             if name.split(".")[0] == "rlks_ros":
                 assert name in allowed, f"{path.relative_to(ROOT)} imports {name}"
+
+
+def test_the_gait_cycle_node_imports_no_simulator_and_no_learner():
+    code = ("import sys, rlks_ros.nodes.gait_cycles; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('pybullet', 'sim_nodes', 'torch', 'gymnasium', 'numba')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout
 
 
 def test_the_knowledge_server_and_the_tuner_import_no_simulator():

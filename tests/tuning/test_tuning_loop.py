@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,11 +12,14 @@ import pytest
 from rlks_ros.contract import FeatureSpec
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
+from rlks_ros.tuning.controller import CycleHandler, Event
 from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig
 from rlks_ros.tuning.loop import (
+    Decision,
     FeatureSample,
     LoopConfig,
     Mode,
+    PersonConfig,
     TuningLoop,
     answer_query,
     features_from_msg,
@@ -351,3 +355,34 @@ def test_bad_input_to_the_loop_names_the_problem() -> None:
     out.set_initial(P * 2.0)
     d = out.handle(sample(0))
     assert out.safety.contains(d.command) and "outside the bounds" in d.message
+
+
+def test_a_cycle_not_measured_is_skipped_in_both_loops() -> None:
+    """An invalid measurement (a damaged stream) teaches nothing and judges nothing: the command,
+    the trial, the learner's iteration, the success window and a person's estimate stay."""
+    bad = FeatureSample(9, np.zeros((4, 2)), False, "", invalid="a gap between samples")
+    for person in (None, PersonConfig()):
+        lp = TuningLoop(P, LoopConfig(learner=TunerConfig(alpha0=None), person=person))
+        lp.set_initial(P * 1.1)
+        handler = CycleHandler(lp)
+        for k in range(3):
+            step, _ = handler.begin(sample(k, err=0.001))
+            handler.finish(step, None)
+        before = (lp.current.copy(), lp.trial, lp.tuner.iteration, lp.mode,
+                  lp.estimate.n if lp.estimate is not None else list(lp.window._hist))
+        d, events = handler.begin(bad)
+        assert isinstance(d, Decision) and d.kind == "hold" and events == Event.INVALID
+        assert np.array_equal(d.command, before[0]) and "a gap between samples" in d.message
+        assert not d.success and not d.failed
+        after = (lp.current, lp.trial, lp.tuner.iteration, lp.mode,
+                 lp.estimate.n if lp.estimate is not None else list(lp.window._hist))
+        assert np.array_equal(after[0], before[0]) and after[1:] == before[1:]
+
+
+def test_features_from_msg_reads_an_invalid_cycle() -> None:
+    msg = SimpleNamespace(cycle=4, peak_angle=[0.0] * 4, duration=[0.0] * 4, peak_angle_error=[0.0] * 4,
+                          duration_error=[0.0] * 4, fell=False, failure_reason="", invalid=True,
+                          invalid_reason="3 of 500 samples missing")
+    assert features_from_msg(msg).invalid == "3 of 500 samples missing"
+    del msg.invalid, msg.invalid_reason  # a message of the older schema (a recorded bag)
+    assert features_from_msg(msg).invalid == ""

@@ -1,4 +1,10 @@
-"""Finite-state impedance controller (FS-IC) of the prosthetic knee (paper Sec. VII-C).
+"""The phase machine of the knee's finite-state impedance controller (FS-IC, paper Sec. VII-C).
+
+One rule for both sides of the device contract: the simulated knee's controller switches its
+impedance with it (`sim_nodes.prosthesis.walker`), and the gait-cycle node detects the phases of a
+device that streams its joint angle and load but not its phase (`rlks_ros.gait.stream`), with the
+thresholds of an Open Source Leg style controller: load and knee angle/velocity, with hysteresis
+and a minimum time in each phase.
 
 Phase switching rules (theta = knee flexion, omega its rate, load = filtered vertical
 ground reaction on the prosthetic foot as a fraction of body weight):
