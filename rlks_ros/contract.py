@@ -85,9 +85,10 @@ DEVICE_SUBSCRIPTION = QosSpec("reliable", "volatile", 10)
 default QoS (``create_publisher(T, topic, 10)``: reliable, volatile)."""
 STREAM = QosSpec("reliable", "volatile", 10)
 """COMMAND and STATUS, publishers and subscriptions."""
-KNEE_STREAM = QosSpec("reliable", "volatile", 100)
-"""KNEE_STATE and KNEE_LOAD: 0.2 s of samples at 500 Hz queued (a device's default reliable QoS
-matches it)."""
+KNEE_STREAM = QosSpec("reliable", "volatile", 1000)
+"""KNEE_STATE and KNEE_LOAD: 2 s of samples at 500 Hz queued, so a whole cycle published at once (the
+simulator as fast as possible) reaches a subscriber on the same executor (a device's default
+reliable QoS matches it)."""
 
 
 class Phase(IntEnum):

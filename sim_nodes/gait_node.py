@@ -36,18 +36,24 @@ Run alone: ``rlks-gait-sim --ros-args --params-file rlks_ros/params/gait_sim.yam
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from geometry_msgs.msg import WrenchStamped
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
+from sensor_msgs.msg import JointState
 
 from rlks_ros.contract import BODY_WEIGHT_RANGE, prescribed_impedance, validate_impedance
 from rlks_ros.rosutil import (
     APPLIED,
     COMMAND,
     FEATURES,
+    KNEE_LOAD,
+    KNEE_STATE,
+    KNEE_STREAM_QOS,
     LATCHED_QOS,
     STATUS,
     STREAM_QOS,
@@ -66,6 +72,12 @@ __all__ = ["GaitSimConfig", "GaitSim", "initial_impedance", "main"]
 
 _GATE_POLL_S = 0.05
 """How often the first cycle's wait looks at the graph, s."""
+_STREAM_TICK_S = 0.005
+"""How often the stream publishes its due samples, s."""
+_STREAM_FAST = 4.0
+"""The stream's real-time factor when the plant runs as fast as possible (real_time_factor 0): one
+SingleThreadedExecutor took both topics of a 500 Hz stream without a loss at 5, and lost about half
+at 10 (measured)."""
 _GATE_SETTLE_S = 0.3
 """How long the awaited nodes must have been seen before the first cycle runs, s."""
 
@@ -106,6 +118,18 @@ class GaitSimConfig:
     wait_timeout: float = field(default=30.0, metadata=param(
         "longest wait for those nodes, s; then the first cycle runs anyway and the log says what "
         "is missing", floating_point_range=frange(0.0, 3600.0)))
+    stream: bool = field(default=False, metadata=param(
+        "publish each cycle's stream as a powered knee does: knee_state (sensor_msgs/JointState, joint "
+        "'knee') and knee_load (geometry_msgs/WrenchStamped, force.z N), at stream_rate_hz, for the "
+        "gait-cycle node; applied_impedance is then published once, for the first cycle"))
+    features: bool = field(default=True, metadata=param(
+        "publish each cycle's gait_features (false with stream: the gait-cycle node computes them)"))
+    stream_rate_hz: float = field(default=500.0, metadata=param(
+        "the stream's rate: the walker's 500 Hz divided by a whole number", floating_point_range=frange(
+            50.0, 500.0)))
+    stream_wait: float = field(default=0.5, metadata=param(
+        "with stream: how long after a cycle the plant waits for a command before it walks on with the "
+        "impedance it has, as a device does not stop (s)", floating_point_range=frange(0.0, 60.0)))
     max_cycles: int = field(default=0, metadata=param(
         "0: run until stopped; n > 0: after n gait cycles the node shuts its context down (1 s "
         "later, so the last command and status are still recorded) and the process ends with "
@@ -151,6 +175,10 @@ class GaitSim(LifecycleNode):
         self.falls = 0
         self.refused = 0
         self.cycle_cpu_s = 0.0
+        self.walked_on = 0
+        """Cycles run without a command (stream: none came within stream_wait)."""
+        self._streaming: deque[Any] = deque()
+        self._streamed = False  # the last cycle's stream is out: the wait for a command runs
 
     # -- lifecycle: made at configure, walking while active, gone at cleanup
 
@@ -160,6 +188,14 @@ class GaitSim(LifecycleNode):
                                seed=self.cfg.seed)
         self._features_pub = self.create_lifecycle_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
         self._applied_pub = self.create_lifecycle_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
+        self._stream_pubs: tuple[Any, Any] | None = None
+        if self.cfg.stream:
+            self._streamer = self.plant.streamer(self.cfg.stream_rate_hz, with_phase=False,
+                                                 start_ns=self.get_clock().now().nanoseconds)
+            self._weight_n = self.plant.weight_n
+            self._stream_pubs = (self.create_lifecycle_publisher(JointState, KNEE_STATE, KNEE_STREAM_QOS),
+                                 self.create_lifecycle_publisher(WrenchStamped, KNEE_LOAD, KNEE_STREAM_QOS))
+            self._stream_timer = self.create_timer(_STREAM_TICK_S, self._on_stream_tick, autostart=False)
         self._command_sub = self.create_subscription(ImpedanceCommand, COMMAND, self._on_command,
                                                      STREAM_QOS, raw=True)
         self._timer = self.create_timer(0.0, self._on_timer, autostart=False)
@@ -190,6 +226,11 @@ class GaitSim(LifecycleNode):
         self.destroy_subscription(self._command_sub)
         self.destroy_lifecycle_publisher(self._features_pub)
         self.destroy_lifecycle_publisher(self._applied_pub)
+        if self._stream_pubs is not None:
+            self.destroy_timer(self._stream_timer)
+            for pub in self._stream_pubs:
+                self.destroy_lifecycle_publisher(pub)
+            self._stream_pubs = None
         self.plant.close()
         self.plant = None
 
@@ -231,6 +272,8 @@ class GaitSim(LifecycleNode):
         readers = others(self.get_subscriptions_info_by_topic(self.resolve_topic_name(FEATURES)))
         if c.wait_for_tuner and not self.count_publishers(self.resolve_topic_name(COMMAND)):
             out.append(f"a tuner (no publisher of {COMMAND})")
+        if c.stream and c.wait_for_tuner and not self.count_subscribers(self.resolve_topic_name(KNEE_STATE)):
+            out.append(f"a gait-cycle node (no subscriber of {KNEE_STATE})")
         need = int(c.wait_for_tuner) + int(c.wait_for_recorder)
         if len(readers) < need:
             out.append(f"{need - len(readers)} more subscriber(s) of {FEATURES}")
@@ -289,7 +332,7 @@ class GaitSim(LifecycleNode):
             self.refused += 1
             self.get_logger().error(f"impedance_command refused: {exc}")
             return
-        if int(msg.cycle) != self._cycle:
+        if int(msg.cycle) != self._cycle and not self.cfg.stream:  # a stream: the gait-cycle node counts
             self.get_logger().warning(
                 f"impedance_command answers cycle {msg.cycle}, the last published cycle is "
                 f"{self._cycle}: applied anyway")
@@ -303,6 +346,9 @@ class GaitSim(LifecycleNode):
     def _arm(self, delay: float) -> None:
         if self.cfg.real_time_factor <= 0 or delay <= 0:
             if self._started and self._cycle >= 0:
+                if self._streaming:
+                    return  # the cycle's stream is still going out: it runs when that is done
+                self._timer.cancel()  # (a wait for a command, with stream)
                 self._run_pending()  # as fast as possible: run in this callback
                 return
             delay = 0.0
@@ -312,7 +358,51 @@ class GaitSim(LifecycleNode):
 
     def _on_timer(self) -> None:
         self._timer.cancel()
+        if self._pending is None and self._streamed and not self._stopped:
+            # no command came within stream_wait: a device walks on with the impedance it has
+            self._pending = (self._impedance.copy(), self._cycle)
+            self.walked_on += 1
         self._run_pending()
+
+    # -- the stream (parameter stream)
+
+    def _send_stream(self, samples: list[Any]) -> None:
+        """Publish a cycle's samples spread over its duration / real_time_factor (at most 4 x real
+        time: `_STREAM_FAST`); then the wait for a command starts."""
+        self._streamed = False
+        self._streaming = deque(samples)
+        if samples:
+            self._stream_t0, self._stream_s0 = time.monotonic(), samples[0].stamp_ns
+        self._on_stream_tick()
+        if self._streaming:
+            self._stream_timer.reset()
+
+    def _on_stream_tick(self) -> None:
+        # as fast as possible, the stream still goes out paced: a whole cycle published in one
+        # callback overruns the queues of a subscriber on the same executor
+        rtf = self.cfg.real_time_factor if self.cfg.real_time_factor > 0 else _STREAM_FAST
+        due = self._stream_s0 + int((time.monotonic() - self._stream_t0) * rtf * 1e9)
+        state_pub, load_pub = self._stream_pubs
+        while self._streaming and self._streaming[0].stamp_ns <= due:
+            s = self._streaming.popleft()
+            sec, nsec = divmod(int(s.stamp_ns), 1_000_000_000)
+            js = JointState(name=["knee"], position=[float(s.theta)], velocity=[float(s.omega)])
+            js.header.stamp.sec, js.header.stamp.nanosec = sec, nsec
+            w = WrenchStamped()
+            w.header.stamp.sec, w.header.stamp.nanosec = sec, nsec
+            w.wrench.force.z = float(s.load * self._weight_n)
+            state_pub.publish(js)
+            load_pub.publish(w)
+        if self._streaming:
+            return
+        self._stream_timer.cancel()
+        self._streamed = True
+        if self._pending is not None:  # a command came while the stream went out
+            self._arm(self._next_due - time.monotonic())
+        elif not self._stopped:
+            self._timer.cancel()
+            self._timer.timer_period_ns = int(max(self.cfg.stream_wait, 1e-3) * 1e9)
+            self._timer.reset()
 
     # -- one gait cycle
 
@@ -348,8 +438,13 @@ class GaitSim(LifecycleNode):
         msg.fell = fell
         msg.failure_reason = reason if fell else ""
         msg.body_weight = float(self.cfg.body_weight)
-        self._applied_pub.publish(applied)
-        self._features_pub.publish(msg)
+        if not self.cfg.stream or self._cycle == 0:
+            self._applied_pub.publish(applied)
+        if self.cfg.features:
+            self._features_pub.publish(msg)
+        if self.cfg.stream:
+            last = self.plant.last_result
+            self._send_stream(self._streamer.cycle(last) if last is not None else [])
         if res.fell:
             self.get_logger().info(f"cycle {self._cycle}: walker failed ({reason}); it restarts")
         rtf = self.cfg.real_time_factor

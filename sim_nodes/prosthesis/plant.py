@@ -107,6 +107,11 @@ class GaitPlant:
         return PlantCycle(self.cycle, imp, features, features - self.spec.targets, walker_failed,
                           reason if walker_failed else "", duration, time.process_time() - cpu0)
 
+    @property
+    def weight_n(self) -> float:
+        """The subject's weight, N (the unit of the stream's load; known once the walker was reset)."""
+        return self._walker.weight_n
+
     def streamer(self, rate_hz: float | None = None, with_phase: bool = True,
                  start_ns: int = 0) -> KneeStreamer:
         """A `stream.KneeStreamer` of this subject's cycles (feed it `last_result` after each run)."""

@@ -31,7 +31,7 @@ def walked():
     internal, stream = [], []
     with GaitPlant(0.10, prescribed_impedance(), variability=1.0, seed=2) as plant:
         streamer = plant.streamer(with_phase=False)
-        weight = plant._walker.weight_n
+        weight = plant.weight_n
         for _ in range(8):
             start = streamer.next_start_ns
             c = plant.run(prescribed_impedance())
@@ -110,3 +110,47 @@ def test_a_damaged_cycle_is_published_invalid_with_zero_features(ros_context, ex
 def test_the_weight_must_be_given(ros_context):
     with pytest.raises(ValueError, match="weight_n"):
         GaitCycles(GaitCycleConfig(), context=ros_context)
+
+
+def test_the_gait_sim_streams_and_the_node_gives_its_features(ros_context, executor, spin):
+    """The gait sim's stream (parameter stream) through the gait-cycle node: every cycle the node
+    publishes is one the sim walked, with its features to 1e-9; cycles without a command (the node's
+    first ones, while its phase rules get in step) are walked on after stream_wait."""
+    from rlks_msgs.msg import ImpedanceCommand
+
+    from rlks_ros.rosutil import COMMAND, STREAM_QOS, fill_impedance
+    from sim_nodes.gait_node import GaitSim, GaitSimConfig
+
+    sim = GaitSim(GaitSimConfig(body_weight=0.1, seed=3, variability=1.0, stream=True, features=True,
+                                stream_wait=0.5, max_cycles=0, wait_for_tuner=True), context=ros_context)
+    start_lifecycle(sim)
+    node = GaitCycles(GaitCycleConfig(weight_n=sim.plant.weight_n), context=ros_context,
+                      cli_args=["--ros-args", "-r", f"{FEATURES}:=stream_features"])
+    start_lifecycle(node)
+    tuner = Node("stub_tuner", context=ros_context)
+    sim_features: list[GaitFeatures] = []
+    stream_features: list[GaitFeatures] = []
+    tuner.create_subscription(GaitFeatures, FEATURES, sim_features.append, LATCHED_SUB_QOS)
+    cmd = tuner.create_publisher(ImpedanceCommand, COMMAND, STREAM_QOS)
+
+    def answer(msg):
+        stream_features.append(msg)
+        out = ImpedanceCommand(cycle=msg.cycle)
+        fill_impedance(out, sim.initial)
+        cmd.publish(out)
+
+    tuner.create_subscription(GaitFeatures, "stream_features", answer, LATCHED_SUB_QOS)
+    for n in (sim, node, tuner):
+        executor.add_node(n)
+    assert spin(lambda: len(stream_features) >= 4, timeout=20.0)
+    sim.stop()
+    walked = [np.stack([m.peak_angle, m.duration], axis=1) for m in sim_features]
+    at = []
+    for m in stream_features:
+        assert not m.invalid and not m.fell
+        got = np.stack([m.peak_angle, m.duration], axis=1)
+        same = [k for k, w in enumerate(walked) if np.allclose(got, w, atol=1e-9, rtol=0)]
+        assert len(same) == 1, "a cycle the sim did not walk"
+        at.append(same[0])
+    assert at == list(range(at[0], at[0] + len(at)))  # one after the other, none lost
+    assert 1 <= sim.walked_on <= 4 and at[0] == sim.walked_on  # the node's sync cycles walked on
