@@ -74,10 +74,11 @@ _GATE_POLL_S = 0.05
 """How often the first cycle's wait looks at the graph, s."""
 _STREAM_TICK_S = 0.005
 """How often the stream publishes its due samples, s."""
-_STREAM_FAST = 4.0
-"""The stream's real-time factor when the plant runs as fast as possible (real_time_factor 0): one
-SingleThreadedExecutor took both topics of a 500 Hz stream without a loss at 5, and lost about half
-at 10 (measured)."""
+_STREAM_FAST = 2.0
+"""The stream's real-time factor when the plant runs as fast as possible (real_time_factor 0). One
+SingleThreadedExecutor took both topics of a 500 Hz stream without a loss at 5 and lost about half
+at 10 (measured, the gait-cycle node alone); with a recorder on the same executor taking both topics
+too, it lost samples at 4 now and then (measured in sessions): 2 leaves it a margin."""
 _GATE_SETTLE_S = 0.3
 """How long the awaited nodes must have been seen before the first cycle runs, s."""
 
@@ -272,8 +273,12 @@ class GaitSim(LifecycleNode):
         readers = others(self.get_subscriptions_info_by_topic(self.resolve_topic_name(FEATURES)))
         if c.wait_for_tuner and not self.count_publishers(self.resolve_topic_name(COMMAND)):
             out.append(f"a tuner (no publisher of {COMMAND})")
-        if c.stream and c.wait_for_tuner and not self.count_subscribers(self.resolve_topic_name(KNEE_STATE)):
-            out.append(f"a gait-cycle node (no subscriber of {KNEE_STATE})")
+        if c.stream and c.wait_for_tuner:  # the gait-cycle node (and the recorder) from the first sample on
+            want = 1 + int(c.wait_for_recorder)
+            have = len(others(self.get_subscriptions_info_by_topic(self.resolve_topic_name(KNEE_STATE))))
+            if have < want:
+                out.append(f"{want - have} more subscriber(s) of {KNEE_STATE} (a gait-cycle node"
+                           + (", a recorder)" if c.wait_for_recorder else ")"))
         need = int(c.wait_for_tuner) + int(c.wait_for_recorder)
         if len(readers) < need:
             out.append(f"{need - len(readers)} more subscriber(s) of {FEATURES}")
@@ -362,13 +367,15 @@ class GaitSim(LifecycleNode):
             # no command came within stream_wait: a device walks on with the impedance it has
             self._pending = (self._impedance.copy(), self._cycle)
             self.walked_on += 1
+            self.get_logger().info(f"cycle {self._cycle + 1}: no command within stream_wait "
+                                   f"({self.cfg.stream_wait:g} s): walking on with the impedance it has")
         self._run_pending()
 
     # -- the stream (parameter stream)
 
     def _send_stream(self, samples: list[Any]) -> None:
-        """Publish a cycle's samples spread over its duration / real_time_factor (at most 4 x real
-        time: `_STREAM_FAST`); then the wait for a command starts."""
+        """Publish a cycle's samples spread over its duration / real_time_factor (as fast as possible:
+        `_STREAM_FAST` x real time); then the wait for a command starts."""
         self._streamed = False
         self._streaming = deque(samples)
         if samples:

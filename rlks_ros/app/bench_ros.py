@@ -72,8 +72,8 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
     try:
         server = KnowledgeServer(knowledge=knowledge or _synthetic_knowledge(seed), context=context,
                                  node_name="bench_knowledge")
-        tuner = start_lifecycle(Tuner(TunerNodeConfig(learner=learner, alpha0=alpha0, seed=seed,
-                                                      knowledge_timeout=1.0),
+        tuner = start_lifecycle(Tuner(TunerNodeConfig(mode="rlks", person=False, learner=learner,
+                                                      alpha0=alpha0, seed=seed, knowledge_timeout=1.0),
                                       context=context, node_name="bench_tuner"))
         plant = rclpy.create_node("bench_plant", context=context)
         nodes = [server, tuner, plant]

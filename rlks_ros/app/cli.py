@@ -233,6 +233,9 @@ def _ros_commands(sub: Any, bench_sub: Any) -> None:
     s.add_argument("--paper-loop", action="store_true",
                    help="the paper's loop (a step every cycle, success by 7 of the last 10 cycles) instead "
                         "of the loop for a person (the mean gait estimated, success by it)")
+    s.add_argument("--stream", action="store_true",
+                   help="the device's path: the gait sim streams the knee's joint state and load (500 Hz, "
+                        "at most 2 x real time), and the gait-cycle node makes each cycle's features")
     s.add_argument("--namespace", default="", help="ROS namespace of every node, e.g. /subject1")
     s.add_argument("--bag", default="", metavar="NAME|PATH",
                    help="bags/<NAME>.mcap, or a path (default bags/session_<UTC time>.mcap)")
@@ -271,6 +274,9 @@ def _ros_commands(sub: Any, bench_sub: Any) -> None:
     la.add_argument("--knowledge", default="", metavar="FILE|BAG",
                     help="the knowledge server's knowledge (npz, or a source session's bag); default: "
                          "built by simulation of the source subject into BAG_DIR/source_knowledge.npz")
+    la.add_argument("--stream", action="store_true",
+                    help="the device's path: each gait sim streams the knee's joint state and load, and a "
+                         "gait-cycle node per subject makes the features; the bags hold the stream")
 
     b = sub.add_parser("bag", help="MCAP bag tools")
     bs = b.add_subparsers(dest="bag_command", required=True)

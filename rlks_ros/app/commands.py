@@ -301,7 +301,7 @@ def session(args: argparse.Namespace) -> int:
         cycles=args.cycles, seed=args.seed, knowledge=args.knowledge,
         knowledge_samples=args.knowledge_samples, real_time_factor=args.real_time_factor,
         init_noise=args.init_noise, variability=args.variability, person=not args.paper_loop,
-        namespace=args.namespace,
+        stream=args.stream, namespace=args.namespace,
         bag=args.bag, step=args.step,
         knowledge_timeout=args.knowledge_timeout, stop_on_success=not args.no_stop_on_success,
         discovery=args.discovery, live=args.live)
@@ -336,7 +336,8 @@ def launch(args: argparse.Namespace) -> int:
 
     return launch(LaunchConfig(namespaces=tuple(args.namespace or ["/subject1"]),
                                params_files=tuple(args.params_file), cycles=args.cycles,
-                               bag_dir=args.bag_dir, discovery=args.discovery, knowledge=args.knowledge))
+                               bag_dir=args.bag_dir, discovery=args.discovery, knowledge=args.knowledge,
+                               stream=args.stream))
 
 
 def bag_plot(args: argparse.Namespace) -> int:

@@ -1,7 +1,9 @@
-"""`rlks launch`: each subject's four nodes as separate processes, supervised.
+"""`rlks launch`: each subject's four nodes (five with ``--stream``) as separate processes, supervised.
 
 For every namespace: the recorder (started first, to ``<bag_dir>/<subject>.mcap``), the knowledge
-server, the tuner and the gait sim, each ``python -m rlks_ros.app.entry NODE --ros-args -r
+server, the tuner, with ``--stream`` the gait-cycle node (the gait sim then streams the knee's
+joint state and load, and the bag holds the stream), and the gait sim, each
+``python -m rlks_ros.app.entry NODE --ros-args -r
 __ns:=NS --params-file rlks_ros/params/NODE.yaml [--params-file F ...] [-p ...]``. Their output
 is shown line by line behind ``[subject/node]``. Discovery is localhost-only unless
 ``--discovery subnet`` (see the README, "Connect a real device").
@@ -28,15 +30,22 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rlks_ros.app.knowledge import build_source_knowledge
+import yaml
+
+from rlks_ros.app.knowledge import build_source_knowledge, load_or_build
+from rlks_ros.app.session.config import SessionConfig
+from rlks_ros.contract import KNEE_STREAM
 from rlks_ros.interrupts import install_sigterm
+from rlks_ros.knowledge.sources import load_source
 from rlks_ros.params import PARAMS_DIR
 from rlks_ros.rosutil import DISCOVERY
+from sim_nodes.prosthesis.body import BodyConfig
 
 __all__ = ["LaunchConfig", "launch", "node_command", "START_ORDER"]
 
-START_ORDER = ("recorder", "knowledge_server", "tuner", "gait_sim")
-"""Start order; nodes are stopped in the reverse order except the recorder, which goes last."""
+START_ORDER = ("recorder", "knowledge_server", "tuner", "gait_cycles", "gait_sim")
+"""Start order; nodes are stopped in the reverse order except the recorder, which goes last. The
+gait-cycle node runs only with `LaunchConfig.stream`."""
 
 
 @dataclass(frozen=True)
@@ -52,6 +61,9 @@ class LaunchConfig:
     """The knowledge server's knowledge: an npz, or a recorded source session (.mcap); empty: built
     by simulation of the source subject into ``<bag_dir>/source_knowledge.npz`` before the nodes
     start."""
+    stream: bool = False
+    """The device's path: the gait sim streams the knee's joint state and load, and a gait-cycle
+    node per subject makes the features (`rlks_ros.nodes.gait_cycles`); the bag holds the stream."""
 
     def __post_init__(self) -> None:
         if not self.namespaces:
@@ -76,22 +88,69 @@ def subject_name(ns: str) -> str:
     return ns.strip("/").replace("/", "_")
 
 
-def node_command(node: str, ns: str, cfg: LaunchConfig, knowledge: str = "") -> list[str]:
-    """The command line of one node of subject ``ns``; ``knowledge``: the knowledge server's file
-    (npz or mcap)."""
+def gait_sim_parameter(cfg: LaunchConfig, name: str) -> object:
+    """A gait sim parameter as its parameter files give it (the shipped one, then ``params_files``;
+    None: not set there)."""
+    value = None
+    for path in (PARAMS_DIR / "gait_sim.yaml", *map(Path, cfg.params_files)):
+        for key, node in (yaml.safe_load(Path(path).read_text()) or {}).items():
+            if key in ("/**", "gait_sim") or str(key).endswith("/gait_sim"):
+                value = (node or {}).get("ros__parameters", {}).get(name, value)
+    return value
+
+
+_STREAM_RECORDING = ("knee_state:sensor_msgs/msg/JointState", "knee_load:geometry_msgs/msg/WrenchStamped")
+
+
+def node_command(node: str, ns: str, cfg: LaunchConfig, knowledge: str = "", coupled: str = "") -> list[str]:
+    """The command line of one node of subject ``ns``; ``knowledge``: the knowledge server's
+    per-phase Q' (npz or mcap), ``coupled``: its coupled source model F_s (npz or mcap)."""
     cmd = [sys.executable, "-m", "rlks_ros.app.entry", node, "--ros-args", "-r", f"__ns:={ns}",
            "--params-file", str(PARAMS_DIR / f"{node}.yaml")]
     for f in cfg.params_files:
         cmd += ["--params-file", str(f)]
     if node == "recorder":
         cmd += ["-p", f"output_path:={Path(cfg.bag_dir) / (subject_name(ns) + '.mcap')}"]
+        if cfg.stream:
+            shipped = yaml.safe_load((PARAMS_DIR / "recorder.yaml").read_text())["/**"]["ros__parameters"]
+            topics = [*shipped["topics"], *_STREAM_RECORDING]
+            cmd += ["-p", f"topics:={topics!r}", "-p", f"qos_depth:={KNEE_STREAM.depth}"]
+    if node == "gait_cycles":
+        body_weight = float(gait_sim_parameter(cfg, "body_weight") or 0.10)
+        cmd += ["-p", f"weight_n:={BodyConfig().weight_n(body_weight)!r}",
+                "-p", f"body_weight:={body_weight!r}"]
     if node == "knowledge_server" and knowledge:
         cmd += ["-p", f"{'source_bag' if knowledge.endswith('.mcap') else 'knowledge_file'}:={knowledge}"]
+    if node == "knowledge_server" and coupled:
+        cmd += ["-p", f"{'coupled_source_bag' if coupled.endswith('.mcap') else 'coupled_file'}:={coupled}"]
     if node == "gait_sim":
         cmd += ["-p", "wait_for_recorder:=true"]  # every cycle in the bag, from cycle 0
+        if cfg.stream:
+            cmd += ["-p", "stream:=true", "-p", "features:=false"]
         if cfg.cycles:
             cmd += ["-p", f"max_cycles:={cfg.cycles}"]
     return cmd
+
+
+def source_knowledge(cfg: LaunchConfig, out: Callable[[str], None]) -> tuple[str, str]:
+    """The knowledge server's two files: the per-phase Q' (mode rlks) and the coupled source model
+    F_s (the modes ks-* and model, the product's among them). ``--knowledge`` gives one: a recorded
+    source session serves both, an npz the kind it holds. Else both are built by simulation of the
+    source subject as `rlks session` builds its default (`SessionConfig`: 200 cycles at a typical
+    variability for F_s)."""
+    if cfg.knowledge.endswith(".mcap"):
+        return cfg.knowledge, cfg.knowledge
+    if cfg.knowledge:
+        has_model = getattr(load_source(cfg.knowledge), "model", None) is not None
+        return ("", cfg.knowledge) if has_model else (cfg.knowledge, "")
+    s = SessionConfig()
+    paths = (Path(cfg.bag_dir) / "source_knowledge.npz", Path(cfg.bag_dir) / "source_coupled.npz")
+    for path, kn in zip(paths, (build_source_knowledge(),
+                                load_or_build("", s.source_weight, s.knowledge_samples, s.seed, coupled=True,
+                                              variability=s.variability)), strict=True):
+        kn.save(path)
+        out(f"launch: knowledge {kn.fingerprint()} built by simulation of the source subject: {path}\n")
+    return str(paths[0]), str(paths[1])
 
 
 @dataclass
@@ -141,16 +200,12 @@ def launch(cfg: LaunchConfig, out: Callable[[str], None] = sys.stdout.write) -> 
     interrupted = False
     failed: list[str] = []
     try:
-        knowledge = cfg.knowledge
-        if not knowledge:
-            knowledge = str(Path(cfg.bag_dir) / "source_knowledge.npz")
-            kn = build_source_knowledge()
-            kn.save(knowledge)
-            out(f"launch: knowledge {kn.fingerprint()} built by simulation of the source subject: "
-                f"{knowledge}\n")
+        knowledge, coupled = source_knowledge(cfg, out)
         for ns in cfg.namespaces:
             for name in START_ORDER:
-                proc = subprocess.Popen(node_command(name, ns, cfg, knowledge), env=env,
+                if name == "gait_cycles" and not cfg.stream:
+                    continue
+                proc = subprocess.Popen(node_command(name, ns, cfg, knowledge, coupled), env=env,
                                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                                         bufsize=1, start_new_session=True)  # Ctrl-C reaches them via us
                 node = _Node(subject_name(ns), name, proc)

@@ -10,7 +10,12 @@
   timer: the executor is never blocked).
 
 The answer reaches the callback given to `KnowledgeClient.ask`: the values, or None and the reason
-the update goes on without them. Everything runs on the node's executor thread."""
+the update goes on without them.
+
+The modes that run on the coupled source model F_s (ks-*, model) take it from the server too:
+`KnowledgeClient.fetch_coupled` asks ``get_knowledge`` with ``which`` "coupled" every 0.2 s until the
+server has answered with it, and hands it to its callback once. Everything runs on the node's
+executor thread."""
 
 from __future__ import annotations
 
@@ -54,12 +59,17 @@ class KnowledgeClient:
         self._info_future: tuple[Any, float] | None = None
         self._fetch_future: Any = None
         self._inflight: tuple[Any, Answer] | None = None
+        self._coupled_timer: Any = None
+        self._coupled_future: tuple[Any, float] | None = None
+        self._coupled_done: Callable[[KnowledgeSource, str], None] | None = None
+        self.coupled_problem = ""
+        """Why the server has not given the coupled F_s yet (its answer), else empty."""
 
     def destroy(self) -> None:
         """Remove the clients and timers from the node (the tuner's lifecycle cleanup)."""
         for client in (self._query, self._info, self._fetch):
             self.node.destroy_client(client)
-        for timer in (self._timer, self._info_timer):
+        for timer in (self._timer, self._info_timer, self._coupled_timer):
             if timer is not None:
                 self.node.destroy_timer(timer)
 
@@ -166,6 +176,54 @@ class KnowledgeClient:
             self._request_file()
         if self._info_timer is not None:
             self._info_timer.timer_period_ns = int(1e9)  # from now on: watch for a new version
+
+    def fetch_coupled(self, done: Callable[[KnowledgeSource, str], None]) -> None:
+        """Fetch the coupled source model F_s from the server (module docstring); ``done(knowledge,
+        version)`` is called once it is here."""
+        self._coupled_done = done
+        self._coupled_timer = self.node.create_timer(0.2, self._poll_coupled)
+        self._poll_coupled()
+
+    def _poll_coupled(self) -> None:
+        if self._coupled_done is None or not self.node.context.ok():
+            return
+        if self._coupled_future is not None:
+            future, asked = self._coupled_future
+            if time.monotonic() - asked < 2.0:
+                return
+            self._fetch.remove_pending_request(future)  # never answered (server gone): ask again
+            self._coupled_future = None
+        if not self._fetch.service_is_ready():
+            self.coupled_problem = "no knowledge server (get_knowledge not available)"
+            return
+        future = self._fetch.call_async(GetKnowledge.Request(which="coupled"))
+        self._coupled_future = (future, time.monotonic())
+        future.add_done_callback(self._on_coupled)
+
+    def _on_coupled(self, future: Any) -> None:
+        if self._coupled_future is None or self._coupled_future[0] is not future:
+            return
+        self._coupled_future = None
+        try:
+            resp = future.result()
+            if resp is None or not resp.available:
+                self.coupled_problem = resp.message if resp is not None else "no answer"
+                return
+            kn = knowledge_from_bytes(bytes(resp.data), resp.knowledge_version)
+            if getattr(kn, "model", None) is None:
+                raise ValueError("the server's coupled knowledge has no coupled source model F_s")
+        except Exception as exc:  # noqa: BLE001 - asked again at the next poll
+            self.coupled_problem = f"get_knowledge (coupled) failed: {exc}"
+            self.node.get_logger().warning(self.coupled_problem, throttle_duration_sec=5.0)
+            return
+        done, self._coupled_done = self._coupled_done, None
+        self.node.destroy_timer(self._coupled_timer)
+        self._coupled_timer = None
+        self.coupled_problem = ""
+        self.version = resp.knowledge_version
+        self.node.get_logger().info(f"coupled source model {self.version} fetched from the knowledge server")
+        if done is not None:
+            done(kn, resp.knowledge_version)
 
     def _request_file(self) -> None:
         if self._fetch_future is not None or not self._fetch.service_is_ready():

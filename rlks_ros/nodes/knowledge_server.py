@@ -4,7 +4,9 @@ Services (relative names): ``query_knowledge`` (rlks_msgs/QueryKnowledge: a batc
 (state, action, phase) -> Q' values and the knowledge version = the knowledge's fingerprint),
 ``get_knowledge_info`` (rlks_msgs/GetKnowledgeInfo: available, version, kind, dimensions) and
 ``get_knowledge`` (rlks_msgs/GetKnowledge: the knowledge file itself, for a tuner that evaluates
-Q' locally).
+Q' locally; with ``which`` "coupled", the coupled source model F_s the modes ks-* and model run on).
+The server is where every knowledge mode takes its knowledge from: the tuner fetches it once, and
+keeps it when the server goes away.
 
 Where the knowledge comes from: a file or a recorded source session (`rlks_ros.knowledge.sources`),
 or the knowledge handed over in process (the session's). Without one, ``get_knowledge_info``
@@ -50,6 +52,11 @@ class KnowledgeServerConfig:
         "MCAP bag of a source session to fit the knowledge from"))
     save_to: str = field(default="", metadata=param(
         "write the loaded knowledge to this npz (empty: do not write)"))
+    coupled_file: str = field(default="", metadata=param(
+        "npz of the coupled source model F_s (the modes ks-*, model fetch it with get_knowledge, "
+        "which 'coupled'); empty: coupled_source_bag"))
+    coupled_source_bag: str = field(default="", metadata=param(
+        "MCAP bag of a source session to fit the coupled F_s from"))
 
 
 # --------------------------------------------------------------------------------------------
@@ -99,14 +106,21 @@ class KnowledgeServer(Node):
     where it comes from (module docstring)."""
 
     def __init__(self, config: KnowledgeServerConfig | None = None, *,
-                 knowledge: KnowledgeSource | None = None, node_name: str = "knowledge_server",
-                 **node_kwargs: Any) -> None:
+                 knowledge: KnowledgeSource | None = None, coupled: KnowledgeSource | None = None,
+                 node_name: str = "knowledge_server", **node_kwargs: Any) -> None:
+        """``knowledge``: the per-phase Q' to serve, ``coupled``: the coupled source model F_s (both
+        in process, e.g. the session's); else the parameters say where they come from."""
         super().__init__(node_name, **node_kwargs)
         self.cfg: KnowledgeServerConfig = declare_config(self, config or KnowledgeServerConfig())
         self.knowledge: KnowledgeSource | None = None
         self.version = ""
-        self._error = ""
+        self.coupled: KnowledgeSource | None = None
+        self.coupled_version = ""
+        self._error = "no knowledge: set the parameter knowledge_file (npz) or source_bag (mcap)"
+        self._coupled_error = ("no coupled source model: set the parameter coupled_file (npz) or "
+                               "coupled_source_bag (mcap)")
         self.queries = 0
+        self.fetches = 0
         self.create_service(QueryKnowledge, QUERY, self._on_query)
         self.create_service(GetKnowledgeInfo, INFO, self._on_info)
         self.create_service(GetKnowledge, FETCH, self._on_fetch)
@@ -114,9 +128,17 @@ class KnowledgeServer(Node):
             self._set(knowledge)
         elif self.cfg.knowledge_file or self.cfg.source_bag:
             self._set(load_source(self.cfg.knowledge_file or self.cfg.source_bag))
-        else:
-            self._error = "no knowledge: set the parameter knowledge_file (npz) or source_bag (mcap)"
-            self.get_logger().error(self._error)
+        if coupled is None and (self.cfg.coupled_file or self.cfg.coupled_source_bag):
+            coupled = load_source(self.cfg.coupled_file or self.cfg.coupled_source_bag, coupled=True)
+        if coupled is not None:
+            if getattr(coupled, "model", None) is None:
+                raise ValueError("the coupled knowledge has no coupled source model F_s (model): "
+                                 f"{describe_knowledge(coupled)}")
+            self.coupled, self.coupled_version = coupled, coupled.fingerprint()
+            self.get_logger().info(f"coupled source model {self.coupled_version} ready: "
+                                   f"{describe_knowledge(coupled)}")
+        if self.knowledge is None and self.coupled is None:
+            self.get_logger().error(self._error + "; or coupled_file / coupled_source_bag")
 
     def _set(self, knowledge: KnowledgeSource) -> None:
         self.knowledge, self.version = knowledge, knowledge.fingerprint()
@@ -158,6 +180,20 @@ class KnowledgeServer(Node):
 
     def _on_fetch(self, request: GetKnowledge.Request,
                   response: GetKnowledge.Response) -> GetKnowledge.Response:
+        self.fetches += 1
+        which = str(request.which)
+        if which == "coupled":
+            response.available = self.coupled is not None
+            if self.coupled is None:
+                response.message = self._coupled_error
+            else:
+                response.knowledge_version = self.coupled_version
+                response.data = knowledge_to_bytes(self.coupled)
+            return response
+        if which:
+            response.available = False
+            response.message = f"which = {which!r} is not allowed: '' (the per-phase Q') or 'coupled'"
+            return response
         kn = self._loaded(response)
         if kn is not None:
             response.data = knowledge_to_bytes(kn)

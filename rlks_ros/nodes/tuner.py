@@ -69,6 +69,7 @@ __all__ = ["CycleState", "Tuner", "TunerNodeConfig", "status_msg", "main"]
 class CycleState(enum.Enum):
     """Where the tuner is in handling gait cycles."""
 
+    WAITING_FOR_KNOWLEDGE = "waiting for the coupled source model from the knowledge server"
     WAITING_FOR_DEVICE = "waiting for the device's applied_impedance"
     READY = "ready"
     QUERYING = "querying the knowledge server"
@@ -85,10 +86,11 @@ class Tuner(LifecycleNode):
         loop and every topic, service and client are made in `on_configure`."""
         super().__init__(node_name, **node_kwargs)
         self.cfg: TunerNodeConfig = declare_config(self, config or TunerNodeConfig())
-        self.cfg.check(knowledge_given=knowledge is not None)
+        self.cfg.check()
         self._given_knowledge = knowledge
         self.loop: TuningLoop | None = None
         self.cycles: CycleHandler | None = None
+        self._configured = False
         self.knowledge: KnowledgeClient | None = None
         self.active = False
         self.step_mode = self.cfg.step_mode
@@ -105,6 +107,7 @@ class Tuner(LifecycleNode):
         self._queued: FeatureSample | None = None  # a cycle that came while busy
         self._pending: tuple[Decision, str] | None = None  # AWAITING_APPROVAL
         self._applied: dict[int, np.ndarray] = {}
+        self._device_initial: np.ndarray | None = None  # the device's first impedance
         self._events: dict[int, int] = {}  # EVENT_* bits of the cycle being handled
 
     # -- lifecycle: made at configure, commands only while active, gone at cleanup
@@ -115,11 +118,7 @@ class Tuner(LifecycleNode):
         except (OSError, ValueError) as exc:
             self.get_logger().error(f"configure failed: {exc}")
             return TransitionCallbackReturn.FAILURE
-        self.loop = TuningLoop(self.cfg.prescribed(), self.cfg.loop_config(),
-                               uses_knowledge=self.cfg.queries_knowledge,
-                               model=getattr(local, "model", None))
-        self.loop.warm_up()
-        self.cycles = CycleHandler(self.loop)
+        self._configured = True
         self._fresh_cycle_state()
         self._cmd_pub = self.create_lifecycle_publisher(ImpedanceCommand, COMMAND, STREAM_QOS)
         self._status_pub = self.create_lifecycle_publisher(TunerStatus, STATUS, STREAM_QOS)
@@ -128,9 +127,39 @@ class Tuner(LifecycleNode):
                                     + subscribe_device_topic(self, GaitFeatures, FEATURES, self._on_features))
         self._services_made = [self.create_service(Trigger, f"~/{name}", getattr(self, f"_srv_{name}"))
                                for name in TUNER_SERVICES]
-        self.knowledge = KnowledgeClient(self, self.cfg.knowledge_timeout, poll_info=self.loop.uses_knowledge)
-        self.get_logger().info(f"tuner configured: {self.cfg.describe()}")
+        if self.cfg.uses_model and local is None:
+            # the coupled source model comes from the knowledge server: the loop is made when it is
+            # here, and the cycles that come before wait for it (the device keeps its impedance)
+            self.knowledge = KnowledgeClient(self, self.cfg.knowledge_timeout, poll_info=False)
+            self.state = CycleState.WAITING_FOR_KNOWLEDGE
+            self.knowledge.fetch_coupled(self._on_coupled)
+        else:
+            self._build_loop(local)
+            self.knowledge = KnowledgeClient(self, self.cfg.knowledge_timeout,
+                                             poll_info=self.loop.uses_knowledge)
+        self.get_logger().info(f"tuner configured: {self.cfg.describe()}"
+                               + ("; the coupled source model from the knowledge server"
+                                  if self.loop is None else ""))
         return super().on_configure(state)
+
+    def _build_loop(self, knowledge: Any) -> None:
+        self.loop = TuningLoop(self.cfg.prescribed(), self.cfg.loop_config(),
+                               uses_knowledge=self.cfg.queries_knowledge,
+                               model=getattr(knowledge, "model", None))
+        self.loop.warm_up()
+        self.cycles = CycleHandler(self.loop)
+
+    def _on_coupled(self, knowledge: Any, version: str) -> None:
+        """The coupled source model arrived from the knowledge server: the loop is made, and a cycle
+        that waited for it is handled."""
+        self._build_loop(knowledge)
+        self.state = CycleState.WAITING_FOR_DEVICE
+        if self._device_initial is not None:
+            self.loop.set_initial(self._device_initial)
+            self.state = CycleState.READY
+            if self._held is not None:
+                sample, self._held = self._held, None
+                self._accept(sample)
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = True
@@ -150,8 +179,9 @@ class Tuner(LifecycleNode):
         return super().on_shutdown(state)
 
     def _destroy_entities(self) -> None:
-        if self.loop is None:
-            return  # not configured
+        if not self._configured:
+            return
+        self._configured = False
         self.knowledge.destroy()
         self.destroy_lifecycle_publisher(self._cmd_pub)
         self.destroy_lifecycle_publisher(self._status_pub)
@@ -199,6 +229,10 @@ class Tuner(LifecycleNode):
         self._applied[int(msg.cycle)] = imp
         while len(self._applied) > 8:  # oldest first
             del self._applied[next(iter(self._applied))]
+        if self._device_initial is None:
+            self._device_initial = imp.copy()
+        if self.loop is None:
+            return  # waiting for the coupled source model: the loop takes the device's impedance then
         if self.loop.set_initial(imp):
             self.get_logger().info(f"initial impedance from the device: {format_impedance(imp)}")
             if self.state is CycleState.WAITING_FOR_DEVICE:
@@ -222,7 +256,13 @@ class Tuner(LifecycleNode):
         if sample.cycle == self._last_cycle:
             self._drop("gait_features", f"cycle {sample.cycle} was handled already")
             return
-        if self.state is CycleState.WAITING_FOR_DEVICE:
+        if self.state is CycleState.WAITING_FOR_KNOWLEDGE:
+            if self._held is None:
+                why = self.knowledge.coupled_problem or "asked"
+                self.get_logger().info("waiting for the coupled source model from the knowledge server "
+                                       f"before the first command ({why})")
+            self._held = sample
+        elif self.state is CycleState.WAITING_FOR_DEVICE:
             if self._held is None:
                 self.get_logger().info("waiting for applied_impedance (the device's impedance) "
                                        "before the first command")
@@ -328,15 +368,21 @@ class Tuner(LifecycleNode):
         return self.cycles is not None and self.cycles.paused
 
     def _srv_pause(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.cycles is None:
+            return self._reply(response, False, self.state.value)
         self.cycles.paused = True
         return self._reply(response, True, "paused: from the next cycle, commands are held at their "
                                            "last value")
 
     def _srv_resume(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.cycles is None:
+            return self._reply(response, False, self.state.value)
         was, self.cycles.paused = self.cycles.paused, False
         return self._reply(response, True, "resumed" if was else "was not paused")
 
     def _srv_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.cycles is None:
+            return self._reply(response, False, self.state.value)
         self.cycles.reset_requested = True
         text = "reset: a new tuner from the next cycle, back to the initial impedance"
         if self.state is CycleState.AWAITING_APPROVAL:

@@ -12,7 +12,7 @@ from rlks_msgs.msg import TunerStatus
 
 from rlks_ros.contract import prescribed_impedance
 from rlks_ros.core.knowledge import load_knowledge
-from rlks_ros.modes import ModeSpec, Use, names, resolve
+from rlks_ros.modes import PRODUCT_MODE, ModeSpec, Use, names, resolve
 from rlks_ros.rosutil import frange, irange, param
 from rlks_ros.tuning.learner import LEARNERS, TunerConfig, mode_config
 from rlks_ros.tuning.loop import Decision, LoopConfig, PersonConfig
@@ -33,12 +33,14 @@ class TunerNodeConfig:
     learner: str = field(default="fixed", metadata=param(
         "the learner's settings: 'fixed' (default) or 'paper' (the paper-literal dHDP)",
         additional_constraints="one of: " + ", ".join(LEARNERS)))
-    mode: str = field(default="rlks", metadata=param(
-        "how the source knowledge is used: naive, rlks (the paper's shaping, Q' from the knowledge "
-        "server), ks-init, ks-guided, ks-init+guided, model (these four use the coupled source "
-        "model F_s from knowledge_file)", additional_constraints="one of: " + ", ".join(NODE_MODES)))
+    mode: str = field(default=PRODUCT_MODE, metadata=param(
+        f"how the source knowledge is used (default: the product's, {PRODUCT_MODE}): naive, rlks (the "
+        "paper's shaping, Q' from the knowledge server), ks-init, ks-guided, ks-init+guided, model "
+        "(these four run on the coupled source model F_s: knowledge_file, else the knowledge "
+        "server's)", additional_constraints="one of: " + ", ".join(NODE_MODES)))
     knowledge_file: str = field(default="", metadata=param(
-        "npz of the coupled source model F_s for the modes that use it (ks-*, model)"))
+        "npz of the coupled source model F_s for the modes that use it (ks-*, model); empty: fetched "
+        "from the knowledge server (get_knowledge, which 'coupled')"))
     alpha0: float = field(default=0.8, metadata=param(
         "alpha_0 of the knowledge weight alpha_i (power schedule over gait cycles); 0 = the naive "
         "tuner (no knowledge queried)", floating_point_range=frange(0.0, 0.999)))
@@ -64,7 +66,7 @@ class TunerNodeConfig:
     success_count: int = field(default=7, metadata=param(
         "cycles with every phase in tolerance needed within the window for success",
         integer_range=irange(1, 1000)))
-    person: bool = field(default=False, metadata=param(
+    person: bool = field(default=True, metadata=param(
         "the loop for a person whose strides vary (tuning.loop.PersonConfig): estimate the mean gait "
         "at each impedance, hold it to see the mean, undo a step that made it worse, success when the "
         "mean gait is within tolerance with 95 % confidence; false: the paper's loop (a step every "
@@ -95,26 +97,23 @@ class TunerNodeConfig:
         """Each update asks the knowledge server for Q' (rlks)."""
         return self.spec.query is not None
 
-    def check(self, knowledge_given: bool = False) -> None:
+    def check(self) -> None:
         """ValueError naming the parameter when the settings cannot run: the mode, the success
-        rule, the prescribed impedance, a coupled-model mode without its knowledge."""
+        rule, the prescribed impedance."""
         self.tuner_config()
         if self.success_count > self.success_window:
             raise ValueError(f"parameter success_count = {self.success_count} exceeds success_window = "
                              f"{self.success_window}")
         self.prescribed()
-        if self.uses_model and not (knowledge_given or self.knowledge_file):
-            raise ValueError(f"mode {self.mode} needs the coupled source model F_s: set the "
-                             "parameter knowledge_file (or use mode rlks or naive)")
 
     def coupled_knowledge(self, knowledge: Any = None) -> Any:
-        """The coupled source knowledge of the model modes (``knowledge`` given in process, else
-        loaded from ``knowledge_file``); None for the other modes."""
+        """The coupled source knowledge of the model modes: ``knowledge`` given in process, else
+        loaded from ``knowledge_file``, else None (the tuner fetches it from the knowledge server);
+        None for the other modes."""
         if not self.uses_model:
             return None
         if knowledge is None and not self.knowledge_file:
-            raise ValueError(f"mode {self.mode} needs the coupled source model F_s: set the "
-                             "parameter knowledge_file (or use mode rlks or naive)")
+            return None
         return knowledge if knowledge is not None else load_knowledge(self.knowledge_file)
 
     def describe(self) -> str:

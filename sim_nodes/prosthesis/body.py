@@ -26,6 +26,9 @@ from pathlib import Path
 from rlks_ros.contract import BODY_WEIGHT_RANGE
 from sim_nodes.prosthesis._pybullet import pb
 
+GRAVITY = 9.81
+"""m/s^2."""
+
 DATA_DIR = Path(__file__).resolve().parent / "data"
 """Calibration data of the body model (body_weight_calibration.json)."""
 
@@ -82,6 +85,22 @@ class BodyConfig:
         """Total body mass in kg for a normalised body weight."""
         return body_weight * self.mass_per_unit_kg
 
+    def masses(self, body_weight: float) -> dict[str, float]:
+        """The walker's segment masses, kg, and their ``total`` (the human segments scale with body
+        weight; the prosthetic shank and foot as `prosthesis_mass_fixed` says)."""
+        m = self.total_mass(body_weight)
+        m_hat, m_th, m_sh, m_ft = (m * self.frac_hat, m * self.frac_thigh, m * self.frac_shank,
+                                   m * self.frac_foot)
+        m_src = self.total_mass(self.source_body_weight) if self.prosthesis_mass_fixed else m
+        m_psh, m_pft = m_src * self.frac_shank, m_src * self.frac_foot
+        total = m - (m_sh + m_ft) + (m_psh + m_pft)
+        return {"total": total, "hat": m_hat, "thigh": m_th, "shank": m_sh, "foot": m_ft,
+                "prosthetic_shank": m_psh, "prosthetic_foot": m_pft}
+
+    def weight_n(self, body_weight: float) -> float:
+        """The walker's whole weight, N (the unit of its foot's load)."""
+        return self.masses(body_weight)["total"] * GRAVITY
+
     @property
     def foot_length_m(self) -> float:
         return self.toe_x_m - self.heel_x_m + 2 * self.contact_radius_m
@@ -123,11 +142,9 @@ def _rod_inertia(mass: float, length: float, gyr: float) -> list[float]:
 
 def build_walker(client: int, cfg: BodyConfig, body_weight: float, hip_z_m: float) -> WalkerHandles:
     """Create the ground plane and the walker (pelvis at height `hip_z_m`) in `client`."""
-    m = cfg.total_mass(body_weight)
-    m_hat, m_th, m_sh, m_ft = (m * cfg.frac_hat, m * cfg.frac_thigh, m * cfg.frac_shank,
-                               m * cfg.frac_foot)
-    m_src = cfg.total_mass(cfg.source_body_weight) if cfg.prosthesis_mass_fixed else m
-    m_psh, m_pft = m_src * cfg.frac_shank, m_src * cfg.frac_foot
+    masses_kg = cfg.masses(body_weight)
+    m_hat, m_th, m_sh, m_ft = (masses_kg[k] for k in ("hat", "thigh", "shank", "foot"))
+    m_psh, m_pft = masses_kg["prosthetic_shank"], masses_kg["prosthetic_foot"]
     plane_shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=client)
     ground = pb.createMultiBody(0, plane_shape, physicsClientId=client)
 
@@ -187,9 +204,6 @@ def build_walker(client: int, cfg: BodyConfig, body_weight: float, hip_z_m: floa
     for i, inertia in enumerate(inertias):
         pb.changeDynamics(body, i, localInertiaDiagonal=inertia, linearDamping=0.0,
                           angularDamping=0.0, jointDamping=0.0, physicsClientId=client)
-    total = m - (m_sh + m_ft) + (m_psh + m_pft)
-    masses_kg = {"total": total, "hat": m_hat, "thigh": m_th, "shank": m_sh, "foot": m_ft,
-                 "prosthetic_shank": m_psh, "prosthetic_foot": m_pft}
     return WalkerHandles(
         body=body, ground=ground, x_slider=x_slider, z_slider=z_slider,
         hips=(hips[0], hips[1]), knees=(knees[0], knees[1]), ankles=(ankles[0], ankles[1]),

@@ -49,6 +49,7 @@ from rlks_ros.gait.features import cycle_features
 from rlks_ros.gait.phases import PhaseMachine, PhaseMachineConfig
 from sim_nodes.prosthesis._pybullet import pb
 from sim_nodes.prosthesis.body import (
+    GRAVITY,
     BodyConfig,
     WalkerHandles,
     build_walker,
@@ -56,7 +57,6 @@ from sim_nodes.prosthesis.body import (
 )
 from sim_nodes.prosthesis.trajectories import GaitPatternConfig, NormativeGait
 
-GRAVITY = 9.81
 _FATAL = ("fall", "buckle", "non_finite", "timeout")
 
 

@@ -17,7 +17,7 @@ def test_the_example_driver_gets_one_command_per_cycle(ros_context, executor: Si
                                                        spin, tmp_path) -> None:
     from conftest import DOMAIN_ID
 
-    tuner = start_lifecycle(Tuner(TunerNodeConfig(alpha0=0.0), context=ros_context))
+    tuner = start_lifecycle(Tuner(TunerNodeConfig(mode="naive", person=False), context=ros_context))
     executor.add_node(tuner)
     env = {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN_ID)}
     log = open(tmp_path / "driver.log", "w")

@@ -19,7 +19,7 @@ from rlks_ros.rosutil import set_discovery, start_lifecycle
 def test_a_publisher_on_another_domain_reaches_no_tuner(ros_context, executor, spin):
     from conftest import DOMAIN_ID
 
-    tuner = start_lifecycle(Tuner(TunerNodeConfig(alpha0=0.0), context=ros_context))
+    tuner = start_lifecycle(Tuner(TunerNodeConfig(mode="naive", person=False), context=ros_context))
     executor.add_node(tuner)
     other = Context()
     rclpy.init(context=other, domain_id=(DOMAIN_ID + 50) % 100 + 100)

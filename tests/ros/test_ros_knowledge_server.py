@@ -120,3 +120,61 @@ def test_knowledge_fitted_from_a_recorded_session(tmp_path, ros_context):
     write_source_bag(short, n=5)
     with pytest.raises(ValueError, match="at least 7"):
         knowledge_from_bag(short)
+
+
+@pytest.fixture(scope="module")
+def coupled_knowledge():
+    from rlks_ros.app.knowledge import build_source_knowledge
+
+    return build_source_knowledge(0.10, 30, 0, coupled=True)
+
+
+def test_the_server_is_the_hub_a_coupled_mode_fetches_its_model_from(ros_context, executor, spin,
+                                                                     coupled_knowledge):
+    """The tuner's default (the product's mode) without a knowledge_file waits for the coupled F_s
+    from the knowledge server, holding the cycles that come before it, then handles them with it."""
+    from rlks_msgs.srv import GetKnowledge
+    from test_ros_helpers import StubPlant
+
+    from rlks_ros.modes import PRODUCT_MODE
+    from rlks_ros.nodes.tuner import CycleState, Tuner, TunerNodeConfig
+    from rlks_ros.rosutil import start_lifecycle
+
+    tuner = start_lifecycle(Tuner(TunerNodeConfig(), context=ros_context))
+    plant = StubPlant(ros_context)
+    executor.add_node(tuner)
+    executor.add_node(plant.node)
+    assert tuner.cfg.mode == PRODUCT_MODE and tuner.loop is None
+    plant.publish_applied()
+    assert plant.exchange(spin, 0, timeout=1.0) is None  # no server yet: the cycle waits
+    assert tuner.state is CycleState.WAITING_FOR_KNOWLEDGE
+    assert "get_knowledge not available" in tuner.knowledge.coupled_problem
+    server = KnowledgeServer(coupled=coupled_knowledge, context=ros_context)
+    executor.add_node(server)
+    assert spin(lambda: plant.command_for(0) is not None, timeout=5.0)  # the held cycle, handled
+    assert tuner.knowledge_version == coupled_knowledge.fingerprint() and tuner.loop.model is not None
+    assert plant.exchange(spin, 1) is not None
+    # what the fetch answers: the coupled model, and a clear refusal for anything else
+    asker = Node("asker", context=ros_context)
+    executor.add_node(asker)
+    fetch = asker.create_client(GetKnowledge, "get_knowledge")
+    resp = call(spin, fetch, GetKnowledge.Request(which="coupled"))
+    assert resp.available and resp.knowledge_version == coupled_knowledge.fingerprint() and len(resp.data)
+    resp = call(spin, fetch, GetKnowledge.Request(which="policy"))
+    assert not resp.available and "'coupled'" in resp.message and "'policy'" in resp.message
+    resp = call(spin, fetch, GetKnowledge.Request())
+    assert not resp.available and "knowledge_file" in resp.message  # no per-phase Q' here
+
+
+def test_a_server_without_a_coupled_model_says_which_parameter_gives_one(ros_context, executor, spin):
+    from rlks_msgs.srv import GetKnowledge
+
+    server = KnowledgeServer(knowledge=synthetic_knowledge(1), context=ros_context)
+    asker = Node("asker", context=ros_context)
+    executor.add_node(server)
+    executor.add_node(asker)
+    fetch = asker.create_client(GetKnowledge, "get_knowledge")
+    resp = call(spin, fetch, GetKnowledge.Request(which="coupled"))
+    assert not resp.available and "coupled_file" in resp.message
+    with pytest.raises(ValueError, match="no coupled source model"):
+        KnowledgeServer(coupled=synthetic_knowledge(1), context=ros_context, node_name="wrong")

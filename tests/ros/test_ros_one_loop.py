@@ -30,7 +30,7 @@ def test_experiment_path_and_node_path_send_identical_commands(tmp_path):
     assert len(node_commands) == cycles and any(s.knowledge_available for s in statuses)
 
     # the experiment's path: the same loop settings, seed, start, plant and knowledge, no ROS
-    node_cfg = TunerNodeConfig(alpha0=cfg.alpha0, seed=cfg.seed, person=True)
+    node_cfg = TunerNodeConfig(mode=cfg.mode, alpha0=cfg.alpha0, seed=cfg.seed, person=True)
     loop = TuningLoop(prescribed_impedance(), node_cfg.loop_config(), uses_knowledge=True)
     rec = tune_subject(loop, cfg.target_weight, np.random.default_rng(0), 0.0, cycles, kn,
                        fixed_start=applied[0], record=True, variability=cfg.variability, stride_seed=cfg.seed)

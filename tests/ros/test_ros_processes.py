@@ -65,7 +65,8 @@ def test_gait_sim_and_tuner_as_separate_processes_in_a_namespace(processes, ros_
                                                                    tmp_path):
     ns = "/subject1"
     tuner = processes(_command("rlks-tuner", "rlks_ros.nodes.tuner")
-                      + ["--ros-args", "--params-file", str(PARAMS / "tuner.yaml"), "-r", f"__ns:={ns}"],
+                      + ["--ros-args", "--params-file", str(PARAMS / "tuner.yaml"), "-p", "mode:=rlks",
+                         "-p", "person:=false", "-r", f"__ns:={ns}"],  # no knowledge server here
                       "tuner")
     gait = processes(_command("rlks-gait-sim", "sim_nodes.gait_node")
                      + ["--ros-args", "--params-file", str(PARAMS / "gait_sim.yaml"),
@@ -190,7 +191,8 @@ def test_launch_runs_two_subjects_as_processes_and_stops_cleanly(processes, tmp_
     bags = tmp_path / "bags"
     model = build_source_knowledge(0.10, 50, 0, coupled=True).save(tmp_path / "coupled.npz")
     params = tmp_path / "tuners.yaml"
-    params.write_text(f"/**/tuner:\n  ros__parameters:\n    mode: ks-init\n    knowledge_file: {model}\n")
+    params.write_text(f"/**/tuner:\n  ros__parameters:\n    mode: ks-init\n    person: false\n"
+                      f"    knowledge_file: {model}\n")
     p = processes([sys.executable, "-m", "rlks_ros.app.cli", "launch", "--namespace", "/s1", "--namespace",
                    "/s2", "--cycles", "60", "--bag-dir", str(bags), "--params-file", str(params)], "launch")
     code = p.wait(timeout=180)
@@ -218,3 +220,25 @@ def test_launch_runs_two_subjects_as_processes_and_stops_cleanly(processes, tmp_
     assert p.wait(timeout=30) == 0, (tmp_path / "launch_term.log").read_text()[-3000:]
     assert bag.info(bags / "s3.mcap")["complete"]
     assert "Traceback" not in (tmp_path / "launch_term.log").read_text()
+
+
+def test_launch_runs_the_stream_path(processes, tmp_path):
+    """`rlks launch --stream`: the gait sim streams the knee's joint state and load, a gait-cycle
+    node per subject makes the features, and the bag holds the stream, the features and the
+    commands; the cycles the node's phase rules spend getting in step are walked without a command."""
+    bags = tmp_path / "bags"
+    p = processes([sys.executable, "-m", "rlks_ros.app.cli", "launch", "--stream", "--cycles", "8",
+                   "--bag-dir", str(bags)], "launch_stream")
+    code = p.wait(timeout=180)
+    log = (tmp_path / "launch_stream.log").read_text()
+    assert code == 0, log[-3000:]
+    assert "[subject1/gait_cycles]" in log and "Traceback" not in log
+    summary = bag.info(bags / "subject1.mcap")
+    assert summary["complete"]
+    counts = {t["topic"]: t["message_count"] for t in summary["topics"]}
+    n = counts["/subject1/gait_features"]
+    assert 5 <= n <= 7, counts  # 8 cycles walked, the first one or two while the phase rules get in step
+    assert counts["/subject1/impedance_command"] == n and counts["/subject1/tuner_status"] == n
+    assert counts["/subject1/knee_state"] >= 400 * 8 and counts["/subject1/knee_load"] >= 400 * 8
+    features = [m.message for m in bag.read_messages(bags / "subject1.mcap", "/subject1/gait_features")]
+    assert [f.cycle for f in features] == list(range(n)) and not any(f.invalid for f in features)

@@ -22,7 +22,7 @@ def test_retune_reproduces_failures_returns_pause_and_reset(tmp_path, ros_contex
     path = tmp_path / "scripted.mcap"
     recorder = Recorder(path, list(SESSION_TOPICS), context=ros_context,
                         config=RecorderConfig(transient_local_topics=LATCHED_TOPICS))
-    cfg = TunerNodeConfig(alpha0=0.8, seed=3, max_step=0.03,
+    cfg = TunerNodeConfig(mode="rlks", person=False, alpha0=0.8, seed=3, max_step=0.03,
                           prescribed_impedance=tuple(PRESCRIBED.reshape(-1)))
     write_session_metadata(recorder, cfg, kn)
     server = KnowledgeServer(knowledge=kn, context=ros_context)

@@ -172,8 +172,8 @@ def test_two_subjects_in_namespaces_stay_apart(ros_context, executor, spin):
     gaits = {}
     for ns, bw in weights.items():
         executor.add_node(KnowledgeServer(knowledge=kn, context=ros_context, namespace=ns))
-        executor.add_node(start_lifecycle(Tuner(TunerNodeConfig(alpha0=0.8), context=ros_context,
-                                                namespace=ns)))
+        tuner_cfg = TunerNodeConfig(mode="rlks", person=False, alpha0=0.8)
+        executor.add_node(start_lifecycle(Tuner(tuner_cfg, context=ros_context, namespace=ns)))
         gaits[ns] = start_lifecycle(GaitSim(GaitSimConfig(body_weight=bw, seed=int(bw * 100)),
                                             context=ros_context, namespace=ns))
         executor.add_node(gaits[ns])
@@ -249,3 +249,31 @@ def test_the_progress_shows_the_estimated_mean_gait_with_its_uncertainty():
     text = console.export_text()
     assert "mean peak error +- SE" in text and "-1.25 +- 0.50" in text
     assert estimate_of(TunerStatus()) is None and "mean of" not in _progress_line(TunerStatus(), feats)
+
+
+def test_a_stream_session_sends_the_commands_of_a_features_session(tmp_path):
+    """`rlks session --stream` at variability 0: the gait sim streams the knee's joint state and
+    load, the gait-cycle node makes the features, and the tuner sends the commands of the session
+    fed the simulator's own features. Not bit for bit: the stream's first cycles pass while the
+    phase rules get in step, so the tuner's first cycle is the plant's third (a periodic walker's
+    cycles at one impedance differ in their transient); measured 0.17 % at most, held to 1 %."""
+    from rlks_ros.app.knowledge import load_or_build
+
+    knowledge = load_or_build("", 0.10, 50, 0, coupled=True)
+    results, commands = {}, {}
+    for stream in (False, True):
+        path = tmp_path / f"{'stream' if stream else 'features'}.mcap"
+        cfg = SessionConfig(mode="model", variability=0.0, cycles=30, bag=str(path), stream=stream,
+                            picture=False)
+        results[stream] = run_session(cfg, domain_id=domain_id(), knowledge=knowledge,
+                                      out=io.StringIO().write)
+        commands[stream] = [impedance_from_msg(m.message)
+                            for m in bag.read_messages(path, "/impedance_command")]
+    assert results[False].success and results[True].success
+    n = results[True].cycles_to_success
+    assert n == results[False].cycles_to_success and min(map(len, commands.values())) >= n
+    for a, b in zip(commands[True][:n], commands[False][:n], strict=True):
+        assert np.all(np.abs(a - b) <= 0.01 * np.abs(b)), (a, b)
+    counts = {t["topic"]: t["message_count"] for t in bag.info(tmp_path / "stream.mcap")["topics"]}
+    assert counts["/knee_state"] >= 400 * n and counts["/knee_load"] >= 400 * n
+    assert counts["/gait_features"] >= n

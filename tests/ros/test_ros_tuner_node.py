@@ -34,6 +34,7 @@ from rlks_ros.tuning.safety import SafetyEnvelope
 
 
 def setup(ros_context, executor, **cfg):
+    cfg = {"mode": "rlks", "person": False, **cfg}  # the paper's shaping and loop unless a test says
     tuner = start_lifecycle(Tuner(TunerNodeConfig(**cfg), context=ros_context))
     plant = StubPlant(ros_context)
     executor.add_node(tuner)
@@ -215,7 +216,7 @@ def test_commands_follow_the_impedance_the_device_reports(ros_context, executor,
 def test_a_default_qos_device_gets_one_command_per_valid_cycle(ros_context, executor, spin):
     """A driver that publishes the rclpy way, ``create_publisher(T, topic, 10)`` (reliable,
     volatile), is matched; a NaN cycle gets no command and a reason naming the field."""
-    tuner = start_lifecycle(Tuner(TunerNodeConfig(alpha0=0.0), context=ros_context))
+    tuner = start_lifecycle(Tuner(TunerNodeConfig(mode="naive", person=False), context=ros_context))
     plant = StubPlant(ros_context, qos=10)
     executor.add_node(tuner)
     executor.add_node(plant.node)
@@ -255,7 +256,7 @@ def test_the_tuner_is_a_lifecycle_node_that_commands_only_while_active(ros_conte
     commands again. The services are the node's own (~/pause, ...)."""
     from rlks_ros.nodes.tuner import CycleState
 
-    tuner = Tuner(TunerNodeConfig(alpha0=0.0, autostart=False), context=ros_context)
+    tuner = Tuner(TunerNodeConfig(mode="naive", person=False, autostart=False), context=ros_context)
     plant = StubPlant(ros_context)
     executor.add_node(tuner)
     executor.add_node(plant.node)

@@ -20,6 +20,10 @@ SESSION_TOPICS = (  # in the order the plant and the tuner publish them per cycl
     ("impedance_command", "rlks_msgs/msg/ImpedanceCommand"),
     ("tuner_status", "rlks_msgs/msg/TunerStatus"),
 )
+STREAM_TOPICS = (  # the knee's stream, with SessionConfig.stream
+    ("knee_state", "sensor_msgs/msg/JointState"),
+    ("knee_load", "geometry_msgs/msg/WrenchStamped"),
+)
 
 
 KNOWLEDGE_ATTACHMENT = "knowledge.npz"

@@ -43,6 +43,9 @@ class SessionConfig:
     person: bool = True
     """The tuner's loop for a person (`tuning.loop.PersonConfig`: the mean gait estimated, success by
     it); False: the paper's loop (a step every cycle, 7 of the last 10 cycles in tolerance)."""
+    stream: bool = False
+    """The device's path: the gait sim streams the knee's joint state and load (`sim_nodes.gait_node`,
+    parameter stream), and the gait-cycle node (`rlks_ros.nodes.gait_cycles`) makes the features."""
     namespace: str = ""
     bag: str = ""
     """Bag path, or a name for bags/<name>.mcap; empty: bags/session_<UTC time>.mcap."""

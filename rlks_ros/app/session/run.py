@@ -11,15 +11,17 @@ import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import TransitionCallbackReturn
 from rclpy.signals import SignalHandlerOptions
 
 from rlks_ros.app.knowledge import load_or_build
 from rlks_ros.app.live import LAYOUT_PATH, LiveView
 from rlks_ros.app.session_plot import plot_session
-from rlks_ros.contract import PHASE_NAMES, prescribed_impedance
+from rlks_ros.contract import KNEE_STREAM, PHASE_NAMES, prescribed_impedance
 from rlks_ros.interrupts import deferred, install_sigterm, stop_requested
 from rlks_ros.knowledge.sources import describe_knowledge
 from rlks_ros.modes import Use, resolve
+from rlks_ros.nodes.gait_cycles import GaitCycleConfig, GaitCycles
 from rlks_ros.nodes.knowledge_server import KnowledgeServer
 from rlks_ros.nodes.recorder import Recorder, RecorderConfig
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
@@ -32,7 +34,7 @@ from rlks_ros.rosutil import (
 )
 from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
-from .bagmeta import SESSION_TOPICS, write_session_metadata
+from .bagmeta import SESSION_TOPICS, STREAM_TOPICS, write_session_metadata
 from .config import SessionConfig, SessionResult, bag_path
 from .monitor import Approver, _Monitor, _write, terminal_approver
 
@@ -74,7 +76,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
     version = knowledge.fingerprint() if use_knowledge else ""
     gait_cfg = GaitSimConfig(body_weight=cfg.target_weight, seed=cfg.seed,
                              real_time_factor=cfg.real_time_factor, init_noise=cfg.init_noise,
-                             variability=cfg.variability,
+                             variability=cfg.variability, stream=cfg.stream, features=not cfg.stream,
                              autostart=False, wait_for_recorder=True)
 
     own_context = context is None
@@ -100,22 +102,32 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
                 live = LiveView(cfg.live)
                 out(f"live view: {live.url} (Foxglove: open connection, Foxglove WebSocket; layout "
                     f"{LAYOUT_PATH.name})\n")
-            recorder = Recorder(path, list(SESSION_TOPICS), config=RecorderConfig(
-                transient_local_topics=LATCHED_TOPICS), tap=live.log if live is not None else None, **kw)
+            topics = list(SESSION_TOPICS) + (list(STREAM_TOPICS) if cfg.stream else [])
+            recorder = Recorder(path, topics, config=RecorderConfig(
+                transient_local_topics=LATCHED_TOPICS, qos_depth=KNEE_STREAM.depth),
+                tap=live.log if live is not None else None, **kw)
             nodes.append(recorder)
             executor.add_node(recorder)
             write_session_metadata(recorder, tuner_cfg, knowledge if use_knowledge else None,
                                    namespace=cfg.namespace, config=dataclasses.asdict(cfg),
                                    gait_sim=dataclasses.asdict(gait_cfg))
-            if use_knowledge and not coupled:
-                server = KnowledgeServer(knowledge=knowledge, **kw)
+            if use_knowledge:  # every knowledge mode takes its knowledge from the server
+                server = KnowledgeServer(knowledge=None if coupled else knowledge,
+                                         coupled=knowledge if coupled else None, **kw)
                 nodes.append(server)
                 executor.add_node(server)
-            tuner = start_lifecycle(Tuner(tuner_cfg, knowledge=knowledge if coupled else None, **kw))
+            tuner = start_lifecycle(Tuner(tuner_cfg, **kw))
             nodes.append(tuner)
             executor.add_node(tuner)
             gait = GaitSim(gait_cfg, **kw)
             nodes.append(gait)
+            if cfg.stream:  # the subject's weight is the plant's: configure it first
+                if gait.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                    raise RuntimeError("gait_sim: configure failed (see its log)")
+                cycles_node = start_lifecycle(GaitCycles(GaitCycleConfig(
+                    weight_n=gait.plant.weight_n, body_weight=cfg.target_weight), **kw))
+                nodes.append(cycles_node)
+                executor.add_node(cycles_node)
             mon_node = rclpy.create_node("session_monitor", **kw)
             nodes.append(mon_node)
             monitor = _Monitor(mon_node, cfg, out, progress, approver if cfg.step else None,
@@ -133,14 +145,16 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
                 what = f", knowledge {version}"
             out(f"session: target body weight {cfg.target_weight}, mode {cfg.mode}{what}, budget "
                 f"{cfg.cycles} cycles, recording to {path}\n")
-        # The knowledge server answers get_knowledge_info on the executor: let the tuner see it
-        # before the first cycle, so cycle 1 already uses knowledge.
+        # The knowledge server answers on the executor: let the tuner have its knowledge before the
+        # first cycle (the coupled F_s, or the version of Q' so that cycle 1 already uses it).
         t_wait = time.monotonic()
-        served = use_knowledge and not coupled
-        while served and not tuner.knowledge_version and time.monotonic() - t_wait < 3.0:
+        while use_knowledge and not tuner.knowledge_version and time.monotonic() - t_wait < 3.0:
             executor.spin_once(timeout_sec=0.05)
-        with deferred():
-            start_lifecycle(gait)  # runs the first cycle once the tuner and the recorder are there
+        with deferred():  # runs the first cycle once the tuner and the recorder are there
+            if not cfg.stream:
+                start_lifecycle(gait)
+            elif gait.trigger_activate() != TransitionCallbackReturn.SUCCESS:
+                raise RuntimeError("gait_sim: activate failed (see its log)")
         t_start = time.monotonic()
         while not monitor.done:
             executor.spin_once(timeout_sec=0.1)
@@ -159,11 +173,15 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
             monitor.close()
             if monitor.progress and monitor.tty and not monitor.live_used:
                 out("\n")
-        # let the recorder take what is still queued
-        t_end = time.monotonic() + 0.2
+        # let the recorder take what is still queued: until it has taken nothing for 0.2 s (a
+        # stream's samples can queue ahead of the last command), at most 3 s
+        t_stop, t_idle, seen = time.monotonic() + 3.0, time.monotonic() + 0.2, -1
         try:
-            while executor is not None and time.monotonic() < t_end:
+            while executor is not None and time.monotonic() < min(t_stop, t_idle):
                 executor.spin_once(timeout_sec=0.02)
+                taken = sum(recorder.message_counts.values()) if recorder is not None else 0
+                if taken != seen:
+                    seen, t_idle = taken, time.monotonic() + 0.2
         except KeyboardInterrupt:
             interrupted = True
         counts = dict(recorder.message_counts) if recorder is not None else {}
