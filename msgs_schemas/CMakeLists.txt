@@ -10,6 +10,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/GaitFeatures.msg"
   "msg/ImpedanceCommand.msg"
   "msg/TunerStatus.msg"
+  "msg/KneePhase.msg"
   "srv/QueryKnowledge.srv"
   "srv/GetKnowledgeInfo.srv"
   "srv/GetKnowledge.srv"

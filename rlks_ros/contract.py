@@ -34,7 +34,7 @@ __all__ = [
     "load_prescribed", "prescribed_impedance", "PRESCRIBED_PATH",
     "FEATURES", "APPLIED", "COMMAND", "STATUS", "QUERY", "INFO", "FETCH", "LATCHED_TOPICS",
     "QosSpec", "LATCHED", "LATCHED_SUBSCRIPTION", "DEVICE_SUBSCRIPTION", "STREAM",
-    "TUNER_SERVICES", "KNEE_STATE", "KNEE_LOAD", "KNEE_STREAM",
+    "TUNER_SERVICES", "KNEE_STATE", "KNEE_LOAD", "KNEE_PHASE", "KNEE_STREAM",
 ]
 
 # Topic and service names, relative (a namespace, e.g. ``-r __ns:=/subject1``, moves a subject).
@@ -58,6 +58,9 @@ position (flexion rad, flexion positive) and velocity (rad/s), effort (N m) wher
 KNEE_LOAD = "knee_load"
 """geometry_msgs/WrenchStamped, device -> gait-cycle node, one per KNEE_STATE sample with the same
 stamp: the load cell's axial force on the prosthetic foot in force.z, N, positive when loaded."""
+KNEE_PHASE = "knee_phase"
+"""rlks_msgs/KneePhase, device -> gait-cycle node, optional: the controller's phase per KNEE_STATE
+sample, with the same stamp (the node then uses it instead of detecting the phase)."""
 LATCHED_TOPICS = (FEATURES, APPLIED)
 """Published transient_local (the last message kept) by the simulated plant; a device may publish
 them with the rclpy default QoS instead (reliable, volatile)."""

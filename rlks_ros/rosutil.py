@@ -57,6 +57,7 @@ from rlks_ros.contract import (
     FEATURES,
     INFO,
     KNEE_LOAD,
+    KNEE_PHASE,
     KNEE_STATE,
     KNEE_STREAM,
     LATCHED,
@@ -72,7 +73,7 @@ from rlks_ros.interrupts import deferred
 __all__ = [
     "APPLIED", "COMMAND", "FEATURES", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
     "LATCHED_QOS", "LATCHED_SUB_QOS", "DEVICE_SUB_QOS", "STREAM_QOS", "subscribe_device_topic", "qos",
-    "KNEE_STATE", "KNEE_LOAD", "KNEE_STREAM_QOS", "stamp_ns",
+    "KNEE_STATE", "KNEE_LOAD", "KNEE_PHASE", "KNEE_STREAM_QOS", "stamp_ns",
     "DISCOVERY", "set_discovery",
     "param", "frange", "irange", "declare_config",
     "impedance_from_msg", "estimate_of", "fill_impedance", "decode", "spin_node",

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
+from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, KneePhase
 from sensor_msgs.msg import JointState
 
 from rlks_ros.contract import BODY_WEIGHT_RANGE, prescribed_impedance, validate_impedance
@@ -52,6 +52,7 @@ from rlks_ros.rosutil import (
     COMMAND,
     FEATURES,
     KNEE_LOAD,
+    KNEE_PHASE,
     KNEE_STATE,
     KNEE_STREAM_QOS,
     LATCHED_QOS,
@@ -74,11 +75,12 @@ _GATE_POLL_S = 0.05
 """How often the first cycle's wait looks at the graph, s."""
 _STREAM_TICK_S = 0.005
 """How often the stream publishes its due samples, s."""
-_STREAM_FAST = 2.0
+_STREAM_FAST = 1.0
 """The stream's real-time factor when the plant runs as fast as possible (real_time_factor 0). One
 SingleThreadedExecutor took both topics of a 500 Hz stream without a loss at 5 and lost about half
 at 10 (measured, the gait-cycle node alone); with a recorder on the same executor taking both topics
-too, it lost samples at 4 now and then (measured in sessions): 2 leaves it a margin."""
+too, it lost samples at 4 now and then, and at 2 on a machine busy with other work (measured in
+sessions): the stream goes out in real time, as a device's does."""
 _GATE_SETTLE_S = 0.3
 """How long the awaited nodes must have been seen before the first cycle runs, s."""
 
@@ -123,12 +125,15 @@ class GaitSimConfig:
         "publish each cycle's stream as a powered knee does: knee_state (sensor_msgs/JointState, joint "
         "'knee') and knee_load (geometry_msgs/WrenchStamped, force.z N), at stream_rate_hz, for the "
         "gait-cycle node; applied_impedance is then published once, for the first cycle"))
+    stream_phase: bool = field(default=False, metadata=param(
+        "with stream: publish the controller's phase per sample too, knee_phase (rlks_msgs/KneePhase), "
+        "as a device that has it does"))
     features: bool = field(default=True, metadata=param(
         "publish each cycle's gait_features (false with stream: the gait-cycle node computes them)"))
     stream_rate_hz: float = field(default=500.0, metadata=param(
         "the stream's rate: the walker's 500 Hz divided by a whole number", floating_point_range=frange(
             50.0, 500.0)))
-    stream_wait: float = field(default=0.5, metadata=param(
+    stream_wait: float = field(default=1.0, metadata=param(
         "with stream: how long after a cycle the plant waits for a command before it walks on with the "
         "impedance it has, as a device does not stop (s)", floating_point_range=frange(0.0, 60.0)))
     max_cycles: int = field(default=0, metadata=param(
@@ -176,8 +181,8 @@ class GaitSim(LifecycleNode):
         self.falls = 0
         self.refused = 0
         self.cycle_cpu_s = 0.0
-        self.walked_on = 0
-        """Cycles run without a command (stream: none came within stream_wait)."""
+        self.walked_on: list[int] = []
+        """The cycles run without a command (stream: none came within stream_wait)."""
         self._streaming: deque[Any] = deque()
         self._streamed = False  # the last cycle's stream is out: the wait for a command runs
 
@@ -191,11 +196,13 @@ class GaitSim(LifecycleNode):
         self._applied_pub = self.create_lifecycle_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
         self._stream_pubs: tuple[Any, Any] | None = None
         if self.cfg.stream:
-            self._streamer = self.plant.streamer(self.cfg.stream_rate_hz, with_phase=False,
+            self._streamer = self.plant.streamer(self.cfg.stream_rate_hz, with_phase=self.cfg.stream_phase,
                                                  start_ns=self.get_clock().now().nanoseconds)
             self._weight_n = self.plant.weight_n
             self._stream_pubs = (self.create_lifecycle_publisher(JointState, KNEE_STATE, KNEE_STREAM_QOS),
-                                 self.create_lifecycle_publisher(WrenchStamped, KNEE_LOAD, KNEE_STREAM_QOS))
+                                 self.create_lifecycle_publisher(WrenchStamped, KNEE_LOAD, KNEE_STREAM_QOS),
+                                 self.create_lifecycle_publisher(KneePhase, KNEE_PHASE, KNEE_STREAM_QOS)
+                                 if self.cfg.stream_phase else None)
             self._stream_timer = self.create_timer(_STREAM_TICK_S, self._on_stream_tick, autostart=False)
         self._command_sub = self.create_subscription(ImpedanceCommand, COMMAND, self._on_command,
                                                      STREAM_QOS, raw=True)
@@ -230,7 +237,8 @@ class GaitSim(LifecycleNode):
         if self._stream_pubs is not None:
             self.destroy_timer(self._stream_timer)
             for pub in self._stream_pubs:
-                self.destroy_lifecycle_publisher(pub)
+                if pub is not None:
+                    self.destroy_lifecycle_publisher(pub)
             self._stream_pubs = None
         self.plant.close()
         self.plant = None
@@ -366,7 +374,7 @@ class GaitSim(LifecycleNode):
         if self._pending is None and self._streamed and not self._stopped:
             # no command came within stream_wait: a device walks on with the impedance it has
             self._pending = (self._impedance.copy(), self._cycle)
-            self.walked_on += 1
+            self.walked_on.append(self._cycle + 1)
             self.get_logger().info(f"cycle {self._cycle + 1}: no command within stream_wait "
                                    f"({self.cfg.stream_wait:g} s): walking on with the impedance it has")
         self._run_pending()
@@ -389,7 +397,7 @@ class GaitSim(LifecycleNode):
         # callback overruns the queues of a subscriber on the same executor
         rtf = self.cfg.real_time_factor if self.cfg.real_time_factor > 0 else _STREAM_FAST
         due = self._stream_s0 + int((time.monotonic() - self._stream_t0) * rtf * 1e9)
-        state_pub, load_pub = self._stream_pubs
+        state_pub, load_pub, phase_pub = self._stream_pubs
         while self._streaming and self._streaming[0].stamp_ns <= due:
             s = self._streaming.popleft()
             sec, nsec = divmod(int(s.stamp_ns), 1_000_000_000)
@@ -400,6 +408,10 @@ class GaitSim(LifecycleNode):
             w.wrench.force.z = float(s.load * self._weight_n)
             state_pub.publish(js)
             load_pub.publish(w)
+            if phase_pub is not None:
+                ph = KneePhase(phase=int(s.phase))
+                ph.header.stamp = js.header.stamp
+                phase_pub.publish(ph)
         if self._streaming:
             return
         self._stream_timer.cancel()

@@ -31,8 +31,10 @@ from rlks_ros.tuning.task import assess
 from sim_nodes.cartpole import ContinuousCartPoleEnv
 from sim_nodes.prosthesis.plant import GaitPlant
 from sim_nodes.prosthesis.sensitivity import benchmark_speed, sensitivity_report
+from sim_nodes.prosthesis.stream import stream_match
 
-__all__ = ["bench_cartpole", "agent_step_time", "tuner_step_times", "bench_steps", "STEP_MODES"]
+__all__ = ["bench_cartpole", "agent_step_time", "tuner_step_times", "bench_steps", "bench_stream",
+           "STEP_MODES"]
 
 
 STEP_MODES = ("naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model", "ks-init+guided+guard",
@@ -166,6 +168,26 @@ def bench_steps(out: Path, seed: int = 0, quick: bool = False) -> dict[str, Any]
     console.print_json(json.dumps(result))
     console.print(f"benchmark written: {out}")
     return result
+
+
+def bench_stream(out: Path, cycles: int = 200) -> list[dict[str, Any]]:
+    """`rlks bench stream`: `sim_nodes.prosthesis.stream.stream_match`, written to
+    `stream_match.json` in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = stream_match(cycles=cycles)
+    (out / "stream_match.json").write_text(json.dumps({"cycles": cycles, "variability": 1.0,
+                                                       "entries": rows}, indent=1) + "\n")
+    table = Table(title=f"The stream's features against the walker's own ({cycles} cycles each)")
+    for col in ("body weight", "rate Hz", "phase", "cut", "compared", "marked", "unmatched", "worst deg",
+                "worst ms"):
+        table.add_column(col)
+    for e in rows:
+        table.add_row(f"{e['body_weight']:g}", f"{e['rate_hz']:g}", e["phase"], str(e["cycles_cut"]),
+                      str(e["compared"]), str(e["marked"]), str(e["unmatched"]), f"{e['worst_peak_deg']:.4f}",
+                      f"{e['worst_duration_ms']:.2f}")
+    out_console.print(table)
+    console.print(f"written: {out / 'stream_match.json'}")
+    return rows
 
 
 def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False) -> dict[str, Any]:

@@ -198,6 +198,10 @@ def build_parser() -> argparse.ArgumentParser:
     bg.add_argument("--cycles", type=_positive, default=60)
     bg.add_argument("--sensitivity", action="store_true", help="also the +-20 %% sensitivity report")
     bg.add_argument("--out", type=Path, default=Path("out/bench"))
+    bst = bsub.add_parser("stream", help="the walker's stream cut into cycles by the gait-cycle node's "
+                          "segmenter, against the walker's own features (3 body weights, 500 and 250 Hz)")
+    bst.add_argument("--cycles", type=_positive, default=200, help="cycles per body weight (200)")
+    bst.add_argument("--out", type=Path, default=Path("out/bench"))
     bs = bsub.add_parser("steps", help="agent step time per mode (cart-pole) and tuner decision time "
                          "per mode (prosthesis), merged into bench_cartpole.json / bench_gait.json")
     bs.add_argument("--out", type=Path, default=Path("out/bench"))
@@ -235,7 +239,7 @@ def _ros_commands(sub: Any, bench_sub: Any) -> None:
                         "of the loop for a person (the mean gait estimated, success by it)")
     s.add_argument("--stream", action="store_true",
                    help="the device's path: the gait sim streams the knee's joint state and load (500 Hz, "
-                        "at most 2 x real time), and the gait-cycle node makes each cycle's features")
+                        "in real time), and the gait-cycle node makes each cycle's features")
     s.add_argument("--namespace", default="", help="ROS namespace of every node, e.g. /subject1")
     s.add_argument("--bag", default="", metavar="NAME|PATH",
                    help="bags/<NAME>.mcap, or a path (default bags/session_<UTC time>.mcap)")
@@ -308,6 +312,7 @@ COMMANDS: dict[tuple[str, ...], Callable[[argparse.Namespace], int]] = {
     ("bench", "cartpole"): commands.bench_cartpole,
     ("bench", "gait"): commands.bench_gait,
     ("bench", "steps"): commands.bench_steps,
+    ("bench", "stream"): commands.bench_stream,
     ("bench", "ros"): commands.bench_ros,
     ("session",): commands.session,
     ("replay",): commands.replay,

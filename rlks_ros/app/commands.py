@@ -275,6 +275,14 @@ def bench_gait(args: argparse.Namespace) -> int:
     return 0
 
 
+def bench_stream(args: argparse.Namespace) -> int:
+    """`rlks bench stream`."""
+    from rlks_ros.app.bench import bench_stream
+
+    bench_stream(args.out, args.cycles)
+    return 0
+
+
 def bench_steps(args: argparse.Namespace) -> int:
     """`rlks bench steps`."""
     from rlks_ros.app.bench import bench_steps

@@ -25,9 +25,9 @@ turns such a stream into gait cycles, heel strike to heel strike:
     ``timeout``, as the simulated walker reports one, and the next heel strike starts the next).
     The measurement is fine and the gait failed: the tuner treats it as the device's failed cycle.
 
-`StampPairing` pairs each joint-state sample with the load sample of the same stamp (two topics
-arrive in any interleaving); a joint state whose load does not come within a few samples is dropped,
-and the cycle counts it as missing.
+`StampPairing` pairs each joint-state sample with the load (and, from a device that publishes it,
+the phase) sample of the same stamp (the topics arrive in any interleaving); a joint state whose
+partners do not come within a few samples is dropped, and the cycle counts it as missing.
 """
 
 from __future__ import annotations
@@ -229,34 +229,49 @@ class CycleSegmenter:
 
 
 class StampPairing:
-    """Joint-state samples paired with the load sample of the same stamp, in the joint states'
-    order (module docstring); ``window``: joint states that may wait for their load."""
+    """Joint-state samples paired with the load and/or the phase sample of the same stamp, in the
+    joint states' order (module docstring). ``load``, ``phase``: which partners a sample needs;
+    ``window``: joint states that may wait for them. `state` and `partner` return the samples they
+    completed, as `KneeSample`s (load NaN and phase `NO_PHASE` where not paired)."""
 
-    def __init__(self, window: int = 8) -> None:
+    def __init__(self, window: int = 8, load: bool = True, phase: bool = False) -> None:
         if window < 1:
             raise ValueError(f"StampPairing window = {window!r} is not allowed: >= 1")
+        if not (load or phase):
+            raise ValueError("StampPairing: pair the joint state with a load, a phase or both")
         self.window = int(window)
+        self.kinds = tuple(k for k, on in (("load", load), ("phase", phase)) if on)
         self._states: deque[tuple[int, float, float]] = deque()
-        self._loads: dict[int, float] = {}
+        self._partners: dict[str, dict[int, float]] = {k: {} for k in self.kinds}
         self.dropped = 0
-        """Joint states dropped because their load never came."""
+        """Joint states dropped because a partner never came."""
 
-    def state(self, stamp_ns: int, theta: float, omega: float) -> list[tuple[int, float, float, float]]:
+    def state(self, stamp_ns: int, theta: float, omega: float) -> list[KneeSample]:
         self._states.append((int(stamp_ns), float(theta), float(omega)))
         return self._flush()
 
-    def load(self, stamp_ns: int, load: float) -> list[tuple[int, float, float, float]]:
-        self._loads[int(stamp_ns)] = float(load)
-        while len(self._loads) > 4 * self.window:
-            del self._loads[next(iter(self._loads))]
+    def partner(self, kind: str, stamp_ns: int, value: float) -> list[KneeSample]:
+        """The ``kind`` ('load' or 'phase') sample of ``stamp_ns``."""
+        got = self._partners[kind]
+        got[int(stamp_ns)] = value
+        while len(got) > 4 * self.window:
+            del got[next(iter(got))]
         return self._flush()
 
-    def _flush(self) -> list[tuple[int, float, float, float]]:
+    def load(self, stamp_ns: int, load: float) -> list[KneeSample]:
+        return self.partner("load", stamp_ns, float(load))
+
+    def phase(self, stamp_ns: int, phase: int) -> list[KneeSample]:
+        return self.partner("phase", stamp_ns, int(phase))
+
+    def _flush(self) -> list[KneeSample]:
         out = []
         while self._states:
             ns, theta, omega = self._states[0]
-            if ns in self._loads:
-                out.append((ns, theta, omega, self._loads.pop(ns)))
+            if all(ns in self._partners[k] for k in self.kinds):
+                got = {k: self._partners[k].pop(ns) for k in self.kinds}
+                out.append(KneeSample(ns, theta, omega, float(got.get("load", math.nan)),
+                                      int(got.get("phase", NO_PHASE))))
             elif len(self._states) > self.window:
                 self.dropped += 1
             else:

@@ -3,15 +3,18 @@
 Graph (names relative to the node's namespace)::
 
     knee_state    (sensor_msgs/JointState)         -> gait_cycles   the knee joint, at the device's rate
-    knee_load     (geometry_msgs/WrenchStamped)    -> gait_cycles   force.z, N, same stamps
+    knee_load     (geometry_msgs/WrenchStamped)    -> gait_cycles   force.z, N, same stamps (``load``)
+    knee_phase    (rlks_msgs/KneePhase)            -> gait_cycles   the controller's phase, same stamps
+                                                                    (``phase``: a device that has it)
     gait_cycles -> gait_features (rlks_msgs/GaitFeatures)           one per completed cycle (latched)
 
 A real knee (the Open Source Leg, for one) streams its joint state and load at its loop rate; the
 tuner needs one set of features per gait cycle. This node computes them as the simulator does
-(`rlks_ros.gait`): it pairs each joint state with the load of the same stamp
-(`gait.stream.StampPairing`), finds the phases with the controller's own rules from the knee angle,
-its velocity and the load as a fraction of the subject's weight (``weight_n``), cuts the stream at
-heel strikes and checks every cycle (`gait.stream.CycleSegmenter`):
+(`rlks_ros.gait`): it pairs each joint state with the load and/or the phase of the same stamp
+(`gait.stream.StampPairing`), takes the device's phase where it has one, else finds the phases with
+the controller's own rules from the knee angle, its velocity and the load as a fraction of the
+subject's weight (``weight_n``), cuts the stream at heel strikes and checks every cycle
+(`gait.stream.CycleSegmenter`):
 
 - a cycle whose samples cannot be trusted (missing beyond ``max_missing``, a gap, stamps out of
   order, non-finite values) is published with ``invalid`` true, the reason in ``invalid_reason``
@@ -32,7 +35,7 @@ from typing import Any
 
 from geometry_msgs.msg import WrenchStamped
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rlks_msgs.msg import GaitFeatures
+from rlks_msgs.msg import GaitFeatures, KneePhase
 from sensor_msgs.msg import JointState
 
 from rlks_ros.contract import FeatureSpec
@@ -40,6 +43,7 @@ from rlks_ros.gait.stream import CycleSegmenter, KneeSample, StampPairing, Strea
 from rlks_ros.rosutil import (
     FEATURES,
     KNEE_LOAD,
+    KNEE_PHASE,
     KNEE_STATE,
     KNEE_STREAM_QOS,
     LATCHED_QOS,
@@ -63,7 +67,11 @@ class GaitCycleConfig:
         "name of the knee joint in knee_state's JointState (the message may carry other joints)"))
     weight_n: float = field(default=0.0, metadata=param(
         "the subject's weight, N: knee_load's force.z divided by it is the load the phase rules "
-        "use (a fraction of body weight); must be > 0", floating_point_range=frange(0.0, 1e5)))
+        "use (a fraction of body weight); must be > 0 with load", floating_point_range=frange(0.0, 1e5)))
+    load: bool = field(default=True, metadata=param(
+        "subscribe knee_load (the phase rules need it where the device publishes no phase)"))
+    phase: bool = field(default=False, metadata=param(
+        "subscribe knee_phase (rlks_msgs/KneePhase) and use the device's phase instead of the rules"))
     body_weight: float = field(default=math.nan, metadata=param(
         "normalised body weight reported in GaitFeatures.body_weight (NaN: unknown)"))
     rate_hz: float = field(default=500.0, metadata=param(
@@ -100,7 +108,10 @@ class GaitCycles(LifecycleNode):
         `on_configure`."""
         super().__init__(node_name, **node_kwargs)
         self.cfg: GaitCycleConfig = declare_config(self, config or GaitCycleConfig())
-        if not self.cfg.weight_n > 0:
+        if not (self.cfg.load or self.cfg.phase):
+            raise ValueError("parameters load and phase are both false: the node needs the load (for the "
+                             "phase rules) or the device's phase")
+        if self.cfg.load and not self.cfg.weight_n > 0:
             raise ValueError(f"parameter weight_n = {self.cfg.weight_n!r} is not allowed: the subject's "
                              "weight in N (> 0), the unit of knee_load's force.z")
         self.limits = self.cfg.limits()  # ValueError naming the limit
@@ -110,22 +121,29 @@ class GaitCycles(LifecycleNode):
 
     def _fresh(self) -> None:
         self.segmenter = CycleSegmenter(self.limits)
-        self.pairing = StampPairing(self.cfg.pairing_window)
+        self.pairing = StampPairing(self.cfg.pairing_window, load=self.cfg.load, phase=self.cfg.phase)
         self.published: list[StreamCycle] = []
-        self.received = [0, 0]
-        """Joint-state and load messages received."""
+        self.received = [0, 0, 0]
+        """Joint-state, load and phase messages received."""
         self.undecodable = 0
         self.no_joint = 0
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._fresh()
         self._pub = self.create_lifecycle_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
-        self._subs = [
-            self.create_subscription(JointState, KNEE_STATE, self._on_state, KNEE_STREAM_QOS, raw=True),
-            self.create_subscription(WrenchStamped, KNEE_LOAD, self._on_load, KNEE_STREAM_QOS, raw=True),
-        ]
-        self.get_logger().info(f"gait cycles from {KNEE_STATE} (joint '{self.cfg.joint}') and {KNEE_LOAD} "
-                               f"at {self.cfg.rate_hz:g} Hz, weight {self.cfg.weight_n:g} N")
+        self._subs = [self.create_subscription(JointState, KNEE_STATE, self._on_state, KNEE_STREAM_QOS,
+                                               raw=True)]
+        if self.cfg.load:
+            self._subs.append(self.create_subscription(WrenchStamped, KNEE_LOAD, self._on_load,
+                                                       KNEE_STREAM_QOS, raw=True))
+        if self.cfg.phase:
+            self._subs.append(self.create_subscription(KneePhase, KNEE_PHASE, self._on_phase,
+                                                       KNEE_STREAM_QOS, raw=True))
+        inputs = [t for t, on in ((KNEE_LOAD, self.cfg.load), (KNEE_PHASE, self.cfg.phase)) if on]
+        self.get_logger().info(f"gait cycles from {KNEE_STATE} (joint '{self.cfg.joint}') and "
+                               f"{' and '.join(inputs)} at {self.cfg.rate_hz:g} Hz"
+                               + (f", weight {self.cfg.weight_n:g} N" if self.cfg.load else "")
+                               + (": the device's phase" if self.cfg.phase else ": the phase rules"))
         return super().on_configure(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -177,9 +195,20 @@ class GaitCycles(LifecycleNode):
             return
         self._push(self.pairing.load(stamp_ns(msg.header.stamp), float(msg.wrench.force.z)))
 
-    def _push(self, paired: list[tuple[int, float, float, float]]) -> None:
-        for ns, theta, omega, force in paired:
-            cycle = self.segmenter.push(KneeSample(ns, theta, omega, force / self.cfg.weight_n))
+    def _on_phase(self, data: bytes) -> None:
+        self.received[2] += 1
+        try:
+            msg = decode(data, KneePhase)
+        except ValueError as exc:
+            self.undecodable += 1
+            self._warn(f"knee_phase dropped: {exc}")
+            return
+        self._push(self.pairing.phase(stamp_ns(msg.header.stamp), int(msg.phase)))
+
+    def _push(self, paired: list[KneeSample]) -> None:
+        for s in paired:
+            load = s.load / self.cfg.weight_n if self.cfg.load else s.load
+            cycle = self.segmenter.push(KneeSample(s.stamp_ns, s.theta, s.omega, load, s.phase))
             if cycle is not None:
                 self._publish(cycle)
 

@@ -6,16 +6,24 @@ gait-cycle node (`rlks_ros.gait.stream`). `KneeStreamer` gives the walker's cycl
 ``every``-th simulation step of each cycle as a `rlks_ros.gait.KneeSample` (knee angle, velocity, the
 foot's load as a fraction of body weight, and the controller's phase when asked for), stamped on one
 clock, the heel strike that ends a cycle included (the first sample of the next cycle, streamed
-once). After a failed cycle the walker is rebuilt, and the stream resumes after ``restart_s`` of
-silence, as a device's would while its wearer stands up.
+once, also where it falls between two samples of a lower rate: a device's controller publishes at
+its switch, and the gait-cycle node closes the cycle at once). After a failed cycle the walker is
+rebuilt, and the stream resumes after ``restart_s`` of silence, as a device's would while its
+wearer stands up. `stream_match` holds such a stream's
+features, cut by the gait-cycle node's segmenter, against the walker's own.
 """
 
 from __future__ import annotations
 
-from rlks_ros.gait.stream import NO_PHASE, KneeSample
+from typing import Any
+
+import numpy as np
+
+from rlks_ros.contract import prescribed_impedance
+from rlks_ros.gait.stream import NO_PHASE, CycleSegmenter, KneeSample, StreamLimits
 from sim_nodes.prosthesis.walker import GaitCycleResult
 
-__all__ = ["KneeStreamer"]
+__all__ = ["KneeStreamer", "stream_match"]
 
 
 class KneeStreamer:
@@ -46,9 +54,10 @@ class KneeStreamer:
         carry that sample)."""
         return (self._step - int(self._closed)) * self._dt_ns
 
-    def _sample(self, theta: float, omega: float, force: float, phase: int) -> KneeSample | None:
+    def _sample(self, theta: float, omega: float, force: float, phase: int,
+                always: bool = False) -> KneeSample | None:
         step, self._step = self._step, self._step + 1
-        if step % self.every:
+        if step % self.every and not always:
             return None
         return KneeSample(step * self._dt_ns, theta, omega, force / self._weight,
                           phase if self._with_phase else NO_PHASE)
@@ -62,7 +71,9 @@ class KneeStreamer:
         out = [s for r in rows if (s := self._sample(float(r[0]), float(r[1]), float(r[2]), int(r[3])))]
         if result.strike is not None:
             theta, omega, force = result.strike
-            s = self._sample(theta, omega, force, 0)  # the heel strike (STF): the next cycle's first step
+            # the heel strike (STF), the next cycle's first step, on or off the rate's grid: the
+            # controller switches there, and the sample closes the cycle at once
+            s = self._sample(theta, omega, force, 0, always=True)
             if s is not None:
                 out.append(s)
             self._closed = True
@@ -70,3 +81,52 @@ class KneeStreamer:
             self._step += self._restart_steps
             self._closed = False
         return out
+
+
+def stream_match(body_weights: tuple[float, ...] = (0.08, 0.10, 0.12), cycles: int = 200,
+                 rates: tuple[float | None, ...] = (None, 250.0), variability: float = 1.0,
+                 seed: int = 11) -> list[dict[str, Any]]:
+    """The features of the walker's stream, cut by `rlks_ros.gait.stream.CycleSegmenter`, against
+    the walker's own, per body weight, stream rate (None: the walker's 500 Hz) and phase source (the
+    controller's, or detected by the phase rules): every ``k % 4 == 3`` cycle at a random impedance
+    of +-20 %, the rest at the prescribed one. Each entry: cycles walked and cut, compared (valid
+    on both sides), marked (invalid or failed), unmatched (valid, but starting more than a sample
+    period from every heel strike the walker had), and the worst peak (deg) and duration (ms)
+    error of the compared ones."""
+    from sim_nodes.prosthesis.plant import GaitPlant  # (the plant makes streamers: imported here)
+
+    out = []
+    imp = prescribed_impedance()
+    for bw in body_weights:
+        rng = np.random.default_rng(seed)
+        with GaitPlant(bw, imp, variability=variability, seed=seed) as plant:
+            variants = {(r, ph): (plant.streamer(r, ph), CycleSegmenter(StreamLimits(rate_hz=r or 500.0)), [])
+                        for r in rates for ph in (True, False)}
+            walked = []
+            for k in range(cycles):
+                cmd = imp * (1 + rng.uniform(-0.2, 0.2, imp.shape)) if k % 4 == 3 else imp
+                start = next(iter(variants.values()))[0].next_start_ns
+                c = plant.run(cmd)
+                walked.append((start, c.features, c.fell))
+                for streamer, seg, cut in variants.values():
+                    cut += [x for s in streamer.cycle(plant.last_result) if (x := seg.push(s)) is not None]
+        for (_, with_phase), (streamer, _, cut) in variants.items():
+            period = 1e9 / streamer.rate_hz
+            worst, compared, marked, unmatched = np.zeros(2), 0, 0, 0
+            for x in cut:
+                ref = [w for w in walked if abs(w[0] - x.start_ns) <= period]
+                if x.invalid or x.failure or (ref and ref[0][2]):
+                    marked += 1
+                elif not ref:
+                    unmatched += 1  # a valid cycle that starts more than a sample from every heel strike
+                else:
+                    worst = np.maximum(worst, np.abs(x.features - ref[0][1]).max(axis=0))
+                    compared += 1
+            out.append({"body_weight": bw, "rate_hz": streamer.rate_hz,
+                        "phase": "device" if with_phase else "detected", "cycles_walked": cycles,
+                        "cycles_cut": len(cut), "compared": compared, "marked": marked,
+                        "unmatched": unmatched,
+                        "walker_failed": int(sum(w[2] for w in walked)),
+                        "worst_peak_deg": float(np.degrees(worst[0])),
+                        "worst_duration_ms": float(1e3 * worst[1])})
+    return out

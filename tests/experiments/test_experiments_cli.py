@@ -185,6 +185,14 @@ def test_prosthesis_paper_learner_and_ablation_smoke(tmp_path: Path) -> None:
     assert "| mode |" in p.stdout
 
 
+def test_bench_stream_writes_its_match(tmp_path: Path) -> None:
+    p = rlks("bench", "stream", "--cycles", "4", "--out", str(tmp_path))
+    assert p.returncode == 0, p.stderr
+    res = json.loads((tmp_path / "stream_match.json").read_text())
+    assert res["cycles"] == 4 and len(res["entries"]) == 12  # 3 weights x 2 rates x 2 phase sources
+    assert all(e["cycles_walked"] == 4 and e["unmatched"] == 0 for e in res["entries"])
+
+
 def test_bench_gait_writes_speed(tmp_path: Path) -> None:
     p = rlks("bench", "gait", "--cycles", "5", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr

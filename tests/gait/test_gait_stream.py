@@ -3,8 +3,10 @@ simulator's own features, and a damaged stream never gives a plausible-looking w
 
 What holds exactly and what within a tolerance: at the walker's own rate (500 Hz) a stream's
 features equal the walker's to 1e-9 (the same samples, durations from integer-nanosecond stamps);
-at a lower rate, or with jitter or single missing samples, within 0.1 deg and 4 ms (a phase boundary
-moves by at most one sample period)."""
+at 250 Hz with the device's phase, or with jitter or single missing samples, within 0.1 deg and
+4 ms (a phase boundary moves by at most one sample period). Phases detected at 250 Hz are within
+that on the 10 cycles per weight here, not always: over 200 (`rlks bench stream`) one cycle in a
+hundred at 0.08 was cut several samples off."""
 
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ from rlks_ros.contract import prescribed_impedance
 from rlks_ros.gait import CycleSegmenter, KneeSample, StampPairing, StreamLimits
 from rlks_ros.gait.stream import NO_PHASE
 from sim_nodes.prosthesis.plant import GaitPlant
+from sim_nodes.prosthesis.stream import stream_match
 
 PEAK_TOL, DURATION_TOL = math.radians(0.1), 0.004 + 1e-9  # 4 ms, one 250 Hz period, inclusive
 
@@ -48,28 +51,19 @@ def _match(cycle, internal, period_ns):
     return near[0] if near else None
 
 
-@pytest.mark.parametrize("with_phase", [True, False], ids=["device-phase", "detected-phase"])
-def test_the_stream_gives_the_walkers_features_at_three_body_weights(with_phase):
-    for bw in (0.08, 0.10, 0.12):
-        for rate, tol in ((None, (1e-9, 1e-9)), (250.0, (PEAK_TOL, DURATION_TOL))):
-            internal, stream, hz = _walk(bw, 10, rate, with_phase)
-            cycles = _segment(stream, hz)
-            # the first cycle; the detector's first two heel strikes; below the walker's rate the last
-            # heel strike may fall between two samples, and the last cycle closes with the next one
-            lost = (1 if with_phase else 3) + (rate is not None)
-            assert len(cycles) >= len(internal) - lost
-            compared = 0
-            for c in cycles:
-                ref = _match(c, internal, 1e9 / hz)
-                assert ref is not None, f"a cycle the walker did not walk: {c}"
-                if ref[1]:
-                    assert c.invalid or c.failure, "the walker failed this cycle"
-                    continue
-                assert not c.invalid and not c.failure, (bw, rate, c)
-                err = np.abs(c.features - ref[0])
-                assert err[:, 0].max() <= tol[0] and err[:, 1].max() <= tol[1], (bw, rate, err)
-                compared += 1
-            assert compared >= len(internal) - lost - 1  # a walker's failed cycle aside
+def test_the_stream_gives_the_walkers_features_at_three_body_weights():
+    """`sim_nodes.prosthesis.stream.stream_match` (`rlks bench stream` runs it over 200 cycles)."""
+    for e in stream_match(cycles=10):
+        exact = e["rate_hz"] == 500.0
+        # the first cycle; the detector's first two heel strikes; below the walker's rate the last
+        # heel strike may fall between two samples, and the last cycle closes with the next one
+        lost = (1 if e["phase"] == "device" else 3) + (not exact)
+        assert e["cycles_cut"] >= e["cycles_walked"] - lost and e["marked"] == e["walker_failed"] == 0, e
+        assert e["compared"] == e["cycles_cut"] and e["unmatched"] == 0, e
+        if exact:
+            assert e["worst_peak_deg"] <= 1e-9 and e["worst_duration_ms"] <= 1e-9, e
+        else:
+            assert e["worst_peak_deg"] <= 0.1 and e["worst_duration_ms"] <= 4.0 + 1e-9, e
 
 
 @pytest.fixture(scope="module")
@@ -184,7 +178,7 @@ def test_a_phase_outside_the_four_marks_the_cycle(clean):
     assert hit and all("phase outside" in c.invalid for c in hit)
 
 
-def test_stamp_pairing_joins_each_state_with_its_load_whatever_the_order():
+def test_stamp_pairing_joins_each_state_with_its_partners_whatever_the_order():
     pair = StampPairing(window=3)
     out = []
     out += pair.load(2, 0.2)  # before its state
@@ -192,15 +186,26 @@ def test_stamp_pairing_joins_each_state_with_its_load_whatever_the_order():
     out += pair.state(2, 0.2, 2.0)
     assert out == []  # 1 waits for its load, 2 waits behind it
     out += pair.load(1, 0.1)
-    assert out == [(1, 0.1, 1.0, 0.1), (2, 0.2, 2.0, 0.2)]
+    assert [(s.stamp_ns, s.theta, s.omega, s.load, s.phase) for s in out] == [
+        (1, 0.1, 1.0, 0.1, NO_PHASE), (2, 0.2, 2.0, 0.2, NO_PHASE)]
     out = []
     for k in range(3, 8):  # the load of 3 never comes
         out += pair.state(k, 0.0, 0.0)
         if k != 3:
             out += pair.load(k, 1.0)
-    assert [o[0] for o in out] == [4, 5, 6, 7] and pair.dropped == 1
+    assert [o.stamp_ns for o in out] == [4, 5, 6, 7] and pair.dropped == 1
+    both = StampPairing(window=3, load=True, phase=True)
+    assert both.state(1, 0.1, 1.0) == [] and both.phase(1, 2) == []  # the load still missing
+    (s,) = both.load(1, 0.5)
+    assert (s.load, s.phase) == (0.5, 2)
+    only = StampPairing(phase=True, load=False)
+    only.phase(9, 1)
+    (s,) = only.state(9, 0.1, 0.0)
+    assert s.phase == 1 and math.isnan(s.load)
     with pytest.raises(ValueError, match="window"):
         StampPairing(window=0)
+    with pytest.raises(ValueError, match="a load, a phase or both"):
+        StampPairing(load=False, phase=False)
 
 
 def test_a_sample_is_a_plain_record():

@@ -72,7 +72,7 @@ def _run(ros_context, executor, spin, stream, weight):
     for k, s in enumerate(stream):
         dev.send(s, weight, load_first=k % 3 == 0)  # the two topics interleave either way
         if k % 20 == 19 or k == len(stream) - 1:  # within the queues' depth
-            assert spin(lambda k=k: node.received == [k + 1, k + 1])
+            assert spin(lambda k=k: node.received[:2] == [k + 1, k + 1])
     assert spin(lambda: len(dev.features) >= len(node.published))
     return node, dev
 
@@ -112,19 +112,26 @@ def test_the_weight_must_be_given(ros_context):
         GaitCycles(GaitCycleConfig(), context=ros_context)
 
 
-def test_the_gait_sim_streams_and_the_node_gives_its_features(ros_context, executor, spin):
+@pytest.mark.parametrize("rate, device_phase", [(500.0, False), (250.0, True)],
+                         ids=["500Hz-phase-rules", "250Hz-device-phase"])
+def test_the_gait_sim_streams_and_the_node_gives_its_features(ros_context, executor, spin, rate,
+                                                              device_phase):
     """The gait sim's stream (parameter stream) through the gait-cycle node: every cycle the node
-    publishes is one the sim walked, with its features to 1e-9; cycles without a command (the node's
-    first ones, while its phase rules get in step) are walked on after stream_wait."""
+    publishes is one the sim walked, with its features to 1e-9 at the walker's rate with the phase
+    rules, within 0.1 deg and 4 ms at 250 Hz with the device's phase (knee_phase, no load); cycles
+    without a command (the node's first ones, while it gets in step) are walked on after
+    stream_wait."""
     from rlks_msgs.msg import ImpedanceCommand
 
     from rlks_ros.rosutil import COMMAND, STREAM_QOS, fill_impedance
     from sim_nodes.gait_node import GaitSim, GaitSimConfig
 
     sim = GaitSim(GaitSimConfig(body_weight=0.1, seed=3, variability=1.0, stream=True, features=True,
-                                stream_wait=0.5, max_cycles=0, wait_for_tuner=True), context=ros_context)
+                                stream_rate_hz=rate, stream_phase=device_phase, stream_wait=0.5,
+                                max_cycles=0, wait_for_tuner=True), context=ros_context)
     start_lifecycle(sim)
-    node = GaitCycles(GaitCycleConfig(weight_n=sim.plant.weight_n), context=ros_context,
+    node = GaitCycles(GaitCycleConfig(weight_n=sim.plant.weight_n, rate_hz=rate, load=not device_phase,
+                                      phase=device_phase), context=ros_context,
                       cli_args=["--ros-args", "-r", f"{FEATURES}:=stream_features"])
     start_lifecycle(node)
     tuner = Node("stub_tuner", context=ros_context)
@@ -145,12 +152,13 @@ def test_the_gait_sim_streams_and_the_node_gives_its_features(ros_context, execu
     assert spin(lambda: len(stream_features) >= 4, timeout=20.0)
     sim.stop()
     walked = [np.stack([m.peak_angle, m.duration], axis=1) for m in sim_features]
+    tol = np.array([1e-9, 1e-9]) if not device_phase else np.array([np.radians(0.1), 0.004 + 1e-9])
     at = []
     for m in stream_features:
         assert not m.invalid and not m.fell
         got = np.stack([m.peak_angle, m.duration], axis=1)
-        same = [k for k, w in enumerate(walked) if np.allclose(got, w, atol=1e-9, rtol=0)]
+        same = [k for k, w in enumerate(walked) if np.all(np.abs(got - w) <= tol)]
         assert len(same) == 1, "a cycle the sim did not walk"
         at.append(same[0])
     assert at == list(range(at[0], at[0] + len(at)))  # one after the other, none lost
-    assert 1 <= sim.walked_on <= 4 and at[0] == sim.walked_on  # the node's sync cycles walked on
+    assert sim.walked_on == list(range(1, at[0] + 1))  # the node's first cycles, walked on

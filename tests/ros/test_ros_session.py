@@ -256,7 +256,9 @@ def test_a_stream_session_sends_the_commands_of_a_features_session(tmp_path):
     load, the gait-cycle node makes the features, and the tuner sends the commands of the session
     fed the simulator's own features. Not bit for bit: the stream's first cycles pass while the
     phase rules get in step, so the tuner's first cycle is the plant's third (a periodic walker's
-    cycles at one impedance differ in their transient); measured 0.17 % at most, held to 1 %."""
+    cycles at one impedance differ in their transient); measured 0.17 % at most, held to 1 %. On a
+    machine too busy to keep up with the stream, a command can come after the plant walked on
+    (`SessionResult.walked_on` beyond the first cycles): the commands are compared up to there."""
     from rlks_ros.app.knowledge import load_or_build
 
     knowledge = load_or_build("", 0.10, 50, 0, coupled=True)
@@ -270,8 +272,15 @@ def test_a_stream_session_sends_the_commands_of_a_features_session(tmp_path):
         commands[stream] = [impedance_from_msg(m.message)
                             for m in bag.read_messages(path, "/impedance_command")]
     assert results[False].success and results[True].success
+    walked_on = results[True].walked_on
+    sync = next((k for k, c in enumerate(walked_on) if c != k + 1), len(walked_on))  # the first cycles
+    assert 1 <= sync <= 3, walked_on
     n = results[True].cycles_to_success
-    assert n == results[False].cycles_to_success and min(map(len, commands.values())) >= n
+    if len(walked_on) > sync:  # a late command: the plant walked on, and from there the runs differ
+        n = walked_on[sync] - sync - 1
+    else:
+        assert n == results[False].cycles_to_success
+    assert n >= 5 and min(map(len, commands.values())) >= n, (n, walked_on)
     for a, b in zip(commands[True][:n], commands[False][:n], strict=True):
         assert np.all(np.abs(a - b) <= 0.01 * np.abs(b)), (a, b)
     counts = {t["topic"]: t["message_count"] for t in bag.info(tmp_path / "stream.mcap")["topics"]}

@@ -100,6 +100,9 @@ class SessionResult:
     mode: str = ""
     """How the knowledge was used (the tuner's mode)."""
     sim_cpu_ms_per_cycle: float = float("nan")
+    walked_on: list[int] = field(default_factory=list)
+    """`SessionConfig.stream`: the plant's cycles walked without a command (none came within the gait
+    sim's stream_wait: while the gait-cycle node gets in step, or on a machine too busy to keep up)."""
     """CPU time of one gait cycle in the walker (the plant's share of a cycle)."""
     success_rule: str = TaskConfig().success_rule
     """The rule the success was judged by."""

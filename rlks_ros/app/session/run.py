@@ -215,6 +215,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         knowledge_version=version, trials=monitor.trials if monitor else 0,
         knowledge_cycles=monitor.knowledge_cycles if monitor else 0, interrupted=interrupted,
         message_counts=counts, sim_cpu_ms_per_cycle=sim_ms, mode=cfg.mode,
+        walked_on=list(gait.walked_on) if gait is not None else [],
         success_rule=tuner_cfg.loop_config().success_rule,
         final_estimate=estimate_of(st) if st is not None else None, leave_impedance=leave)
     if handled and cfg.picture:
