@@ -186,24 +186,24 @@ class GaitCycles(LifecycleNode):
         self._push(self.pairing.state(stamp_ns(msg.header.stamp), theta, omega))
 
     def _on_load(self, data: bytes) -> None:
-        self.received[1] += 1
-        try:
-            msg = decode(data, WrenchStamped)
-        except ValueError as exc:
-            self.undecodable += 1
-            self._warn(f"knee_load dropped: {exc}")
-            return
-        self._push(self.pairing.load(stamp_ns(msg.header.stamp), float(msg.wrench.force.z)))
+        msg = self._decode(data, WrenchStamped, 1, KNEE_LOAD)
+        if msg is not None:
+            self._push(self.pairing.load(stamp_ns(msg.header.stamp), float(msg.wrench.force.z)))
 
     def _on_phase(self, data: bytes) -> None:
-        self.received[2] += 1
+        msg = self._decode(data, KneePhase, 2, KNEE_PHASE)
+        if msg is not None:
+            self._push(self.pairing.phase(stamp_ns(msg.header.stamp), int(msg.phase)))
+
+    def _decode(self, data: bytes, cls: type, index: int, topic: str) -> Any:
+        """A partner topic's message, counted in ``received[index]`` (None: undecodable, logged)."""
+        self.received[index] += 1
         try:
-            msg = decode(data, KneePhase)
+            return decode(data, cls)
         except ValueError as exc:
             self.undecodable += 1
-            self._warn(f"knee_phase dropped: {exc}")
-            return
-        self._push(self.pairing.phase(stamp_ns(msg.header.stamp), int(msg.phase)))
+            self._warn(f"{topic} dropped: {exc}")
+            return None
 
     def _push(self, paired: list[KneeSample]) -> None:
         for s in paired:
