@@ -21,6 +21,8 @@ uint16 EVENT_KNOWLEDGE_MISSING=32
 uint16 EVENT_FAILURE=64
 # The cycle's measurement was invalid (GaitFeatures.invalid): nothing learnt, the impedance held.
 uint16 EVENT_INVALID=128
+# The tuner switched to another source of its knowledge library (`source` names the new one).
+uint16 EVENT_SOURCE_SWITCH=256
 
 # header.stamp: time the status was produced (tuner clock).
 std_msgs/Header header
@@ -72,5 +74,8 @@ float64[8] mean_error_se
 # What happened at this cycle: a sum of EVENT_* bits (0 = EVENT_NONE).
 uint16 events
 
+# The knowledge source the tuner plans with: a library source's name, else the coupled source
+# model's version; empty when the mode uses no coupled source model.
+string source
 # Free-text note for a person (e.g. why the tuner is paused); may be empty.
 string message

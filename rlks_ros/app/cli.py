@@ -146,6 +146,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the learner's settings: fixed (default) or paper (the paper-literal dHDP)")
     pr.add_argument("--source-weight", type=float, default=None,
                     help="body weight of the source subject whose knowledge is used (default 0.10)")
+    pr.add_argument("--source-library", type=_floats, default=None, metavar="W,W,...",
+                    help="body weights of a library of source subjects: the modes on the coupled F_s "
+                         "choose among them as the subject walks (the first before any gait is seen)")
+    pr.add_argument("--library-noise", choices=["common", "own"], default=None,
+                    help="the model noise in the library's scores: the first source's for all (common, "
+                         "default) or each source's own")
     pr.add_argument("--source-cycles", type=_positive, default=None, metavar="N",
                     help="gait cycles the source subject walks under random adjustments for the "
                          "knowledge (and the pretrained baseline's source tuning); default 50")
@@ -276,11 +282,30 @@ def _ros_commands(sub: Any, bench_sub: Any) -> None:
     la.add_argument("--discovery", choices=DISCOVERY_RANGES, default="localhost",
                     help="ROS discovery range of the nodes (default localhost)")
     la.add_argument("--knowledge", default="", metavar="FILE|BAG",
-                    help="the knowledge server's knowledge (npz, or a source session's bag); default: "
+                    help="the knowledge server's knowledge (npz, a library of `rlks knowledge build`, or a "
+                         "source session's bag); default: "
                          "built by simulation of the source subject into BAG_DIR/source_knowledge.npz")
     la.add_argument("--stream", action="store_true",
                     help="the device's path: each gait sim streams the knee's joint state and load, and a "
                          "gait-cycle node per subject makes the features; the bags hold the stream")
+
+    kn = sub.add_parser("knowledge", help="the knowledge library: coupled source models the tuner picks from")
+    ksub = kn.add_subparsers(dest="knowledge_command", required=True)
+    kb = ksub.add_parser("build", help="add a source to a library file (made when missing), from a "
+                         "simulated subject or a recorded session; the first source is the one a tuner "
+                         "starts with")
+    kb.add_argument("library", type=Path, help="the library file (npz)")
+    kb.add_argument("--weight", type=_weight, default=0.10, help="simulated subject's body weight (0.10)")
+    kb.add_argument("--bag", default="", help="fit to this recorded session (.mcap) instead of simulating")
+    kb.add_argument("--name", default="",
+                    help="the source's name (default: the body weight, or the bag's stem)")
+    kb.add_argument("--samples", type=_positive, default=200, help="simulated source cycles (200)")
+    kb.add_argument("--variability", type=float, default=1.0,
+                    help="the simulated subject's stride-to-stride variation (1: typical)")
+    kb.add_argument("--seed", type=int, default=0, help="seed of the simulated source's walk (0)")
+    kl = ksub.add_parser("list", help="the sources of a library file")
+    kl.add_argument("library", type=Path)
+    kl.add_argument("--json", action="store_true")
 
     b = sub.add_parser("bag", help="MCAP bag tools")
     bs = b.add_subparsers(dest="bag_command", required=True)
@@ -317,12 +342,15 @@ COMMANDS: dict[tuple[str, ...], Callable[[argparse.Namespace], int]] = {
     ("session",): commands.session,
     ("replay",): commands.replay,
     ("launch",): commands.launch,
+    ("knowledge", "build"): commands.knowledge_build,
+    ("knowledge", "list"): commands.knowledge_list,
     ("bag", "info"): commands.bag_info,
     ("bag", "plot"): commands.bag_plot,
 }
 """Every command: (command, subcommand) -> its handler."""
 
-_SUBCOMMAND = {"experiment": "experiment", "bench": "bench", "bag": "bag_command"}
+_SUBCOMMAND = {"experiment": "experiment", "bench": "bench", "bag": "bag_command",
+               "knowledge": "knowledge_command"}
 
 
 def dispatch(args: argparse.Namespace) -> int:

@@ -202,6 +202,17 @@ def experiment_prosthesis(args: argparse.Namespace) -> int:
         if not 0.05 <= args.source_weight <= 0.15:
             raise ValueError(f"--source-weight = {args.source_weight!r} is not allowed: use 0.05 .. 0.15")
         cfg = replace(cfg, source_weight=args.source_weight)
+    if args.source_library:
+        for w in args.source_library:
+            if not 0.05 <= w <= 0.15:
+                raise ValueError(f"--source-library: body weight {w!r} is not allowed: use 0.05 .. 0.15")
+        if len(set(args.source_library)) != len(args.source_library):
+            raise ValueError(f"--source-library = {args.source_library}: each body weight once")
+        cfg = replace(cfg, source_library=tuple(args.source_library))
+    if args.library_noise:
+        if not args.source_library:
+            raise ValueError("--library-noise sets the library's selector: give --source-library too")
+        cfg = replace(cfg, library_noise=args.library_noise)
     methods = (list(pr.PROSTHESIS_METHODS) if args.methods is None
                else parse_methods(args.methods, pr.ALLOWED_METHODS))
     run_prosthesis(runs, args.seed, targets, args.out, _engine(args), methods,
@@ -354,6 +365,42 @@ def bag_plot(args: argparse.Namespace) -> int:
 
     _bag(args)
     print(plot_session(args.bag, args.out))
+    return 0
+
+
+def knowledge_build(args: argparse.Namespace) -> int:
+    """`rlks knowledge build LIBRARY [--weight W | --bag BAG] [--name N]`."""
+    from rlks_ros.app.knowledge import add_to_library, library_source
+
+    if not (math.isfinite(args.variability) and 0 <= args.variability <= 3):
+        raise ValueError(f"--variability = {args.variability!r} is not allowed: use 0 .. 3")
+    if args.bag and not Path(args.bag).is_file():
+        raise ValueError(f"--bag = {args.bag!r}: no such file")
+    source = library_source(args.name, args.weight, args.bag, args.samples, args.seed, args.variability)
+    library = add_to_library(args.library, source)
+    print(f"{args.library}: source {source.meta['name']!r} ({source.fingerprint()}) added; "
+          f"{len(library)} sources: {', '.join(library.names)}")
+    return 0
+
+
+def knowledge_list(args: argparse.Namespace) -> int:
+    """`rlks knowledge list LIBRARY`."""
+    from rlks_ros.app.knowledge import library_rows
+    from rlks_ros.core.knowledge import KnowledgeLibrary, load_knowledge
+
+    if not args.library.is_file():
+        raise ValueError(f"library = {str(args.library)!r}: no such file")
+    library = load_knowledge(args.library)
+    if not isinstance(library, KnowledgeLibrary):
+        raise ValueError(f"{str(args.library)!r} holds {library.kind} knowledge, not a library "
+                         "(rlks knowledge build makes one)")
+    rows = library_rows(library)
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for i, r in enumerate(rows):
+        print(f"{i}{'*' if i == 0 else ' '} {r['name']:<12} {r['version']}  {r['source']}")
+    print("* the source a tuner starts with")
     return 0
 
 

@@ -35,6 +35,7 @@ import yaml
 from rlks_ros.app.knowledge import build_source_knowledge, load_or_build
 from rlks_ros.app.session.config import SessionConfig
 from rlks_ros.contract import KNEE_STREAM
+from rlks_ros.core.knowledge import KnowledgeLibrary
 from rlks_ros.interrupts import install_sigterm
 from rlks_ros.knowledge.sources import load_source
 from rlks_ros.params import PARAMS_DIR
@@ -135,14 +136,16 @@ def node_command(node: str, ns: str, cfg: LaunchConfig, knowledge: str = "", cou
 def source_knowledge(cfg: LaunchConfig, out: Callable[[str], None]) -> tuple[str, str]:
     """The knowledge server's two files: the per-phase Q' (mode rlks) and the coupled source model
     F_s (the modes ks-* and model, the product's among them). ``--knowledge`` gives one: a recorded
-    source session serves both, an npz the kind it holds. Else both are built by simulation of the
+    source session serves both, an npz the kind it holds (a library of coupled F_s, `rlks knowledge
+    build`, goes where the coupled F_s goes). Else both are built by simulation of the
     source subject as `rlks session` builds its default (`SessionConfig`: 200 cycles at a typical
     variability for F_s)."""
     if cfg.knowledge.endswith(".mcap"):
         return cfg.knowledge, cfg.knowledge
     if cfg.knowledge:
-        has_model = getattr(load_source(cfg.knowledge), "model", None) is not None
-        return ("", cfg.knowledge) if has_model else (cfg.knowledge, "")
+        kn = load_source(cfg.knowledge)
+        coupled = isinstance(kn, KnowledgeLibrary) or getattr(kn, "model", None) is not None
+        return ("", cfg.knowledge) if coupled else (cfg.knowledge, "")
     s = SessionConfig()
     paths = (Path(cfg.bag_dir) / "source_knowledge.npz", Path(cfg.bag_dir) / "source_coupled.npz")
     for path, kn in zip(paths, (build_source_knowledge(),

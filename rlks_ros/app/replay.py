@@ -39,6 +39,7 @@ from rlks_ros.bag import get_message_class, offered_qos, read_channels, read_mes
 from rlks_ros.nodes.tuner_params import TunerNodeConfig
 from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, STATUS, decode, impedance_from_msg
 from rlks_ros.tuning.controller import CycleHandler, Event
+from rlks_ros.tuning.library import coupled_for_loop
 from rlks_ros.tuning.loop import Decision, LoopConfig, TuningLoop, answer_query, features_from_msg
 
 __all__ = ["read_metadata", "read_channels", "replay", "retune", "RetuneReport"]
@@ -212,14 +213,13 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
     loop_cfg = LoopConfig.from_dict(json.loads(sess["loop"]))
     if loop_cfg != cfg.loop_config(loop_cfg.task):
         notes.append("the tuner's defaults changed since the recording: using the recorded settings")
-    model = None
+    coupled: dict[str, Any] = {}
     if cfg.uses_model:
-        if knowledge is None or getattr(knowledge, "model", None) is None:
+        coupled = coupled_for_loop(knowledge)
+        if not any(v is not None for v in coupled.values()):
             raise ValueError(f"{path}: mode {cfg.mode} needs the coupled source model, and the bag "
                              "holds none: pass it with --knowledge")
-        model = knowledge.model
-    loop = TuningLoop(cfg.prescribed(), loop_cfg, uses_knowledge=cfg.queries_knowledge,
-                      model=model)
+    loop = TuningLoop(cfg.prescribed(), loop_cfg, uses_knowledge=cfg.queries_knowledge, **coupled)
     loop.set_initial(first_applied)
     cycles = CycleHandler(loop)  # the node's handling of each cycle, driven by the recorded events
     retuned: dict[int, np.ndarray] = {}

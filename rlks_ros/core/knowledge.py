@@ -43,6 +43,7 @@ __all__ = [
     "SquaredNextStateKnowledge",
     "values_by_agent",
     "PerAgentKnowledge",
+    "KnowledgeLibrary",
     "monte_carlo_table",
     "q_learning_table",
     "load_knowledge",
@@ -433,6 +434,47 @@ class PerAgentKnowledge(KnowledgeSource):
         return settings, arrays
 
 
+class KnowledgeLibrary(KnowledgeSource):
+    """Several sources of one task's knowledge, each named by its ``meta["name"]`` (for the
+    prosthesis: the coupled F_s of subjects of different body weight, or of recorded sessions). A
+    library is not one Q': a tuner picks a source from it (`rlks_ros.tuning.library`)."""
+
+    kind = "library"
+
+    def __init__(self, sources: list[KnowledgeSource], meta: dict[str, Any] | None = None) -> None:
+        if not sources:
+            raise ValueError("a knowledge library needs at least one source")
+        names = [str(s.meta.get("name", "")) for s in sources]
+        if any(not n for n in names) or len(set(names)) != len(names):
+            raise ValueError(f"the library's sources are named {names}: every source needs a name "
+                             "(meta['name']), and each name once")
+        if any(isinstance(s, KnowledgeLibrary | PerAgentKnowledge) for s in sources):
+            raise ValueError("a library's sources cannot be libraries or per-agent knowledge")
+        self.sources = list(sources)
+        self.meta = dict(meta or {})
+
+    @property
+    def names(self) -> list[str]:
+        return [str(s.meta["name"]) for s in self.sources]
+
+    def __len__(self) -> int:
+        return len(self.sources)
+
+    def __getitem__(self, name: str) -> KnowledgeSource:
+        for s in self.sources:
+            if s.meta["name"] == name:
+                return s
+        raise KeyError(f"source = {name!r} is not in the library: choose from {self.names}")
+
+    def value(self, x: np.ndarray, u: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        raise ValueError("a knowledge library is not one Q': choose one of its sources")
+
+    def state_value(self, x: np.ndarray, policy: Policy | None = None) -> np.ndarray:
+        raise ValueError("a knowledge library is not one Q': choose one of its sources")
+
+    _arrays = PerAgentKnowledge._arrays
+
+
 def values_by_agent(knowledge: KnowledgeSource, states: np.ndarray, actions: np.ndarray | None,
                     agents: np.ndarray | None, kind: str = "value") -> np.ndarray:
     """Unweighted Q'(x, u) (kind 'value') or V'(x) = min_u Q'(x, u) (kind 'state_value') per row:
@@ -513,11 +555,11 @@ def _build(kind: str, settings: dict[str, Any], meta: dict[str, Any], arrays: di
     if kind == "squared_next_state":
         return SquaredNextStateKnowledge(ld.model(), settings["action_low"], settings["action_high"], meta,
                                          float(settings.get("weight", 1.0)))
-    if kind == "per_agent":
+    if kind in ("per_agent", "library"):
         sources = []
         for a, sub in enumerate(settings["sources"]):
             pre = f"a{a}."
             sub_arrays = {k[len(pre):]: v for k, v in arrays.items() if k.startswith(pre)}
             sources.append(_build(sub["kind"], sub["settings"], sub.get("meta", {}), sub_arrays, where))
-        return PerAgentKnowledge(sources, meta)
+        return (PerAgentKnowledge if kind == "per_agent" else KnowledgeLibrary)(sources, meta)
     raise ValueError(f"{where!r} holds knowledge kind {kind!r}: not one this version can read")

@@ -36,6 +36,7 @@ from rlks_ros.knowledge.prosthesis import fit_coupled_model, fit_phase_knowledge
 from rlks_ros.modes import MODES, Use, names, resolve
 from rlks_ros.tasks.prosthesis import collect_source_samples, person_mean_errors, true_mean_errors
 from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig, mode_config
+from rlks_ros.tuning.library import SelectionConfig, SourceSelector
 from rlks_ros.tuning.loop import FeatureSample, LoopConfig, PersonConfig, TuningLoop, run_tuning
 from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
 from rlks_ros.tuning.task import TaskConfig, assess, errors_cost
@@ -63,6 +64,12 @@ class ProsthesisConfig:
 
     source_weight: float = 0.10
     """Normalised body weight of the source subject."""
+    source_library: tuple[float, ...] = ()
+    """Body weights of a library of source subjects (`tuning.library`): the modes on the coupled F_s
+    choose among their F_s as the subject walks, the first before any gait is seen (empty: the one
+    source ``source_weight``; the other modes always use that one)."""
+    library_noise: str = "common"
+    """`tuning.library.SelectionConfig.noise` of the library's selector."""
     max_cycles: int = 200
     """Gait cycles per run (the paper's i_max)."""
     source_samples: int = 50
@@ -111,6 +118,7 @@ class ProsthesisConfig:
     def from_dict(cls, d: dict[str, Any]) -> ProsthesisConfig:
         d = dict(d)
         d.pop("pbrs_alpha0", None)  # retired with the decaying potential; pbrs's weight is 1
+        d["source_library"] = tuple(float(w) for w in d.get("source_library", ()))
         loop = LoopConfig.from_dict({"learner": d.pop("tuner"), "task": d.pop("task"),
                                      "safety": d.pop("safety"), "seed": 0, "person": d.pop("person", None)})
         return cls(tuner=loop.learner, task=loop.task, safety=loop.safety, person=loop.person, **d)
@@ -220,14 +228,18 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     agent_seed, env_seed, src_seed = (int(v) for v in rng.integers(2**31, size=3))
     tcfg = cfg.tuner
     prescribed = prescribed_impedance()
-    knowledge, src, model = None, None, None
+    knowledge, src, model, library = None, None, None, None
     if spec.uses_knowledge:
         env = {"init_noise": cfg.init_noise} | ({"variability": cfg.variability} if cfg.variability else {})
+        if spec.coupled and cfg.source_library:
+            library = SourceSelector({f"{w:g}": fit_coupled_model(
+                *collect_source_samples(w, cfg.source_samples, src_seed, env), ridge=cfg.model_ridge)
+                for w in cfg.source_library}, SelectionConfig(noise=cfg.library_noise))
         X, U, Xn = collect_source_samples(cfg.source_weight, cfg.source_samples, src_seed, env)
         if cfg.source_phase_shift:
             U = np.roll(U, cfg.source_phase_shift, axis=1)
         if spec.coupled:
-            model = fit_coupled_model(X, U, Xn, ridge=cfg.model_ridge)
+            model = fit_coupled_model(X, U, Xn, ridge=cfg.model_ridge) if library is None else None
         else:
             knowledge = fit_phase_knowledge(X, U, Xn, meta={"body_weight": cfg.source_weight},
                                             weight=cfg.knowledge_weight if cfg.knowledge_weight is not None
@@ -255,12 +267,15 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
             xs = np.hstack([X[:, p], np.zeros((X.shape[0], extra_dims))])
             tuner.agent.fit_critic(xs, u, q / tcfg.value_scale, epochs=cfg.qinit_epochs, agent=p)
     queried = spec.query is not None  # rlks, pbrs: Q' (V') per update
-    loop = TuningLoop(prescribed, loop_cfg, uses_knowledge=queried, tuner=tuner, model=model)
+    loop = TuningLoop(prescribed, loop_cfg, uses_knowledge=queried, tuner=tuner, model=model, library=library)
     fixed = prescribed * cfg.initial_scale if cfg.initial_scale is not None else None
     out = tune_subject(loop, target, np.random.default_rng(env_seed), cfg.init_noise, cfg.max_cycles,
                        knowledge if queried else None, fixed, record=experiment == "prosthesis_trajectories",
                        variability=cfg.variability, stride_seed=env_seed, truth_cycles=cfg.truth_cycles,
                        person_truth_cycles=cfg.person_truth_cycles)
+    if library is not None:
+        extra["source_chosen"] = library.name
+        extra["source_switches"] = [[c.cycle, c.source] for c in library.history]
     if guarded:
         extra["guard_tripped_at"] = loop.guard.tripped_at if loop.guard is not None else None
     rec = {"experiment": experiment, "method": mode.name,

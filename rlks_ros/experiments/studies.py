@@ -42,6 +42,9 @@ study, with the paper's weight alpha_0 0.8 for RL-KS)."""
 _PERSON_MODES_ADAPT = _PERSON_MODES + ",model-adapt"
 """The same and the model-based tuner that learns the subject's J (mode model-adapt)."""
 
+_LIBRARY = "0.1,0.07,0.13"
+"""A library of three source subjects, the product's usual one first (`tuning.library`)."""
+
 _PERSON_SETTINGS = {
     "default": (),
     "guard_band_0.2": ("--person-set", "estimate.guard_band=0.2"),
@@ -95,6 +98,14 @@ STUDIES: dict[str, tuple[str, ...]] = {
                                       "--no-trajectories"),
     "prosthesis_person_outside": ("prosthesis", *_PERSON, "--targets", "0.06,0.14", "--methods",
                                   "naive,ks-init,model,model+guard", "--no-trajectories"),
+    "prosthesis_person_outside_library": ("prosthesis", *_PERSON, "--targets", "0.06,0.14",
+                                          "--source-library", _LIBRARY, "--methods", "model",
+                                          "--no-trajectories"),
+    **{f"prosthesis_person_library_validation/{name}": (
+        "prosthesis", "--seed", "100", "--targets", "0.08,0.12", *_PERSON, *library, "--methods", "model",
+        "--no-trajectories") for name, library in (
+            ("single", ()), ("own", ("--source-library", _LIBRARY, "--library-noise", "own")),
+            ("common", ("--source-library", _LIBRARY, "--library-noise", "common")))},
     "prosthesis_person_wrong_knowledge": ("prosthesis", *_PERSON, "--shift-source-phases", "1", "--runs", "4",
                                           "--methods", "naive,model,model+guard", "--no-trajectories"),
     **{f"prosthesis_person_settings/{name}_seed{seed}": (

@@ -21,7 +21,7 @@ from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 
 from rlks_ros.bag import read_messages
 from rlks_ros.contract import FeatureSpec, prescribed_impedance
-from rlks_ros.core.knowledge import KnowledgeSource, load_knowledge
+from rlks_ros.core.knowledge import KnowledgeLibrary, KnowledgeSource, load_knowledge
 from rlks_ros.knowledge.prosthesis import coupled_knowledge, fit_phase_knowledge
 from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, decode, impedance_from_msg
 from rlks_ros.tuning.loop import features_from_msg
@@ -104,6 +104,10 @@ def load_source(path: str, coupled: bool = False) -> KnowledgeSource:
 
 
 def describe_knowledge(knowledge: KnowledgeSource) -> str:
+    if isinstance(knowledge, KnowledgeLibrary):
+        parts = [f"{n}: {describe_knowledge(s)}"
+                 for n, s in zip(knowledge.names, knowledge.sources, strict=True)]
+        return f"library of {len(knowledge)} sources: " + "; ".join(parts)
     meta = knowledge.meta
     src = meta.get("source", "?")
     if src == "simulation":

@@ -4,7 +4,8 @@ Services (relative names): ``query_knowledge`` (rlks_msgs/QueryKnowledge: a batc
 (state, action, phase) -> Q' values and the knowledge version = the knowledge's fingerprint),
 ``get_knowledge_info`` (rlks_msgs/GetKnowledgeInfo: available, version, kind, dimensions) and
 ``get_knowledge`` (rlks_msgs/GetKnowledge: the knowledge file itself, for a tuner that evaluates
-Q' locally; with ``which`` "coupled", the coupled source model F_s the modes ks-* and model run on).
+Q' locally; with ``which`` "coupled", the coupled source model F_s the modes ks-* and model run on,
+or a library of them, `rlks knowledge build`, from which the tuner picks as the subject walks).
 The server is where every knowledge mode takes its knowledge from: the tuner fetches it once, and
 keeps it when the server goes away.
 
@@ -27,6 +28,7 @@ from rlks_msgs.srv import GetKnowledge, GetKnowledgeInfo, QueryKnowledge
 
 from rlks_ros.contract import FETCH
 from rlks_ros.core.knowledge import (
+    KnowledgeLibrary,
     KnowledgeSource,
     PerAgentKnowledge,
     knowledge_to_bytes,
@@ -34,6 +36,7 @@ from rlks_ros.core.knowledge import (
 )
 from rlks_ros.knowledge.sources import describe_knowledge, load_source
 from rlks_ros.rosutil import INFO, QUERY, declare_config, param, spin_node
+from rlks_ros.tuning.library import library_models
 
 __all__ = [
     "KnowledgeServerConfig", "KnowledgeServer", "check_query", "knowledge_dims", "main",
@@ -53,7 +56,8 @@ class KnowledgeServerConfig:
     save_to: str = field(default="", metadata=param(
         "write the loaded knowledge to this npz (empty: do not write)"))
     coupled_file: str = field(default="", metadata=param(
-        "npz of the coupled source model F_s (the modes ks-*, model fetch it with get_knowledge, "
+        "npz of the coupled source model F_s, or a library of them (the modes ks-*, model fetch it with "
+        "get_knowledge, "
         "which 'coupled'); empty: coupled_source_bag"))
     coupled_source_bag: str = field(default="", metadata=param(
         "MCAP bag of a source session to fit the coupled F_s from"))
@@ -131,7 +135,9 @@ class KnowledgeServer(Node):
         if coupled is None and (self.cfg.coupled_file or self.cfg.coupled_source_bag):
             coupled = load_source(self.cfg.coupled_file or self.cfg.coupled_source_bag, coupled=True)
         if coupled is not None:
-            if getattr(coupled, "model", None) is None:
+            if isinstance(coupled, KnowledgeLibrary):
+                library_models(coupled)  # every source has its coupled F_s (else ValueError naming it)
+            elif getattr(coupled, "model", None) is None:
                 raise ValueError("the coupled knowledge has no coupled source model F_s (model): "
                                  f"{describe_knowledge(coupled)}")
             self.coupled, self.coupled_version = coupled, coupled.fingerprint()

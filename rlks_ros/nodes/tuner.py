@@ -61,6 +61,7 @@ from rlks_ros.rosutil import (
     subscribe_device_topic,
 )
 from rlks_ros.tuning.controller import CycleHandler, Event
+from rlks_ros.tuning.library import coupled_for_loop, source_name
 from rlks_ros.tuning.loop import Decision, DecisionKind, FeatureSample, Step, TuningLoop, features_from_msg
 
 __all__ = ["CycleState", "Tuner", "TunerNodeConfig", "status_msg", "main"]
@@ -88,6 +89,7 @@ class Tuner(LifecycleNode):
         self.cfg: TunerNodeConfig = declare_config(self, config or TunerNodeConfig())
         self.cfg.check()
         self._given_knowledge = knowledge
+        self._source = ""
         self.loop: TuningLoop | None = None
         self.cycles: CycleHandler | None = None
         self._configured = False
@@ -144,8 +146,11 @@ class Tuner(LifecycleNode):
 
     def _build_loop(self, knowledge: Any) -> None:
         self.loop = TuningLoop(self.cfg.prescribed(), self.cfg.loop_config(),
-                               uses_knowledge=self.cfg.queries_knowledge,
-                               model=getattr(knowledge, "model", None))
+                               uses_knowledge=self.cfg.queries_knowledge, **coupled_for_loop(knowledge))
+        self._source = source_name(knowledge)
+        if self.loop.library is not None:
+            self.get_logger().info(f"knowledge library of {len(self.loop.library.names)} sources "
+                                   f"{self.loop.library.names}: starting with {self.loop.source}")
         self.loop.warm_up()
         self.cycles = CycleHandler(self.loop)
 
@@ -352,7 +357,7 @@ class Tuner(LifecycleNode):
         events |= self._events.get(decision.cycle, 0)
         st = status_msg(decision, knowledge=decision.knowledge_used, paused=self.paused,
                         awaiting=awaiting, message=message, events=events,
-                        stamp=self.get_clock().now().to_msg())
+                        stamp=self.get_clock().now().to_msg(), source=self._source)
         self._status_pub.publish(st)
 
     # -- services (private: ~/pause, ...)

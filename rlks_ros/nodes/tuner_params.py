@@ -151,9 +151,10 @@ class TunerNodeConfig:
 
 
 def status_msg(decision: Decision, *, knowledge: bool, paused: bool, awaiting: bool,
-               message: str, events: int = 0, stamp: Any = None) -> TunerStatus:
+               message: str, events: int = 0, stamp: Any = None, source: str = "") -> TunerStatus:
     """The TunerStatus of a decision; ``events``: EVENT_* bits (EVENT_FAILURE is added for a
-    failed cycle)."""
+    failed cycle, EVENT_SOURCE_SWITCH for a switch of library source); ``source``: the coupled
+    source model's name when the decision names no library source."""
     st = TunerStatus()
     if stamp is not None:
         st.header.stamp = stamp
@@ -173,6 +174,9 @@ def status_msg(decision: Decision, *, knowledge: bool, paused: bool, awaiting: b
         st.estimate_cycles = int(decision.estimate.cycles)
         st.mean_error = [float(v) for v in decision.estimate.mean.reshape(-1)]
         st.mean_error_se = [float(v) for v in decision.estimate.se.reshape(-1)]
+    st.source = source or decision.source
+    if decision.source_switched:
+        st.events |= TunerStatus.EVENT_SOURCE_SWITCH
     st.message = message
     return st
 

@@ -41,6 +41,7 @@ class Event(IntFlag):
     KNOWLEDGE_MISSING = 32
     FAILURE = 64
     INVALID = 128
+    SOURCE_SWITCH = 256
 
 
 class CycleHandler:

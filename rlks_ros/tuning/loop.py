@@ -54,6 +54,7 @@ from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
 from .estimate import EstimateConfig, GaitEstimate, MeanGait, MeanGaitRule
 from .interface import Learner, Query
 from .learner import ImpedanceTuner, TunerConfig, knowledge_weights
+from .library import SourceSelector
 from .model import ModelTuner, ModelTunerConfig
 from .task import Assessment, SuccessWindow, TaskConfig, assess, normalised_state, restart_impedance
 
@@ -321,6 +322,10 @@ class Decision:
     estimate: MeanGait | None = None
     """`PersonConfig`: the mean gait estimated at the impedance this cycle was walked at, with this
     cycle (None: the paper's loop, or a cycle that said nothing of the mean gait)."""
+    source: str = ""
+    """The library source the tuner plans with (`tuning.library`; empty: no library)."""
+    source_switched: bool = False
+    """The tuner switched to ``source`` at this cycle."""
 
 
 def answer_query(knowledge: KnowledgeSource, step: Step) -> np.ndarray | None:
@@ -336,16 +341,24 @@ class TuningLoop:
 
     def __init__(self, prescribed: np.ndarray, config: LoopConfig | None = None, *,
                  uses_knowledge: bool = False, tuner: Learner | None = None,
-                 model: LinearDynamics | None = None) -> None:
+                 model: LinearDynamics | None = None, library: SourceSelector | None = None) -> None:
         """``uses_knowledge``: updates ask for knowledge values (when the learner has an alpha0);
         ``tuner``: start from this learner (e.g. pretrained) instead of a fresh one; ``model``: the
-        coupled source model F_s for the modes that use it (ks-*, model)."""
+        coupled source model F_s for the modes that use it (ks-*, model); ``library``: choose F_s
+        among several sources as the subject walks (`tuning.library`; it gives ``model``). The model
+        tuner plans with the source chosen from the next step on; a learner that only starts from F_s
+        (ks-*) takes a new choice at its next trial."""
         self.config = config or LoopConfig()
         self.prescribed = np.asarray(prescribed, dtype=np.float64).reshape(N_PHASES, 3)
         self.safety = SafetyEnvelope(self.prescribed, self.config.safety)
         self.task = self.config.task
         self.spec = self.task.spec
         self._uses_knowledge = bool(uses_knowledge)
+        self.library = library
+        if library is not None:
+            if model is not None:
+                raise ValueError("give the coupled source model or a library, not both")
+            model = library.model
         self.model = model
         self.initial: np.ndarray | None = None
         self.current: np.ndarray | None = None
@@ -421,6 +434,8 @@ class TuningLoop:
         if self._adapting():  # one stride: the source's own one-step error as its noise
             pv = self.model.prediction_variance
             self.tuner.learn_step(x, u, x_next, np.full(x.size, 1e-6) if pv is None else 2 * pv)
+        if self.library is not None:
+            self.library.observe_step(x, u, x_next, np.zeros(x.size))
         if self.guard is None or self.guard.tripped:
             return None
         r = x_next - self.model.predict(x.reshape(1, -1), u.reshape(1, -1))[0]
@@ -428,6 +443,23 @@ class TuningLoop:
         if self.guard.update(e):
             return None
         return self._fall_back()
+
+    def _select(self, step: Step) -> str | None:
+        """With a library, before a step is planned: switch to the source that explains the steps
+        walked clearly better (`tuning.library.SourceSelector`); a note when it did."""
+        if self.library is None or step.kind not in (StepKind.START, StepKind.UPDATE):
+            return None
+        switch = self.library.choose(step.sample.cycle)
+        if switch is None:
+            return None
+        scores = ", ".join(f"{k} {v:.1f}" for k, v in switch.scores.items())
+        self.model = self.library.model
+        if isinstance(self.tuner, ModelTuner):
+            self.tuner.use_model(self.model)
+        if self.guard is not None and not self.guard.tripped:
+            self._arm_guard()  # the new source is watched afresh
+        return (f"source: switched from {switch.previous} to {switch.source}, which explains the "
+                f"{switch.steps} steps walked clearly better (-2 log-likelihood {scores})")
 
     def _fall_back(self) -> str:
         assert self.config.fallback is not None and self.guard is not None
@@ -459,6 +491,10 @@ class TuningLoop:
         """The tuner learns from the outcomes of its steps (`tuning.model.ModelTuner.learn_step`)."""
         return isinstance(self.tuner, ModelTuner) and self.tuner.config.adapt > 0
 
+    def _from_steps(self) -> bool:
+        """Something learns from the outcomes of the steps: the tuner, or a library's selector."""
+        return self._adapting() or self.library is not None
+
     def _watch_person(self, step: Step, a: Assessment, snap: MeanGait | None) -> str | None:
         """`PersonConfig`: feed the last step's outcome, once it is known, to the guard and to a
         tuner that learns from it (mode model-adapt). For the guard a failed cycle after
@@ -467,7 +503,7 @@ class TuningLoop:
         the model's own held-out misfit as its noise). Steps back after a failure and undone steps
         are watched as well: F_s predicts them too. On a trip: the fallback learner."""
         watching = self.guard is not None and not self.guard.tripped
-        if not (watching or self._adapting()):
+        if not (watching or self._from_steps()):
             return None
         if step.kind is StepKind.ESTIMATE and not a.failed:
             return None  # the step's outcome is still being estimated
@@ -486,6 +522,8 @@ class TuningLoop:
             u = self._action(before, after)
             if self._adapting():
                 self.tuner.learn_step(x, u, x_next, v + v_next)
+            if self.library is not None:
+                self.library.observe_step(x, u, x_next, v + v_next)
             if not watching:
                 return None
             r = x_next - self.model.predict(x.reshape(1, -1), u.reshape(1, -1))[0]
@@ -499,6 +537,11 @@ class TuningLoop:
     @property
     def uses_knowledge(self) -> bool:
         return self.tuner.uses_knowledge
+
+    @property
+    def source(self) -> str:
+        """The library source planned with (empty without a library)."""
+        return self.library.name if self.library is not None else ""
 
     def warm_up(self) -> None:
         """Run the agents' compiled kernels once on a throwaway learner: their first call loads
@@ -636,6 +679,9 @@ class TuningLoop:
             notes.append(note)
             self.trial += 1
             step = dataclasses.replace(step, kind=StepKind.START)
+        chosen = self._select(step)
+        if chosen is not None:
+            notes.append(chosen)
         alpha, used = 0.0, False
         zero_u = np.zeros((N_PHASES, 3))
         cost = self.tuner.stage_cost(a.x, zero_u)
@@ -698,10 +744,10 @@ class TuningLoop:
         if self.estimate is not None:
             # a person: every step is watched (steps back and undone steps too), from the mean gait
             # it left; a cycle that failed left none
-            left = self._seen_now(a, step, seen) if watching or self._adapting() else None
+            left = self._seen_now(a, step, seen) if watching or self._from_steps() else None
             if left is not None and not np.array_equal(result.command, self.current):
                 self._guard_prev = (*left, self.current.copy(), result.command.copy())
-        elif kind in (DecisionKind.START, DecisionKind.UPDATE) and (watching or self._adapting()):
+        elif kind in (DecisionKind.START, DecisionKind.UPDATE) and (watching or self._from_steps()):
             self._guard_prev = (np.asarray(a.x, dtype=np.float64).reshape(-1).copy(), self.current.copy(),
                                 result.command.copy())
         returning = kind in (DecisionKind.FAIL, DecisionKind.RETURN)
@@ -716,7 +762,7 @@ class TuningLoop:
         return Decision(step.sample.cycle, result.command.copy(), result.clipped.copy(), kind,
                         self.trial, self.tuner.iteration, alpha, used, np.asarray(cost, dtype=float),
                         a.in_tolerance, step.success, a.failed, "; ".join(notes), prev_current, prev_mode,
-                        seen)
+                        seen, self.source, chosen is not None)
 
     def hold(self, sample: FeatureSample, note: str = "paused") -> Decision:
         """Paused: no learning, the command stays at the current impedance."""
@@ -733,7 +779,7 @@ class TuningLoop:
         return Decision(sample.cycle, self.current.copy(), np.zeros((N_PHASES, 3), dtype=bool),
                         DecisionKind.HOLD, self.trial, self.tuner.iteration, 0.0, False, cost,
                         a.in_tolerance, success, a.failed, note, self.current.copy(), self.mode,
-                        self.estimate.snapshot() if self.estimate is not None else None)
+                        self.estimate.snapshot() if self.estimate is not None else None, self.source)
 
     def skip(self, sample: FeatureSample) -> Decision:
         """A cycle whose measurement could not be trusted (`FeatureSample.invalid`): nothing is
@@ -743,7 +789,7 @@ class TuningLoop:
                         DecisionKind.HOLD, self.trial, self.tuner.iteration, 0.0, False, np.zeros(N_PHASES),
                         np.zeros(N_PHASES, dtype=bool), False, False,
                         f"cycle not measured ({sample.invalid}): impedance held", self.current.copy(),
-                        self.mode, None)
+                        self.mode, None, self.source)
 
     def reject(self, decision: Decision) -> Decision:
         """The operator rejected ``decision``: the device stays at the impedance before it. A

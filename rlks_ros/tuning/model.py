@@ -138,8 +138,14 @@ class ModelTuner:
         self.bounds = None if bounds is None else (np.asarray(bounds[0], dtype=np.float64),
                                                    np.asarray(bounds[1], dtype=np.float64))
         self.result: UpdateResult | None = None
+        self.use_model(self.model)
+
+    def use_model(self, model: LinearDynamics) -> None:
+        """Plan with ``model`` from the next step on (another source of a library); a tuner that
+        adapts J starts again from this model's J as its prior."""
+        self.model = check_coupled(model)
         self.adapted = 0
-        """Steps `learn_step` has learnt from."""
+        """Steps `learn_step` has learnt from (since the last model given)."""
         self._jw = self.model.B * self._w[:, None]  # J in tolerance units, per unit action
         rms = np.sqrt(np.mean(self._jw**2, axis=1))
         self._p = np.stack([np.eye(ACTION_DIM) * (self.config.adapt * r) ** 2 for r in rms])

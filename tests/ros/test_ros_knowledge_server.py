@@ -178,3 +178,44 @@ def test_a_server_without_a_coupled_model_says_which_parameter_gives_one(ros_con
     assert not resp.available and "coupled_file" in resp.message
     with pytest.raises(ValueError, match="no coupled source model"):
         KnowledgeServer(coupled=synthetic_knowledge(1), context=ros_context, node_name="wrong")
+
+
+def test_the_server_serves_a_library_and_the_tuner_names_the_source_it_plans_with(ros_context, executor,
+                                                                                  spin, coupled_knowledge):
+    """A library of coupled F_s in the server's coupled slot: the tuner fetches it, plans with its
+    first source, and every status names that source; a switch sets EVENT_SOURCE_SWITCH."""
+    from dataclasses import replace
+
+    from rlks_msgs.msg import TunerStatus
+    from test_ros_helpers import StubPlant
+
+    from rlks_ros.core.knowledge import KnowledgeLibrary, SquaredNextStateKnowledge
+    from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
+    from rlks_ros.nodes.tuner_params import status_msg
+    from rlks_ros.rosutil import start_lifecycle
+    from rlks_ros.tuning.loop import FeatureSample
+
+    first = SquaredNextStateKnowledge(coupled_knowledge.model, meta={"name": "usual"})
+    other = SquaredNextStateKnowledge(coupled_knowledge.model, meta={"name": "other"})
+    library = KnowledgeLibrary([first, other])
+    server = KnowledgeServer(coupled=library, context=ros_context)
+    tuner = start_lifecycle(Tuner(TunerNodeConfig(), context=ros_context))
+    plant = StubPlant(ros_context)
+    for n in (server, tuner, plant.node):
+        executor.add_node(n)
+    plant.publish_applied()
+    assert plant.exchange(spin, 0) is not None
+    assert tuner.loop.library is not None and tuner.loop.library.names == ["usual", "other"]
+    assert tuner.knowledge_version == library.fingerprint()
+    status = plant.last_status(0)
+    assert status.source == "usual" and not status.events & TunerStatus.EVENT_SOURCE_SWITCH
+    skipped = tuner.loop.skip(FeatureSample(1, np.zeros((4, 2)), False, "", invalid="gap"))
+    assert skipped.source == "usual"
+    decision = replace(skipped, source="other", source_switched=True)
+    st = status_msg(decision, knowledge=False, paused=False, awaiting=False, message="")
+    assert st.source == "other" and st.events & TunerStatus.EVENT_SOURCE_SWITCH
+    bad = KnowledgeLibrary([first, SquaredNextStateKnowledge(synthetic_knowledge(1).sources[0].model,
+                                                             meta={"name": "per-phase"})])
+    with pytest.raises(ValueError, match="library source 'per-phase'"):
+        KnowledgeServer(coupled=bad, context=ros_context, node_name="bad_library")
+

@@ -242,3 +242,6 @@ def test_launch_runs_the_stream_path(processes, tmp_path):
     assert counts["/subject1/knee_state"] >= 400 * 8 and counts["/subject1/knee_load"] >= 400 * 8
     features = [m.message for m in bag.read_messages(bags / "subject1.mcap", "/subject1/gait_features")]
     assert [f.cycle for f in features] == list(range(n)) and not any(f.invalid for f in features)
+    # the source the tuner planned with, in every status: the coupled F_s the launch built (0.1)
+    statuses = [m.message for m in bag.read_messages(bags / "subject1.mcap", "/subject1/tuner_status")]
+    assert {s.source for s in statuses} == {"0.1"}
