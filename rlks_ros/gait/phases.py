@@ -1,10 +1,11 @@
 """The phase machine of the knee's finite-state impedance controller (FS-IC, paper Sec. VII-C).
 
 One rule for both sides of the device contract: the simulated knee's controller switches its
-impedance with it (`sim_nodes.prosthesis.walker`), and the gait-cycle node detects the phases of a
-device that streams its joint angle and load but not its phase (`rlks_ros.gait.stream`), with the
-thresholds of an Open Source Leg style controller: load and knee angle/velocity, with hysteresis
-and a minimum time in each phase.
+impedance with it (`sim_nodes.prosthesis.walker`), as does the Open Source Leg adapter
+(`rlks_ros.nodes.osl`, the rules as its state machine's criteria), and the gait-cycle node detects
+the phases of a device that streams its joint angle and load but not its phase
+(`rlks_ros.gait.stream`), with the thresholds of an Open Source Leg style controller: load and
+knee angle/velocity, with hysteresis and a minimum time in each phase.
 
 Phase switching rules (theta = knee flexion, omega its rate, load = filtered vertical
 ground reaction on the prosthetic foot as a fraction of body weight):
@@ -59,8 +60,25 @@ class PhaseMachineConfig:
     """Prosthetic knee torque limit (actuator saturation), N m."""
 
 
+TRANSITIONS: dict[Phase, tuple[Phase, ...]] = {
+    Phase.STF: (Phase.STE,),
+    Phase.STE: (Phase.SWF,),
+    Phase.SWF: (Phase.STF, Phase.SWE),
+    Phase.SWE: (Phase.STF,),
+}
+"""The phases each phase may switch to, in the order their rules are tried (a heel strike in SWF
+wins over SWF -> SWE)."""
+
+
 class PhaseMachine:
-    """Stateful phase switching; `update` is called once per simulation step."""
+    """Stateful phase switching; `update` is called once per simulation step.
+
+    `update` is `observe` (take the step's sensor values), then `may_switch` for each transition out
+    of the current phase (`TRANSITIONS`, in order) and `switch` to the first one whose rule holds. A
+    controller with a state machine of its own (the Open Source Leg adapter, `rlks_ros.nodes.osl`)
+    calls the three itself, with `may_switch` as its transitions' criteria and `switch` on entering
+    a phase: the same rules, one definition.
+    """
 
     def __init__(self, config: PhaseMachineConfig, dt: float) -> None:
         self.config = config
@@ -76,38 +94,53 @@ class PhaseMachine:
         self._on_time = 0.0
         self._off_time = 0.0
         self._ste_min = np.inf
+        self._theta = 0.0
+        self._omega = 0.0
 
-    def update(self, theta: float, omega: float, raw_load: float) -> tuple[Phase, bool]:
-        """Advance by one step; return (phase, heel_strike) for the coming step."""
+    def observe(self, theta: float, omega: float, raw_load: float) -> None:
+        """Take one step's knee angle, its rate and the raw load (fraction of body weight): filter
+        the load, count the hold times and the time in the phase, track the STE minimum."""
         c = self.config
         self.load += self._alpha * (raw_load - self.load)
         self._on_time = self._on_time + self.dt if self.load > c.load_on else 0.0
         self._off_time = self._off_time + self.dt if self.load < c.load_off else 0.0
         self.time_in_phase += self.dt
         self.time_since_stance += self.dt
-        loaded = self._on_time >= c.load_hold_s
-        unloaded = self._off_time >= c.load_hold_s
-        ph = self.phase
-        ready = self.time_in_phase >= c.min_time_s[ph]
-        new = ph
-        strike = False
-        if ph in (Phase.SWF, Phase.SWE):
-            if loaded and self.time_since_stance >= c.min_swing_s and theta < c.strike_max_rad and (
-                ph == Phase.SWE and ready or ph == Phase.SWF
-            ):
-                new, strike = Phase.STF, True
-            elif ph == Phase.SWF and ready and unloaded and omega < -c.omega_switch:
-                new = Phase.SWE
-        elif ph == Phase.STF:
-            if ready and omega < -c.omega_switch:
-                new = Phase.STE
-        else:  # STE
+        self._theta, self._omega = theta, omega
+        if self.phase == Phase.STE:
             self._ste_min = min(self._ste_min, theta)
-            if ready and (theta > self._ste_min + c.reflex_rad or unloaded):
-                new = Phase.SWF
-                self.time_since_stance = 0.0
-        if new != ph:
-            self.phase = new
-            self.time_in_phase = 0.0
-            self._ste_min = np.inf
-        return self.phase, strike
+
+    def may_switch(self, to: Phase) -> bool:
+        """Whether the rule of the transition from the current phase to ``to`` holds at the last
+        observed step (module docstring); False for a transition the rules do not have."""
+        c = self.config
+        ph, theta, omega = self.phase, self._theta, self._omega
+        if to not in TRANSITIONS[ph]:
+            return False
+        ready = self.time_in_phase >= c.min_time_s[ph]
+        unloaded = self._off_time >= c.load_hold_s
+        if to == Phase.STF:  # heel strike, from SWE (after its minimum time) or SWF
+            return (self._on_time >= c.load_hold_s and self.time_since_stance >= c.min_swing_s
+                    and theta < c.strike_max_rad and (ph == Phase.SWF or ready))
+        if to == Phase.SWE:
+            return ready and unloaded and omega < -c.omega_switch
+        if to == Phase.STE:
+            return ready and omega < -c.omega_switch
+        return ready and (theta > self._ste_min + c.reflex_rad or unloaded)  # STE -> SWF
+
+    def switch(self, to: Phase) -> None:
+        """Enter ``to``: its time from 0 (and the swing's, leaving stance)."""
+        if self.phase == Phase.STE:
+            self.time_since_stance = 0.0
+        self.phase = to
+        self.time_in_phase = 0.0
+        self._ste_min = np.inf
+
+    def update(self, theta: float, omega: float, raw_load: float) -> tuple[Phase, bool]:
+        """Advance by one step; return (phase, heel_strike) for the coming step."""
+        self.observe(theta, omega, raw_load)
+        for to in TRANSITIONS[self.phase]:
+            if self.may_switch(to):
+                self.switch(to)
+                return self.phase, to == Phase.STF
+        return self.phase, False
