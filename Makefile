@@ -10,6 +10,12 @@ MSGS_STAMP := $(VENV)/.rlks_msgs.built
 MSGS_SRC := $(wildcard msgs_schemas/msg/*.msg msgs_schemas/srv/*.srv) msgs_schemas/msg \
 	msgs_schemas/srv msgs_schemas/CMakeLists.txt msgs_schemas/package.xml \
 	msgs_schemas/build_interfaces.py
+# The Open Source Leg adapter's library (rlks-osl, the optional extra osl), for `make test` only:
+# opensourceleg declares numpy<2 and flexsea pendulum<3, which its offline actuators, load cell and
+# state machine do not need, so the two go in without their declared dependencies, beside the
+# imports they make (the extra's list).
+OSL_STAMP := $(VENV)/.osl.installed
+OSL_NO_DEPS := opensourceleg==3.5.0 flexsea==12.2.3
 
 .PHONY: run test lint bench clean
 
@@ -23,10 +29,15 @@ $(MSGS_STAMP): $(STAMP) $(MSGS_SRC)
 	$(PY) msgs_schemas/build_interfaces.py
 	@touch $(MSGS_STAMP)
 
+$(OSL_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev,ray,osl]'
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps $(OSL_NO_DEPS)
+	@touch $(OSL_STAMP)
+
 run: $(STAMP) $(MSGS_STAMP)
 	$(VENV)/bin/rlks run
 
-test: $(STAMP) $(MSGS_STAMP)
+test: $(STAMP) $(MSGS_STAMP) $(OSL_STAMP)
 	$(PY) -m pytest -q
 
 lint: $(STAMP)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 import types
 import typing
 from collections.abc import Callable
@@ -275,13 +276,16 @@ def start_lifecycle(node: Any) -> Any:
     return node
 
 
-def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
+def spin_node(factory: Callable[[], Node], args: list[str] | None = None,
+              main_loop: Callable[[Any], None] | None = None) -> None:
     """The ros2/demos (jazzy) ``main()``: init, build the node, spin, and on Ctrl-C or an external
     shutdown destroy the node and try_shutdown. The node takes ``--ros-args`` (``-p``,
     ``--params-file``, ``-r __ns:=/subject1``). A lifecycle node whose ``autostart`` parameter is
-    true is configured and activated first."""
+    true is configured and activated first. With ``main_loop`` the executor spins in a thread of its
+    own and ``main_loop(node)`` runs in the main thread (a device's control loop, which may handle
+    the signals itself); the node ends when it returns."""
 
-    node = executor = None
+    node = executor = spinner = None
     try:
         with deferred():  # an interrupt while these are built is raised once they are
             rclpy.init(args=args)
@@ -290,7 +294,12 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> Non
             if getattr(getattr(node, "cfg", None), "autostart", False):
                 start_lifecycle(node)
             executor.add_node(node)
-        executor.spin()
+        if main_loop is None:
+            executor.spin()
+        else:
+            spinner = threading.Thread(target=executor.spin, name=f"{node.get_name()}-executor")
+            spinner.start()
+            main_loop(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
@@ -301,6 +310,8 @@ def spin_node(factory: Callable[[], Node], args: list[str] | None = None) -> Non
     finally:
         if executor is not None:
             executor.shutdown()
+        if spinner is not None:
+            spinner.join()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

@@ -15,7 +15,7 @@ from typing import NoReturn
 
 from rlks_ros.interrupts import install_sigterm, interrupted, stop_requested
 
-__all__ = ["run", "tuner", "gait_sim", "knowledge_server", "recorder", "gait_cycles", "NODES"]
+__all__ = ["run", "tuner", "gait_sim", "knowledge_server", "recorder", "gait_cycles", "osl", "NODES"]
 
 
 def run(module: str, func: str = "main") -> NoReturn:
@@ -53,8 +53,12 @@ def gait_cycles() -> NoReturn:
     run("rlks_ros.nodes.gait_cycles")
 
 
+def osl() -> NoReturn:
+    run("rlks_ros.nodes.osl")
+
+
 NODES = {"tuner": tuner, "gait_sim": gait_sim, "knowledge_server": knowledge_server, "recorder": recorder,
-         "gait_cycles": gait_cycles}
+         "gait_cycles": gait_cycles, "osl": osl}
 """The nodes by name: ``python -m rlks_ros.app.entry NAME [--ros-args ...]`` runs one (as `rlks launch`
 does)."""
 

@@ -3,8 +3,8 @@
 numpy only (no pybullet, torch or rclpy), so a device driver and the gait-cycle node load it cheaply.
 
 - `phases.PhaseMachine`: the finite-state controller's phase rules (load and knee angle/velocity
-  thresholds with hysteresis and minimum phase times), shared by the simulated knee and the
-  gait-cycle node;
+  thresholds with hysteresis and minimum phase times), shared by the simulated knee, the
+  gait-cycle node and the Open Source Leg adapter (its state machine's criteria);
 - `features.cycle_features`: a cycle's peak angles and phase durations, and whether its phases came
   in order: the one definition of the features, used by the simulator and by the stream's cycles;
 - `stream.CycleSegmenter`: the gait cycles of a stream of knee samples, each checked (dropped
