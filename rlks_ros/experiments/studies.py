@@ -101,6 +101,9 @@ STUDIES: dict[str, tuple[str, ...]] = {
     "prosthesis_person_outside_library": ("prosthesis", *_PERSON, "--targets", "0.06,0.14",
                                           "--source-library", _LIBRARY, "--methods", "model",
                                           "--no-trajectories"),
+    **{f"prosthesis_person_outside_nearest/from_{source}": (
+        "prosthesis", *_PERSON, "--source-weight", source, "--targets", target, "--methods", "model",
+        "--no-trajectories") for source, target in (("0.07", "0.06"), ("0.13", "0.14"))},
     **{f"prosthesis_person_library_validation/{name}": (
         "prosthesis", "--seed", "100", "--targets", "0.08,0.12", *_PERSON, *library, "--methods", "model",
         "--no-trajectories") for name, library in (

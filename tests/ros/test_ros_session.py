@@ -286,3 +286,25 @@ def test_a_stream_session_sends_the_commands_of_a_features_session(tmp_path):
     counts = {t["topic"]: t["message_count"] for t in bag.info(tmp_path / "stream.mcap")["topics"]}
     assert counts["/knee_state"] >= 400 * n and counts["/knee_load"] >= 400 * n
     assert counts["/gait_features"] >= n
+
+
+def test_a_session_on_a_knowledge_library_records_the_source_and_retunes(tmp_path):
+    """`rlks session --knowledge LIB.npz` (a library of `rlks knowledge build`): the server serves it,
+    the tuner plans with its first source, every status names the source planned with, and a retune
+    of the bag (the library embedded) sends the same commands."""
+    from rlks_ros.app.knowledge import add_to_library, library_source
+
+    lib = tmp_path / "lib.npz"
+    for w in (0.1, 0.12):
+        add_to_library(lib, library_source("", w, samples=14, variability=0.0))
+    path = tmp_path / "lib.mcap"
+    out = io.StringIO()
+    result = run_session(SessionConfig(cycles=8, knowledge=str(lib), bag=str(path), stop_on_success=False),
+                         domain_id=domain_id(), out=out.write)
+    assert result.cycles == 8, out.getvalue()[-2000:]
+    statuses = [m.message for m in bag.read_messages(path, "/tuner_status")]
+    assert len(statuses) == 8 and statuses[0].source == "0.1"
+    switched = [s.cycle for s in statuses if s.events & TunerStatus.EVENT_SOURCE_SWITCH]
+    assert {s.source for s in statuses} <= {"0.1", "0.12"} and len(switched) <= 1
+    report = retune(path)
+    assert report.identical, report.format()

@@ -4,6 +4,7 @@ the selector's rule, the loop switching sources, the library file and `rlks know
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -100,7 +101,8 @@ def test_the_loop_switches_to_the_source_that_explains_the_subject() -> None:
     alone.set_initial(P)
     assert not run_tuning(alone, plant, plant(P), max_cycles=40).success
 
-    sel = SourceSelector({"wrong": with_noise(reversed_model(1.0), 1e-4), "right": with_noise(true_model(), 1e-4)})
+    sel = SourceSelector({"wrong": with_noise(reversed_model(1.0), 1e-4),
+                          "right": with_noise(true_model(), 1e-4)})
     loop = TuningLoop(P, cfg, library=sel)
     plant = toy_plant(P * 1.1)
     loop.set_initial(P)
@@ -109,9 +111,11 @@ def test_the_loop_switches_to_the_source_that_explains_the_subject() -> None:
         decisions.append(loop.handle(plant(decisions[-1].command)))
     assert decisions[-1].success and loop.tuner.model is sel.models[1]
     switched = [d for d in decisions if d.source_switched]
-    assert len(switched) == 1 and switched[0].source == "right" and "switched from wrong to right" in switched[0].message
+    assert len(switched) == 1 and switched[0].source == "right"
+    assert "switched from wrong to right" in switched[0].message
     first = decisions.index(switched[0])
-    assert {d.source for d in decisions[:first]} == {"wrong"} and {d.source for d in decisions[first:]} == {"right"}
+    assert {d.source for d in decisions[:first]} == {"wrong"}
+    assert {d.source for d in decisions[first:]} == {"right"}
     with pytest.raises(ValueError, match="not both"):
         TuningLoop(P, cfg, model=true_model(), library=SourceSelector({"a": true_model()}))
 
@@ -125,7 +129,8 @@ def test_a_library_file_round_trips_and_names_its_sources(tmp_path) -> None:
     assert isinstance(back, KnowledgeLibrary) and back.names == ["a", "b"]
     assert back.fingerprint() == lib.fingerprint()
     assert np.array_equal(library_models(back)["b"].B, reversed_model(0.5).B)
-    assert set(coupled_for_loop(back)) == {"library"} and coupled_for_loop(back)["library"].names == ["a", "b"]
+    assert set(coupled_for_loop(back)) == {"library"}
+    assert coupled_for_loop(back)["library"].names == ["a", "b"]
     assert coupled_for_loop(back["a"])["model"] is not None
     assert source_name(back) == "" and source_name(back["b"]) == "b"
     with pytest.raises(ValueError, match="not one Q'"):
@@ -146,11 +151,13 @@ def test_knowledge_build_and_list_make_and_show_a_library(tmp_path, capsys) -> N
     from rlks_ros.app.cli import main
 
     lib = tmp_path / "lib.npz"
-    assert main(["knowledge", "build", str(lib), "--weight", "0.1", "--samples", "14", "--variability", "0"]) == 0
+    sim = ["--samples", "14", "--variability", "0"]
+    assert main(["knowledge", "build", str(lib), "--weight", "0.1", *sim]) == 0
     assert main(["knowledge", "build", str(lib), "--weight", "0.12", "--samples", "14"]) == 0
-    assert main(["knowledge", "build", str(lib), "--weight", "0.1", "--samples", "15", "--variability", "0"]) == 0
+    assert main(["knowledge", "build", str(lib), "--weight", "0.1", "--samples", "15", *sim[2:]]) == 0
     kn = load_knowledge(lib)
-    assert isinstance(kn, KnowledgeLibrary) and kn.names == ["0.1", "0.12"] and kn["0.1"].meta["samples"] == 15
+    assert isinstance(kn, KnowledgeLibrary) and kn.names == ["0.1", "0.12"]
+    assert kn["0.1"].meta["samples"] == 15
     capsys.readouterr()
     assert main(["knowledge", "list", str(lib)]) == 0
     out = capsys.readouterr().out
@@ -159,6 +166,13 @@ def test_knowledge_build_and_list_make_and_show_a_library(tmp_path, capsys) -> N
     assert "no such file" in capsys.readouterr().err
     assert main(["knowledge", "build", str(lib), "--variability", "9"]) == 2
     assert "--variability = 9.0" in capsys.readouterr().err
+    # a source fitted to a recorded session, named by the bag's stem
+    sample = Path(__file__).resolve().parents[2] / "bags" / "sample_session.mcap"
+    assert main(["knowledge", "build", str(lib), "--bag", str(sample)]) == 0
+    kn = load_knowledge(lib)
+    assert kn.names == ["0.1", "0.12", "sample_session"] and kn["sample_session"].meta["source"] == "bag"
+    assert main(["knowledge", "build", str(lib), "--bag", str(tmp_path / "none.mcap")]) == 2
+    assert "no such file" in capsys.readouterr().err
     single = tmp_path / "single.npz"
     kn["0.1"].save(single)
     assert main(["knowledge", "list", str(single)]) == 2
