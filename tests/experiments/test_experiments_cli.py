@@ -137,10 +137,17 @@ def test_bench_cartpole_writes_its_numbers(tmp_path: Path) -> None:
     (("experiment", "prosthesis", "--person", "--person-set", "estimate.guard_band=null"), "guard_band"),
     (("experiment", "prosthesis", "--person", "--person-set", "estimate.prior_sd=[0.01]"), "prior_sd"),
 ])
-def test_bad_options_are_rejected_with_the_field_named(args: tuple[str, ...], field: str) -> None:
-    p = rlks(*args, "--out", "/nonexistent/never-written")
-    assert p.returncode == 2
-    assert field in p.stderr
+def test_bad_options_are_rejected_with_the_field_named(args: tuple[str, ...], field: str,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """In process (`rlks`'s own `main`, as the subprocess runs it): exit status 2 and the field named."""
+    from rlks_ros.app.cli import main
+
+    try:
+        code = main([*args, "--out", "/nonexistent/never-written"])
+    except SystemExit as exc:  # argparse's own refusals
+        code = exc.code
+    assert code == 2
+    assert field in capsys.readouterr().err
 
 
 def test_prosthesis_experiment_smoke(tmp_path: Path) -> None:

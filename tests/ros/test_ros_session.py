@@ -306,5 +306,7 @@ def test_a_session_on_a_knowledge_library_records_the_source_and_retunes(tmp_pat
     assert len(statuses) == 8 and statuses[0].source == "0.1"
     switched = [s.cycle for s in statuses if s.events & TunerStatus.EVENT_SOURCE_SWITCH]
     assert {s.source for s in statuses} <= {"0.1", "0.12"} and len(switched) <= 1
+    assert result.sources[0] == (0, "0.1") and len(result.sources) == 1 + len(switched)
+    assert "source planned with: 0.1 from cycle 0" in out.getvalue()
     report = retune(path)
     assert report.identical, report.format()

@@ -100,10 +100,13 @@ class SessionResult:
     mode: str = ""
     """How the knowledge was used (the tuner's mode)."""
     sim_cpu_ms_per_cycle: float = float("nan")
+    """CPU time of one gait cycle in the walker (the plant's share of a cycle)."""
     walked_on: list[int] = field(default_factory=list)
     """`SessionConfig.stream`: the plant's cycles walked without a command (none came within the gait
     sim's stream_wait: while the gait-cycle node gets in step, or on a machine too busy to keep up)."""
-    """CPU time of one gait cycle in the walker (the plant's share of a cycle)."""
+    sources: list[tuple[int, str]] = field(default_factory=list)
+    """(first cycle, source) of each knowledge source the tuner planned with (`TunerStatus.source`):
+    one entry for a single source, one per switch more for a library."""
     success_rule: str = TaskConfig().success_rule
     """The rule the success was judged by."""
     picture: Path | None = None

@@ -109,6 +109,8 @@ class _Monitor:
         self.handled = 0
         self.knowledge_cycles = 0
         self.trials = 1
+        self.sources: list[tuple[int, str]] = []
+        """(first cycle, source) whenever the status names another source than before."""
         self.success_cycle: int | None = None
         self.first_t: float | None = None
         self.last_t: float | None = None
@@ -158,6 +160,8 @@ class _Monitor:
         self.knowledge_cycles += bool(st.knowledge_available)
         self.trials = max(self.trials, int(st.trial))
         self.last_status = st
+        if st.source and (not self.sources or self.sources[-1][1] != st.source):
+            self.sources.append((int(st.cycle), str(st.source)))
         if st.success and self.success_cycle is None:
             self.success_cycle = int(st.cycle)
         if self.progress:

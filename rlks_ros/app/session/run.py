@@ -216,6 +216,7 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         knowledge_cycles=monitor.knowledge_cycles if monitor else 0, interrupted=interrupted,
         message_counts=counts, sim_cpu_ms_per_cycle=sim_ms, mode=cfg.mode,
         walked_on=list(gait.walked_on) if gait is not None else [],
+        sources=list(monitor.sources) if monitor else [],
         success_rule=tuner_cfg.loop_config().success_rule,
         final_estimate=estimate_of(st) if st is not None else None, leave_impedance=leave)
     if handled and cfg.picture:
@@ -251,6 +252,9 @@ def format_summary(r: SessionResult, reason: str = "") -> str:
         resolve(r.mode).spec.use)
     lines.append(f"  knowledge: {r.knowledge_version or 'none'} ("
                  + (f"the coupled F_s in {where}" if where else f"used in {r.knowledge_cycles} cycles") + ")")
+    if r.sources:
+        lines.append("  source planned with: " + ", then ".join(
+            f"{name} from cycle {cycle}" for cycle, name in r.sources))
     lines.append(f"  bag: {r.bag} ({sum(r.message_counts.values())} messages)")
     if r.picture is not None:
         lines.append(f"  picture: {r.picture}")
