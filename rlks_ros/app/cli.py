@@ -149,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--source-library", type=_floats, default=None, metavar="W,W,...",
                     help="body weights of a library of source subjects: the modes on the coupled F_s "
                          "choose among them as the subject walks (the first before any gait is seen)")
+    pr.add_argument("--safety-band", type=float, default=None, metavar="F",
+                    help="the safety envelope's bounds, prescribed +- F x |prescribed| (default 0.5)")
     pr.add_argument("--library-noise", choices=["common", "own"], default=None,
                     help="the model noise in the library's scores: the first source's for all (common, "
                          "default) or each source's own")

@@ -202,6 +202,11 @@ def experiment_prosthesis(args: argparse.Namespace) -> int:
         if not 0.05 <= args.source_weight <= 0.15:
             raise ValueError(f"--source-weight = {args.source_weight!r} is not allowed: use 0.05 .. 0.15")
         cfg = replace(cfg, source_weight=args.source_weight)
+    if args.safety_band is not None:
+        try:
+            cfg = replace(cfg, safety=replace(cfg.safety, band=args.safety_band))
+        except ValueError as exc:
+            raise ValueError(f"--safety-band: {exc}") from None
     if args.source_library:
         for w in args.source_library:
             if not 0.05 <= w <= 0.15:

@@ -104,6 +104,10 @@ STUDIES: dict[str, tuple[str, ...]] = {
     **{f"prosthesis_person_outside_nearest/from_{source}": (
         "prosthesis", *_PERSON, "--source-weight", source, "--targets", target, "--methods", "model",
         "--no-trajectories") for source, target in (("0.07", "0.06"), ("0.13", "0.14"))},
+    **{f"prosthesis_person_envelope/{name}_band0.75": (
+        "prosthesis", *seed, "--targets", targets, *_PERSON, "--safety-band", "0.75", "--methods", "model",
+        "--no-trajectories") for name, seed, targets in (("outside", (), "0.06,0.14"),
+                                                        ("validation", ("--seed", "100"), "0.08,0.12"))},
     **{f"prosthesis_person_library_validation/{name}": (
         "prosthesis", "--seed", "100", "--targets", "0.08,0.12", *_PERSON, *library, "--methods", "model",
         "--no-trajectories") for name, library in (

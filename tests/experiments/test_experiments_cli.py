@@ -136,6 +136,10 @@ def test_bench_cartpole_writes_its_numbers(tmp_path: Path) -> None:
     (("experiment", "prosthesis", "--person", "--person-set", "estimate.guard_band=2"), "guard_band"),
     (("experiment", "prosthesis", "--person", "--person-set", "estimate.guard_band=null"), "guard_band"),
     (("experiment", "prosthesis", "--person", "--person-set", "estimate.prior_sd=[0.01]"), "prior_sd"),
+    (("experiment", "prosthesis", "--safety-band", "20"), "--safety-band"),
+    (("experiment", "prosthesis", "--source-library", "0.1,0.3"), "--source-library"),
+    (("experiment", "prosthesis", "--source-library", "0.1,0.1"), "--source-library"),
+    (("experiment", "prosthesis", "--library-noise", "own"), "--source-library"),
 ])
 def test_bad_options_are_rejected_with_the_field_named(args: tuple[str, ...], field: str,
                                                        capsys: pytest.CaptureFixture[str]) -> None:
