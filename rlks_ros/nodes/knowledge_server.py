@@ -147,6 +147,10 @@ class KnowledgeServer(Node):
             self.get_logger().error(self._error + "; or coupled_file / coupled_source_bag")
 
     def _set(self, knowledge: KnowledgeSource) -> None:
+        if isinstance(knowledge, KnowledgeLibrary):
+            raise ValueError("a knowledge library is not one per-phase Q' (mode rlks): serve it as the "
+                             "coupled knowledge (coupled_file), for the modes on the coupled F_s "
+                             "(ks-*, model)")
         self.knowledge, self.version = knowledge, knowledge.fingerprint()
         if self.cfg.save_to:
             knowledge.save(self.cfg.save_to)

@@ -218,4 +218,6 @@ def test_the_server_serves_a_library_and_the_tuner_names_the_source_it_plans_wit
                                                              meta={"name": "per-phase"})])
     with pytest.raises(ValueError, match="library source 'per-phase'"):
         KnowledgeServer(coupled=bad, context=ros_context, node_name="bad_library")
+    with pytest.raises(ValueError, match="serve it as the coupled knowledge"):
+        KnowledgeServer(knowledge=library, context=ros_context, node_name="library_as_q")
 
