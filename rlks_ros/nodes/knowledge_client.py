@@ -29,7 +29,7 @@ from rlks_msgs.srv import GetKnowledge, GetKnowledgeInfo, QueryKnowledge
 
 from rlks_ros.contract import FEATURE_COLUMNS, FETCH, IMPEDANCE_COLUMNS, INFO, N_PHASES, QUERY
 from rlks_ros.core.knowledge import KnowledgeSource, knowledge_from_bytes, values_by_agent
-from rlks_ros.tuning.library import coupled_for_loop
+from rlks_ros.tuning.library import check_coupled_knowledge
 
 __all__ = ["KnowledgeClient", "Answer"]
 
@@ -211,8 +211,7 @@ class KnowledgeClient:
                 self.coupled_problem = resp.message if resp is not None else "no answer"
                 return
             kn = knowledge_from_bytes(bytes(resp.data), resp.knowledge_version)
-            if not any(v is not None for v in coupled_for_loop(kn).values()):
-                raise ValueError("the server's coupled knowledge has no coupled source model F_s")
+            check_coupled_knowledge(kn)
         except Exception as exc:  # noqa: BLE001 - asked again at the next poll
             self.coupled_problem = f"get_knowledge (coupled) failed: {exc}"
             self.node.get_logger().warning(self.coupled_problem, throttle_duration_sec=5.0)

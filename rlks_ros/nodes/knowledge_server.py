@@ -36,7 +36,7 @@ from rlks_ros.core.knowledge import (
 )
 from rlks_ros.knowledge.sources import describe_knowledge, load_source
 from rlks_ros.rosutil import INFO, QUERY, declare_config, param, spin_node
-from rlks_ros.tuning.library import library_models
+from rlks_ros.tuning.library import check_coupled_knowledge
 
 __all__ = [
     "KnowledgeServerConfig", "KnowledgeServer", "check_query", "knowledge_dims", "main",
@@ -135,11 +135,7 @@ class KnowledgeServer(Node):
         if coupled is None and (self.cfg.coupled_file or self.cfg.coupled_source_bag):
             coupled = load_source(self.cfg.coupled_file or self.cfg.coupled_source_bag, coupled=True)
         if coupled is not None:
-            if isinstance(coupled, KnowledgeLibrary):
-                library_models(coupled)  # every source has its coupled F_s (else ValueError naming it)
-            elif getattr(coupled, "model", None) is None:
-                raise ValueError("the coupled knowledge has no coupled source model F_s (model): "
-                                 f"{describe_knowledge(coupled)}")
+            check_coupled_knowledge(coupled, describe_knowledge(coupled))
             self.coupled, self.coupled_version = coupled, coupled.fingerprint()
             self.get_logger().info(f"coupled source model {self.coupled_version} ready: "
                                    f"{describe_knowledge(coupled)}")

@@ -34,7 +34,8 @@ from rlks_ros.core.knowledge import KnowledgeLibrary
 
 from .model import STATE_DIM, check_coupled
 
-__all__ = ["SelectionConfig", "SourceSelector", "Switch", "library_models", "coupled_for_loop", "source_name"]
+__all__ = ["SelectionConfig", "SourceSelector", "Switch", "library_models", "check_coupled_knowledge",
+           "coupled_for_loop", "source_name"]
 
 DEFAULT_MARGIN = 2.0 * math.log(20.0)
 NOISES = ("common", "own")
@@ -140,6 +141,17 @@ class SourceSelector:
                         dict(zip(self.names, map(float, self.score), strict=True)))
         self.history.append(switch)
         return switch
+
+
+def check_coupled_knowledge(knowledge: Any, what: str = "") -> None:
+    """ValueError unless ``knowledge`` is what the modes on the coupled F_s run on: a coupled F_s, or a
+    library whose every source has one (the error names the source); ``what`` describes it in the
+    error."""
+    if isinstance(knowledge, KnowledgeLibrary):
+        library_models(knowledge)
+    elif getattr(knowledge, "model", None) is None:
+        raise ValueError("the coupled knowledge has no coupled source model F_s (model)"
+                         + (f": {what}" if what else ""))
 
 
 def coupled_for_loop(knowledge: Any) -> dict[str, Any]:
