@@ -16,6 +16,9 @@ MSGS_SRC := $(wildcard msgs_schemas/msg/*.msg msgs_schemas/srv/*.srv) msgs_schem
 # imports they make (the extra's list).
 OSL_STAMP := $(VENV)/.osl.installed
 OSL_NO_DEPS := opensourceleg==3.5.0 flexsea==12.2.3
+# `make test` runs the tests on every core, at most 4 workers (pytest-xdist; each its own ROS domain),
+# then the few timed against a real-time stream (marker serial) alone.
+TEST_WORKERS ?= 4
 
 .PHONY: run test lint bench clean
 
@@ -38,7 +41,8 @@ run: $(STAMP) $(MSGS_STAMP)
 	$(VENV)/bin/rlks run
 
 test: $(STAMP) $(MSGS_STAMP) $(OSL_STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --maxprocesses $(TEST_WORKERS) -m "not full and not serial"
+	$(PY) -m pytest -q -m "serial and not full"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check rlks_ros sim_nodes tests

@@ -78,9 +78,11 @@ def _ratios_to_naive(values: dict[str, float]) -> dict[str, float]:
     return {m: v / values["naive"] for m, v in values.items()}
 
 
-def tuner_step_times(cycles: int = 40, seed: int = 0) -> dict[str, float]:
+def tuner_step_times(cycles: int = 40, seed: int = 0,
+                     modes: tuple[str, ...] | None = None) -> dict[str, float]:
     """Median wall time (ms) of one tuning-loop decision (features in, command out) per prosthesis
-    mode, on features recorded from the simulated subject (0.08) at random impedances."""
+    mode (default: the node's modes and ks-init+guard), on features recorded from the simulated
+    subject (0.08) at random impedances."""
 
     P = prescribed_impedance()
     X, U, Xn = collect_source_samples(0.10, 50, seed)
@@ -94,7 +96,7 @@ def tuner_step_times(cycles: int = 40, seed: int = 0) -> dict[str, float]:
         if not assess(c.errors, c.fell, c.reason, plant.spec).failed:
             samples.append(FeatureSample(len(samples), np.asarray(c.errors), False, ""))
     out = {}
-    for mode in (*names("node"), "ks-init+guard"):
+    for mode in modes or (*names("node"), "ks-init+guard"):
         m = resolve(mode, "prosthesis")
         cfg = LoopConfig(learner=mode_config(TunerConfig(), m.spec), seed=seed, guard=m.guard,
                          fallback=mode_config(TunerConfig(), "naive") if m.guard else None)
@@ -190,21 +192,23 @@ def bench_stream(out: Path, cycles: int = 200) -> list[dict[str, Any]]:
     return rows
 
 
-def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False) -> dict[str, Any]:
-    """`rlks bench gait`: gait cycles per second in DIRECT mode and, optionally, the plant's
-    sensitivity report (every phase's features against its own K, B, theta_e at +-20 %)."""
-
-
-
+def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False, quick: bool = False) -> dict[str, Any]:
+    """`rlks bench gait`: gait cycles per second in DIRECT mode against the same cycles' bare Bullet
+    calls in the same run (`benchmark_speed`) and, optionally, the plant's sensitivity report (every
+    phase's features against its own K, B, theta_e at +-20 %). ``quick``: a smoke test's size (one
+    timed pass each, the decisions of two modes over 3 cycles)."""
     out.mkdir(parents=True, exist_ok=True)
-    speed = benchmark_speed(n_cycles=cycles)
-    tuner = tuner_step_times(seed=0)
+    speed = benchmark_speed(n_cycles=cycles, repeats=1 if quick else 3)
+    tuner = (tuner_step_times(cycles=3, seed=0, modes=("naive", "model")) if quick
+             else tuner_step_times(seed=0))
     (out / "bench_gait.json").write_text(json.dumps(
         {**speed, "tuner_step_ms": tuner,
          "tuner_step_ms_ratio_to_naive": _ratios_to_naive(tuner)}, indent=2) + "\n")
     console.print(f"gait: {speed['cycles_per_second']:.1f} cycles/s on one core "
                   f"({speed['real_time_factor']:.1f} x real time, dt {speed['dt']:.4f} s, "
-                  f"{speed['failed_cycles']} failed of {speed['n_cycles']})")
+                  f"{speed['failed_cycles']} failed of {speed['n_cycles']}); "
+                  f"{1e3 * speed['seconds_per_cycle']:.2f} ms a cycle, {speed['ratio_to_bare']:.2f} x "
+                  f"its bare Bullet calls ({1e3 * speed['bare_seconds_per_cycle']:.2f} ms)")
     result: dict[str, Any] = {"speed": speed}
     if sensitivity:
         rep = sensitivity_report()

@@ -1,5 +1,6 @@
 """`rlks bench ros`: the tuner node's features-in to command-out latency, in process (a stub
-plant; the knowledge fetched from the server and evaluated in the tuner), and the gait cycles per
+plant; the knowledge fetched from the server and evaluated in the tuner), beside its reference in
+the same run (the same round trip with an echo node in the tuner's place), and the gait cycles per
 second of a whole session (real_time_factor 0); results to ``<out>/bench_ros.json`` with the
 session's bag beside it."""
 
@@ -35,11 +36,13 @@ from rlks_ros.rosutil import (
     LATCHED_QOS,
     STATUS,
     STREAM_QOS,
+    decode,
     fill_impedance,
     start_lifecycle,
+    subscribe_device_topic,
 )
 
-__all__ = ["measure_latency", "bench_ros"]
+__all__ = ["measure_latency", "measure_loopback", "bench_ros"]
 
 
 def _synthetic_knowledge(seed: int = 0) -> Any:
@@ -53,11 +56,58 @@ def _synthetic_knowledge(seed: int = 0) -> Any:
 
 def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context: Any = None,
                     domain_id: int | None = None, knowledge: Any = None,
-                    alpha0: float = 0.8, learner: str = "fixed") -> dict[str, Any]:
+                    alpha0: float = 0.8, learner: str = "fixed", mode: str = "rlks") -> dict[str, Any]:
     """Features-in to command-out latency of the tuner node, in process: a stub plant publishes
     gait_features (small random errors, never failing) and the next one as soon as the command
     arrives; the knowledge comes from the server (fetched once, evaluated in the tuner; ``alpha0`` 0:
-    the naive tuner, no knowledge; ``learner``: the tuner's learner settings, fixed or paper)."""
+    the naive tuner, no knowledge; ``learner``: the tuner's learner settings, fixed or paper).
+    ``mode`` "model": the product's tuner (the person's loop) on a coupled F_s, ``knowledge``."""
+
+    def tuner(context: Any) -> tuple[list[Any], Callable[[], bool]]:
+        coupled = mode == "model"
+        if coupled and knowledge is None:
+            raise ValueError("measure_latency: mode 'model' needs the coupled F_s (knowledge=...)")
+        server = KnowledgeServer(knowledge=None if coupled else knowledge or _synthetic_knowledge(seed),
+                                 coupled=knowledge if coupled else None, context=context,
+                                 node_name="bench_knowledge")
+        cfg = (TunerNodeConfig(mode="model", seed=seed, knowledge_timeout=1.0) if coupled else
+               TunerNodeConfig(mode="rlks", person=False, learner=learner, alpha0=alpha0, seed=seed,
+                               knowledge_timeout=1.0))
+        node = start_lifecycle(Tuner(cfg, context=context, node_name="bench_tuner"))
+        if coupled:
+            return [server, node], lambda: node.loop is not None
+        return [server, node], lambda: alpha0 == 0 or bool(node.knowledge_version)
+
+    return _round_trips(tuner, cycles, warmup, seed, context, domain_id)
+
+
+def measure_loopback(cycles: int = 1000, warmup: int = 50, seed: int = 0, context: Any = None,
+                     domain_id: int | None = None) -> dict[str, Any]:
+    """The reference for :func:`measure_latency`, in the same executor and DDS: the tuner replaced
+    by an echo node that decodes each gait_features message (subscribed as the tuner subscribes a
+    device topic) and publishes an impedance_command of the same size at once."""
+
+    def echo(context: Any) -> tuple[list[Any], Callable[[], bool]]:
+        node = rclpy.create_node("bench_echo", context=context)
+        pub = node.create_publisher(ImpedanceCommand, COMMAND, STREAM_QOS)
+        imp = prescribed_impedance()
+
+        def on_features(data: bytes) -> None:
+            msg = fill_impedance(ImpedanceCommand(), imp)
+            msg.cycle = int(decode(data, GaitFeatures).cycle)
+            pub.publish(msg)
+
+        subscribe_device_topic(node, GaitFeatures, FEATURES, on_features)
+        return [node], lambda: True
+
+    return _round_trips(echo, cycles, warmup, seed, context, domain_id)
+
+
+def _round_trips(responder: Callable[[Any], tuple[list[Any], Callable[[], bool]]], cycles: int,
+                 warmup: int, seed: int, context: Any, domain_id: int | None) -> dict[str, Any]:
+    """A stub plant's gait_features out to the responder's impedance_command back, ``cycles`` times
+    after ``warmup``, all nodes on one SingleThreadedExecutor; ``responder(context)`` makes its nodes
+    and a ``ready()`` to wait for before the first message."""
     own = context is None
     if own:
         context = Context()
@@ -70,13 +120,9 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
     state = {"cycle": 0, "t": 0.0}
     nodes = []
     try:
-        server = KnowledgeServer(knowledge=knowledge or _synthetic_knowledge(seed), context=context,
-                                 node_name="bench_knowledge")
-        tuner = start_lifecycle(Tuner(TunerNodeConfig(mode="rlks", person=False, learner=learner,
-                                                      alpha0=alpha0, seed=seed, knowledge_timeout=1.0),
-                                      context=context, node_name="bench_tuner"))
+        nodes, ready = responder(context)
         plant = rclpy.create_node("bench_plant", context=context)
-        nodes = [server, tuner, plant]
+        nodes.append(plant)
         fpub = plant.create_publisher(GaitFeatures, FEATURES, LATCHED_QOS)
         apub = plant.create_publisher(ImpedanceCommand, APPLIED, LATCHED_QOS)
 
@@ -107,7 +153,7 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
         fill_impedance(applied, prescribed_impedance())
         apub.publish(applied)
         t_wait = time.monotonic()
-        while alpha0 > 0 and not tuner.knowledge_version and time.monotonic() - t_wait < 5.0:
+        while not ready() and time.monotonic() - t_wait < 5.0:
             ex.spin_once(timeout_sec=0.05)
         publish_features()
         t0 = time.monotonic()
@@ -140,13 +186,24 @@ def bench_ros(out_dir: str | Path = "out/bench", latency_cycles: int = 1000, ses
     ``<out_dir>/bench_ros.json``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    out(f"loopback: {latency_cycles} cycles, stub plant, an echo node in the tuner's place ...\n")
+    loop = measure_loopback(latency_cycles, seed=seed)
+    out(f"  median {loop['median_ms']:.3f} ms, p99 {loop['p99_ms']:.3f} ms, max {loop['max_ms']:.3f} ms\n")
     out(f"latency: {latency_cycles} cycles, stub plant, knowledge server present ...\n")
     lat = measure_latency(latency_cycles, seed=seed)
     out(f"  median {lat['median_ms']:.3f} ms, p99 {lat['p99_ms']:.3f} ms, max {lat['max_ms']:.3f} ms "
-        f"(knowledge used in {lat['knowledge_used_fraction']:.0%} of the cycles)\n")
+        f"(knowledge used in {lat['knowledge_used_fraction']:.0%} of the cycles); p99 "
+        f"{lat['p99_ms'] / loop['p99_ms']:.1f} x the loopback's\n")
     naive = measure_latency(latency_cycles, seed=seed, alpha0=0.0)
     out(f"  naive tuner (no knowledge query): median {naive['median_ms']:.3f} ms, p99 "
         f"{naive['p99_ms']:.3f} ms\n")
+    from rlks_ros.app.knowledge import build_source_knowledge  # noqa: PLC0415 - simulates the source
+
+    product = measure_latency(latency_cycles, seed=seed, mode="model",
+                              knowledge=build_source_knowledge(0.10, 50, seed, coupled=True))
+    out(f"  the product's tuner (mode model, the person's loop, F_s from the server): median "
+        f"{product['median_ms']:.3f} ms, p99 {product['p99_ms']:.3f} ms, max {product['max_ms']:.3f} ms; "
+        f"p99 {product['p99_ms'] / loop['p99_ms']:.1f} x the loopback's\n")
     paper = {}
     for name, a0 in (("knowledge", 0.8), ("naive", 0.0)):
         paper[name] = measure_latency(latency_cycles, seed=seed, alpha0=a0, learner="paper")
@@ -163,7 +220,10 @@ def bench_ros(out_dir: str | Path = "out/bench", latency_cycles: int = 1000, ses
     out(f"  {res.cycles} cycles in {res.wall_s:.2f} s: {res.cycles_per_s:.1f} gait cycles/s "
         f"({res.trials} trial(s); the walker takes {res.sim_cpu_ms_per_cycle:.1f} ms CPU per cycle)\n")
     result = {
-        "latency": lat, "latency_naive": naive, "latency_paper_learner": paper["knowledge"],
+        "latency": lat, "loopback": loop, "latency_p99_ratio_to_loopback": lat["p99_ms"] / loop["p99_ms"],
+        "latency_model": product,
+        "latency_model_p99_ratio_to_loopback": product["p99_ms"] / loop["p99_ms"],
+        "latency_naive": naive, "latency_paper_learner": paper["knowledge"],
         "latency_paper_learner_naive": paper["naive"], "session": sess,
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                     "platform": platform.platform()},

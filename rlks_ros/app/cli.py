@@ -62,6 +62,10 @@ def _engine_options(p: argparse.ArgumentParser) -> None:
                         "default: a local Ray with --jobs CPUs")
     p.add_argument("--resume", action="store_true",
                    help="reuse the finished runs in OUT/records.jsonl (an interrupted sweep goes on)")
+    p.add_argument("--shared-records", type=Path, default=None, metavar="JSONL",
+                   help="a record store shared with other sweeps: a job already in it (the same "
+                        "function and the whole job alike, config and seed included) is taken from it, "
+                        "and every finished run is added (`rlks experiment all` passes one to its studies)")
 
 
 def _weight(s: str) -> float:
@@ -205,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     bg = bsub.add_parser("gait", help="gait cycles per second of the PyBullet walker; --sensitivity report")
     bg.add_argument("--cycles", type=_positive, default=60)
     bg.add_argument("--sensitivity", action="store_true", help="also the +-20 %% sensitivity report")
+    bg.add_argument("--quick", action="store_true", help="a smoke test's size (not a measurement)")
     bg.add_argument("--out", type=Path, default=Path("out/bench"))
     bst = bsub.add_parser("stream", help="the walker's stream cut into cycles by the gait-cycle node's "
                           "segmenter, against the walker's own features (3 body weights, 500 and 250 Hz)")

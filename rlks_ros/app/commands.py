@@ -23,8 +23,10 @@ def _engine(args: argparse.Namespace) -> object:
     (OUT/records.jsonl) is removed once the results are written (`_finished`)."""
     from rlks_ros.experiments.engine import RECORDS_FILE, Engine, RecordStore
 
+    shared = getattr(args, "shared_records", None)
     return Engine(workers=args.jobs, backend=args.backend, address=args.address,
-                  store=RecordStore(Path(args.out) / RECORDS_FILE, resume=args.resume))
+                  store=RecordStore(Path(args.out) / RECORDS_FILE, resume=args.resume),
+                  shared=RecordStore(shared, resume=True) if shared is not None else None)
 
 
 def _finished(args: argparse.Namespace) -> int:
@@ -287,7 +289,7 @@ def bench_gait(args: argparse.Namespace) -> int:
     """`rlks bench gait`."""
     from rlks_ros.app.bench import bench_gait
 
-    bench_gait(args.out, args.cycles, args.sensitivity)
+    bench_gait(args.out, args.cycles, args.sensitivity, args.quick)
     return 0
 
 

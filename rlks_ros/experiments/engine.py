@@ -6,13 +6,16 @@ backend (the records' wall-clock fields aside), since a run draws everything fro
 Records stream back as runs finish. With a store (``--resume``) each finished record is
 appended to ``<out>/records.jsonl`` under a key that names the run (function, experiment,
 method, alpha_0, target, run) and hashes the whole job (its config included), so a resumed
-sweep redoes only what had not finished, and never reuses a run of other settings.
+sweep redoes only what had not finished, and never reuses a run of other settings. A shared store
+(``--shared-records``; `rlks experiment all` gives its studies one) does the same across sweeps:
+a job that another study already ran, alike in every field, is run once.
 
 Ray is an optional dependency (``pip install -e .[ray]``); it is imported only when asked for.
 """
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import os
@@ -83,12 +86,14 @@ class RecordStore:
 class Engine:
     """How to run jobs: ``workers`` processes locally, or Ray (``address`` None: a local Ray with
     ``workers`` CPUs started on demand; else an existing cluster, e.g. ``ray://head:10001`` or
-    ``auto``); ``store``: a `RecordStore` for resuming."""
+    ``auto``); ``store``: a `RecordStore` for resuming; ``shared``: one shared with other sweeps
+    (looked up after ``store``, and every finished run added to both)."""
 
     workers: int = 1
     backend: str = "local"
     address: str | None = None
     store: RecordStore | None = None
+    shared: RecordStore | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -152,19 +157,33 @@ def execute(fn: Callable[..., dict[str, Any]], jobs: Sequence[dict[str, Any]], e
     keys = [job_key(fn, job) for job in jobs]
     todo = []
     done = 0
+    stores = [s for s in (engine.store, engine.shared) if s is not None]
+    first: dict[str, int] = {}  # a job given twice in one sweep runs once
+    twins: list[tuple[int, int]] = []
     for i, key in enumerate(keys):
-        if engine.store is not None and key in engine.store.done:
-            results[i] = engine.store.done[key]
+        found = next((s.done[key] for s in stores if key in s.done), None)
+        if found is not None:
+            results[i] = found
+            if engine.store is not None and key not in engine.store.done:
+                engine.store.add(key, found)
             done += 1
             if on_record is not None:
                 on_record(done)
+        elif key in first:
+            twins.append((i, first[key]))
         else:
+            first[key] = i
             todo.append((i, jobs[i]))
     stream = _ray(fn, todo, engine) if engine.backend == "ray" else _local(fn, todo, engine.workers)
     for i, record in stream:
         results[i] = record
-        if engine.store is not None:
-            engine.store.add(keys[i], record)
+        for s in stores:
+            s.add(keys[i], record)
+        done += 1
+        if on_record is not None:
+            on_record(done)
+    for i, j in twins:
+        results[i] = copy.deepcopy(results[j])
         done += 1
         if on_record is not None:
             on_record(done)

@@ -290,9 +290,28 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     return rec
 
 
+SOURCE_FIELDS = ("source_weight", "source_library", "library_noise", "source_samples", "model_ridge",
+                 "source_phase_shift", "ks_alpha0", "qinit_epochs", "knowledge_weight")
+"""The settings of the source and its knowledge: a mode that uses neither (naive, naive8) reads none
+of them (`run_one`)."""
+
+
+def job_config(method: str, cfg: ProsthesisConfig) -> dict[str, Any]:
+    """The config a method's job carries: for a mode without a source (`Use.NONE`, no knowledge) the
+    source's settings are the defaults, so that its run in two studies that differ only there is one
+    job (`engine.job_key`; `rlks experiment all` runs it once). Its record is the same either way."""
+    spec = resolve(method, "prosthesis").spec
+    if spec.use is not Use.NONE or spec.uses_knowledge:
+        return cfg.to_dict()
+    default = ProsthesisConfig()
+    return replace(cfg, **{k: getattr(default, k) for k in SOURCE_FIELDS}).to_dict()
+
+
 def build_jobs(methods: list[str], alphas: list[float], targets: list[float], runs: int, seed: int,
                cfg: ProsthesisConfig) -> list[dict[str, Any]]:
-    return expand_jobs(methods, alphas, targets, runs, seed, config=cfg.to_dict())
+    jobs = expand_jobs(methods, alphas, targets, runs, seed)
+    configs = {m: job_config(m, cfg) for m in methods}
+    return [job | {"config": configs[job["method"]]} for job in jobs]
 
 
 def trajectory_jobs(methods: list[str], alphas: list[float], seed: int, cfg: ProsthesisConfig,

@@ -23,7 +23,10 @@ from rlks_ros import numerics
 from .common import Timer, console
 from .report import report
 
-__all__ = ["STUDIES", "study_argv", "run_all", "TIMING_FILE"]
+__all__ = ["STUDIES", "study_argv", "run_all", "TIMING_FILE", "SHARED_RECORDS"]
+
+SHARED_RECORDS = "shared_records.jsonl"
+"""The record store `run_all` shares between its studies (removed when all are written)."""
 
 _CARTPOLE_MODES = "naive,model,ks-init,ks-guided,ks-init+guided,model+guard,ks-init+guided+guard"
 _PROSTHESIS_GUARDED = "naive,ks-init,ks-init+guard,model,model+guard"
@@ -145,6 +148,17 @@ def study_argv(name: str, out: Path, runs: int | None = None, engine: Sequence[s
     return argv
 
 
+def _shared_runs(out: Path, names: Sequence[str]) -> dict[str, int]:
+    """The records the studies wrote, and the distinct jobs behind them (a job two studies share is
+    run once)."""
+    from .common import load_results  # noqa: PLC0415
+    from .engine import RecordStore  # noqa: PLC0415
+
+    records = sum(len(load_results(out / name)) for name in names)
+    distinct = len(RecordStore(out / SHARED_RECORDS, resume=True).done)
+    return {"records": records, "distinct_jobs": distinct, "shared": records - distinct}
+
+
 def run_all(run: Callable[[list[str]], int], out: Path, names: Sequence[str] | None = None,
             runs: int | None = None, engine: Sequence[str] = (), quick: bool = False) -> dict[str, Any]:
     """Run the studies ``names`` (default all, in `STUDIES` order) with ``run(argv)`` (the command
@@ -161,15 +175,21 @@ def run_all(run: Callable[[list[str]], int], out: Path, names: Sequence[str] | N
                               "engine": list(engine), "cpus": os.cpu_count(), "machine": platform.machine(),
                               "python": platform.python_version(), "studies": names, "finished": None,
                               "numerics": numerics.fingerprint()}
+    # a run that two studies both ask for (the same job, config and seed included) is run once
+    shared = out / SHARED_RECORDS
+    if "--resume" not in engine:
+        shared.unlink(missing_ok=True)
     for i, name in enumerate(names, 1):
         console.rule(f"[bold]{i}/{len(names)} {name}[/]")
         t = Timer()
-        code = run(study_argv(name, out, runs, engine, quick))
+        code = run(study_argv(name, out, runs, [*engine, "--shared-records", str(shared)], quick))
         if code:
             raise RuntimeError(f"study {name!r} ended with exit status {code}")
         timing["studies_s"][name] = t.seconds()
         path.write_text(json.dumps(timing, indent=1) + "\n")  # a cut sweep still tells how far it got
     (out / "REPORT.md").write_text(report(out) + "\n")
+    timing["shared_runs"] = _shared_runs(out, names)
+    shared.unlink(missing_ok=True)
     timing |= {"wall_time_s": total.seconds(), "finished": datetime.now(UTC).isoformat(timespec="seconds")}
     path.write_text(json.dumps(timing, indent=1) + "\n")
     console.print(f"all studies: {timing['wall_time_s']:.0f} s; tables {out / 'REPORT.md'}, times {path}")

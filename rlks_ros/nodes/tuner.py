@@ -213,6 +213,12 @@ class Tuner(LifecycleNode):
         return self.state is CycleState.AWAITING_APPROVAL
 
     @property
+    def status_readers(self) -> int:
+        """Subscriptions matched to the tuner's status publisher (0 before configure)."""
+        pub = getattr(self, "_status_pub", None)
+        return pub.get_subscription_count() if pub is not None else 0
+
+    @property
     def knowledge_version(self) -> str:
         """Version of the server's knowledge once get_knowledge_info (or a query) told it."""
         return self.knowledge.version if self.knowledge is not None else ""

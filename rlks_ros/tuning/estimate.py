@@ -23,6 +23,7 @@ tolerance") stays the paper's rule; at a realistic stride variation it can hardl
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -82,7 +83,19 @@ class EstimateConfig:
     @property
     def z_step(self) -> float:
         """The one-sided normal quantile of `step_confidence`."""
-        return float(norm.ppf(self.step_confidence))
+        return _normal_quantile(self.step_confidence)
+
+
+@functools.lru_cache(maxsize=64)
+def _normal_quantile(confidence: float) -> float:
+    return float(norm.ppf(confidence))
+
+
+@functools.lru_cache(maxsize=4096)
+def _t_quantile(confidence: float, dof: float) -> float:
+    """scipy's Student-t quantile, remembered: it takes about 0.2 ms a call, and a loop asks for the
+    same few (confidence, degrees of freedom) every cycle."""
+    return float(student_t.ppf(confidence, dof))
 
 
 @dataclass(frozen=True)
@@ -152,7 +165,7 @@ class GaitEstimate:
 
     def quantile(self, confidence: float) -> float:
         """The one-sided Student-t quantile of ``confidence`` at `dof`."""
-        return float(student_t.ppf(confidence, self.dof))
+        return _t_quantile(confidence, self.dof)
 
     def _robust_mean(self, seg: np.ndarray) -> np.ndarray:
         if self.config.clip is None or len(seg) < 3:

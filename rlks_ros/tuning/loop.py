@@ -107,6 +107,15 @@ class PersonConfig:
     """Factor on the step radius after an accepted step (at most 1)."""
     min_radius: float = 0.125
     """Smallest step radius (fraction of the learner's step)."""
+    anchor_after: int = 0
+    """0: off (the default; measured as a probe, docs/prosthesis.md). n > 0: once a run has walked n
+    cycles without a declared success and the safeguard has undone at least ``anchor_undone`` of its
+    steps, it goes back to the prescribed impedance (the source subject's, where its knowledge was
+    fitted) and starts a new trial there, once per run: a search caught in a region its linear F_s
+    does not describe (where strides switch between gait patterns, and steps that F_s plans make the
+    mean gait worse) starts again from the knowledge's own optimum."""
+    anchor_undone: int = 0
+    """Undone steps a run needs before `anchor_after` takes it back."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.max_hold <= self.max_confirm:
@@ -114,6 +123,10 @@ class PersonConfig:
                              f"{self.max_confirm!r}: need 1 <= max_hold <= max_confirm")
         if not 0 < self.aim <= 1:
             raise ValueError(f"PersonConfig.aim = {self.aim!r} is not allowed: (0, 1]")
+        for name in ("anchor_after", "anchor_undone"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 0):
+                raise ValueError(f"PersonConfig.{name} = {value!r} is not allowed: a whole number >= 0")
         if not (0 < self.shrink < 1 and self.grow >= 1 and 0 < self.min_radius <= 1):
             raise ValueError(f"PersonConfig: shrink {self.shrink!r} must be in (0, 1), grow {self.grow!r} "
                              f">= 1, min_radius {self.min_radius!r} in (0, 1]")
@@ -371,6 +384,10 @@ class TuningLoop:
         self.radius = 1.0
         """The step's radius, a fraction of the learner's step (`PersonConfig.safeguard`)."""
         self._before: tuple[np.ndarray, float, float] | None = None  # impedance, cost, its variance
+        self._walked = 0  # cycles handled (`PersonConfig.anchor_after`)
+        self._anchored = False
+        self._undone = 0  # steps the safeguard undid
+        self._declared = False  # success was declared in this run
         self.guard: NegativeTransferGuard | None = None
         self._guard_weights: np.ndarray | None = None
         self._new_tuner(tuner)
@@ -642,6 +659,15 @@ class TuningLoop:
         values = answer_query(knowledge, step) if knowledge is not None else None
         return self.finish(step, values)
 
+    def _anchor_due(self, step: Step) -> bool:
+        """`PersonConfig.anchor_after`: this cycle goes back to the prescribed impedance."""
+        person = self.config.person
+        return bool(person is not None and person.anchor_after and not self._anchored
+                    and self._walked > person.anchor_after and self._undone >= person.anchor_undone
+                    and not self._declared
+                    and step.kind in (StepKind.ESTIMATE, StepKind.UPDATE) and not step.assessment.failed
+                    and not self.safety.reached(self.current, self.prescribed))
+
     def _remember_before(self) -> None:
         """Before a step: the impedance and its estimated cost, for the safeguard."""
         if self.estimate is not None and self.config.person.safeguard and self.estimate.n:
@@ -682,6 +708,8 @@ class TuningLoop:
         chosen = self._select(step)
         if chosen is not None:
             notes.append(chosen)
+        self._walked += 1
+        self._declared = self._declared or bool(step.success)
         alpha, used = 0.0, False
         zero_u = np.zeros((N_PHASES, 3))
         cost = self.tuner.stage_cost(a.x, zero_u)
@@ -692,6 +720,15 @@ class TuningLoop:
             self.trial += 1
             kind = DecisionKind.FAIL
             result = self._begin_return(notes, failure + " at the trial's start")
+        elif self._anchor_due(step):
+            self._anchored = True
+            self.trial += 1
+            self.target, self.mode = self.prescribed.copy(), Mode.RETURNING
+            self._before = None
+            kind = DecisionKind.RETURN
+            result = self.safety.step_toward(self.current, self.target)
+            notes.insert(0, f"no success in {self._walked - 1} cycles: back to the prescribed impedance, "
+                            "where a new trial starts")
         elif step.kind is StepKind.ESTIMATE:
             result = self.safety.apply(self.current, self.current)
             kind = DecisionKind.ESTIMATE
@@ -724,6 +761,7 @@ class TuningLoop:
                 self.radius = max(self.config.person.min_radius, self.radius * self.config.person.shrink)
                 self.mode = Mode.IDLE  # the agents re-synchronise at the next step (as after a reject)
                 kind = DecisionKind.UNDO
+                self._undone += 1
                 result = self.safety.step_toward(self.current, imp)
                 notes.insert(0, f"safeguard: the estimated cost rose from {c_before:.2f} to {c_now:.2f}: "
                                 f"step undone, the next ones at {self.radius:.3g} of the learner's")

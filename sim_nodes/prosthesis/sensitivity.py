@@ -18,6 +18,7 @@ import time
 from typing import Any
 
 import numpy as np
+import pybullet as pb
 from numpy.typing import ArrayLike
 
 from rlks_ros.contract import (
@@ -191,32 +192,109 @@ def initial_tolerance_fraction(
 
 def benchmark_speed(
     n_cycles: int = 40, body_weight: float = 0.10, impedance: ArrayLike | None = None,
-    config: WalkerConfig | None = None,
+    config: WalkerConfig | None = None, repeats: int = 3,
 ) -> dict[str, Any]:
-    """Gait cycles per second of simulation in DIRECT mode on this core."""
+    """Gait cycles per second of simulation in DIRECT mode on this core, and the plant-time floor
+    it is measured against in the same run.
+
+    Two walkers of the same config are reset alike; being deterministic, they walk the same
+    ``n_cycles`` bit for bit. One walks them as the plant does (``seconds_per_cycle``). The other
+    walks them with its joint-torque calls recorded, is put back to its state after the reset
+    (``pybullet.saveState`` / ``restoreState``) and replays those calls with no controller logic: per
+    step the same ``getJointStates``, ``getContactPoints``, ``setJointMotorControlArray`` and
+    ``stepSimulation`` calls (``bare_seconds_per_cycle``). The replay is checked to end in the
+    plant's own final state. Each is the median of ``repeats`` timed passes (the plant re-walking
+    from a restored state too)."""
     imp = np.asarray(impedance if impedance is not None else prescribed_impedance(), float)
-    walker = ProsthesisWalker(body_weight, config)
+    walker, twin = ProsthesisWalker(body_weight, config), ProsthesisWalker(body_weight, config)
     try:
         t0 = time.perf_counter()
-        walker.reset(imp)
+        twin.reset(imp)
         t_reset = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        res = walker.run_cycles(imp, n_cycles)
-        elapsed = time.perf_counter() - t0
+        forces, res = _recorded_cycles(twin, imp, n_cycles)
+        plant = [_timed_cycles(walker, imp, n_cycles) for _ in range(repeats)]
+        bare = [_timed_replay(twin, forces) for _ in range(repeats)]
     finally:
         walker.close()
+        twin.close()
+    elapsed = float(np.median([p[0] for p in plant]))
+    bare_s = float(np.median(bare))
     sim_time = float(sum(r.duration_s for r in res))
     return {
         "n_cycles": n_cycles,
+        "repeats": repeats,
         "cycles_per_second": n_cycles / elapsed,
         "real_time_factor": sim_time / elapsed,
         "seconds_per_cycle": elapsed / n_cycles,
+        "bare_seconds_per_cycle": bare_s / n_cycles,
+        "ratio_to_bare": elapsed / bare_s,
+        "steps_per_cycle": len(forces) / n_cycles,
         "reset_seconds": t_reset,
         "failed_cycles": sum(r.failed for r in res),
         "dt": walker.config.dt,
         "solver_iterations": walker.config.solver_iterations,
     }
 
+
+def _bullet(walker: ProsthesisWalker) -> tuple[int, int, list[int], int, int]:
+    h = walker._h
+    assert h is not None
+    return walker._client, h.body, walker._joints, h.ground, h.feet[0]
+
+
+def _recorded_cycles(walker: ProsthesisWalker, imp: np.ndarray, n_cycles: int) -> tuple[list, list]:
+    """Walk ``n_cycles`` recording every joint-torque call; afterwards the walker's physics is back
+    at its state before them (a saved state, kept on the walker for the replay)."""
+    cid = walker._client
+    walker._bare_start = pb.saveState(physicsClientId=cid)
+    forces: list[list[float]] = []
+    call = pb.setJointMotorControlArray
+
+    def recording(*args: Any, **kwargs: Any) -> Any:
+        forces.append(list(kwargs["forces"]))
+        return call(*args, **kwargs)
+
+    pb.setJointMotorControlArray = recording
+    try:
+        res = walker.run_cycles(imp, n_cycles)
+    finally:
+        pb.setJointMotorControlArray = call
+    walker._bare_end = _base_state(walker)
+    return forces, res
+
+
+def _base_state(walker: ProsthesisWalker) -> tuple:
+    cid, body, joints, _, _ = _bullet(walker)
+    return tuple(s[:2] for s in pb.getJointStates(body, joints, physicsClientId=cid))
+
+
+def _timed_cycles(walker: ProsthesisWalker, imp: np.ndarray, n_cycles: int) -> tuple[float, list]:
+    """Seconds for the plant to walk ``n_cycles`` after a reset (untimed; the walker is
+    deterministic, so every pass walks the same cycles)."""
+    walker.reset(imp)
+    t0 = time.perf_counter()
+    res = walker.run_cycles(imp, n_cycles)
+    return time.perf_counter() - t0, res
+
+
+def _timed_replay(walker: ProsthesisWalker, forces: list[list[float]]) -> float:
+    """Seconds for the recorded steps' Bullet calls alone, from the recording's start state; the
+    replay must end where the recording did (else it did not replay the same cycles)."""
+    cid, body, joints, ground, foot = _bullet(walker)
+    pb.restoreState(stateId=walker._bare_start, physicsClientId=cid)
+    get_states, get_contacts = pb.getJointStates, pb.getContactPoints
+    set_array, step, torque = pb.setJointMotorControlArray, pb.stepSimulation, pb.TORQUE_CONTROL
+    t0 = time.perf_counter()
+    for f in forces:
+        get_states(body, joints, physicsClientId=cid)
+        get_contacts(body, ground, foot, -1, physicsClientId=cid)
+        set_array(body, joints, torque, forces=f, physicsClientId=cid)
+        step(physicsClientId=cid)
+    elapsed = time.perf_counter() - t0
+    if _base_state(walker) != walker._bare_end:
+        raise RuntimeError("benchmark_speed: the replayed Bullet calls did not reproduce the recorded "
+                           "cycles (the plant is not deterministic here)")
+    return elapsed
 
 if __name__ == "__main__":
     print(json.dumps(benchmark_speed(), indent=2))

@@ -35,6 +35,27 @@ def test_job_keys_name_the_run_and_change_with_the_settings():
     assert a == job_key(square, {"run": 1, "config": {"g": 0.9}, "target": 0.3, "method": "naive"})
 
 
+def test_a_job_two_sweeps_share_runs_once_and_a_job_given_twice_runs_once(tmp_path):
+    shared = tmp_path / "shared.jsonl"
+    first = [{"x": x, "run": x} for x in range(3)]
+    CALLS.clear()
+    execute(square, first, Engine(store=RecordStore(tmp_path / "a.jsonl", resume=False),
+                                  shared=RecordStore(shared, resume=True)))
+    assert CALLS == [0, 1, 2]
+    # the second sweep asks for two of them again (one twice) and one that differs in a field
+    second = [{"x": 2, "run": 2}, {"x": 3, "run": 3}, {"x": 1, "run": 1}, {"x": 3, "run": 3},
+              {"x": 1, "run": 5}]
+    CALLS.clear()
+    seen = []
+    own = RecordStore(tmp_path / "b.jsonl", resume=False)
+    out = execute(square, second, Engine(store=own, shared=RecordStore(shared, resume=True)), seen.append)
+    assert CALLS == [3, 1] and seen == list(range(1, 6))
+    assert [(r["x"], r["run"]) for r in out] == [(2, 2), (3, 3), (1, 1), (3, 3), (1, 5)]
+    assert out[1] == out[3] and out[1] is not out[3]
+    # the sweep's own store holds every record it returned (a resume of it needs no shared store)
+    assert len(RecordStore(tmp_path / "b.jsonl", resume=True).done) == 4
+
+
 def test_an_interrupted_sweep_resumes_without_redoing_finished_runs(tmp_path):
     jobs = [{"x": x, "run": x} for x in range(6)]
     store = RecordStore(tmp_path / "records.jsonl", resume=False)

@@ -85,3 +85,43 @@ def test_quick_all_writes_studies_tables_and_times(tmp_path: Path) -> None:
 
 def test_all_names_a_wrong_study(tmp_path: Path) -> None:
     assert cli.main(["experiment", "all", "--only", "gridworld,nope", "--out", str(tmp_path)]) == 2
+
+
+def test_a_run_without_a_source_is_one_job_in_every_study_and_the_records_agree() -> None:
+    """A mode without a source (naive, naive8) reads none of the source's settings, so its job
+    carries the defaults there (`prosthesis.job_config`) and two studies that differ only in the
+    source share its runs (`rlks experiment all` runs them once). Held against the committed records:
+    every run of such a mode that two studies share is the same record in both (timings aside)."""
+    from dataclasses import replace
+
+    from rlks_ros.experiments.engine import TIMING_FIELDS, job_key
+    from rlks_ros.modes import Use, resolve
+
+    a = pr.ProsthesisConfig()
+    b = replace(a, source_samples=200, source_phase_shift=1, source_library=(0.1, 0.07), ks_alpha0=0.5)
+    keys = {cfg: {(j["method"], j["run"]): job_key(pr.run_one, j)
+                  for j in pr.build_jobs(["naive", "naive8", "model", "ks-init"], [], [0.08], 2, 0, cfg)}
+            for cfg in (a, b)}
+    for (method, run), key in keys[a].items():
+        assert (key == keys[b][(method, run)]) == (method in ("naive", "naive8")), method
+    shared: dict = {}
+    checked = 0
+    for meta_path in sorted(RESULTS.rglob("results.meta.json")):
+        meta = json.loads(meta_path.read_text())
+        if meta["experiment"] != "prosthesis":
+            continue
+        cfg = pr.ProsthesisConfig.from_dict(meta["config"])
+        for r in json.loads((meta_path.parent / "results.json").read_text()):
+            spec = resolve(r["method"], "prosthesis").spec
+            if r["experiment"] != "prosthesis" or spec.use is not Use.NONE or spec.uses_knowledge:
+                continue
+            job = {"method": r["method"], "alpha0": None, "target": r["target"], "run": r["run"],
+                   "seed": r["seed"], "config": pr.job_config(r["method"], cfg)}
+            record = {k: v for k, v in r.items() if k not in TIMING_FIELDS}
+            key = job_key(pr.run_one, job)
+            if key in shared:
+                assert record == shared[key][1], (shared[key][0], str(meta_path.parent), key)
+                checked += 1
+            else:
+                shared[key] = (str(meta_path.parent), record)
+    assert checked >= 100  # 140 when this was written: naive runs five studies share

@@ -12,9 +12,13 @@ from sim_nodes.prosthesis.sensitivity import (
 )
 
 
-def test_benchmark_reports_rate():
-    r = benchmark_speed(n_cycles=2)
+def test_benchmark_reports_rate_and_its_bare_reference():
+    # the replay of the recorded Bullet calls must end in the plant's own state (it raises if not),
+    # so the reference is the same cycles without their controller
+    r = benchmark_speed(n_cycles=2, repeats=1)
     assert r["cycles_per_second"] > 0 and r["failed_cycles"] == 0
+    assert 0 < r["bare_seconds_per_cycle"] < r["seconds_per_cycle"]
+    assert r["steps_per_cycle"] > 400
 
 
 def test_initial_tolerance_fraction_reports_every_phase():

@@ -35,8 +35,9 @@ with warnings.catch_warnings():
     warnings.simplefilter("ignore", DeprecationWarning)
     import rosidl_generator_py  # noqa: E402, F401
 
-# A domain of its own per test process, so two test runs on one machine do not meet.
-DOMAIN_ID = int(os.environ.get("RLKS_TEST_DOMAIN_ID", 40 + os.getpid() % 50))
+# A domain of its own per test process (tests/conftest.py), so two test runs on one machine, or two
+# workers of one, do not meet.
+DOMAIN_ID = int(os.environ["RLKS_TEST_DOMAIN_ID"])
 
 
 @pytest.fixture

@@ -132,12 +132,7 @@ def monotonic_deadline(seconds: float) -> Callable[[], bool]:
 
 
 def domain_id() -> int:
-    """The test-only domain id of the conftest (the same formula, should its module be shadowed)."""
-    try:
-        from conftest import DOMAIN_ID
+    """The test process's own domain id (tests/conftest.py)."""
+    import os
 
-        return int(DOMAIN_ID)
-    except ImportError:  # pragma: no cover
-        import os
-
-        return int(os.environ.get("RLKS_TEST_DOMAIN_ID", 40 + os.getpid() % 50))
+    return int(os.environ["RLKS_TEST_DOMAIN_ID"])

@@ -182,10 +182,9 @@ def test_sigterm_during_start_up_never_aborts(tmp_path, rounds):
     assert not failures, "\n\n".join(failures)
 
 
-def test_launch_runs_two_subjects_as_processes_and_stops_cleanly(processes, tmp_path):
+def test_launch_runs_two_subjects_as_processes(processes, tmp_path):
     """`rlks launch` with two namespaces: eight processes, two readable bags, each tuner reaching
-    success (mode ks-init, from a coupled-model file given in a params file, the paper's loop); a
-    launch stopped by SIGTERM exits 0 with its bag closed."""
+    success (mode ks-init, from a coupled-model file given in a params file, the paper's loop)."""
     from rlks_ros.app.knowledge import build_source_knowledge
 
     bags = tmp_path / "bags"
@@ -210,6 +209,10 @@ def test_launch_runs_two_subjects_as_processes_and_stops_cleanly(processes, tmp_
         assert [c.cycle for c in commands] == list(range(60)), [c.cycle for c in commands][:5]
         assert [st.cycle for st in statuses] == list(range(60)), [st.cycle for st in statuses][:5]
         assert any(st.success for st in statuses), f"{s}: no success in 60 cycles"
+
+
+def test_a_launch_stopped_by_sigterm_exits_0_with_its_bag_closed(processes, tmp_path):
+    bags = tmp_path / "bags"
     p = processes([sys.executable, "-m", "rlks_ros.app.cli", "launch", "--namespace", "/s3",
                    "--bag-dir", str(bags)], "launch_term")
     deadline = time.monotonic() + 60

@@ -251,6 +251,7 @@ def test_the_progress_shows_the_estimated_mean_gait_with_its_uncertainty():
     assert estimate_of(TunerStatus()) is None and "mean of" not in _progress_line(TunerStatus(), feats)
 
 
+@pytest.mark.serial  # a command later than the plant's wait changes the run: not beside other tests
 def test_a_stream_session_sends_the_commands_of_a_features_session(tmp_path):
     """`rlks session --stream` at variability 0: the gait sim streams the knee's joint state and
     load, the gait-cycle node makes the features, and the tuner sends the commands of the session

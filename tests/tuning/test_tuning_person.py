@@ -5,6 +5,7 @@ safeguard undoes a step that made things worse."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from test_tuning_model import BOUNDS, J, P, reversed_model, true_model
 
 from rlks_ros.contract import FeatureSpec
@@ -187,3 +188,48 @@ def test_model_adapt_learns_a_wrong_source_J_from_the_subjects_steps():
     assert not any(outcome["model", s][0] for s in range(5)) and outcome["model", 0][2] == 0
     wins = [outcome["model-adapt", s] for s in range(5) if outcome["model-adapt", s][0]]
     assert len(wins) >= 3 and all(true and adapted > 0 for _, true, adapted in wins), outcome
+
+
+def _anchored_run(person: PersonConfig, cycles: int = 80):
+    """A wrong-signed model from a start 15 % above prescribed, the target 10 % below."""
+    wrong = true_model()
+    wrong.weights[:, 8:20] *= -1.0
+    plant = noisy_plant(P * 0.9, SD, 3)
+    loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"), person=person), model=wrong)
+    loop.set_initial(P * 1.15)
+    decisions, sample = [], plant(P * 1.15)
+    for _ in range(cycles):
+        d = loop.handle(sample)
+        decisions.append(d)
+        if d.success:
+            break
+        sample = plant(d.command)
+    return loop, decisions
+
+
+def test_a_stuck_run_starts_again_once_from_the_prescribed_impedance():
+    """`PersonConfig.anchor_after`: after n cycles without success and with steps undone, the loop
+    walks back to the prescribed impedance (rate-limited) and starts a new trial there, once; the
+    person is still left where they started if nothing is confirmed."""
+    loop, decisions = _anchored_run(PersonConfig(anchor_after=12, anchor_undone=1))
+    back = [i for i, d in enumerate(decisions) if "back to the prescribed impedance" in d.message]
+    assert len(back) == 1, [d.message for d in decisions]
+    i = back[0]
+    assert i >= 12 and any(d.kind is DecisionKind.UNDO for d in decisions[:i])
+    assert decisions[i].kind is DecisionKind.RETURN and decisions[i].trial == decisions[i - 1].trial + 1
+    # it walks back until it is at the prescribed impedance, and the next trial starts from there
+    j = next(k for k in range(i, len(decisions)) if decisions[k].kind is not DecisionKind.RETURN)
+    assert np.allclose(decisions[j - 1].command, P) and decisions[j].kind is DecisionKind.START
+    assert np.allclose(decisions[j].prev_current, P)
+    if not any(d.success for d in decisions):
+        assert np.array_equal(loop.leave(), P * 1.15)
+
+
+def test_the_anchor_waits_for_undone_steps_and_is_off_by_default():
+    _, off = _anchored_run(PersonConfig(), cycles=40)
+    _, never = _anchored_run(PersonConfig(anchor_after=5, anchor_undone=10**6), cycles=40)
+    for decisions in (off, never):
+        assert not any("back to the prescribed impedance" in d.message for d in decisions)
+    for bad in ({"anchor_after": -1}, {"anchor_undone": 1.5}):
+        with pytest.raises(ValueError, match=f"PersonConfig.{next(iter(bad))}"):
+            PersonConfig(**bad)

@@ -150,6 +150,11 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
         t_wait = time.monotonic()
         while use_knowledge and not tuner.knowledge_version and time.monotonic() - t_wait < 3.0:
             executor.spin_once(timeout_sec=0.05)
+        # ... and let its status reach the monitor and the recorder from the first cycle on (the gait
+        # sim sees them in the graph; whether the tuner's publisher has matched both, only it knows)
+        t_wait = time.monotonic()
+        while tuner.status_readers < 2 and time.monotonic() - t_wait < 3.0:
+            executor.spin_once(timeout_sec=0.05)
         with deferred():  # runs the first cycle once the tuner and the recorder are there
             if not cfg.stream:
                 start_lifecycle(gait)
