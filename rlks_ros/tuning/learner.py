@@ -28,6 +28,9 @@ update needs, `complete` finishes the update with them (or without knowledge).
 
 from __future__ import annotations
 
+import hashlib
+import json
+from collections import OrderedDict
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -432,10 +435,22 @@ class ImpedanceTuner:
         r = S + U.reshape(len(S), -1) @ self.model.B.T + self.model.c
         per_phase = (self._qw * r).reshape(len(S), N_PHASES, 2)
         q = self.task.cost_weight * np.sum(per_phase**2, axis=2) * c.alpha0 / c.value_scale  # (K, 4)
+        learner_states = [self._learner_state(si.reshape(N_PHASES, 2), self.prescribed) for si in S]
+        states = [np.stack([ls[p] for ls in learner_states]) for p in range(N_PHASES)]
+        # the fits are a function of their inputs and the weights they start from: a run of the same
+        # seed and source (another target of one run index) gets the weights fitted before
+        key = _fit_key(self.agent, states, teach, U, q, c.init_epochs)
+        fitted = _FITTED.get(key)
+        if fitted is not None:
+            _FITTED.move_to_end(key)
+            self.agent.load_state_dict(fitted)
+            return
         for p in range(N_PHASES):
-            states = np.stack([self._learner_state(si.reshape(N_PHASES, 2), self.prescribed)[p] for si in S])
-            self.agent.fit_actor(states, teach[:, p], epochs=c.init_epochs, agent=p)
-            self.agent.fit_critic(states, U[:, p], q[:, p], epochs=c.init_epochs, agent=p)
+            self.agent.fit_actor(states[p], teach[:, p], epochs=c.init_epochs, agent=p)
+            self.agent.fit_critic(states[p], U[:, p], q[:, p], epochs=c.init_epochs, agent=p)
+        _FITTED[key] = self.agent.state_dict()
+        while len(_FITTED) > _FITTED_MAX:
+            _FITTED.popitem(last=False)
 
     @staticmethod
     def _check_state(x: np.ndarray) -> np.ndarray:
@@ -446,6 +461,27 @@ class ImpedanceTuner:
         if not np.all(np.isfinite(x)):
             raise ValueError(f"state contains non-finite values: {x.tolist()}")
         return x
+
+
+_FITTED: OrderedDict[str, dict[str, np.ndarray]] = OrderedDict()
+"""ks-init's fitted weights by `_fit_key`, the most recent `_FITTED_MAX` in this process."""
+_FITTED_MAX = 16
+
+
+def _fit_key(agent: DHDP, states: list[np.ndarray], teach: np.ndarray, u: np.ndarray, q: np.ndarray,
+             epochs: int) -> str:
+    """Everything ks-init's actor and critic fits read: the agents' settings and starting weights,
+    the states, the teacher's actions, the critic's actions and targets, the epochs."""
+    h = hashlib.sha256(json.dumps([asdict(agent.config), int(epochs)], sort_keys=True,
+                                  default=str).encode())
+    for name, w in sorted(agent.state_dict().items()):
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(w).tobytes())
+    for a in (*states, teach, u, q):
+        a = np.ascontiguousarray(a, dtype=np.float64)
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
 
 
 def knowledge_weights(task: TaskConfig) -> np.ndarray:

@@ -85,6 +85,25 @@ def test_pretrained_runs_reproduce_from_one_pretraining() -> None:
     assert not np.any(b.agent.trials == 99)
 
 
+def test_ks_init_fits_once_for_the_targets_of_a_run_index() -> None:
+    """ks-init's actor and critic fits depend on the run's seed and source, not its target: the
+    second target of a run index takes the weights fitted for the first (`learner._FITTED`, keyed by
+    every input of the fits), and both runs give their committed records."""
+    from rlks_ros.experiments.prosthesis import run_one
+    from rlks_ros.tuning import learner
+
+    records, meta = _load("prosthesis")
+    rec = _shortest(records, "prosthesis", "ks-init")
+    other = min((r for r in records if r["method"] == "ks-init" and r["run"] == rec["run"]
+                 and r["target"] != rec["target"] and r["experiment"] == "prosthesis"),
+                key=lambda r: r["samples"])
+    learner._FITTED.clear()
+    for r in (rec, other):
+        again = run_one(r["method"], r["alpha0"], r["target"], r["run"], r["seed"], meta["config"])
+        assert (again["samples"], again["final_impedance"]) == (r["samples"], r["final_impedance"])
+    assert len(learner._FITTED) == 1  # one fit, then a hit
+
+
 def test_source_samples_are_handed_out_as_copies() -> None:
     from rlks_ros.tasks.prosthesis import collect_source_samples
 
