@@ -33,9 +33,10 @@ __all__ = ["Engine", "BACKENDS", "job_key", "RecordStore", "execute", "TIMING_FI
 BACKENDS = ("local", "ray")
 RECORDS_FILE = "records.jsonl"
 """The record store's file in a sweep's output folder."""
-TIMING_FIELDS = ("wall_time", "step_time_us", "learn_time_s")
-"""Record fields that measure the machine, not the run: the only ones that differ between
-backends or repeats."""
+TIMING_FIELDS = ("wall_time", "step_time_us", "learn_time_s", "plant_cycles")
+"""Record fields that measure the machine or the process, not the run: the only ones that differ
+between backends or repeats (``plant_cycles``, the gait cycles the run's process simulated for it,
+is smaller where a worker had the source's cycles from an earlier run)."""
 
 
 def _init_worker() -> None:

@@ -41,6 +41,7 @@ from rlks_ros.tuning.loop import FeatureSample, LoopConfig, PersonConfig, Tuning
 from rlks_ros.tuning.safety import SafetyEnvelope, SafetyLimits
 from rlks_ros.tuning.task import TaskConfig, assess, errors_cost
 from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
+from sim_nodes.prosthesis.walker import ProsthesisWalker
 
 from .common import expand_jobs, run_seed
 
@@ -221,7 +222,7 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
             config: dict[str, Any], experiment: str = "prosthesis") -> dict[str, Any]:
     """One tuning run of one method on one target body weight; returns its results record."""
     cfg = ProsthesisConfig.from_dict(config)
-    t0 = time.perf_counter()
+    t0, cycles0 = time.perf_counter(), ProsthesisWalker.cycles_simulated
     mode = resolve(method, "prosthesis")
     spec, guarded = mode.spec, mode.guard
     rng = np.random.default_rng(seed)
@@ -287,6 +288,7 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
                "success", "samples", "trials")}, **extra}
     if knowledge is not None:
         rec["source_fit_mse"] = knowledge.meta.get("fit_mse")
+    rec["plant_cycles"] = ProsthesisWalker.cycles_simulated - cycles0
     return rec
 
 

@@ -159,6 +159,28 @@ def _shared_runs(out: Path, names: Sequence[str]) -> dict[str, int]:
     return {"records": records, "distinct_jobs": distinct, "shared": records - distinct}
 
 
+def _workers(engine: Sequence[str]) -> int:
+    """The worker processes the engine options ask for (``--jobs``; default the cores, at most 8)."""
+    from .common import default_workers  # noqa: PLC0415
+
+    args = list(engine)
+    return int(args[args.index("--jobs") + 1]) if "--jobs" in args else default_workers()
+
+
+def _floor(out: Path, wall_s: float, speed: dict[str, Any], workers: int) -> dict[str, Any]:
+    """The plant-time floor of the whole run: the gait cycles its runs simulated (every distinct job
+    once, `plant_cycles`) times a cycle's bare Bullet calls, over the workers; and the wall time's
+    ratio to it."""
+    from .engine import RecordStore  # noqa: PLC0415
+
+    done = RecordStore(out / SHARED_RECORDS, resume=True).done.values()
+    cycles = sum(int(r.get("plant_cycles", 0)) for r in done)
+    floor = cycles * speed["bare_seconds_per_cycle"] / workers
+    return {"plant_cycles": cycles, "workers": workers, "seconds_per_cycle": speed["seconds_per_cycle"],
+            "bare_seconds_per_cycle": speed["bare_seconds_per_cycle"], "floor_s": floor,
+            "wall_over_floor": wall_s / floor if floor > 0 else None}
+
+
 def run_all(run: Callable[[list[str]], int], out: Path, names: Sequence[str] | None = None,
             runs: int | None = None, engine: Sequence[str] = (), quick: bool = False) -> dict[str, Any]:
     """Run the studies ``names`` (default all, in `STUDIES` order) with ``run(argv)`` (the command
@@ -170,6 +192,10 @@ def run_all(run: Callable[[list[str]], int], out: Path, names: Sequence[str] | N
     out = Path(out)
     path = out / TIMING_FILE
     path.parent.mkdir(parents=True, exist_ok=True)
+    from sim_nodes.prosthesis.sensitivity import benchmark_speed  # noqa: PLC0415 - the walker
+
+    # the plant-time floor's yardstick, measured in this run: a gait cycle's bare Bullet calls
+    speed = benchmark_speed(n_cycles=10 if quick else 40, repeats=1 if quick else 3)
     total = Timer()
     timing: dict[str, Any] = {"wall_time_s": None, "studies_s": {}, "runs": runs, "quick": quick,
                               "engine": list(engine), "cpus": os.cpu_count(), "machine": platform.machine(),
@@ -189,8 +215,9 @@ def run_all(run: Callable[[list[str]], int], out: Path, names: Sequence[str] | N
         path.write_text(json.dumps(timing, indent=1) + "\n")  # a cut sweep still tells how far it got
     (out / "REPORT.md").write_text(report(out) + "\n")
     timing["shared_runs"] = _shared_runs(out, names)
-    shared.unlink(missing_ok=True)
     timing |= {"wall_time_s": total.seconds(), "finished": datetime.now(UTC).isoformat(timespec="seconds")}
+    timing |= _floor(out, timing["wall_time_s"], speed, _workers(engine))
+    shared.unlink(missing_ok=True)
     path.write_text(json.dumps(timing, indent=1) + "\n")
     console.print(f"all studies: {timing['wall_time_s']:.0f} s; tables {out / 'REPORT.md'}, times {path}")
     return timing

@@ -283,6 +283,10 @@ class GaitCycleResult:
 class ProsthesisWalker:
     """The gait simulator. Deterministic: the same calls give bitwise the same results."""
 
+    cycles_simulated = 0
+    """Gait cycles every walker of this process has simulated (warm-up cycles included): the work
+    a sweep's plant-time floor counts."""
+
     def __init__(
         self,
         body_weight: float = 0.10,
@@ -475,6 +479,7 @@ class ProsthesisWalker:
     ) -> GaitCycleResult:
         if self._fallen:
             return self._failure(f"fallen_earlier:{self._fall_reason}")
+        ProsthesisWalker.cycles_simulated += 1
         h, c, pm = self._h, self.config, self._pm
         assert h is not None
         cid, body = self._client, h.body

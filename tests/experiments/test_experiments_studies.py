@@ -79,6 +79,13 @@ def test_quick_all_writes_studies_tables_and_times(tmp_path: Path) -> None:
     timing = json.loads((out / TIMING_FILE).read_text())
     assert set(timing["studies_s"]) == names
     assert timing["wall_time_s"] >= sum(timing["studies_s"].values())
+    # the floor: the cycles the prosthesis runs simulated (each at least its tuning cycles) times a
+    # bare cycle of the same run, over the one worker
+    records = json.loads((out / "prosthesis_opposite_source/from_0.12" / "results.json").read_text())
+    assert timing["plant_cycles"] >= sum(r["samples"] for r in records) > 0
+    assert timing["floor_s"] == pytest.approx(timing["plant_cycles"] * timing["bare_seconds_per_cycle"])
+    assert timing["workers"] == 1 and timing["wall_over_floor"] > 1
+    assert timing["shared_runs"]["records"] >= len(records)
     table = (out / "REPORT.md").read_text()
     assert "ks-init+guard" in table and "rlks" in table
 
