@@ -63,6 +63,10 @@ def measure_latency(cycles: int = 1000, warmup: int = 50, seed: int = 0, context
     the naive tuner, no knowledge; ``learner``: the tuner's learner settings, fixed or paper).
     ``mode`` "model": the product's tuner (the person's loop) on a coupled F_s, ``knowledge``."""
 
+    if mode not in ("rlks", "model"):
+        raise ValueError(f"measure_latency: mode = {mode!r} is not allowed: 'rlks' (alpha0 0: naive) "
+                         "or 'model'")
+
     def tuner(context: Any) -> tuple[list[Any], Callable[[], bool]]:
         coupled = mode == "model"
         if coupled and knowledge is None:

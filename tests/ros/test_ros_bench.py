@@ -21,3 +21,15 @@ def test_loopback_echoes_every_cycle_without_a_tuner(ros_context) -> None:
     assert res["cycles"] == 30
     assert res["knowledge_used_fraction"] == 0.0  # no tuner: no status at all
     assert np.isfinite(res["median_ms"]) and 0 < res["median_ms"] <= res["p99_ms"] <= res["max_ms"]
+
+
+def test_the_product_tuners_latency_needs_its_coupled_knowledge_and_a_known_mode(ros_context) -> None:
+    from rlks_ros.app.knowledge import build_source_knowledge
+
+    res = measure_latency(cycles=20, warmup=3, context=ros_context, mode="model",
+                          knowledge=build_source_knowledge(0.10, 8, 0, coupled=True))
+    assert res["cycles"] == 20 and 0 < res["median_ms"] <= res["p99_ms"]
+    with pytest.raises(ValueError, match="needs the coupled F_s"):
+        measure_latency(cycles=1, context=ros_context, mode="model")
+    with pytest.raises(ValueError, match="mode = 'naive' is not allowed"):
+        measure_latency(cycles=1, context=ros_context, mode="naive")
