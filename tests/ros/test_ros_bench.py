@@ -27,7 +27,7 @@ def test_the_product_tuners_latency_needs_its_coupled_knowledge_and_a_known_mode
     from rlks_ros.app.knowledge import build_source_knowledge
 
     res = measure_latency(cycles=20, warmup=3, context=ros_context, mode="model",
-                          knowledge=build_source_knowledge(0.10, 8, 0, coupled=True))
+                          knowledge=build_source_knowledge(0.10, 16, 0, coupled=True))
     assert res["cycles"] == 20 and 0 < res["median_ms"] <= res["p99_ms"]
     with pytest.raises(ValueError, match="needs the coupled F_s"):
         measure_latency(cycles=1, context=ros_context, mode="model")
