@@ -30,7 +30,7 @@ from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop
 from rlks_ros.tuning.task import assess
 from sim_nodes.cartpole import ContinuousCartPoleEnv
 from sim_nodes.prosthesis.plant import GaitPlant
-from sim_nodes.prosthesis.sensitivity import benchmark_speed, sensitivity_report
+from sim_nodes.prosthesis.sensitivity import benchmark_speed, sensitivity_report, solver_check
 from sim_nodes.prosthesis.stream import stream_match
 
 __all__ = ["bench_cartpole", "agent_step_time", "tuner_step_times", "bench_steps", "bench_stream",
@@ -192,18 +192,26 @@ def bench_stream(out: Path, cycles: int = 200) -> list[dict[str, Any]]:
     return rows
 
 
-def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False, quick: bool = False) -> dict[str, Any]:
+def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False, quick: bool = False,
+               solver: bool = False) -> dict[str, Any]:
     """`rlks bench gait`: gait cycles per second in DIRECT mode against the same cycles' bare Bullet
     calls in the same run (`benchmark_speed`) and, optionally, the plant's sensitivity report (every
     phase's features against its own K, B, theta_e at +-20 %). ``quick``: a smoke test's size (one
-    timed pass each, the decisions of two modes over 3 cycles)."""
+    timed pass each, the decisions of two modes over 3 cycles). ``solver``: `solver_check` (fewer
+    solver iterations against the plant's), into the same file."""
     out.mkdir(parents=True, exist_ok=True)
     speed = benchmark_speed(n_cycles=cycles, repeats=1 if quick else 3)
     tuner = (tuner_step_times(cycles=3, seed=0, modes=("naive", "model")) if quick
              else tuner_step_times(seed=0))
-    (out / "bench_gait.json").write_text(json.dumps(
-        {**speed, "tuner_step_ms": tuner,
-         "tuner_step_ms_ratio_to_naive": _ratios_to_naive(tuner)}, indent=2) + "\n")
+    doc = {**speed, "tuner_step_ms": tuner, "tuner_step_ms_ratio_to_naive": _ratios_to_naive(tuner)}
+    if solver:
+        doc["solver_check"] = (solver_check(iterations=(10,), body_weights=(0.10,), random_starts=1,
+                                            n_cycles=1) if quick else solver_check())
+        for n, row in doc["solver_check"]["iterations"].items():
+            console.print(f"{n} solver iterations: features move up to {row['max_peak_deg']:.4f} deg and "
+                          f"{row['max_duration_ms']:.2f} ms over {doc['solver_check']['cases']} cases; "
+                          f"{row['time_ratio']:.2f} x the time")
+    (out / "bench_gait.json").write_text(json.dumps(doc, indent=2) + "\n")
     console.print(f"gait: {speed['cycles_per_second']:.1f} cycles/s on one core "
                   f"({speed['real_time_factor']:.1f} x real time, dt {speed['dt']:.4f} s, "
                   f"{speed['failed_cycles']} failed of {speed['n_cycles']}); "

@@ -210,6 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
     bg.add_argument("--cycles", type=_positive, default=60)
     bg.add_argument("--sensitivity", action="store_true", help="also the +-20 %% sensitivity report")
     bg.add_argument("--quick", action="store_true", help="a smoke test's size (not a measurement)")
+    bg.add_argument("--solver", action="store_true",
+                    help="also how far 10-30 solver iterations move the features from the plant's 50 "
+                         "(18 cases: 3 body weights x the prescribed and 5 random impedances)")
     bg.add_argument("--out", type=Path, default=Path("out/bench"))
     bst = bsub.add_parser("stream", help="the walker's stream cut into cycles by the gait-cycle node's "
                           "segmenter, against the walker's own features (3 body weights, 500 and 250 Hz)")

@@ -289,7 +289,7 @@ def bench_gait(args: argparse.Namespace) -> int:
     """`rlks bench gait`."""
     from rlks_ros.app.bench import bench_gait
 
-    bench_gait(args.out, args.cycles, args.sensitivity, args.quick)
+    bench_gait(args.out, args.cycles, args.sensitivity, args.quick, args.solver)
     return 0
 
 

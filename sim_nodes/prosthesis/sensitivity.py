@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -188,6 +189,46 @@ def initial_tolerance_fraction(
         "mean_abs_error": np.abs(errors).mean(axis=0).tolist(),
         "failed_starts": failed,
     }
+
+
+def solver_check(iterations: tuple[int, ...] = (10, 15, 20, 30),
+                 body_weights: tuple[float, ...] = (0.08, 0.10, 0.12), random_starts: int = 5,
+                 n_cycles: int = 3, seed: int = 0) -> dict[str, Any]:
+    """How far fewer solver iterations move the features from today's plant (``WalkerConfig()``):
+    per body weight the prescribed impedance and ``random_starts`` random ones (each entry +-20 %),
+    the mean features of ``n_cycles`` steady cycles after a reset (3 x 6 = 18 cases by default).
+    For each count: the largest change of a peak (deg) and of a duration (ms) over the cases, whether
+    any case failed or walked another phase sequence, and the cycle's wall time against today's."""
+    rng = np.random.default_rng(seed)
+    p = prescribed_impedance()
+    imps = [p] + [p * (1 + rng.uniform(-0.2, 0.2, p.shape)) for _ in range(random_starts)]
+    base = WalkerConfig()
+
+    def features(cfg: WalkerConfig) -> tuple[list[np.ndarray], list[list[str]], float]:
+        out, failures, seconds = [], [], 0.0
+        for bw in body_weights:
+            walker = ProsthesisWalker(bw, cfg)
+            try:
+                for imp in imps:
+                    t0 = time.perf_counter()
+                    f, failed = _features(walker, imp, n_cycles)
+                    seconds += time.perf_counter() - t0
+                    out.append(f)
+                    failures.append(failed)
+            finally:
+                walker.close()
+        return out, failures, seconds
+
+    ref, ref_failed, ref_s = features(base)
+    rows = {}
+    for n in iterations:
+        got, failed, sec = features(replace(base, solver_iterations=int(n)))
+        d = np.abs(np.asarray(got) - np.asarray(ref))
+        rows[str(n)] = {"max_peak_deg": float(np.degrees(d[:, :, 0].max())),
+                        "max_duration_ms": float(1e3 * d[:, :, 1].max()),
+                        "failures_differ": failed != ref_failed, "time_ratio": sec / ref_s}
+    return {"cases": len(ref), "body_weights": list(body_weights), "n_cycles": n_cycles,
+            "reference_iterations": base.solver_iterations, "iterations": rows}
 
 
 def benchmark_speed(

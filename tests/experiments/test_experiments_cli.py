@@ -205,12 +205,14 @@ def test_bench_stream_writes_its_match(tmp_path: Path) -> None:
 
 
 def test_bench_gait_writes_speed(tmp_path: Path) -> None:
-    p = rlks("bench", "gait", "--cycles", "5", "--quick", "--out", str(tmp_path))
+    p = rlks("bench", "gait", "--cycles", "5", "--quick", "--solver", "--out", str(tmp_path))
     assert p.returncode == 0, p.stderr
     res = json.loads((tmp_path / "bench_gait.json").read_text())
     assert res["n_cycles"] == 5 and res["cycles_per_second"] > 0
     assert res["seconds_per_cycle"] / res["bare_seconds_per_cycle"] == pytest.approx(res["ratio_to_bare"])
     assert set(res["tuner_step_ms"]) == {"naive", "model"} and min(res["tuner_step_ms"].values()) > 0
+    row = res["solver_check"]["iterations"]["10"]  # one case at 10 iterations against the plant's 50
+    assert res["solver_check"]["cases"] == 2 and 0 <= row["max_peak_deg"] < 1 and row["time_ratio"] > 0
 
 
 def test_every_command_of_the_parser_has_its_handler_in_the_table():
