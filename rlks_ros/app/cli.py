@@ -294,7 +294,8 @@ def _ros_commands(sub: Any, bench_sub: Any) -> None:
     la.add_argument("--knowledge", default="", metavar="FILE|BAG",
                     help="the knowledge server's knowledge (npz, a library of `rlks knowledge build`, or a "
                          "source session's bag); default: "
-                         "built by simulation of the source subject into BAG_DIR/source_knowledge.npz")
+                         "what the tuners ask the server for, built by simulation of the source subject "
+                         "into BAG_DIR (source_coupled.npz: F_s; source_knowledge.npz: the per-phase Q')")
     la.add_argument("--stream", action="store_true",
                     help="the device's path: each gait sim streams the knee's joint state and load, and a "
                          "gait-cycle node per subject makes the features; the bags hold the stream")

@@ -100,6 +100,29 @@ def gait_sim_parameter(cfg: LaunchConfig, name: str) -> object:
     return value
 
 
+def tuner_knowledge_needs(cfg: LaunchConfig) -> tuple[bool, bool]:
+    """Which of the knowledge server's two files the launched tuners need: (the per-phase Q', the
+    coupled F_s), from the tuners' modes and knowledge files in the parameter files (a key for one
+    namespace's tuner leaves the others at the node's defaults: the product's mode, from the server)."""
+    from rlks_ros.modes import resolve  # noqa: PLC0415
+    from rlks_ros.nodes.tuner import TunerNodeConfig  # noqa: PLC0415
+
+    every = ("/**", "tuner", "/**/tuner")
+    mode, own_file, modes = TunerNodeConfig().mode, False, set()
+    for path in map(Path, cfg.params_files):
+        for key, node in (yaml.safe_load(path.read_text()) or {}).items():
+            if key not in every and not str(key).endswith("/tuner"):
+                continue
+            params = (node or {}).get("ros__parameters", {})
+            if key in every:
+                mode = params.get("mode", mode)
+                own_file = bool(params.get("knowledge_file", own_file))
+            elif "mode" in params:
+                modes.add(params["mode"])
+    specs = [resolve(str(m), "prosthesis").spec for m in {mode, *modes}]
+    return (any(s.query is not None for s in specs), any(s.coupled for s in specs) and not own_file)
+
+
 _STREAM_RECORDING = ("knee_state:sensor_msgs/msg/JointState", "knee_load:geometry_msgs/msg/WrenchStamped")
 
 
@@ -137,9 +160,9 @@ def source_knowledge(cfg: LaunchConfig, out: Callable[[str], None]) -> tuple[str
     """The knowledge server's two files: the per-phase Q' (mode rlks) and the coupled source model
     F_s (the modes ks-* and model, the product's among them). ``--knowledge`` gives one: a recorded
     source session serves both, an npz the kind it holds (a library of coupled F_s, `rlks knowledge
-    build`, goes where the coupled F_s goes). Else both are built by simulation of the
-    source subject as `rlks session` builds its default (`SessionConfig`: 200 cycles at a typical
-    variability for F_s)."""
+    build`, goes where the coupled F_s goes). Else each one a launched tuner needs
+    (`tuner_knowledge_needs`) is built by simulation of the source subject as `rlks session` builds
+    its default (`SessionConfig`: 200 cycles at a typical variability for F_s); "" for one not needed."""
     if cfg.knowledge.endswith(".mcap"):
         return cfg.knowledge, cfg.knowledge
     if cfg.knowledge:
@@ -147,13 +170,21 @@ def source_knowledge(cfg: LaunchConfig, out: Callable[[str], None]) -> tuple[str
         coupled = isinstance(kn, KnowledgeLibrary) or getattr(kn, "model", None) is not None
         return ("", cfg.knowledge) if coupled else (cfg.knowledge, "")
     s = SessionConfig()
-    paths = (Path(cfg.bag_dir) / "source_knowledge.npz", Path(cfg.bag_dir) / "source_coupled.npz")
-    for path, kn in zip(paths, (build_source_knowledge(),
-                                load_or_build("", s.source_weight, s.knowledge_samples, s.seed, coupled=True,
-                                              variability=s.variability)), strict=True):
+    built = []
+    builders = ((Path(cfg.bag_dir) / "source_knowledge.npz", build_source_knowledge),
+                (Path(cfg.bag_dir) / "source_coupled.npz",
+                 lambda: load_or_build("", s.source_weight, s.knowledge_samples, s.seed, coupled=True,
+                                       variability=s.variability)))
+    for needed, (path, build) in zip(tuner_knowledge_needs(cfg), builders, strict=True):
+        if not needed:  # no launched tuner asks the server for it
+            out(f"launch: no tuner asks the knowledge server for {path.stem.replace('_', ' ')}: not built\n")
+            built.append("")
+            continue
+        kn = build()
         kn.save(path)
         out(f"launch: knowledge {kn.fingerprint()} built by simulation of the source subject: {path}\n")
-    return str(paths[0]), str(paths[1])
+        built.append(str(path))
+    return built[0], built[1]
 
 
 @dataclass

@@ -248,3 +248,25 @@ def test_launch_runs_the_stream_path(processes, tmp_path):
     # the source the tuner planned with, in every status: the coupled F_s the launch built (0.1)
     statuses = [m.message for m in bag.read_messages(bags / "subject1.mcap", "/subject1/tuner_status")]
     assert {s.source for s in statuses} == {"0.1"}
+
+
+def test_a_launch_builds_only_the_knowledge_its_tuners_ask_the_server_for(tmp_path):
+    """`rlks launch` without --knowledge: the per-phase Q' for a tuner in mode rlks (or pbrs), the
+    coupled F_s for one in a coupled mode that has no knowledge_file of its own (the default, mode
+    model), both when namespaces differ, neither for tuners that bring their own F_s."""
+    from rlks_ros.app.launch import LaunchConfig, tuner_knowledge_needs
+
+    def needs(text: str | None) -> tuple[bool, bool]:
+        files = ()
+        if text is not None:
+            (tmp_path / "p.yaml").write_text(text)
+            files = (str(tmp_path / "p.yaml"),)
+        return tuner_knowledge_needs(LaunchConfig(params_files=files, bag_dir=str(tmp_path)))
+
+    assert needs(None) == (False, True)
+    assert needs("/**/tuner:\n  ros__parameters:\n    mode: rlks\n") == (True, False)
+    assert needs("/**:\n  ros__parameters:\n    mode: naive\n") == (False, False)
+    model = tmp_path / "own.npz"
+    assert needs(f"/**/tuner:\n  ros__parameters:\n    mode: ks-init\n    knowledge_file: {model}\n") == (
+        False, False)
+    assert needs("/s1/tuner:\n  ros__parameters:\n    mode: pbrs\n") == (True, True)
