@@ -26,7 +26,7 @@ from rlks_ros.knowledge.prosthesis import fit_coupled_model, fit_phase_knowledge
 from rlks_ros.modes import names, resolve
 from rlks_ros.tasks.prosthesis import collect_source_samples
 from rlks_ros.tuning.learner import TunerConfig, mode_config
-from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop
+from rlks_ros.tuning.loop import FeatureSample, LoopConfig, PersonConfig, TuningLoop
 from rlks_ros.tuning.task import assess
 from sim_nodes.cartpole import ContinuousCartPoleEnv
 from sim_nodes.prosthesis.plant import GaitPlant
@@ -111,6 +111,32 @@ def tuner_step_times(cycles: int = 40, seed: int = 0,
             times.append(time.perf_counter() - t0)
         out[mode] = 1e3 * float(np.median(times[1:]))
     return out
+
+
+def product_decision_times(cycles: int = 100, seed: int = 0,
+                           source_cycles: int = 200) -> dict[str, float]:
+    """The product's loop decision in process (mode `model`, the person's loop, F_s of
+    ``source_cycles`` varying source cycles): one `TuningLoop.handle` per gait cycle of a typical
+    subject (0.08, variability 1) that walks the commands; median, p99 and max (ms) over ``cycles``
+    decisions, the plant's time not counted (decisions that hold the impedance and those that step
+    both count)."""
+    P = prescribed_impedance()
+    env = {"init_noise": 0.2, "variability": 1.0}
+    coupled = fit_coupled_model(*collect_source_samples(0.10, source_cycles, seed, env))
+    loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"), person=PersonConfig()),
+                      model=coupled)
+    plant = GaitPlant(0.08, P, variability=1.0, seed=seed)
+    loop.set_initial(P)
+    times, command = [], P
+    for k in range(cycles):
+        c = plant.run(command)
+        sample = FeatureSample(k, np.asarray(c.errors), bool(c.fell), c.reason)
+        t0 = time.perf_counter()
+        command = loop.handle(sample).command
+        times.append(time.perf_counter() - t0)
+    ms = 1e3 * np.asarray(times[1:])
+    return {"cycles": int(ms.size), "median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)),
+            "max_ms": float(ms.max())}
 
 
 def bench_cartpole(runs: int, seed: int, targets: list[float], out: Path, workers: int | None,
@@ -203,7 +229,13 @@ def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False, quick: bo
     speed = benchmark_speed(n_cycles=cycles, repeats=1 if quick else 3)
     tuner = (tuner_step_times(cycles=3, seed=0, modes=("naive", "model")) if quick
              else tuner_step_times(seed=0))
-    doc = {**speed, "tuner_step_ms": tuner, "tuner_step_ms_ratio_to_naive": _ratios_to_naive(tuner)}
+    product = (product_decision_times(cycles=10, source_cycles=20) if quick
+               else product_decision_times(cycles=200))
+    console.print(f"the product's loop decision (model, the person's loop): median "
+                  f"{product['median_ms']:.3f} ms, p99 {product['p99_ms']:.3f} ms over {product['cycles']} "
+                  "cycles")
+    doc = {**speed, "tuner_step_ms": tuner, "tuner_step_ms_ratio_to_naive": _ratios_to_naive(tuner),
+           "product_decision_ms": product}
     if solver:
         doc["solver_check"] = (solver_check(iterations=(10,), body_weights=(0.10,), random_starts=1,
                                             n_cycles=1) if quick else solver_check())

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import pytest
 from rclpy.executors import SingleThreadedExecutor
 
 from rlks_ros.nodes.tuner import Tuner, TunerNodeConfig
@@ -35,6 +36,7 @@ def test_the_example_driver_gets_one_command_per_cycle(ros_context, executor: Si
     assert tuner.handled == 12 and tuner.dropped == 0
 
 
+@pytest.mark.serial  # the driver streams in real time: a busy machine loses its cycles
 def test_the_stream_driver_is_tuned_through_the_gait_cycle_node(ros_context, executor: SingleThreadedExecutor,
                                                                 spin, tmp_path) -> None:
     """A device that only streams its joint state and load (`sim_nodes/stream_driver.py`, its own
