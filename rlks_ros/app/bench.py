@@ -114,15 +114,19 @@ def tuner_step_times(cycles: int = 40, seed: int = 0,
 
 
 def product_decision_times(cycles: int = 100, seed: int = 0,
-                           source_cycles: int = 200) -> dict[str, float]:
-    """The product's loop decision in process (mode `model`, the person's loop, F_s of
-    ``source_cycles`` varying source cycles): one `TuningLoop.handle` per gait cycle of a typical
-    subject (0.08, variability 1) that walks the commands; median, p99 and max (ms) over ``cycles``
-    decisions, the plant's time not counted (decisions that hold the impedance and those that step
-    both count)."""
+                           source_cycles: int | None = None) -> dict[str, float]:
+    """The product's loop decision in process (mode `model`, the person's loop, F_s built as the
+    session builds its default, from ``source_cycles`` source cycles, default the session's): one
+    `TuningLoop.handle` per gait cycle of a typical subject (0.08, variability 1) that walks the
+    commands; median, p99 and max (ms) over ``cycles`` decisions, the plant's time not counted
+    (decisions that hold the impedance and those that step both count)."""
+    from rlks_ros.app.knowledge import load_or_build  # noqa: PLC0415
+    from rlks_ros.app.session.config import SessionConfig  # noqa: PLC0415
+
     P = prescribed_impedance()
-    env = {"init_noise": 0.2, "variability": 1.0}
-    coupled = fit_coupled_model(*collect_source_samples(0.10, source_cycles, seed, env))
+    s = SessionConfig()
+    coupled = load_or_build("", s.source_weight, source_cycles or s.knowledge_samples, seed, coupled=True,
+                            variability=s.variability).model
     loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"), person=PersonConfig()),
                       model=coupled)
     plant = GaitPlant(0.08, P, variability=1.0, seed=seed)

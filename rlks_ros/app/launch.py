@@ -26,9 +26,10 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -89,14 +90,22 @@ def subject_name(ns: str) -> str:
     return ns.strip("/").replace("/", "_")
 
 
+def _node_parameters(paths: Sequence[Path], node: str) -> Iterator[tuple[str, dict[str, Any]]]:
+    """(key, ros__parameters) of every entry of the parameter files ``paths``, in order, that
+    applies to the node named ``node``: ``/**``, the bare name, or a key ending in ``/<node>``."""
+    for path in paths:
+        for key, entry in (yaml.safe_load(Path(path).read_text()) or {}).items():
+            if key in ("/**", node) or str(key).endswith(f"/{node}"):
+                yield str(key), (entry or {}).get("ros__parameters", {})
+
+
 def gait_sim_parameter(cfg: LaunchConfig, name: str) -> object:
     """A gait sim parameter as its parameter files give it (the shipped one, then ``params_files``;
     None: not set there)."""
     value = None
-    for path in (PARAMS_DIR / "gait_sim.yaml", *map(Path, cfg.params_files)):
-        for key, node in (yaml.safe_load(Path(path).read_text()) or {}).items():
-            if key in ("/**", "gait_sim") or str(key).endswith("/gait_sim"):
-                value = (node or {}).get("ros__parameters", {}).get(name, value)
+    for _, params in _node_parameters((PARAMS_DIR / "gait_sim.yaml", *map(Path, cfg.params_files)),
+                                      "gait_sim"):
+        value = params.get(name, value)
     return value
 
 
@@ -107,18 +116,14 @@ def tuner_knowledge_needs(cfg: LaunchConfig) -> tuple[bool, bool]:
     from rlks_ros.modes import resolve  # noqa: PLC0415
     from rlks_ros.nodes.tuner import TunerNodeConfig  # noqa: PLC0415
 
-    every = ("/**", "tuner", "/**/tuner")
+    every = ("/**", "tuner", "/**/tuner")  # the keys that reach the tuner of every namespace
     mode, own_file, modes = TunerNodeConfig().mode, False, set()
-    for path in map(Path, cfg.params_files):
-        for key, node in (yaml.safe_load(path.read_text()) or {}).items():
-            if key not in every and not str(key).endswith("/tuner"):
-                continue
-            params = (node or {}).get("ros__parameters", {})
-            if key in every:
-                mode = params.get("mode", mode)
-                own_file = bool(params.get("knowledge_file", own_file))
-            elif "mode" in params:
-                modes.add(params["mode"])
+    for key, params in _node_parameters(tuple(map(Path, cfg.params_files)), "tuner"):
+        if key in every:
+            mode = params.get("mode", mode)
+            own_file = bool(params.get("knowledge_file", own_file))
+        elif "mode" in params:
+            modes.add(params["mode"])
     specs = [resolve(str(m), "prosthesis").spec for m in {mode, *modes}]
     return (any(s.query is not None for s in specs), any(s.coupled for s in specs) and not own_file)
 

@@ -148,14 +148,12 @@ def study_argv(name: str, out: Path, runs: int | None = None, engine: Sequence[s
     return argv
 
 
-def _shared_runs(out: Path, names: Sequence[str]) -> dict[str, int]:
-    """The records the studies wrote, and the distinct jobs behind them (a job two studies share is
-    run once)."""
+def _shared_runs(out: Path, names: Sequence[str], distinct: int) -> dict[str, int]:
+    """The records the studies wrote, and the ``distinct`` jobs behind them (a job two studies share
+    is run once)."""
     from .common import load_results  # noqa: PLC0415
-    from .engine import RecordStore  # noqa: PLC0415
 
     records = sum(len(load_results(out / name)) for name in names)
-    distinct = len(RecordStore(out / SHARED_RECORDS, resume=True).done)
     return {"records": records, "distinct_jobs": distinct, "shared": records - distinct}
 
 
@@ -167,13 +165,11 @@ def _workers(engine: Sequence[str]) -> int:
     return int(args[args.index("--jobs") + 1]) if "--jobs" in args else default_workers()
 
 
-def _floor(out: Path, wall_s: float, speed: dict[str, Any], workers: int) -> dict[str, Any]:
-    """The plant-time floor of the whole run: the gait cycles its runs simulated (every distinct job
-    once, `plant_cycles`) times a cycle's bare Bullet calls, over the workers; and the wall time's
-    ratio to it."""
-    from .engine import RecordStore  # noqa: PLC0415
-
-    done = RecordStore(out / SHARED_RECORDS, resume=True).done.values()
+def _floor(done: Sequence[dict[str, Any]], wall_s: float, speed: dict[str, Any],
+           workers: int) -> dict[str, Any]:
+    """The plant-time floor of the whole run: the gait cycles its distinct jobs' runs simulated
+    (``done``, each job once; `plant_cycles`) times a cycle's bare Bullet calls, over the workers;
+    and the wall time's ratio to it."""
     cycles = sum(int(r.get("plant_cycles", 0)) for r in done)
     floor = cycles * speed["bare_seconds_per_cycle"] / workers
     return {"plant_cycles": cycles, "workers": workers, "seconds_per_cycle": speed["seconds_per_cycle"],
@@ -214,9 +210,12 @@ def run_all(run: Callable[[list[str]], int], out: Path, names: Sequence[str] | N
         timing["studies_s"][name] = t.seconds()
         path.write_text(json.dumps(timing, indent=1) + "\n")  # a cut sweep still tells how far it got
     (out / "REPORT.md").write_text(report(out) + "\n")
-    timing["shared_runs"] = _shared_runs(out, names)
+    from .engine import RecordStore  # noqa: PLC0415
+
+    distinct = list(RecordStore(shared, resume=True).done.values())  # every job run, once
+    timing["shared_runs"] = _shared_runs(out, names, len(distinct))
     timing |= {"wall_time_s": total.seconds(), "finished": datetime.now(UTC).isoformat(timespec="seconds")}
-    timing |= _floor(out, timing["wall_time_s"], speed, _workers(engine))
+    timing |= _floor(distinct, timing["wall_time_s"], speed, _workers(engine))
     shared.unlink(missing_ok=True)
     path.write_text(json.dumps(timing, indent=1) + "\n")
     console.print(f"all studies: {timing['wall_time_s']:.0f} s; tables {out / 'REPORT.md'}, times {path}")
