@@ -19,6 +19,7 @@ feature per phase is (peak angle rad, duration s); its error is measured - targe
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -117,9 +118,15 @@ def _deg(*v: float) -> tuple[float, ...]:
     return tuple(float(np.deg2rad(x)) for x in v)
 
 
+def _read_only(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    a.setflags(write=False)
+    return a
+
+
 @dataclass(frozen=True)
 class FeatureSpec:
-    """Target features, tolerances and failure bounds (reference facts, Sec. VII-C)."""
+    """Target features, tolerances and failure bounds (reference facts, Sec. VII-C); the (4, 2)
+    arrays are computed once and read-only."""
 
     target_peak_rad: tuple[float, float, float, float] = field(
         default=_deg(16.0, 6.0, 62.0, 4.0)  # type: ignore[assignment]
@@ -142,22 +149,21 @@ class FeatureSpec:
     fail_duration_s: float = 0.2
     """Failure when |duration error| >= this, s."""
 
-    @property
+    @functools.cached_property
     def targets(self) -> NDArray[np.float64]:
         """(4, 2) array of [peak rad, duration s]."""
-        return np.stack([self.target_peak_rad, self.target_duration_s], axis=1).astype(float)
+        return _read_only(np.stack([self.target_peak_rad, self.target_duration_s], axis=1).astype(float))
 
-    @property
+    @functools.cached_property
     def failure_bounds(self) -> NDArray[np.float64]:
         """(4, 2) array of failure bounds [peak rad, duration s]."""
-        return np.stack(
-            [self.fail_peak_rad, np.full(N_PHASES, self.fail_duration_s)], axis=1
-        ).astype(float)
+        return _read_only(np.stack([self.fail_peak_rad, np.full(N_PHASES, self.fail_duration_s)],
+                                   axis=1).astype(float))
 
-    @property
+    @functools.cached_property
     def tolerances(self) -> NDArray[np.float64]:
         """(4, 2) array of tolerances [peak rad, duration s]."""
-        return np.tile([self.tol_peak_rad, self.tol_duration_s], (N_PHASES, 1)).astype(float)
+        return _read_only(np.tile([self.tol_peak_rad, self.tol_duration_s], (N_PHASES, 1)).astype(float))
 
     def to_dict(self) -> dict[str, Any]:
         return {"failure_bounds": self.failure_bounds.tolist(), "tolerances": self.tolerances.tolist(),

@@ -28,8 +28,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import norm
-from scipy.stats import t as student_t
+from scipy.special import ndtri, stdtrit
 
 from rlks_ros.contract import N_PHASES, FeatureSpec
 
@@ -88,14 +87,14 @@ class EstimateConfig:
 
 @functools.lru_cache(maxsize=64)
 def _normal_quantile(confidence: float) -> float:
-    return float(norm.ppf(confidence))
+    return float(ndtri(confidence))
 
 
-@functools.lru_cache(maxsize=4096)
 def _t_quantile(confidence: float, dof: float) -> float:
-    """scipy's Student-t quantile, remembered: it takes about 0.2 ms a call, and a loop asks for the
-    same few (confidence, degrees of freedom) every cycle."""
-    return float(student_t.ppf(confidence, dof))
+    """The Student-t quantile: `scipy.special.stdtrit`, the function `scipy.stats.t.ppf` evaluates
+    (the same value, without that method's generic argument handling, about 0.2 ms a call; a
+    segment's first cycle asks at the pooled degrees of freedom, a new value every time)."""
+    return float(stdtrit(dof, confidence))
 
 
 @dataclass(frozen=True)
@@ -114,9 +113,12 @@ class GaitEstimate:
     def __init__(self, config: EstimateConfig | None = None) -> None:
         self.config = config or EstimateConfig()
         prior = np.tile(np.asarray(self.config.prior_sd, dtype=np.float64), (N_PHASES, 1))
+        self._typical_var = prior**2
         self._ss = self.config.prior_dof * prior**2  # pooled sum of squares, prior included
         self._dof = float(self.config.prior_dof)
         self._segment: list[np.ndarray] = []
+        self._stats: tuple[np.ndarray, np.ndarray] | None = None  # the segment's centre and sum of squares
+        self._sd: np.ndarray | None = None
 
     @property
     def n(self) -> int:
@@ -125,18 +127,28 @@ class GaitEstimate:
 
     def add(self, errors: np.ndarray) -> None:
         self._segment.append(np.asarray(errors, dtype=np.float64).reshape(N_PHASES, 2).copy())
+        self._stats = self._sd = None
+
+    def _segment_stats(self) -> tuple[np.ndarray, np.ndarray]:
+        """The segment's (robust) mean and its sum of squared residuals about it, computed once per
+        cycle added (the loop asks for them several times a decision)."""
+        if self._stats is None:
+            seg = np.stack(self._segment)
+            centre = self._robust_mean(seg)
+            self._stats = centre, np.sum((seg - centre) ** 2, axis=0)
+        return self._stats
 
     def _with_segment(self) -> tuple[np.ndarray, float]:
         """The pooled sum of squares and degrees of freedom with the current segment's added."""
         if len(self._segment) < 2:
             return self._ss, self._dof
-        seg = np.stack(self._segment)
-        return self._ss + np.sum((seg - self._robust_mean(seg)) ** 2, axis=0), self._dof + len(seg) - 1
+        return self._ss + self._segment_stats()[1], self._dof + len(self._segment) - 1
 
     def new_segment(self) -> None:
         """The impedance changes: the cycles so far go into the pooled stride SD only."""
         self._ss, self._dof = self._with_segment()
         self._segment = []
+        self._stats = self._sd = None
 
     def pooled_sd(self) -> np.ndarray:
         """(4, 2) stride SD pooled over every segment, the current one included (with the prior)."""
@@ -144,8 +156,7 @@ class GaitEstimate:
         return np.sqrt(ss / dof)
 
     def _prior_var(self) -> np.ndarray:
-        typical = np.tile(np.asarray(self.config.prior_sd, dtype=np.float64), (N_PHASES, 1)) ** 2
-        return np.minimum(self._ss / self._dof, typical)
+        return np.minimum(self._ss / self._dof, self._typical_var)
 
     @property
     def dof(self) -> float:
@@ -155,13 +166,14 @@ class GaitEstimate:
 
     def sd(self) -> np.ndarray:
         """(4, 2) stride SD at the current impedance (module docstring)."""
-        n = len(self._segment)
-        if n < 2:
-            return np.sqrt(self._ss / self._dof)
-        seg = np.stack(self._segment)
-        own = np.sum((seg - self._robust_mean(seg)) ** 2, axis=0)
-        k = self.config.prior_dof
-        return np.sqrt((k * self._prior_var() + own) / (k + n - 1))
+        if self._sd is None:
+            n = len(self._segment)
+            if n < 2:
+                self._sd = np.sqrt(self._ss / self._dof)
+            else:
+                k = self.config.prior_dof
+                self._sd = np.sqrt((k * self._prior_var() + self._segment_stats()[1]) / (k + n - 1))
+        return self._sd.copy()
 
     def quantile(self, confidence: float) -> float:
         """The one-sided Student-t quantile of ``confidence`` at `dof`."""
@@ -179,7 +191,7 @@ class GaitEstimate:
         """(4, 2) mean error at the current impedance (ValueError without a cycle)."""
         if not self._segment:
             raise ValueError("no cycle at the current impedance yet")
-        return self._robust_mean(np.stack(self._segment))
+        return self._segment_stats()[0].copy()
 
     def snapshot(self) -> MeanGait | None:
         """The mean, its standard error and the cycles at the current impedance (None: no cycle)."""

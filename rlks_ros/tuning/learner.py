@@ -422,7 +422,8 @@ class ImpedanceTuner:
     def teacher(self, x: np.ndarray) -> np.ndarray:
         """u'(x) = the damped Gauss-Newton minimiser of Q'(x, .) in the action box, (K, 4, 3)."""
         w = tolerance_weights(self.task.spec)
-        return np.stack([gauss_newton(self.model, xi, w, self.config.teacher_damping)
+        # scipy's BVLS, as the committed ks-init fits were made (`gauss_newton`'s solver)
+        return np.stack([gauss_newton(self.model, xi, w, self.config.teacher_damping, solver="bvls")
                          for xi in np.asarray(x, dtype=np.float64).reshape(-1, 2 * N_PHASES)])
 
     def _init_from_model(self, rng: np.random.Generator) -> None:

@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from rlks_ros.contract import N_PHASES, PHASE_NAMES, FeatureSpec, validate_impedance
+from rlks_ros.core.boxqp import box_qp
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.guard import (
     MODEL_ALLOWANCE,
@@ -561,13 +562,15 @@ class TuningLoop:
         return self.library.name if self.library is not None else ""
 
     def warm_up(self) -> None:
-        """Run the agents' compiled kernels once on a throwaway learner: their first call loads
-        them (about 0.3 s), which would otherwise delay the first command."""
+        """Run the compiled kernels once (the agents', on a throwaway learner, and the model tuner's
+        step): their first call loads them (0.3-0.7 s), which would otherwise delay the first
+        command."""
         t = ImpedanceTuner(self.prescribed, TunerConfig(alpha0=None), False, seed=0, task=self.task)
         x = np.zeros((N_PHASES, 2))
         t.start(x, self.prescribed)
         t.query(x, self.prescribed)
         t.complete(x, False, None, impedance=self.prescribed)
+        box_qp(np.eye(1), np.zeros(1), -np.ones(1), np.ones(1))  # the model tuner's step (`core.boxqp`)
 
     def set_initial(self, impedance: np.ndarray) -> bool:
         """The device's impedance before the first command; True when it was taken (only once)."""

@@ -37,16 +37,16 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import lsq_linear
 
 from rlks_ros.contract import N_PHASES, FeatureSpec
+from rlks_ros.core.boxqp import box_qp
 from rlks_ros.core.dynamics import LinearDynamics
 
 from .interface import UpdateResult
 from .task import RESTARTS, TaskConfig, adjust_impedance, stage_cost
 
-__all__ = ["STATE_DIM", "ACTION_DIM", "MODEL_ADAPT", "tolerance_weights", "gauss_newton", "ModelTunerConfig",
-           "ModelTuner", "check_coupled"]
+__all__ = ["STATE_DIM", "ACTION_DIM", "MODEL_ADAPT", "SOLVERS", "tolerance_weights", "gauss_newton",
+           "ModelTunerConfig", "ModelTuner", "check_coupled"]
 
 STATE_DIM = 2 * N_PHASES
 ACTION_DIM = 3 * N_PHASES
@@ -69,22 +69,37 @@ def tolerance_weights(spec: FeatureSpec) -> np.ndarray:
     return (spec.failure_bounds / spec.tolerances).reshape(-1)
 
 
+SOLVERS = ("exact", "bvls")
+
+
 def gauss_newton(model: LinearDynamics, x: np.ndarray, weights: np.ndarray, damping: float,
-                 lower: np.ndarray | None = None, upper: np.ndarray | None = None) -> np.ndarray:
+                 lower: np.ndarray | None = None, upper: np.ndarray | None = None,
+                 solver: str = "exact") -> np.ndarray:
     """The damped Gauss-Newton adjustment (4, 3) that drives F_s(x, u) toward 0 (module docstring):
     min ||W (x + J u + c)||^2 + lambda ||u||^2 over the box lower <= u <= upper (default [-1, 1];
-    the loop passes the box that also keeps the impedance inside the safety bounds), solved as a
-    bounded linear least-squares problem (`scipy.optimize.lsq_linear`)."""
+    the loop passes the box that also keeps the impedance inside the safety bounds), solved exactly
+    (`core.boxqp.box_qp` on H = J_W^T J_W + lambda I, q = J_W^T W (x + c)).
+
+    ``solver="bvls"``: scipy's `lsq_linear(method="bvls")` with its default iteration limit, which
+    can stop short of the minimiser; used only by ks-init's teacher (`ImpedanceTuner.teacher`),
+    whose committed fits were made with it."""
     e = np.asarray(x, dtype=np.float64).reshape(STATE_DIM)
     jw = model.B * weights[:, None]
     r = weights * (e + model.c)
     lo = np.full(ACTION_DIM, -1.0) if lower is None else np.asarray(lower, dtype=np.float64).reshape(-1)
     hi = np.full(ACTION_DIM, 1.0) if upper is None else np.asarray(upper, dtype=np.float64).reshape(-1)
-    lo, hi = np.minimum(lo, hi - 1e-12), np.maximum(hi, lo + 1e-12)  # a box with room
-    a = np.vstack([jw, np.sqrt(damping) * np.eye(ACTION_DIM)])
-    b = np.concatenate([-r, np.zeros(ACTION_DIM)])
-    u = lsq_linear(a, b, bounds=(lo, hi), method="bvls").x
-    return np.clip(u, lo, hi).reshape(N_PHASES, 3)
+    if solver == "bvls":
+        from scipy.optimize import lsq_linear  # noqa: PLC0415
+
+        lo, hi = np.minimum(lo, hi - 1e-12), np.maximum(hi, lo + 1e-12)  # a box with room
+        a = np.vstack([jw, np.sqrt(damping) * np.eye(ACTION_DIM)])
+        b = np.concatenate([-r, np.zeros(ACTION_DIM)])
+        return np.clip(lsq_linear(a, b, bounds=(lo, hi), method="bvls").x, lo, hi).reshape(N_PHASES, 3)
+    if solver != "exact":
+        raise ValueError(f"gauss_newton: solver = {solver!r} is not allowed: one of {SOLVERS}")
+    h = jw.T @ jw
+    h[np.diag_indices(ACTION_DIM)] += damping
+    return box_qp(h, jw.T @ r, lo, hi).reshape(N_PHASES, 3)
 
 
 @dataclass(frozen=True)

@@ -112,3 +112,38 @@ def test_bad_settings_are_refused_with_the_field_named():
         EstimateConfig(min_cycles=0)
     with pytest.raises(ValueError, match="no cycle"):
         GaitEstimate().mean()
+
+
+def test_the_remembered_statistics_are_the_ones_computed_afresh() -> None:
+    """Exact: the mean, SD and pooled SD a decision reads (remembered per cycle added) are bit for
+    bit those computed from the cycles; the Student-t quantile is scipy's ``t.ppf``."""
+    from scipy.stats import t as student_t
+
+    from rlks_ros.tuning.estimate import _t_quantile
+
+    rng = np.random.default_rng(3)
+    for clip in (None, 2.5):
+        est = GaitEstimate(EstimateConfig(clip=clip))
+        fresh = GaitEstimate(EstimateConfig(clip=clip))
+        cycles: list[np.ndarray] = []
+        for k in range(40):
+            e = rng.normal(0.0, 0.01, size=(4, 2))
+            est.add(e)
+            cycles.append(e)
+            fresh._segment, fresh._stats, fresh._sd = list(cycles), None, None  # nothing remembered
+            assert np.array_equal(est.mean(), fresh.mean()) and np.array_equal(est.sd(), fresh.sd())
+            assert np.array_equal(est.pooled_sd(), fresh.pooled_sd())
+            assert est.quantile(0.95) == float(student_t.ppf(0.95, est.dof))
+            if k % 7 == 6:
+                est.new_segment()
+                fresh._ss, fresh._dof = est._ss, est._dof
+                cycles = []
+    for dof in (0.5, 1.5, 2.0, 7.25, 300.0):
+        assert _t_quantile(0.9, dof) == float(student_t.ppf(0.9, dof))
+
+
+def test_the_feature_specs_arrays_are_read_only() -> None:
+    spec = FeatureSpec()
+    with pytest.raises(ValueError, match="read-only"):
+        spec.tolerances[0, 0] = 1.0
+    assert spec.failure_bounds is spec.failure_bounds  # computed once

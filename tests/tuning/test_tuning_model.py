@@ -67,6 +67,11 @@ def test_gauss_newton_solves_the_model_inside_its_box() -> None:
     lo, hi = np.full(12, -0.1), np.full(12, 0.2)
     u = gauss_newton(m, x, w, damping=1e-3, lower=lo, upper=hi).reshape(12)
     assert np.all(u >= lo - 1e-12) and np.all(u <= hi + 1e-12)
+    # scipy's BVLS (ks-init's teacher) finds the same step where it converges (1e-9)
+    assert np.allclose(gauss_newton(m, x, w, 1.0, lo, hi, solver="bvls"), gauss_newton(m, x, w, 1.0, lo, hi),
+                       rtol=0, atol=1e-9)
+    with pytest.raises(ValueError, match="solver = 'cvx' is not allowed"):
+        gauss_newton(m, x, w, 1.0, solver="cvx")
 
 
 def test_the_model_tuner_tunes_a_plant_its_model_describes() -> None:
