@@ -112,6 +112,7 @@ def test_the_weight_must_be_given(ros_context):
         GaitCycles(GaitCycleConfig(), context=ros_context)
 
 
+@pytest.mark.serial  # the sim streams in real time: on a busy machine samples go missing (seen once)
 @pytest.mark.parametrize("rate, device_phase", [(500.0, False), (250.0, True)],
                          ids=["500Hz-phase-rules", "250Hz-device-phase"])
 def test_the_gait_sim_streams_and_the_node_gives_its_features(ros_context, executor, spin, rate,
