@@ -19,8 +19,10 @@ the primal active-set method for bound constraints (Nocedal & Wright, *Numerical
 Each step lowers the objective or holds one more bound, so the method ends (a few steps for the
 tuner's 12 variables; `MAX_STEPS` bounds it). It is compiled (numba), because in numpy each step
 costs about 0.1 ms of per-call overhead and scipy's `lsq_linear` about 0.5-1 ms per problem, the
-whole of a real-time decision's budget; and `lsq_linear(method="bvls")` stops after n iterations by
-default, short of the minimiser on about 1 problem in 40 of the tuner's kind (tests compare both).
+whole of a real-time decision's budget. `lsq_linear(method="bvls")` also stops after n iterations by
+default: on random problems of the tuner's size (12 actions, 8 errors, a box around 0) it fell
+short of the minimiser on about 1 in 40 (tests compare both); on the tuner's own steps in three
+product runs (115 steps) the two agreed to 4e-15.
 """
 
 from __future__ import annotations
