@@ -36,7 +36,8 @@ def test_the_example_driver_gets_one_command_per_cycle(ros_context, executor: Si
     assert tuner.handled == 12 and tuner.dropped == 0
 
 
-@pytest.mark.serial  # the driver streams in real time: a busy machine loses its cycles
+@pytest.mark.serial  # the driver streams in real time: a busy machine loses its cycles (at 2 x real
+# time, with one other busy process on 2 cores, a 500 Hz stream lost 277 of 901 samples: it runs at 1 x)
 def test_the_stream_driver_is_tuned_through_the_gait_cycle_node(ros_context, executor: SingleThreadedExecutor,
                                                                 spin, tmp_path) -> None:
     """A device that only streams its joint state and load (`sim_nodes/stream_driver.py`, its own
@@ -53,7 +54,7 @@ def test_the_stream_driver_is_tuned_through_the_gait_cycle_node(ros_context, exe
     executor.add_node(tuner)
     env = {**os.environ, "ROS_DOMAIN_ID": str(DOMAIN_ID)}
     log = open(tmp_path / "stream_driver.log", "w")
-    p = subprocess.Popen([sys.executable, "-m", "sim_nodes.stream_driver", "--cycles", "10", "--speed", "2"],
+    p = subprocess.Popen([sys.executable, "-m", "sim_nodes.stream_driver", "--cycles", "10", "--speed", "1"],
                          stdout=log, stderr=subprocess.STDOUT, env=env)
     try:
         assert spin(lambda: p.poll() is not None, timeout=60.0), "the driver did not finish"
