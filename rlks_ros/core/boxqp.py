@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["MAX_STEPS", "box_qp", "box_least_squares"]
+__all__ = ["MAX_STEPS", "box_qp"]
 
 MAX_STEPS = 500
 """Active-set steps before `box_qp` gives up (RuntimeError); each holds or releases one bound."""
@@ -178,9 +178,3 @@ def box_qp(h: np.ndarray, q: np.ndarray, lower: np.ndarray, upper: np.ndarray) -
         raise ValueError("box_qp: h is not positive definite (the minimiser is not unique)")
     raise RuntimeError(f"box_qp did not end in {MAX_STEPS} steps")  # pragma: no cover
 
-
-def box_least_squares(a: np.ndarray, b: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-    """The minimiser of ||a u - b||^2 over lower <= u <= upper, ``a`` (m, n) of full column rank:
-    `box_qp` with H = a^T a, q = -a^T b."""
-    a = np.asarray(a, dtype=np.float64)
-    return box_qp(a.T @ a, -(a.T @ np.asarray(b, dtype=np.float64).reshape(-1)), lower, upper)

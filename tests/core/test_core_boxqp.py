@@ -11,7 +11,12 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear
 
-from rlks_ros.core.boxqp import box_least_squares, box_qp
+from rlks_ros.core.boxqp import box_qp
+
+
+def box_least_squares(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The minimiser of ||a u - b||^2 over the box: `box_qp` with H = a^T a, q = -a^T b."""
+    return box_qp(a.T @ a, -(a.T @ b), lo, hi)
 
 
 def _problem(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
