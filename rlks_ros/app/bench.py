@@ -120,13 +120,10 @@ def product_decision_times(cycles: int = 100, seed: int = 0,
     `TuningLoop.handle` per gait cycle of a typical subject (0.08, variability 1) that walks the
     commands; median, p99 and max (ms) over ``cycles`` decisions, the plant's time not counted
     (decisions that hold the impedance and those that step both count)."""
-    from rlks_ros.app.knowledge import load_or_build  # noqa: PLC0415
-    from rlks_ros.app.session.config import SessionConfig  # noqa: PLC0415
+    from rlks_ros.app.knowledge import default_coupled  # noqa: PLC0415
 
     P = prescribed_impedance()
-    s = SessionConfig()
-    coupled = load_or_build("", s.source_weight, source_cycles or s.knowledge_samples, seed, coupled=True,
-                            variability=s.variability).model
+    coupled = default_coupled(seed, source_cycles).model
     loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"), person=PersonConfig()),
                       model=coupled)
     plant = GaitPlant(0.08, P, variability=1.0, seed=seed)

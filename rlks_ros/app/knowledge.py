@@ -21,7 +21,8 @@ from rlks_ros.knowledge.sources import describe_knowledge, knowledge_from_bag, l
 from rlks_ros.tasks.prosthesis import collect_source_samples
 from rlks_ros.tuning.library import library_models
 
-__all__ = ["build_source_knowledge", "load_or_build", "library_source", "add_to_library", "library_rows"]
+__all__ = ["build_source_knowledge", "load_or_build", "default_coupled", "library_source", "add_to_library",
+           "library_rows"]
 
 
 def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: int = 0,
@@ -43,6 +44,17 @@ def load_or_build(path: str = "", body_weight: float = 0.10, samples: int = 50, 
         return load_source(path, coupled=coupled)
     env = {"variability": float(variability)} if variability else None
     return build_source_knowledge(body_weight, samples, seed, env, coupled=coupled)
+
+
+def default_coupled(seed: int = 0, samples: int | None = None) -> KnowledgeSource:
+    """The coupled F_s a session builds by default (`SessionConfig`: its source subject walking at
+    its variability for its ``knowledge_samples`` cycles, or ``samples``); what `rlks launch` serves
+    and the benchmark of the product's decision uses."""
+    from rlks_ros.app.session.config import SessionConfig  # noqa: PLC0415
+
+    s = SessionConfig()
+    return load_or_build("", s.source_weight, samples or s.knowledge_samples, seed, coupled=True,
+                         variability=s.variability)
 
 
 def library_source(name: str = "", body_weight: float = 0.10, bag: str = "", samples: int = 200,

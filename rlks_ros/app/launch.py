@@ -33,7 +33,7 @@ from typing import Any
 
 import yaml
 
-from rlks_ros.app.knowledge import build_source_knowledge, load_or_build
+from rlks_ros.app.knowledge import build_source_knowledge, default_coupled
 from rlks_ros.app.session.config import SessionConfig
 from rlks_ros.contract import KNEE_STREAM
 from rlks_ros.core.knowledge import KnowledgeLibrary
@@ -174,12 +174,9 @@ def source_knowledge(cfg: LaunchConfig, out: Callable[[str], None]) -> tuple[str
         kn = load_source(cfg.knowledge)
         coupled = isinstance(kn, KnowledgeLibrary) or getattr(kn, "model", None) is not None
         return ("", cfg.knowledge) if coupled else (cfg.knowledge, "")
-    s = SessionConfig()
     built = []
     builders = ((Path(cfg.bag_dir) / "source_knowledge.npz", build_source_knowledge),
-                (Path(cfg.bag_dir) / "source_coupled.npz",
-                 lambda: load_or_build("", s.source_weight, s.knowledge_samples, s.seed, coupled=True,
-                                       variability=s.variability)))
+                (Path(cfg.bag_dir) / "source_coupled.npz", lambda: default_coupled(SessionConfig().seed)))
     for needed, (path, build) in zip(tuner_knowledge_needs(cfg), builders, strict=True):
         if not needed:  # no launched tuner asks the server for it
             out(f"launch: no tuner asks the knowledge server for {path.stem.replace('_', ' ')}: not built\n")
