@@ -127,6 +127,7 @@ def product_decision_times(cycles: int = 100, seed: int = 0,
     loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"), person=PersonConfig()),
                       model=coupled)
     plant = GaitPlant(0.08, P, variability=1.0, seed=seed)
+    loop.warm_up()  # as the tuner node does
     loop.set_initial(P)
     times, command = [], P
     for k in range(cycles):

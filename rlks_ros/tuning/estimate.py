@@ -90,10 +90,11 @@ def _normal_quantile(confidence: float) -> float:
     return float(ndtri(confidence))
 
 
+@functools.lru_cache(maxsize=1024)
 def _t_quantile(confidence: float, dof: float) -> float:
     """The Student-t quantile: `scipy.special.stdtrit`, the function `scipy.stats.t.ppf` evaluates
-    (the same value, without that method's generic argument handling, about 0.2 ms a call; a
-    segment's first cycle asks at the pooled degrees of freedom, a new value every time)."""
+    (the same value, without that method's generic argument handling, about 0.2 ms a call). Kept:
+    the degrees of freedom are the prior's plus whole cycles (`GaitEstimate.warm_up` fills them)."""
     return float(stdtrit(dof, confidence))
 
 
@@ -116,39 +117,49 @@ class GaitEstimate:
         self._typical_var = prior**2
         self._ss = self.config.prior_dof * prior**2  # pooled sum of squares, prior included
         self._dof = float(self.config.prior_dof)
-        self._segment: list[np.ndarray] = []
+        self._rows = np.empty((16, N_PHASES, 2))  # the segment's cycles, rows [0, n)
+        self._n = 0
+        self.version = 0
+        """Counts the changes (a cycle added, a new segment): equal versions, equal estimates."""
         self._stats: tuple[np.ndarray, np.ndarray] | None = None  # the segment's centre and sum of squares
         self._sd: np.ndarray | None = None
+        self._se: np.ndarray | None = None
+        self._snap: MeanGait | None = None
 
     @property
     def n(self) -> int:
         """Cycles at the current impedance."""
-        return len(self._segment)
+        return self._n
 
     def add(self, errors: np.ndarray) -> None:
-        self._segment.append(np.asarray(errors, dtype=np.float64).reshape(N_PHASES, 2).copy())
-        self._stats = self._sd = None
+        if self._n == len(self._rows):
+            self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
+        self._rows[self._n] = np.asarray(errors, dtype=np.float64).reshape(N_PHASES, 2)
+        self._n += 1
+        self.version += 1
+        self._stats = self._sd = self._se = self._snap = None
 
     def _segment_stats(self) -> tuple[np.ndarray, np.ndarray]:
         """The segment's (robust) mean and its sum of squared residuals about it, computed once per
         cycle added (the loop asks for them several times a decision)."""
         if self._stats is None:
-            seg = np.stack(self._segment)
+            seg = self._rows[:self._n]
             centre = self._robust_mean(seg)
-            self._stats = centre, np.sum((seg - centre) ** 2, axis=0)
+            self._stats = centre, ((seg - centre) ** 2).sum(axis=0)
         return self._stats
 
     def _with_segment(self) -> tuple[np.ndarray, float]:
         """The pooled sum of squares and degrees of freedom with the current segment's added."""
-        if len(self._segment) < 2:
+        if self._n < 2:
             return self._ss, self._dof
-        return self._ss + self._segment_stats()[1], self._dof + len(self._segment) - 1
+        return self._ss + self._segment_stats()[1], self._dof + self._n - 1
 
     def new_segment(self) -> None:
         """The impedance changes: the cycles so far go into the pooled stride SD only."""
         self._ss, self._dof = self._with_segment()
-        self._segment = []
-        self._stats = self._sd = None
+        self._n = 0
+        self.version += 1
+        self._stats = self._sd = self._se = self._snap = None
 
     def pooled_sd(self) -> np.ndarray:
         """(4, 2) stride SD pooled over every segment, the current one included (with the prior)."""
@@ -161,19 +172,25 @@ class GaitEstimate:
     @property
     def dof(self) -> float:
         """Degrees of freedom of `sd` (of the pooled spread at a segment's first cycle)."""
-        n = len(self._segment)
+        n = self._n
         return self.config.prior_dof + n - 1 if n > 1 else self._dof
 
     def sd(self) -> np.ndarray:
         """(4, 2) stride SD at the current impedance (module docstring)."""
         if self._sd is None:
-            n = len(self._segment)
+            n = self._n
             if n < 2:
                 self._sd = np.sqrt(self._ss / self._dof)
             else:
                 k = self.config.prior_dof
                 self._sd = np.sqrt((k * self._prior_var() + self._segment_stats()[1]) / (k + n - 1))
         return self._sd.copy()
+
+    def warm_up(self, confidence: float, cycles: int = 256) -> None:
+        """Compute the quantiles of ``confidence`` for segments of up to ``cycles`` cycles ahead (a
+        cold call costs tens of microseconds beside the plant; 1-2 ms for all)."""
+        for n in range(2, cycles + 1):
+            _t_quantile(confidence, self.config.prior_dof + n - 1)
 
     def quantile(self, confidence: float) -> float:
         """The one-sided Student-t quantile of ``confidence`` at `dof`."""
@@ -189,21 +206,28 @@ class GaitEstimate:
 
     def mean(self) -> np.ndarray:
         """(4, 2) mean error at the current impedance (ValueError without a cycle)."""
-        if not self._segment:
+        if not self._n:
             raise ValueError("no cycle at the current impedance yet")
         return self._segment_stats()[0].copy()
 
     def snapshot(self) -> MeanGait | None:
-        """The mean, its standard error and the cycles at the current impedance (None: no cycle)."""
-        if not self._segment:
+        """The mean, its standard error and the cycles at the current impedance (None: no cycle);
+        one read-only object per `version`."""
+        if not self._n:
             return None
-        return MeanGait(self.mean(), self.se(), self.n)
+        if self._snap is None:
+            mean, se = self.mean(), self.se()
+            mean.flags.writeable = se.flags.writeable = False
+            self._snap = MeanGait(mean, se, self._n)
+        return self._snap
 
     def se(self) -> np.ndarray:
         """(4, 2) standard error of `mean`."""
-        if not self._segment:
+        if not self._n:
             raise ValueError("no cycle at the current impedance yet")
-        return self.sd() / math.sqrt(len(self._segment))
+        if self._se is None:
+            self._se = self.sd() / math.sqrt(self._n)
+        return self._se.copy()
 
 
 class MeanGaitRule:
@@ -222,7 +246,7 @@ class MeanGaitRule:
         return self.limit - (np.abs(estimate.mean()) + t * estimate.se())
 
     def success(self, estimate: GaitEstimate) -> bool:
-        return estimate.n >= self.config.min_cycles and bool(np.all(self.margin(estimate) > 0))
+        return estimate.n >= self.config.min_cycles and bool((self.margin(estimate) > 0).all())
 
     def describe(self) -> str:
         c = self.config

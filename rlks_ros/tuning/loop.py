@@ -381,6 +381,7 @@ class TuningLoop:
         self.window = SuccessWindow(self.task.success_window, self.task.success_count)
         person = self.config.person
         self.estimate = GaitEstimate(person.estimate) if person is not None else None
+        self._cost_at: tuple[int, tuple[float, float]] | None = None  # `_estimated_cost` of a version
         self.rule = MeanGaitRule(self.spec, person.estimate) if person is not None else None
         self.radius = 1.0
         """The step's radius, a fraction of the learner's step (`PersonConfig.safeguard`)."""
@@ -495,7 +496,7 @@ class TuningLoop:
             return None
         bounds = self.spec.failure_bounds.reshape(-1)
         if snap is not None and step.kind is not StepKind.RETURN:
-            x = np.clip(snap.mean.reshape(-1) / bounds, -1.0, 1.0)
+            x = (snap.mean.reshape(-1) / bounds).clip(-1.0, 1.0)
             return x, (snap.se.reshape(-1) / bounds) ** 2
         sd = self.estimate.pooled_sd().reshape(-1) / bounds
         return np.asarray(a.x, dtype=np.float64).reshape(-1), sd**2
@@ -571,6 +572,8 @@ class TuningLoop:
         t.query(x, self.prescribed)
         t.complete(x, False, None, impedance=self.prescribed)
         box_qp(np.eye(1), np.zeros(1), -np.ones(1), np.ones(1))  # the model tuner's step (`core.boxqp`)
+        if self.estimate is not None:
+            self.estimate.warm_up(self.rule.config.confidence)
 
     def set_initial(self, impedance: np.ndarray) -> bool:
         """The device's impedance before the first command; True when it was taken (only once)."""
@@ -616,25 +619,27 @@ class TuningLoop:
             return Step(sample, kind, a, False)
         est.add(sample.errors)
         success = self.rule.success(est)
-        mean, se = est.mean(), est.se()
+        snap = est.snapshot()
+        mean, se = snap.mean, snap.se
         tol, z = self.spec.tolerances, self.rule.config.z_step
         # what the estimate supports: each mean shrunk toward 0 by its noise (positive-part
         # James-Stein, m (1 - SE^2 / m^2)+), so a feature inside its noise asks for no step and one
         # well outside it for nearly its whole step
-        ratio = np.divide(se**2, mean**2, out=np.full_like(mean, np.inf), where=mean != 0)
+        ratio = np.divide(se**2, mean**2, out=np.full(mean.shape, np.inf), where=mean != 0)
         shrunk = mean * np.maximum(0.0, 1.0 - ratio)
+        size = np.abs(mean)
         seen = Assessment(normalised_state(shrunk, self.spec), False, np.zeros(N_PHASES, dtype=bool), "",
-                          np.all(np.abs(mean) < tol, axis=1))
+                          (size < tol).all(axis=1))
         person = self.config.person
         # step when some feature is, with confidence, outside the band the tuner aims for (a part of
         # the tolerance: the success test needs a margin), else hold to see the mean gait better
-        off = bool(np.any(np.abs(mean) - z * se > person.aim * tol))
+        off = bool((size - z * se > person.aim * tol).any())
         limit = self.rule.limit
-        inside = bool(np.all(np.abs(mean) < limit))  # every mean inside: walk on to confirm it
+        inside = bool((size < limit).all())  # every mean inside: walk on to confirm it
         if inside and person.hold_confirmable and off:
             # cycles the success test needs if mean and spread stay as estimated
             t = est.quantile(self.rule.config.confidence)
-            need = float(np.max((t * est.sd() / (limit - np.abs(mean))) ** 2))
+            need = float(((t * est.sd() / (limit - size)) ** 2).max())
             off = need > person.max_confirm
         ready = not success and (off or est.n >= (person.max_confirm if inside else person.max_hold))
         return Step(sample, kind if ready else StepKind.ESTIMATE, seen, success)
@@ -649,12 +654,16 @@ class TuningLoop:
 
     def _estimated_cost(self) -> tuple[float, float]:
         """The stage cost of the estimated mean gait and its variance (delta method, with the
-        squared-noise term)."""
+        squared-noise term); computed once per state of the estimate."""
+        if self._cost_at is not None and self._cost_at[0] == self.estimate.version:
+            return self._cost_at[1]
         bounds = self.spec.failure_bounds
-        x = np.clip(self.estimate.mean() / bounds, -1.0, 1.0)
+        x = (self.estimate.mean() / bounds).clip(-1.0, 1.0)
         s = self.estimate.se() / bounds
         w = self.task.cost_weight
-        return float(w * np.sum(x**2)), float(w**2 * np.sum(4 * x**2 * s**2 + 2 * s**4))
+        cost = float(w * (x**2).sum()), float(w**2 * (4 * x**2 * s**2 + 2 * s**4).sum())
+        self._cost_at = (self.estimate.version, cost)
+        return cost
 
     def handle(self, sample: FeatureSample, knowledge: KnowledgeSource | None = None) -> Decision:
         """``observe`` + the knowledge values from a local source (None: without) + ``finish``."""
@@ -782,11 +791,12 @@ class TuningLoop:
         if not a.failed and step.kind is not StepKind.RETURN:
             self.last_safe = self.current.copy()
         watching = self.guard is not None and not self.guard.tripped
+        moved = not (result.command == self.current).all()
         if self.estimate is not None:
             # a person: every step is watched (steps back and undone steps too), from the mean gait
             # it left; a cycle that failed left none
             left = self._seen_now(a, step, seen) if watching or self._from_steps() else None
-            if left is not None and not np.array_equal(result.command, self.current):
+            if left is not None and moved:
                 self._guard_prev = (*left, self.current.copy(), result.command.copy())
         elif kind in (DecisionKind.START, DecisionKind.UPDATE) and (watching or self._from_steps()):
             self._guard_prev = (np.asarray(a.x, dtype=np.float64).reshape(-1).copy(), self.current.copy(),
@@ -797,7 +807,7 @@ class TuningLoop:
             notes.append("restart impedance reached: next cycle starts a trial")
         if not result.ok or result.reason:
             notes.append(f"safety: {result.reason}")
-        if self.estimate is not None and not np.array_equal(result.command, self.current):
+        if self.estimate is not None and moved:
             self.estimate.new_segment()
         self.current = result.command.copy()
         return Decision(step.sample.cycle, result.command.copy(), result.clipped.copy(), kind,

@@ -87,6 +87,7 @@ class SafetyEnvelope:
         self.lower[:, :2] = np.maximum(self.lower[:, :2], 0.0)
         self.upper = p + width
         self.max_delta = self.limits.max_step * np.abs(p)
+        self._rate_allowance = self.max_delta * (1 + 1e-12) + 1e-15  # `rate_exceeded` beyond rounding
 
     def contains(self, impedance: np.ndarray) -> bool:
         """True when ``impedance`` is finite and within the bounds."""
@@ -106,30 +107,30 @@ class SafetyEnvelope:
     def apply(self, current: np.ndarray, proposed: np.ndarray) -> SafetyResult:
         """The command to send instead of ``proposed`` when the device is at ``current``."""
         cur = _as_impedance("current impedance", current)
-        if not np.all(np.isfinite(cur)):
+        if not np.isfinite(cur).all():
             raise ValueError(f"current impedance contains non-finite values: {cur.tolist()}")
         prop = np.asarray(proposed, dtype=np.float64)
-        hold = np.clip(cur, self.lower, self.upper)
         if prop.size != 12:
-            return SafetyResult(hold, np.ones(SHAPE, dtype=bool), False,
+            return SafetyResult(cur.clip(self.lower, self.upper), np.ones(SHAPE, dtype=bool), False,
                                 f"proposal has {prop.size} values, not 12: rejected, holding")
         prop = prop.reshape(SHAPE)
-        bad = ~np.isfinite(prop)
-        if bad.any():
-            names = _names(bad)
-            return SafetyResult(hold, np.ones(SHAPE, dtype=bool), False,
-                                f"non-finite proposal ({names}): rejected, holding")
-        limited = np.clip(prop, cur - self.max_delta, cur + self.max_delta)
-        command = np.clip(limited, self.lower, self.upper)
+        finite = np.isfinite(prop)
+        if not finite.all():
+            return SafetyResult(cur.clip(self.lower, self.upper), np.ones(SHAPE, dtype=bool), False,
+                                f"non-finite proposal ({_names(~finite)}): rejected, holding")
+        limited = prop.clip(cur - self.max_delta, cur + self.max_delta)
+        command = limited.clip(self.lower, self.upper)
         clipped = command != prop
-        rate_exceeded = bool(np.any(np.abs(command - cur) > self.max_delta * (1 + 1e-12) + 1e-15))
+        rate_exceeded = bool((np.abs(command - cur) > self._rate_allowance).any())
         reasons = []
-        if np.any(limited != prop):
-            reasons.append(f"rate limit ({_names(limited != prop)})")
-        if np.any(command != limited):
-            reasons.append(f"bounds ({_names(command != limited)})")
-        if rate_exceeded:
-            reasons.append("current impedance outside the bounds: moved inside at once")
+        if clipped.any() or rate_exceeded:
+            rate, bound = limited != prop, command != limited
+            if rate.any():
+                reasons.append(f"rate limit ({_names(rate)})")
+            if bound.any():
+                reasons.append(f"bounds ({_names(bound)})")
+            if rate_exceeded:
+                reasons.append("current impedance outside the bounds: moved inside at once")
         return SafetyResult(command, clipped, True, "; ".join(reasons), rate_exceeded)
 
     def step_toward(self, current: np.ndarray, target: np.ndarray) -> SafetyResult:
@@ -147,7 +148,7 @@ _COLUMNS = ("K", "B", "theta_e")
 
 
 def _names(mask: np.ndarray) -> str:
-    idx = np.argwhere(mask)
-    names = [f"{_PHASES[i]}.{_COLUMNS[j]}" for i, j in idx[:4]]
+    idx = np.flatnonzero(mask).tolist()  # row-major: phase, then column
+    names = [f"{_PHASES[i // 3]}.{_COLUMNS[i % 3]}" for i in idx[:4]]
     more = f" +{len(idx) - 4}" if len(idx) > 4 else ""
     return ", ".join(names) + more

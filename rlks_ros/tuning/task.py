@@ -73,7 +73,7 @@ class TaskConfig:
 def normalised_state(errors: ArrayLike, spec: FeatureSpec) -> NDArray[np.float64]:
     """(4, 2) errors [rad, s] -> the state x = error / failure bound, clipped to [-1, 1]."""
     e = np.asarray(errors, dtype=np.float64).reshape(N_PHASES, 2)
-    return np.clip(e / spec.failure_bounds, -1.0, 1.0)
+    return (e / spec.failure_bounds).clip(-1.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -103,23 +103,22 @@ def assess(errors: ArrayLike, fell: bool, reason: str, spec: FeatureSpec) -> Ass
     way that a plant that already folded its bound crossings into ``fell`` gets the same answer.
     """
     e = np.asarray(errors, dtype=np.float64).reshape(N_PHASES, 2)
-    past = np.abs(e) >= spec.failure_bounds
+    size = np.abs(e)
+    past = size >= spec.failure_bounds
     bound_phases = past.any(axis=1)
-    failed = bool(fell) or bool(bound_phases.any())
-    if bound_phases.any():
-        failed_phases = bound_phases
-    else:
-        failed_phases = np.full(N_PHASES, failed)
+    bound = bool(bound_phases.any())
+    failed = bool(fell) or bound
+    failed_phases = bound_phases if bound else np.full(N_PHASES, failed)
     if not failed:
         why = ""
     elif reason and not reason.startswith("bound:"):
         why = reason
-    elif bound_phases.any():
+    elif bound:
         why = "bound:" + ",".join(f"{PHASE_NAMES[i]}.{FEATURE_COLUMNS[j].split('_')[0]}"
                                   for i, j in np.argwhere(past))
     else:
         why = reason or "failed"
-    in_tol = np.all(np.abs(e) < spec.tolerances, axis=1) & (not failed)
+    in_tol = (size < spec.tolerances).all(axis=1) & (not failed)
     return Assessment(normalised_state(e, spec), failed, failed_phases, why, in_tol)
 
 
@@ -127,7 +126,7 @@ def stage_cost(x: ArrayLike, u: ArrayLike, cfg: TaskConfig) -> NDArray[np.float6
     """c per phase for the state reached x (4, 2) under the adjustment u (4, 3)."""
     x = np.asarray(x, dtype=np.float64).reshape(N_PHASES, -1)[:, :2]
     u = np.asarray(u, dtype=np.float64).reshape(N_PHASES, 3)
-    return cfg.cost_weight * (np.sum(x**2, axis=1) + cfg.action_cost * np.sum(u**2, axis=1))
+    return cfg.cost_weight * ((x**2).sum(axis=1) + cfg.action_cost * (u**2).sum(axis=1))
 
 
 def errors_cost(errors: ArrayLike, cfg: TaskConfig) -> float:

@@ -115,28 +115,40 @@ def test_bad_settings_are_refused_with_the_field_named():
 
 
 def test_the_remembered_statistics_are_the_ones_computed_afresh() -> None:
-    """Exact: the mean, SD and pooled SD a decision reads (remembered per cycle added) are bit for
-    bit those computed from the cycles; the Student-t quantile is scipy's ``t.ppf``."""
+    """Exact: the mean, SD, SE and pooled SD a decision reads (remembered per cycle added, the
+    cycles kept in a growing buffer) are bit for bit those of an estimate given the same cycles
+    afresh, and the plain mean is numpy's mean of the stacked cycles; the snapshot is read-only and
+    holds the same values; the Student-t quantile is scipy's ``t.ppf``."""
     from scipy.stats import t as student_t
 
     from rlks_ros.tuning.estimate import _t_quantile
 
     rng = np.random.default_rng(3)
     for clip in (None, 2.5):
-        est = GaitEstimate(EstimateConfig(clip=clip))
-        fresh = GaitEstimate(EstimateConfig(clip=clip))
+        cfg = EstimateConfig(clip=clip)
+        est = GaitEstimate(cfg)
+        est.warm_up(0.95, 8)
         cycles: list[np.ndarray] = []
-        for k in range(40):
+        for k in range(40):  # segments of 7 and of 20 cycles (past the buffer's first 16 rows)
             e = rng.normal(0.0, 0.01, size=(4, 2))
             est.add(e)
             cycles.append(e)
-            fresh._segment, fresh._stats, fresh._sd = list(cycles), None, None  # nothing remembered
+            snap = est.snapshot()
+            assert est.snapshot() is snap and not snap.mean.flags.writeable and snap.cycles == len(cycles)
+            fresh = GaitEstimate(cfg)
+            fresh._ss, fresh._dof = est._ss, est._dof  # the pooled spread of the segments before
+            for c in cycles:
+                fresh.add(c)
             assert np.array_equal(est.mean(), fresh.mean()) and np.array_equal(est.sd(), fresh.sd())
-            assert np.array_equal(est.pooled_sd(), fresh.pooled_sd())
+            assert np.array_equal(est.se(), fresh.se()) and np.array_equal(est.pooled_sd(), fresh.pooled_sd())
+            assert np.array_equal(snap.mean, est.mean()) and np.array_equal(snap.se, est.se())
+            if clip is None:
+                assert np.array_equal(est.mean(), np.stack(cycles).mean(axis=0))
             assert est.quantile(0.95) == float(student_t.ppf(0.95, est.dof))
-            if k % 7 == 6:
+            if k in (6, 26):
+                version = est.version
                 est.new_segment()
-                fresh._ss, fresh._dof = est._ss, est._dof
+                assert est.version == version + 1 and est.snapshot() is None
                 cycles = []
     for dof in (0.5, 1.5, 2.0, 7.25, 300.0):
         assert _t_quantile(0.9, dof) == float(student_t.ppf(0.9, dof))
