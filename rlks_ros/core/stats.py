@@ -10,6 +10,7 @@ percentile bootstrap over the pairs.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -75,10 +76,21 @@ def bootstrap_ci(values: Sequence[float], level: float = 0.95, n_boot: int = 500
         return Estimate(est, nan, nan, int(x.size), unit)
     if np.all(x == x[0]):  # no spread: the interval is the point
         return Estimate(est, est, est, int(x.size), unit)
+    low, high = _bootstrap_interval(x.tobytes(), level, n_boot, seed, statistic)
+    return Estimate(est, low, high, int(x.size), unit)
+
+
+@functools.lru_cache(maxsize=16384)
+def _bootstrap_interval(data: bytes, level: float, n_boot: int, seed: int,
+                        statistic: str) -> tuple[float, float]:
+    """`bootstrap_ci`'s interval, computed once per sample and settings (the reports ask for many
+    intervals twice: a study's table and the tables that pool it)."""
+    x = np.frombuffer(data, dtype=np.float64)
+    f = np.mean if statistic == "mean" else np.median
     res = _st.bootstrap((x,), f, confidence_level=level, n_resamples=n_boot, method="percentile",
                         vectorized=True, random_state=np.random.default_rng(seed))
     ci = res.confidence_interval
-    return Estimate(est, float(ci.low), float(ci.high), int(x.size), unit)
+    return float(ci.low), float(ci.high)
 
 
 def rate_ci(successes: int, n: int, level: float = 0.95) -> Estimate:
@@ -149,9 +161,18 @@ def rank_correlation_ci(x: Sequence[float], y: Sequence[float], level: float = 0
     rho = float(_spearman_rows(a, b))
     if n < MIN_N or not math.isfinite(rho):
         return Estimate(rho, nan, nan, n, "pairs")
-    idx = np.random.default_rng(seed).integers(0, n, size=(n_boot, n))
+    low, high = _rank_correlation_interval(a.tobytes(), b.tobytes(), level, n_boot, seed)
+    return Estimate(rho, low, high, n, "pairs")
+
+
+@functools.lru_cache(maxsize=4096)
+def _rank_correlation_interval(xa: bytes, xb: bytes, level: float, n_boot: int,
+                               seed: int) -> tuple[float, float]:
+    """`rank_correlation_ci`'s interval, computed once per pair of samples and settings."""
+    a, b = np.frombuffer(xa, dtype=np.float64), np.frombuffer(xb, dtype=np.float64)
+    idx = np.random.default_rng(seed).integers(0, a.size, size=(n_boot, a.size))
     boot = _spearman_rows(a[idx], b[idx])
     boot = boot[np.isfinite(boot)]
     alpha = (1.0 - level) / 2.0
     low, high = np.quantile(boot, [alpha, 1.0 - alpha])
-    return Estimate(rho, float(low), float(high), n, "pairs")
+    return float(low), float(high)

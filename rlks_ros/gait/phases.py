@@ -60,6 +60,8 @@ class PhaseMachineConfig:
     """Prosthetic knee torque limit (actuator saturation), N m."""
 
 
+_STF, _STE, _SWF, _SWE = Phase.STF, Phase.STE, Phase.SWF, Phase.SWE  # (an enum's attribute is slow)
+
 TRANSITIONS: dict[Phase, tuple[Phase, ...]] = {
     Phase.STF: (Phase.STE,),
     Phase.STE: (Phase.SWF,),
@@ -100,15 +102,16 @@ class PhaseMachine:
     def observe(self, theta: float, omega: float, raw_load: float) -> None:
         """Take one step's knee angle, its rate and the raw load (fraction of body weight): filter
         the load, count the hold times and the time in the phase, track the STE minimum."""
-        c = self.config
-        self.load += self._alpha * (raw_load - self.load)
-        self._on_time = self._on_time + self.dt if self.load > c.load_on else 0.0
-        self._off_time = self._off_time + self.dt if self.load < c.load_off else 0.0
-        self.time_in_phase += self.dt
-        self.time_since_stance += self.dt
+        c, dt = self.config, self.dt
+        load = self.load + self._alpha * (raw_load - self.load)
+        self.load = load
+        self._on_time = self._on_time + dt if load > c.load_on else 0.0
+        self._off_time = self._off_time + dt if load < c.load_off else 0.0
+        self.time_in_phase += dt
+        self.time_since_stance += dt
         self._theta, self._omega = theta, omega
-        if self.phase == Phase.STE:
-            self._ste_min = min(self._ste_min, theta)
+        if self.phase == _STE and theta < self._ste_min:  # min(ste_min, theta)
+            self._ste_min = theta
 
     def may_switch(self, to: Phase) -> bool:
         """Whether the rule of the transition from the current phase to ``to`` holds at the last
@@ -119,18 +122,18 @@ class PhaseMachine:
             return False
         ready = self.time_in_phase >= c.min_time_s[ph]
         unloaded = self._off_time >= c.load_hold_s
-        if to == Phase.STF:  # heel strike, from SWE (after its minimum time) or SWF
+        if to == _STF:  # heel strike, from SWE (after its minimum time) or SWF
             return (self._on_time >= c.load_hold_s and self.time_since_stance >= c.min_swing_s
-                    and theta < c.strike_max_rad and (ph == Phase.SWF or ready))
-        if to == Phase.SWE:
+                    and theta < c.strike_max_rad and (ph == _SWF or ready))
+        if to == _SWE:
             return ready and unloaded and omega < -c.omega_switch
-        if to == Phase.STE:
+        if to == _STE:
             return ready and omega < -c.omega_switch
         return ready and (theta > self._ste_min + c.reflex_rad or unloaded)  # STE -> SWF
 
     def switch(self, to: Phase) -> None:
         """Enter ``to``: its time from 0 (and the swing's, leaving stance)."""
-        if self.phase == Phase.STE:
+        if self.phase == _STE:
             self.time_since_stance = 0.0
         self.phase = to
         self.time_in_phase = 0.0
@@ -142,5 +145,5 @@ class PhaseMachine:
         for to in TRANSITIONS[self.phase]:
             if self.may_switch(to):
                 self.switch(to)
-                return self.phase, to == Phase.STF
+                return self.phase, to == _STF
         return self.phase, False

@@ -326,11 +326,11 @@ def _timed_replay(walker: ProsthesisWalker, forces: list[list[float]]) -> float:
     get_states, get_contacts = pb.getJointStates, pb.getContactPoints
     set_array, step, torque = pb.setJointMotorControlArray, pb.stepSimulation, pb.TORQUE_CONTROL
     t0 = time.perf_counter()
-    for f in forces:
-        get_states(body, joints, physicsClientId=cid)
-        get_contacts(body, ground, foot, -1, physicsClientId=cid)
+    for f in forces:  # the plant's calls, in the plant's form
+        get_states(body, joints, cid)
+        get_contacts(body, ground, foot, -1, cid)
         set_array(body, joints, torque, forces=f, physicsClientId=cid)
-        step(physicsClientId=cid)
+        step(cid)
     elapsed = time.perf_counter() - t0
     if _base_state(walker) != walker._bare_end:
         raise RuntimeError("benchmark_speed: the replayed Bullet calls did not reproduce the recorded "

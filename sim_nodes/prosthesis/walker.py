@@ -60,12 +60,6 @@ from sim_nodes.prosthesis.trajectories import GaitPatternConfig, NormativeGait
 _FATAL = ("fall", "buckle", "non_finite", "timeout")
 
 
-def _clip(value: float, limit: float) -> float:
-    """max(-limit, min(limit, value)), as the builtins compute it (a NaN becomes -limit)."""
-    value = value if value < limit else limit
-    return value if value > -limit else -limit
-
-
 @dataclass(frozen=True)
 class StrideVariability:
     """Stride-to-stride variation of the human side of the walker: a person's strides, not noise
@@ -548,8 +542,11 @@ class ProsthesisWalker:
         TORQUE = pb.TORQUE_CONTROL
         stepSimulation = pb.stepSimulation
         isfinite = math.isfinite
+        fall_height = c.fall_height_m
+        neg_hip_lim = -hip_lim
+        # The Bullet calls take their arguments by position (keyword parsing costs about 1 us a call).
         for step in range(max_steps):
-            st = getJointStates(body, joints, physicsClientId=cid)
+            st = getJointStates(body, joints, cid)
             sx, sz, shr, shl, skr, skl, sar, sal = st
             x, xd = sx[0], sx[1]
             z, zd = sz[0], sz[1]
@@ -557,7 +554,7 @@ class ProsthesisWalker:
             if not (isfinite(z) and isfinite(theta) and isfinite(omega)):
                 reason = "non_finite"
                 break
-            if z < c.fall_height_m:
+            if z < fall_height:
                 reason = "fall"
                 break
             k = int(ph_f)
@@ -574,7 +571,7 @@ class ProsthesisWalker:
             rl, vl = pos_tab[k2], vel_tab[k2]
             # Ground reactions: prosthetic foot contact, intact telescopic support.
             load_r = 0.0
-            for cp in getContactPoints(body, ground, foot_r, -1, physicsClientId=cid):
+            for cp in getContactPoints(body, ground, foot_r, -1, cid):
                 load_r += cp[9]
             f_int = 0.0
             if k2 >= v_on or k2 < v_off:
@@ -636,12 +633,16 @@ class ProsthesisWalker:
             qhr, whr = shr[0], shr[1]
             t_hr = ((wsw * khw + wst * khs + wpr * khp) * (rr[0] - qhr)
                     + (wsw * bhw + wst * bhs + wpr * bhp) * (vr[0] - whr))
-            t_hr = _clip(t_hr, hip_lim)
+            # max(-lim, min(lim, t)) as the builtins compute it (a NaN becomes -lim), inline
+            t_hr = t_hr if t_hr < hip_lim else hip_lim
+            t_hr = t_hr if t_hr > neg_hip_lim else neg_hip_lim
             qar, war = sar[0], sar[1]
             t_ar = ((wsw * kaw + wst * kas + wpr * kap) * (rr[3] - qar)
                     + (wsw * baw + wst * bas + wpr * bap) * (vr[3] - war))
             # Intact leg: stiff tracking of its pattern (a kinematic limb).
-            t_hl = _clip(khw * (rl[0] - shl[0]) + bhw * (vl[0] - shl[1]), hip_lim)
+            t_hl = khw * (rl[0] - shl[0]) + bhw * (vl[0] - shl[1])
+            t_hl = t_hl if t_hl < hip_lim else hip_lim
+            t_hl = t_hl if t_hl > neg_hip_lim else neg_hip_lim
             t_kl = kk * (rl[1] - skl[0]) + bk * (vl[1] - skl[1])
             t_al = ka * (rl[2] - sal[0]) + ba * (vl[2] - sal[1])
             setArray(body, joints, TORQUE,
@@ -656,7 +657,7 @@ class ProsthesisWalker:
                     low = z + foot_lowest(qhr, theta, qar)
                     if low < clearance:
                         clearance = low
-            stepSimulation(physicsClientId=cid)
+            stepSimulation(cid)
             steps += 1
             # Event-driven clock: unit rate, slower in terminal swing while the knee is
             # still flexed.

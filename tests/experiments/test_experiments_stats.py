@@ -37,6 +37,29 @@ def test_bootstrap_gives_no_interval_below_five_values() -> None:
         bootstrap_ci([1.0] * 5, statistic="mode")
 
 
+def test_an_interval_asked_twice_is_computed_once_and_is_scipys() -> None:
+    """Exact: the remembered intervals are scipy's percentile bootstrap (and the pair resampling of
+    the rank correlation) of the same sample, seed and settings, bit for bit."""
+    from scipy import stats as st
+
+    from rlks_ros.core import stats
+
+    x = np.random.default_rng(5).normal(size=12)
+    first = bootstrap_ci(x, n_boot=999, seed=3)
+    hits = stats._bootstrap_interval.cache_info().hits
+    assert bootstrap_ci(list(x), n_boot=999, seed=3) == first
+    assert stats._bootstrap_interval.cache_info().hits == hits + 1
+    ci = st.bootstrap((x,), np.mean, n_resamples=999, method="percentile", vectorized=True,
+                      random_state=np.random.default_rng(3)).confidence_interval
+    assert (first.low, first.high) == (float(ci.low), float(ci.high))
+    assert bootstrap_ci(x, n_boot=999, seed=4) != first  # another seed is another entry
+    y = x + np.random.default_rng(6).normal(size=12)
+    rho = rank_correlation_ci(x, y, n_boot=999)
+    hits = stats._rank_correlation_interval.cache_info().hits
+    assert rank_correlation_ci(x, y, n_boot=999) == rho
+    assert stats._rank_correlation_interval.cache_info().hits == hits + 1
+
+
 def test_rate_interval_is_wilsons() -> None:
     est = rate_ci(7, 10)
     z = 1.959963984540054
