@@ -7,6 +7,7 @@ handler in `rlks_ros.app.commands`.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -33,6 +34,16 @@ def _positive(s: str) -> int:
     v = int(s)
     if v < 1:
         raise argparse.ArgumentTypeError(f"{s!r} must be an integer >= 1")
+    return v
+
+
+def _positive_float(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{s!r} must be a number > 0")
     return v
 
 
@@ -330,6 +341,8 @@ def _ros_commands(sub: Any, bench_sub: Any) -> None:
     br = bench_sub.add_parser("ros", help="tuner latency (features in -> command out) and session cycles/s")
     br.add_argument("--cycles", type=_positive, default=1000, help="latency cycles (1000)")
     br.add_argument("--session-cycles", type=_positive, default=100, help="session cycles (100)")
+    br.add_argument("--period", type=_positive_float, default=0.1,
+                    help="the stub plant's cycle period, s (0.1): its next features that long after the last")
     br.add_argument("--seed", type=int, default=0)
     br.add_argument("--out", type=Path, default=Path("out/bench"))
 

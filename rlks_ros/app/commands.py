@@ -425,5 +425,6 @@ def bench_ros(args: argparse.Namespace) -> int:
     """`rlks bench ros`."""
     from rlks_ros.app.bench_ros import bench_ros
 
-    bench_ros(args.out, latency_cycles=args.cycles, session_cycles=args.session_cycles, seed=args.seed)
+    bench_ros(args.out, latency_cycles=args.cycles, session_cycles=args.session_cycles, seed=args.seed,
+              period_s=args.period)
     return 0

@@ -227,6 +227,16 @@ def test_every_command_of_the_parser_has_its_handler_in_the_table():
     assert keys == set(COMMANDS)
 
 
+@pytest.mark.parametrize("period", ["0", "-1", "nan", "fast"])
+def test_a_bad_stub_plant_period_is_refused_with_its_value(period: str, capsys) -> None:
+    from rlks_ros.app.cli import build_parser
+
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["bench", "ros", "--period", period])
+    assert f"{period!r}" in capsys.readouterr().err
+    assert build_parser().parse_args(["bench", "ros", "--period", "0.25"]).period == 0.25
+
+
 @pytest.mark.parametrize("argv", [("bag", "info"), ("bag", "plot"), ("replay",), ("replay", "--retune")])
 def test_a_missing_bag_is_a_clear_error(argv: tuple[str, ...], tmp_path: Path, capsys) -> None:
     from rlks_ros.app.cli import main
