@@ -136,6 +136,10 @@ class GaitEstimate:
             self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
         self._rows[self._n] = np.asarray(errors, dtype=np.float64).reshape(N_PHASES, 2)
         self._n += 1
+        self._changed()
+
+    def _changed(self) -> None:
+        """A cycle added or a new segment: a new `version`, nothing remembered of the last."""
         self.version += 1
         self._stats = self._sd = self._se = self._snap = None
 
@@ -158,8 +162,7 @@ class GaitEstimate:
         """The impedance changes: the cycles so far go into the pooled stride SD only."""
         self._ss, self._dof = self._with_segment()
         self._n = 0
-        self.version += 1
-        self._stats = self._sd = self._se = self._snap = None
+        self._changed()
 
     def pooled_sd(self) -> np.ndarray:
         """(4, 2) stride SD pooled over every segment, the current one included (with the prior)."""
