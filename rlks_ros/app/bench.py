@@ -15,12 +15,12 @@ from rlks_ros.experiments import cartpole as cp
 from rlks_ros.experiments.common import (
     Timer,
     console,
-    default_workers,
     out_console,
     run_jobs,
     save_results,
     summary_rows,
 )
+from rlks_ros.experiments.engine import default_workers
 from rlks_ros.experiments.runner import median_ratio, quick_cartpole
 from rlks_ros.knowledge.prosthesis import fit_coupled_model, fit_phase_knowledge
 from rlks_ros.modes import names, resolve

@@ -48,7 +48,7 @@ def _positive_float(s: str) -> float:
 
 
 def _common(p: argparse.ArgumentParser, default_out: str) -> None:
-    from rlks_ros.experiments.common import default_workers
+    from rlks_ros.experiments.engine import default_workers
 
     p.add_argument("--runs", type=_positive, default=10, help="runs per method and target (default 10)")
     p.add_argument("--seed", type=int, default=0,
@@ -102,7 +102,7 @@ def _nonneg(s: str) -> float:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from rlks_ros.experiments.common import default_workers
+    from rlks_ros.experiments.engine import default_workers
 
     ap = argparse.ArgumentParser(prog="rlks", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)

@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from .io import load_npz, save_npz
 
@@ -206,6 +205,8 @@ class MLPDynamics(DynamicsModel):
 
     def __init__(self, state_dim: int, action_dim: int, config: MLPConfig = MLPConfig(),
                  seed: int = 0) -> None:
+        import torch  # noqa: PLC0415 - torch loads only where an MLP is used (seconds a process)
+
         self.state_dim = state_dim
         self.action_dim = action_dim
         self.config = config
@@ -231,6 +232,8 @@ class MLPDynamics(DynamicsModel):
     def fit(cls, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, config: MLPConfig = MLPConfig(),
             seed: int = 0) -> MLPDynamics:
         """Minimise the mean of (eq. 22) with full-batch Adam."""
+        import torch  # noqa: PLC0415
+
         x, u, x_next = _check_samples(x, u, x_next)
         model = cls(x.shape[1], u.shape[1], config, seed)
         inp = np.hstack([x, u])
@@ -253,6 +256,8 @@ class MLPDynamics(DynamicsModel):
         return self.predict_unchecked(x, u)
 
     def predict_unchecked(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        import torch  # noqa: PLC0415
+
         inp = (np.hstack([x, u]) - self.in_mean) / self.in_std
         with torch.no_grad():
             y = self.net(torch.from_numpy(inp)).numpy()
@@ -269,6 +274,8 @@ class MLPDynamics(DynamicsModel):
 
     @classmethod
     def from_arrays(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> MLPDynamics:
+        import torch  # noqa: PLC0415
+
         model = cls(int(meta["state_dim"]), int(meta["action_dim"]), MLPConfig(**meta["config"]))
         with torch.no_grad():
             for i, p in enumerate(model.net.parameters()):

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import gzip
 import json
-import os
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Sequence
@@ -121,10 +120,6 @@ def run_jobs(fn: Callable[..., dict[str, Any]], jobs: Sequence[dict[str, Any]], 
                 console.print(f"{description}: {k}/{len(jobs)} done, {timer.seconds():.0f} s")
 
         return execute(fn, jobs, engine, done)
-
-
-def default_workers() -> int:
-    return max(1, min(os.cpu_count() or 1, 8))
 
 
 DETAIL_FIELDS = ("probe_q", "trace")

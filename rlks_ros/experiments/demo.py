@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from . import cartpole as cp
-from .common import console, default_workers, print_summary, run_jobs, save_results, summary_rows
+from .common import console, print_summary, run_jobs, save_results, summary_rows
+from .engine import default_workers
 from .plots import cartpole_samples_figure
 
 

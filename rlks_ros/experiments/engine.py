@@ -28,7 +28,8 @@ from typing import Any
 
 from rlks_ros.numerics import PORTABLE
 
-__all__ = ["Engine", "BACKENDS", "job_key", "RecordStore", "execute", "TIMING_FIELDS", "RECORDS_FILE"]
+__all__ = ["Engine", "BACKENDS", "default_workers", "job_key", "RecordStore", "execute", "TIMING_FIELDS",
+           "RECORDS_FILE"]
 
 BACKENDS = ("local", "ray")
 RECORDS_FILE = "records.jsonl"
@@ -37,6 +38,11 @@ TIMING_FIELDS = ("wall_time", "step_time_us", "learn_time_s", "plant_cycles")
 """Record fields that measure the machine or the process, not the run: the only ones that differ
 between backends or repeats (``plant_cycles``, the gait cycles the run's process simulated for it,
 is smaller where a worker had the source's cycles from an earlier run)."""
+
+
+def default_workers() -> int:
+    """The worker processes a sweep runs by default: one per core, at most 8."""
+    return max(1, min(os.cpu_count() or 1, 8))
 
 
 def _init_worker() -> None:
@@ -140,7 +146,11 @@ def _ray(fn: Callable[..., dict[str, Any]], todo: Sequence[tuple[int, dict[str, 
             env = {k: v for k, v in os.environ.items() if k in PORTABLE or k == "RLKS_NUMERICS"}
             kwargs: dict[str, Any] = {"address": engine.address, "runtime_env": {"env_vars": env}}
         else:
-            kwargs = {"num_cpus": engine.workers, "include_dashboard": False}
+            # Ray starts its workers at nice 15, where anything else running (another sweep, the
+            # tests' other worker) leaves them a few per cent of a core; the local backend's
+            # workers run at the caller's priority, and so do these
+            kwargs = {"num_cpus": engine.workers, "include_dashboard": False,
+                      "_system_config": {"worker_niceness": 0}}
         ray.init(**kwargs, log_to_driver=False, configure_logging=False)
     task = ray.remote(num_cpus=1)(_call)
     pending = {task.remote(fn, job): i for i, job in todo}

@@ -159,7 +159,7 @@ def _shared_runs(out: Path, names: Sequence[str], distinct: int) -> dict[str, in
 
 def _workers(engine: Sequence[str]) -> int:
     """The worker processes the engine options ask for (``--jobs``; default the cores, at most 8)."""
-    from .common import default_workers  # noqa: PLC0415
+    from .engine import default_workers  # noqa: PLC0415
 
     args = list(engine)
     return int(args[args.index("--jobs") + 1]) if "--jobs" in args else default_workers()

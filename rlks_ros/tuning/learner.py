@@ -32,12 +32,12 @@ import hashlib
 import json
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from rlks_ros.contract import N_PHASES
-from rlks_ros.core.dhdp import DHDP, DHDPConfig
+from rlks_ros.core.dhdp_config import DHDPConfig
 from rlks_ros.core.dynamics import LinearDynamics
 from rlks_ros.core.shaping import AlphaSchedule, make_schedule, potential_shaped_cost, shaped_cost
 from rlks_ros.modes import ModeSpec, Use, resolve
@@ -45,6 +45,9 @@ from rlks_ros.modes import ModeSpec, Use, resolve
 from .interface import Query, UpdateResult
 from .model import MODEL_ADAPT, check_coupled, gauss_newton, tolerance_weights
 from .task import RESTARTS, TaskConfig, adjust_impedance, stage_cost
+
+if TYPE_CHECKING:
+    from rlks_ros.core.dhdp import DHDP
 
 __all__ = ["TunerConfig", "ImpedanceTuner", "LEARNERS", "Query", "mode_config"]
 
@@ -240,6 +243,8 @@ class ImpedanceTuner:
         if self.uses_knowledge or from_model:
             extra = _schedule_kwargs(self.config.schedule, self.config.schedule_param)
             self.schedule = make_schedule(self.config.schedule, self.config.alpha0, **extra)
+        from rlks_ros.core.dhdp import DHDP  # noqa: PLC0415 - torch loads with the first learner
+
         self.agent = DHDP(self.config.dhdp, n_agents=N_PHASES, seed=seed)
         self._noise = np.random.default_rng(np.random.SeedSequence([seed, 7]))
         self._qw = knowledge_weights(self.task)

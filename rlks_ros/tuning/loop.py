@@ -565,12 +565,14 @@ class TuningLoop:
     def warm_up(self) -> None:
         """Run the compiled kernels once (the agents', on a throwaway learner, and the model tuner's
         step): their first call loads them (0.3-0.7 s), which would otherwise delay the first
-        command."""
-        t = ImpedanceTuner(self.prescribed, TunerConfig(alpha0=None), False, seed=0, task=self.task)
-        x = np.zeros((N_PHASES, 2))
-        t.start(x, self.prescribed)
-        t.query(x, self.prescribed)
-        t.complete(x, False, None, impedance=self.prescribed)
+        command. A loop that plans with the model and has no fallback learner never builds a
+        learner, and does not load one (torch) here either."""
+        if not isinstance(self.tuner, ModelTuner) or self.config.fallback is not None:
+            t = ImpedanceTuner(self.prescribed, TunerConfig(alpha0=None), False, seed=0, task=self.task)
+            x = np.zeros((N_PHASES, 2))
+            t.start(x, self.prescribed)
+            t.query(x, self.prescribed)
+            t.complete(x, False, None, impedance=self.prescribed)
         box_qp(np.eye(1), np.zeros(1), -np.ones(1), np.ones(1))  # the model tuner's step (`core.boxqp`)
         if self.estimate is not None:
             self.estimate.warm_up(self.rule.config.confidence)

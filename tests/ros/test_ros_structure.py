@@ -48,12 +48,18 @@ def test_the_gait_cycle_node_imports_no_simulator_and_no_learner():
     assert out.stdout.strip().splitlines()[-1] == "[]", out.stdout
 
 
-def test_the_knowledge_server_and_the_tuner_import_no_simulator():
-    for module in ("rlks_ros.nodes.knowledge_server", "rlks_ros.nodes.tuner"):
-        code = (f"import sys, {module}; "
-                "print(sorted(m for m in sys.modules if m.split('.')[0] in ('pybullet', 'sim_nodes')))")
+def test_the_knowledge_server_and_the_tuner_import_no_simulator_and_no_torch():
+    """torch (seconds a process) loads with the first learner or MLP model, not with a node that
+    may never build one (the product's tuner plans with a linear model); the command line's parser
+    loads no scipy."""
+    banned = {"import rlks_ros.nodes.knowledge_server": ("pybullet", "sim_nodes", "torch"),
+              "import rlks_ros.nodes.tuner": ("pybullet", "sim_nodes", "torch"),
+              "from rlks_ros.app.cli import build_parser; build_parser()": ("pybullet", "sim_nodes", "torch",
+                                                                            "scipy")}
+    for stmt, names in banned.items():
+        code = f"import sys; {stmt}; print(sorted(m for m in sys.modules if m.split('.')[0] in {names!r}))"
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-        assert out.stdout.strip().splitlines()[-1] == "[]", (module, out.stdout)
+        assert out.stdout.strip().splitlines()[-1] == "[]", (stmt, out.stdout)
 
 
 def test_node_files_hold_one_node_and_main():

@@ -283,3 +283,37 @@ def test_model_adapt_in_the_papers_loop_learns_from_each_stride() -> None:
             out = run_tuning(loop, plant, plant(P), max_cycles=budget)
             assert out.success == (mode == "model-adapt"), (mode, seed)
             assert (loop.tuner.adapted > 0) == (mode == "model-adapt")
+
+
+_TORCH_CHECK = """
+import sys
+import numpy as np
+from rlks_ros.core.dynamics import LinearDynamics
+from rlks_ros.tuning.learner import TunerConfig, mode_config
+from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop, run_tuning
+P, J = np.array({P}), np.array({J})
+guard = {guard}
+config = LoopConfig(learner=mode_config(TunerConfig(), "model"), guard=guard,
+                    fallback=mode_config(TunerConfig(), "naive") if guard else None)
+model = LinearDynamics(np.hstack([np.eye(8), J, np.zeros((8, 1))]), 8, 12, change_moment=np.full(8, 0.01))
+loop = TuningLoop(P, config, model=model)
+loop.warm_up()
+def plant(imp):
+    off = ((imp - 1.1 * P) / (0.05 * np.abs(P))).reshape(12)
+    return FeatureSample(0, (off @ J.T).reshape(4, 2) * np.array({bounds}), False, "")
+loop.set_initial(P)
+run_tuning(loop, plant, plant(P), max_cycles=10)
+print("torch" in sys.modules)
+"""
+
+
+@pytest.mark.parametrize("guard", [False, True])
+def test_a_model_loop_loads_torch_only_with_a_fallback_learner(guard: bool) -> None:
+    """The product's tuner plans with the linear F_s: warming it up and tuning leave torch (seconds
+    at start-up) unloaded; a guarded loop warms its fallback learner up at the start, torch with it."""
+    import subprocess
+    import sys
+
+    code = _TORCH_CHECK.format(P=P.tolist(), J=J.tolist(), guard=guard, bounds=BOUNDS.tolist())
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip().splitlines()[-1] == str(guard), out.stderr
