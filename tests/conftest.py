@@ -6,7 +6,10 @@ Every test process talks ROS on a domain of its own, so two test runs on one mac
 workers of one run (`pytest -n`, pytest-xdist), do not meet (below). Whatever a test starts without
 naming a domain (sessions, child processes) inherits it as ``ROS_DOMAIN_ID``."""
 
+import atexit
 import os
+import shutil
+import tempfile
 
 import rlks_ros  # noqa: F401
 
@@ -22,3 +25,10 @@ if _worker.startswith("gw"):
     _run = int(os.environ["RLKS_TEST_DOMAIN_ID"])
     os.environ["RLKS_TEST_DOMAIN_ID"] = str(1 + (_run * MAX_WORKERS + int(_worker[2:]) % MAX_WORKERS) % 96)
 os.environ["ROS_DOMAIN_ID"] = os.environ["RLKS_TEST_DOMAIN_ID"]
+
+# Knowledge built by simulation (`rlks_ros.app.knowledge.load_or_build`) is kept for the run in a
+# folder of its own, shared by the workers (who inherit it from the controller) and the processes
+# the tests start, and removed at the end: not the user's cache, and each run builds afresh.
+if not _worker:
+    os.environ["RLKS_CACHE_DIR"] = tempfile.mkdtemp(prefix="rlks-test-cache-")
+    atexit.register(shutil.rmtree, os.environ["RLKS_CACHE_DIR"], True)

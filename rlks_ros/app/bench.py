@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -42,13 +43,22 @@ STEP_MODES = ("naive", "rlks", "ks-init", "ks-guided", "ks-init+guided", "model"
 """The cart-pole agents whose step is timed."""
 
 
-def agent_step_time(mode: str, steps: int = 5000, seed: int = 0) -> float:
+QUICK_FIT_EPOCHS = 20
+"""ks-init's and qinit's fit epochs in a smoke test's (``quick``) step timings: a step's time does
+not depend on how well the start was fitted, and the fits (2-3 s each) would be most of its time."""
+
+
+def agent_step_time(mode: str, steps: int = 5000, seed: int = 0, fit_epochs: int | None = None) -> float:
     """Mean wall time (us) of one agent step, act + learn, on the cart-pole, for one mode's agent as
     the experiment builds it (`cartpole.make_agent`); the plant's own step is excluded.
 
     The knowledge is kept active on every step: alpha_i is held at alpha_0 (trials are not
-    counted), so RL-KS includes an N = 100 model rollout per step and ks-guided its guide term."""
+    counted), so RL-KS includes an N = 100 model rollout per step and ks-guided its guide term.
+    ``fit_epochs``: the start's fits (ks-init, qinit) with that many epochs (default the
+    experiment's)."""
     cfg = cp.CartPoleConfig()
+    if fit_epochs is not None:
+        cfg = replace(cfg, init_epochs=fit_epochs, qinit_epochs=fit_epochs)
     m = resolve(mode, "cartpole")
     agent, _, _, _ = cp.make_agent(m.spec.name, 0.8 if m.spec.alpha_sweep else None, m.guard, cfg, seed,
                                    np.random.default_rng(seed))
@@ -69,20 +79,21 @@ def agent_step_time(mode: str, steps: int = 5000, seed: int = 0) -> float:
     return 1e6 * spent / n
 
 
-def agent_step_times(steps: int, seed: int = 0) -> dict[str, float]:
+def agent_step_times(steps: int, seed: int = 0, fit_epochs: int | None = None) -> dict[str, float]:
     """`agent_step_time` of every mode in `STEP_MODES` (RL-KS, 25 x slower, over a quarter of the steps)."""
-    return {m: agent_step_time(m, steps // 4 if m == "rlks" else steps, seed) for m in STEP_MODES}
+    return {m: agent_step_time(m, steps // 4 if m == "rlks" else steps, seed, fit_epochs) for m in STEP_MODES}
 
 
 def _ratios_to_naive(values: dict[str, float]) -> dict[str, float]:
     return {m: v / values["naive"] for m, v in values.items()}
 
 
-def tuner_step_times(cycles: int = 40, seed: int = 0,
-                     modes: tuple[str, ...] | None = None) -> dict[str, float]:
+def tuner_step_times(cycles: int = 40, seed: int = 0, modes: tuple[str, ...] | None = None,
+                     fit_epochs: int | None = None) -> dict[str, float]:
     """Median wall time (ms) of one tuning-loop decision (features in, command out) per prosthesis
     mode (default: the node's modes and ks-init+guard), on features recorded from the simulated
-    subject (0.08) at random impedances."""
+    subject (0.08) at random impedances; ``fit_epochs`` as in `agent_step_time`."""
+    base = TunerConfig() if fit_epochs is None else TunerConfig(init_epochs=fit_epochs)
 
     P = prescribed_impedance()
     X, U, Xn = collect_source_samples(0.10, 50, seed)
@@ -98,7 +109,7 @@ def tuner_step_times(cycles: int = 40, seed: int = 0,
     out = {}
     for mode in modes or (*names("node"), "ks-init+guard"):
         m = resolve(mode, "prosthesis")
-        cfg = LoopConfig(learner=mode_config(TunerConfig(), m.spec), seed=seed, guard=m.guard,
+        cfg = LoopConfig(learner=mode_config(base, m.spec), seed=seed, guard=m.guard,
                          fallback=mode_config(TunerConfig(), "naive") if m.guard else None)
         loop = TuningLoop(P, cfg, uses_knowledge=m.spec.query is not None,
                           model=coupled if m.spec.coupled else None)
@@ -167,7 +178,7 @@ def bench_cartpole(runs: int, seed: int, targets: list[float], out: Path, worker
     result = {
         "benchmark": "cartpole", "runs": runs, "seed": seed, "targets": targets, "workers": workers,
         "quick": quick, "per_target": per_target, "sweep_wall_time_s": sweep_s,
-        "agent_step_us": agent_step_times(step_n, seed),
+        "agent_step_us": agent_step_times(step_n, seed, QUICK_FIT_EPOCHS if quick else None),
         "mean_step_us_in_sweep": float(np.mean([r["step_time_us"] for r in records])),
     }
     out.mkdir(parents=True, exist_ok=True)
@@ -185,8 +196,9 @@ def bench_steps(out: Path, seed: int = 0, quick: bool = False) -> dict[str, Any]
     of those files are kept)."""
     out.mkdir(parents=True, exist_ok=True)
     step_n = 2000 if quick else 20000
-    agent = agent_step_times(step_n, seed)
-    tuner = tuner_step_times(12 if quick else 40, seed)
+    fit_epochs = QUICK_FIT_EPOCHS if quick else None
+    agent = agent_step_times(step_n, seed, fit_epochs)
+    tuner = tuner_step_times(12 if quick else 40, seed, fit_epochs=fit_epochs)
     for name, key, values in (("bench_cartpole.json", "agent_step_us", agent),
                               ("bench_gait.json", "tuner_step_ms", tuner)):
         path = out / name

@@ -6,6 +6,14 @@ from which the tuner picks as a subject walks, `rlks_ros.tuning.library`)."""
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import importlib.util
+import json
+import os
+import pickle
+import tempfile
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +30,12 @@ from rlks_ros.tasks.prosthesis import collect_source_samples
 from rlks_ros.tuning.library import library_models
 
 __all__ = ["build_source_knowledge", "load_or_build", "default_coupled", "library_source", "add_to_library",
-           "library_rows"]
+           "library_rows", "cache_dir", "CACHE_ENV"]
+
+CACHE_ENV = "RLKS_CACHE_DIR"
+"""The folder where knowledge built by simulation is kept (`cache_dir`); set empty, none is kept."""
+_PACKAGES = ("rlks_ros", "sim_nodes")
+"""The code a built source depends on: every .py and data file of these packages is in its key."""
 
 
 def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: int = 0,
@@ -36,14 +49,78 @@ def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: i
     return coupled_knowledge(X, U, Xn, meta) if coupled else fit_phase_knowledge(X, U, Xn, meta=meta)
 
 
+def cache_dir() -> Path | None:
+    """Where `load_or_build` keeps what it built: ``$RLKS_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/rlks-ros/knowledge`` (``~/.cache/...``); None when ``RLKS_CACHE_DIR`` is set
+    empty."""
+    if CACHE_ENV in os.environ:
+        return Path(os.environ[CACHE_ENV]) if os.environ[CACHE_ENV] else None
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "rlks-ros" / "knowledge"
+
+
+@functools.cache
+def _code_hash() -> str:
+    """A hash of every source and data file of the packages a built source comes from, and of the
+    versions of the libraries that compute it: any change of either makes a new cache key."""
+    h = hashlib.sha256()
+    for pkg in _PACKAGES:
+        spec = importlib.util.find_spec(pkg)
+        assert spec is not None and spec.origin is not None, pkg
+        root = Path(spec.origin).parent
+        for f in sorted(root.rglob("*")):
+            if f.suffix in (".py", ".json", ".yaml") and f.is_file() and "__pycache__" not in f.parts:
+                h.update(str(f.relative_to(root)).encode())
+                h.update(f.read_bytes())
+    for lib in ("numpy", "scipy", "pybullet", "gymnasium"):
+        try:
+            h.update(f"{lib}={metadata.version(lib)}".encode())
+        except metadata.PackageNotFoundError:
+            h.update(f"{lib}=-".encode())
+    h.update(os.environ.get("RLKS_NUMERICS", "").encode())  # the kernel choice (`rlks_ros.numerics`)
+    return h.hexdigest()
+
+
+def _cached_build(body_weight: float, samples: int, seed: int, coupled: bool,
+                  variability: float) -> KnowledgeSource:
+    """`build_source_knowledge`, remembered in `cache_dir` under a key of every argument and the
+    code (`_code_hash`): the build is deterministic, and a session's start-up then loads in
+    milliseconds what 200 source cycles take seconds to walk. The whole object is kept (pickle, this
+    machine's own files), the fitted model's held-out residuals too, which a knowledge file does not
+    carry. An unreadable entry is built again; an entry is written whole or not at all."""
+    env = {"variability": float(variability)} if variability else None
+    folder = cache_dir()
+    if folder is None:
+        return build_source_knowledge(body_weight, samples, seed, env, coupled=coupled)
+    args = {"body_weight": float(body_weight), "samples": int(samples), "seed": int(seed),
+            "coupled": bool(coupled), "variability": float(variability), "code": _code_hash()}
+    path = folder / (hashlib.sha256(json.dumps(args, sort_keys=True).encode()).hexdigest()[:24] + ".pickle")
+    if path.exists():
+        try:
+            knowledge = pickle.loads(path.read_bytes())
+            if isinstance(knowledge, KnowledgeSource):
+                return knowledge
+        except Exception:  # noqa: BLE001 - cut short or damaged: build it again
+            pass
+    knowledge = build_source_knowledge(body_weight, samples, seed, env, coupled=coupled)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, suffix=".part", delete=False) as f:
+            f.write(pickle.dumps(knowledge, protocol=pickle.HIGHEST_PROTOCOL))
+        os.replace(f.name, path)
+    except OSError:
+        pass  # a cache that cannot be written is no cache
+    return knowledge
+
+
 def load_or_build(path: str = "", body_weight: float = 0.10, samples: int = 50, seed: int = 0,
                   coupled: bool = False, variability: float = 0.0) -> KnowledgeSource:
     """The knowledge in ``path`` (npz, or a recorded session .mcap), else built by simulation (the
-    source subject's strides varying at ``variability``)."""
+    source subject's strides varying at ``variability``), or read from where an earlier build was
+    kept (`cache_dir`; the same knowledge, bit for bit)."""
     if path:
         return load_source(path, coupled=coupled)
-    env = {"variability": float(variability)} if variability else None
-    return build_source_knowledge(body_weight, samples, seed, env, coupled=coupled)
+    return _cached_build(body_weight, samples, seed, coupled, variability)
 
 
 def default_coupled(seed: int = 0, samples: int | None = None) -> KnowledgeSource:

@@ -33,7 +33,7 @@ from typing import Any
 
 import yaml
 
-from rlks_ros.app.knowledge import build_source_knowledge, default_coupled
+from rlks_ros.app.knowledge import default_coupled, load_or_build
 from rlks_ros.app.session.config import SessionConfig
 from rlks_ros.contract import KNEE_STREAM
 from rlks_ros.core.knowledge import KnowledgeLibrary
@@ -175,7 +175,7 @@ def source_knowledge(cfg: LaunchConfig, out: Callable[[str], None]) -> tuple[str
         coupled = isinstance(kn, KnowledgeLibrary) or getattr(kn, "model", None) is not None
         return ("", cfg.knowledge) if coupled else (cfg.knowledge, "")
     built = []
-    builders = ((Path(cfg.bag_dir) / "source_knowledge.npz", build_source_knowledge),
+    builders = ((Path(cfg.bag_dir) / "source_knowledge.npz", load_or_build),
                 (Path(cfg.bag_dir) / "source_coupled.npz", lambda: default_coupled(SessionConfig().seed)))
     for needed, (path, build) in zip(tuner_knowledge_needs(cfg), builders, strict=True):
         if not needed:  # no launched tuner asks the server for it
@@ -184,7 +184,7 @@ def source_knowledge(cfg: LaunchConfig, out: Callable[[str], None]) -> tuple[str
             continue
         kn = build()
         kn.save(path)
-        out(f"launch: knowledge {kn.fingerprint()} built by simulation of the source subject: {path}\n")
+        out(f"launch: knowledge {kn.fingerprint()} from simulation of the source subject: {path}\n")
         built.append(str(path))
     return built[0], built[1]
 

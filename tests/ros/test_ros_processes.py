@@ -185,10 +185,10 @@ def test_sigterm_during_start_up_never_aborts(tmp_path, rounds):
 def test_launch_runs_two_subjects_as_processes(processes, tmp_path):
     """`rlks launch` with two namespaces: eight processes, two readable bags, each tuner reaching
     success (mode ks-init, from a coupled-model file given in a params file, the paper's loop)."""
-    from rlks_ros.app.knowledge import build_source_knowledge
+    from rlks_ros.app.knowledge import load_or_build
 
     bags = tmp_path / "bags"
-    model = build_source_knowledge(0.10, 50, 0, coupled=True).save(tmp_path / "coupled.npz")
+    model = load_or_build("", 0.10, 50, 0, coupled=True).save(tmp_path / "coupled.npz")
     params = tmp_path / "tuners.yaml"
     params.write_text(f"/**/tuner:\n  ros__parameters:\n    mode: ks-init\n    person: false\n"
                       f"    knowledge_file: {model}\n")
