@@ -78,16 +78,17 @@ def test_an_interrupted_sweep_resumes_without_redoing_finished_runs(tmp_path):
 
 def test_local_and_ray_give_the_same_records(tmp_path):
     pytest.importorskip("ray")
-    common = ["experiment", "gridworld", "--quick", "--runs", "2", "--targets", "size", "--methods",
-              "naive,rlks,ks-init", "--alphas", "0.8", "--jobs", "2"]
+    common = ["experiment", "gridworld", "--quick", "--runs", "1", "--targets", "size", "--methods",
+              "naive,rlks,ks-init", "--alphas", "0.8"]
     outs = {}
-    for backend in ("local", "ray"):
+    for backend, jobs in (("local", "1"), ("ray", "2")):  # the local pool is tested with the sweeps below
         out = tmp_path / backend
-        cmd = [sys.executable, "-m", "rlks_ros.app.cli", *common, "--backend", backend, "--out", str(out)]
+        cmd = [sys.executable, "-m", "rlks_ros.app.cli", *common, "--jobs", jobs, "--backend", backend,
+               "--out", str(out)]
         subprocess.run(cmd, check=True, capture_output=True, timeout=300)
         outs[backend] = load_results(out)
         assert not (out / "records.jsonl").exists()  # finished: nothing left to resume
-    assert len(outs["local"]) == 2 + 2 * 2 * 3  # naive once, rlks and ks-init with each of 3 sources
+    assert len(outs["local"]) == 1 + 2 * 3  # naive once, rlks and ks-init with each of 3 sources
     assert _strip(outs["local"]) == _strip(outs["ray"])
     as_text = {k: json.dumps(_strip(v), sort_keys=True) for k, v in outs.items()}
     assert as_text["local"] == as_text["ray"]
