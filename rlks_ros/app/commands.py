@@ -174,8 +174,7 @@ def experiment_prosthesis(args: argparse.Namespace) -> int:
             raise ValueError("--person-set sets the loop for a person: give --person too")
         cfg = replace(cfg, person=person_settings(cfg.person, args.person_set))
     if args.quick:
-        cfg = replace(cfg, max_cycles=30, source_samples=15,
-                      person_truth_cycles=min(cfg.person_truth_cycles, 5))
+        cfg = pr.quick_config(cfg, max_cycles=30)
     if args.max_cycles:
         cfg = replace(cfg, max_cycles=args.max_cycles)
     if args.source_cycles:

@@ -46,7 +46,7 @@ from sim_nodes.prosthesis.walker import ProsthesisWalker
 from .common import expand_jobs, run_seed
 
 __all__ = ["ProsthesisConfig", "run_one", "build_jobs", "TARGETS", "draw_start", "tune_subject",
-           "PROSTHESIS_METHODS", "ALLOWED_METHODS", "PERSON_TRUTH_CYCLES"]
+           "PROSTHESIS_METHODS", "ALLOWED_METHODS", "PERSON_TRUTH_CYCLES", "quick_config"]
 
 TARGETS = (0.08, 0.09, 0.10, 0.11, 0.12)
 PERSON_TRUTH_CYCLES = 60
@@ -123,6 +123,15 @@ class ProsthesisConfig:
         loop = LoopConfig.from_dict({"learner": d.pop("tuner"), "task": d.pop("task"),
                                      "safety": d.pop("safety"), "seed": 0, "person": d.pop("person", None)})
         return cls(tuner=loop.learner, task=loop.task, safety=loop.safety, person=loop.person, **d)
+
+
+def quick_config(cfg: ProsthesisConfig, max_cycles: int) -> ProsthesisConfig:
+    """A smoke test's size (``--quick``): ``max_cycles`` cycles, 15 source cycles, 5 of the person's
+    truth, and ks-init's and qinit's fits on 100 states in 40 epochs (its records are no reported
+    results)."""
+    return replace(cfg, max_cycles=max_cycles, source_samples=15,
+                   person_truth_cycles=min(cfg.person_truth_cycles, 5), qinit_epochs=40,
+                   tuner=replace(cfg.tuner, init_states=100, init_epochs=40))
 
 
 def sample_of(cycle: PlantCycle) -> FeatureSample:

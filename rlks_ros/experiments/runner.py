@@ -146,7 +146,7 @@ def run_ablation(runs: int, out: Path, workers: int | Engine, quick: bool = Fals
     cfg = pr.ProsthesisConfig()
     targets = la.TARGETS
     if quick:
-        cfg, targets = replace(cfg, max_cycles=20, source_samples=15), la.TARGETS[:1]
+        cfg, targets = pr.quick_config(cfg, max_cycles=10), la.TARGETS[:1]
     if modes:
         records = run_jobs(la.run_mode_one, la.build_mode_jobs(runs, cfg, targets=targets), workers,
                            "mode validation runs")

@@ -183,7 +183,7 @@ def test_prosthesis_paper_learner_and_ablation_smoke(tmp_path: Path) -> None:
     p = rlks("experiment", "ablation", "--quick", "--jobs", "1", "--out", str(out), timeout=600)
     assert p.returncode == 0, p.stderr
     records = load_results(out)
-    assert len({r["variant"] for r in records}) == 9 and all(r["samples"] <= 20 for r in records)
+    assert len({r["variant"] for r in records}) == 9 and all(r["samples"] <= 10 for r in records)
     assert "| paper |" in p.stdout and "| +replay (fixed) |" in p.stdout
     report = rlks("report", str(out))
     assert report.returncode == 0 and "one fix at a time" in report.stdout
