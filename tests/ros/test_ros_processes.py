@@ -184,14 +184,13 @@ def test_sigterm_during_start_up_never_aborts(tmp_path, rounds):
 
 def test_launch_runs_two_subjects_as_processes(processes, tmp_path):
     """`rlks launch` with two namespaces: eight processes, two readable bags, each tuner reaching
-    success (mode model, from a coupled-model file given in a params file, the paper's loop; a
-    learner's mode through the nodes: `test_ros_one_loop`)."""
+    success (mode ks-init, from a coupled-model file given in a params file, the paper's loop)."""
     from rlks_ros.app.knowledge import load_or_build
 
     bags = tmp_path / "bags"
     model = load_or_build("", 0.10, 50, 0, coupled=True).save(tmp_path / "coupled.npz")
     params = tmp_path / "tuners.yaml"
-    params.write_text(f"/**/tuner:\n  ros__parameters:\n    mode: model\n    person: false\n"
+    params.write_text(f"/**/tuner:\n  ros__parameters:\n    mode: ks-init\n    person: false\n"
                       f"    knowledge_file: {model}\n")
     p = processes([sys.executable, "-m", "rlks_ros.app.cli", "launch", "--namespace", "/s1", "--namespace",
                    "/s2", "--cycles", "60", "--bag-dir", str(bags), "--params-file", str(params)], "launch")
