@@ -222,7 +222,6 @@ def test_the_server_serves_a_library_and_the_tuner_names_the_source_it_plans_wit
         KnowledgeServer(knowledge=library, context=ros_context, node_name="library_as_q")
 
 
-
 def test_built_knowledge_is_kept_and_read_back_whole(tmp_path, monkeypatch):
     """`load_or_build` builds a source once per set of arguments and code: the second call reads
     back the same knowledge (fingerprint, and the model's held-out residuals, which a knowledge file
