@@ -34,7 +34,7 @@ __all__ = [
     "FEATURE_COLUMNS", "FEATURE_UNITS", "FeatureSpec", "validate_impedance", "PrescribedImpedance",
     "load_prescribed", "prescribed_impedance", "PRESCRIBED_PATH",
     "FEATURES", "APPLIED", "COMMAND", "STATUS", "QUERY", "INFO", "FETCH", "LATCHED_TOPICS",
-    "QosSpec", "LATCHED", "LATCHED_SUBSCRIPTION", "DEVICE_SUBSCRIPTION", "STREAM",
+    "QosSpec", "LATCHED", "LATCHED_SUBSCRIPTION", "DEVICE_SUBSCRIPTION", "STREAM", "TUNER_STREAM",
     "TUNER_SERVICES", "KNEE_STATE", "KNEE_LOAD", "KNEE_PHASE", "KNEE_STREAM",
 ]
 
@@ -88,7 +88,11 @@ DEVICE_SUBSCRIPTION = QosSpec("reliable", "volatile", 10)
 """The tuner's second subscription on each latched topic: matches a publisher with the rclpy
 default QoS (``create_publisher(T, topic, 10)``: reliable, volatile)."""
 STREAM = QosSpec("reliable", "volatile", 10)
-"""COMMAND and STATUS, publishers and subscriptions."""
+"""COMMAND and STATUS subscriptions (the device's, the session's monitor)."""
+TUNER_STREAM = QosSpec("reliable", "volatile", 1000)
+"""The tuner's publishers of COMMAND and STATUS: a reader whose side of the match lags (a recorder in
+a process busy starting up) gets the commands sent since the tuner's side matched it, up to 1000
+of them, where a depth of 10 lost the first ones (every reliable subscription matches it)."""
 KNEE_STREAM = QosSpec("reliable", "volatile", 1000)
 """KNEE_STATE and KNEE_LOAD: 2 s of samples at 500 Hz queued, so a whole cycle published at once (the
 simulator as fast as possible) reaches a subscriber on the same executor (a device's default

@@ -67,13 +67,15 @@ from rlks_ros.contract import (
     QUERY,
     STATUS,
     STREAM,
+    TUNER_STREAM,
     QosSpec,
 )
 from rlks_ros.interrupts import deferred
 
 __all__ = [
     "APPLIED", "COMMAND", "FEATURES", "STATUS", "QUERY", "INFO", "LATCHED_TOPICS",
-    "LATCHED_QOS", "LATCHED_SUB_QOS", "DEVICE_SUB_QOS", "STREAM_QOS", "subscribe_device_topic", "qos",
+    "LATCHED_QOS", "LATCHED_SUB_QOS", "DEVICE_SUB_QOS", "STREAM_QOS", "TUNER_STREAM_QOS",
+    "subscribe_device_topic", "qos",
     "KNEE_STATE", "KNEE_LOAD", "KNEE_PHASE", "KNEE_STREAM_QOS", "stamp_ns",
     "DISCOVERY", "set_discovery",
     "param", "frange", "irange", "declare_config",
@@ -91,6 +93,7 @@ LATCHED_QOS = qos(LATCHED)
 LATCHED_SUB_QOS = qos(LATCHED_SUBSCRIPTION)
 DEVICE_SUB_QOS = qos(DEVICE_SUBSCRIPTION)
 STREAM_QOS = qos(STREAM)
+TUNER_STREAM_QOS = qos(TUNER_STREAM)
 KNEE_STREAM_QOS = qos(KNEE_STREAM)
 
 DISCOVERY = {"localhost": "LOCALHOST", "subnet": "SUBNET"}

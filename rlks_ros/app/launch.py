@@ -152,6 +152,8 @@ def node_command(node: str, ns: str, cfg: LaunchConfig, knowledge: str = "", cou
         cmd += ["-p", f"{'source_bag' if knowledge.endswith('.mcap') else 'knowledge_file'}:={knowledge}"]
     if node == "knowledge_server" and coupled:
         cmd += ["-p", f"{'coupled_source_bag' if coupled.endswith('.mcap') else 'coupled_file'}:={coupled}"]
+    if node == "tuner":
+        cmd += ["-p", "wait_for_recorder:=true"]  # its first command once the recorder matched it
     if node == "gait_sim":
         cmd += ["-p", "wait_for_recorder:=true"]  # every cycle in the bag, from cycle 0
         if cfg.stream:

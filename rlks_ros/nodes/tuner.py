@@ -52,7 +52,7 @@ from rlks_ros.rosutil import (
     COMMAND,
     FEATURES,
     STATUS,
-    STREAM_QOS,
+    TUNER_STREAM_QOS,
     declare_config,
     decode,
     fill_impedance,
@@ -64,6 +64,10 @@ from rlks_ros.tuning.controller import CycleHandler, Event
 from rlks_ros.tuning.library import coupled_for_loop, source_name
 from rlks_ros.tuning.loop import Decision, DecisionKind, FeatureSample, Step, TuningLoop, features_from_msg
 
+RECORDER_WAIT_S = 30.0
+"""`TunerNodeConfig.wait_for_recorder`: the longest wait before the first command (s)."""
+_MATCH_POLL_S = 0.02
+
 __all__ = ["CycleState", "Tuner", "TunerNodeConfig", "status_msg", "main"]
 
 
@@ -72,6 +76,7 @@ class CycleState(enum.Enum):
 
     WAITING_FOR_KNOWLEDGE = "waiting for the coupled source model from the knowledge server"
     WAITING_FOR_DEVICE = "waiting for the device's applied_impedance"
+    WAITING_FOR_RECORDER = "waiting for a recorder to match the command and status publishers"
     READY = "ready"
     QUERYING = "querying the knowledge server"
     AWAITING_APPROVAL = "awaiting approval"
@@ -111,6 +116,8 @@ class Tuner(LifecycleNode):
         self._applied: dict[int, np.ndarray] = {}
         self._device_initial: np.ndarray | None = None  # the device's first impedance
         self._events: dict[int, int] = {}  # EVENT_* bits of the cycle being handled
+        self._matched = not self.cfg.wait_for_recorder  # the recorder's subscriptions (first command)
+        self._match_timer: Any = None
 
     # -- lifecycle: made at configure, commands only while active, gone at cleanup
 
@@ -122,8 +129,8 @@ class Tuner(LifecycleNode):
             return TransitionCallbackReturn.FAILURE
         self._configured = True
         self._fresh_cycle_state()
-        self._cmd_pub = self.create_lifecycle_publisher(ImpedanceCommand, COMMAND, STREAM_QOS)
-        self._status_pub = self.create_lifecycle_publisher(TunerStatus, STATUS, STREAM_QOS)
+        self._cmd_pub = self.create_lifecycle_publisher(ImpedanceCommand, COMMAND, TUNER_STREAM_QOS)
+        self._status_pub = self.create_lifecycle_publisher(TunerStatus, STATUS, TUNER_STREAM_QOS)
         # applied_impedance first: when both are ready, the executor takes it before the features
         self._subscriptions_made = (subscribe_device_topic(self, ImpedanceCommand, APPLIED, self._on_applied)
                                     + subscribe_device_topic(self, GaitFeatures, FEATURES, self._on_features))
@@ -187,6 +194,9 @@ class Tuner(LifecycleNode):
         if not self._configured:
             return
         self._configured = False
+        if self._match_timer is not None:
+            self.destroy_timer(self._match_timer)
+            self._match_timer = None
         self.knowledge.destroy()
         self.destroy_lifecycle_publisher(self._cmd_pub)
         self.destroy_lifecycle_publisher(self._status_pub)
@@ -267,7 +277,9 @@ class Tuner(LifecycleNode):
         if sample.cycle == self._last_cycle:
             self._drop("gait_features", f"cycle {sample.cycle} was handled already")
             return
-        if self.state is CycleState.WAITING_FOR_KNOWLEDGE:
+        if not self._matched and self.state is CycleState.READY:
+            self._wait_for_recorder(sample)
+        elif self.state is CycleState.WAITING_FOR_KNOWLEDGE:
             if self._held is None:
                 why = self.knowledge.coupled_problem or "asked"
                 self.get_logger().info("waiting for the coupled source model from the knowledge server "
@@ -278,6 +290,10 @@ class Tuner(LifecycleNode):
                 self.get_logger().info("waiting for applied_impedance (the device's impedance) "
                                        "before the first command")
             self._held = sample
+        elif self.state is CycleState.WAITING_FOR_RECORDER:
+            self._drop("gait_features", f"cycle {self._held.cycle} superseded by {sample.cycle} before "
+                       "the first command (waiting for a recorder)")
+            self._held = sample
         elif self.state is CycleState.AWAITING_APPROVAL:
             self._drop("gait_features", f"cycle {sample.cycle}: the command for cycle "
                        f"{self._pending[0].cycle} awaits approval")
@@ -287,6 +303,36 @@ class Tuner(LifecycleNode):
             self._queued = sample
         else:
             self._handle(sample)
+
+    def _wait_for_recorder(self, sample: FeatureSample) -> None:
+        """`wait_for_recorder`: the first cycle is held until the command publisher has matched the
+        device and a recorder and the status publisher a recorder (polled), or `RECORDER_WAIT_S`."""
+        self._held = sample
+        self.state = CycleState.WAITING_FOR_RECORDER
+        self.get_logger().info("waiting for a recorder to match the command and status publishers "
+                               "before the first command")
+        t0 = self.get_clock().now().nanoseconds
+
+        def check() -> None:
+            matched = (self._cmd_pub.get_subscription_count() >= 2
+                       and self._status_pub.get_subscription_count() >= 1)
+            waited = 1e-9 * (self.get_clock().now().nanoseconds - t0)
+            if not matched and waited < RECORDER_WAIT_S:
+                return
+            if not matched:
+                self.get_logger().warning(
+                    f"first command after {RECORDER_WAIT_S:g} s without a recorder matched: "
+                    f"{self._cmd_pub.get_subscription_count()} subscription(s) of {COMMAND}, "
+                    f"{self._status_pub.get_subscription_count()} of {STATUS}")
+            self.destroy_timer(self._match_timer)
+            self._match_timer = None
+            self._matched = True
+            self.state = CycleState.READY
+            held, self._held = self._held, None
+            if held is not None:
+                self._accept(held)
+
+        self._match_timer = self.create_timer(_MATCH_POLL_S, check)
 
     def _next_queued(self) -> None:
         if self.state is CycleState.READY and self._queued is not None:

@@ -71,6 +71,11 @@ class TunerNodeConfig:
         "at each impedance, hold it to see the mean, undo a step that made it worse, success when the "
         "mean gait is within tolerance with 95 % confidence; false: the paper's loop (a step every "
         "cycle, success by success_count of the last success_window cycles)"))
+    wait_for_recorder: bool = field(default=False, metadata=param(
+        "the first command waits until a recorder is matched to the command and status publishers "
+        "as well as the device (2 and 1 matched subscriptions; at most 30 s, then it goes on and "
+        "logs it): the publishers are volatile, so a recorder that matched them late would miss the "
+        "first commands (`rlks launch` sets it, with the gait sim's wait_for_recorder)"))
     autostart: bool = field(default=True, metadata=param(
         "rlks-tuner configures and activates the lifecycle node at start-up (false: a lifecycle "
         "manager does; commands are sent only while active)"))

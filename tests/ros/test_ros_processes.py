@@ -19,6 +19,7 @@ from test_ros_helpers import domain_id, synthetic_knowledge
 import rlks_ros
 from rlks_ros import bag
 from rlks_ros.app.replay import read_metadata, retune
+from rlks_ros.modes import PRODUCT_MODE
 from rlks_ros.rosutil import STREAM_QOS
 
 BIN = Path(sys.executable).parent
@@ -184,13 +185,15 @@ def test_sigterm_during_start_up_never_aborts(tmp_path, rounds):
 
 def test_launch_runs_two_subjects_as_processes(processes, tmp_path):
     """`rlks launch` with two namespaces: eight processes, two readable bags, each tuner reaching
-    success (mode ks-init, from a coupled-model file given in a params file, the paper's loop)."""
+    success (the product's mode, from a coupled-model file given in a params file, the paper's
+    loop); each bag holds every command and status from cycle 0 (the tuner's first command waits
+    until the recorder is matched to its publishers)."""
     from rlks_ros.app.knowledge import load_or_build
 
     bags = tmp_path / "bags"
     model = load_or_build("", 0.10, 50, 0, coupled=True).save(tmp_path / "coupled.npz")
     params = tmp_path / "tuners.yaml"
-    params.write_text(f"/**/tuner:\n  ros__parameters:\n    mode: ks-init\n    person: false\n"
+    params.write_text(f"/**/tuner:\n  ros__parameters:\n    mode: {PRODUCT_MODE}\n    person: false\n"
                       f"    knowledge_file: {model}\n")
     p = processes([sys.executable, "-m", "rlks_ros.app.cli", "launch", "--namespace", "/s1", "--namespace",
                    "/s2", "--cycles", "60", "--bag-dir", str(bags), "--params-file", str(params)], "launch")
