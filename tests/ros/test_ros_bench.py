@@ -65,4 +65,7 @@ def test_a_command_is_stamped_when_it_arrives_not_when_the_callback_returns(ros_
     res = _round_trips(slow_after_sending, cycles=8, warmup=2, seed=0, context=ros_context, domain_id=None,
                        period_s=0.3)
     assert res["cycles"] == 8 and res["lost"] == 0
-    assert res["max_ms"] < 100.0, res  # the 150 ms after the publish are not counted
+    # the 150 ms after the publish are not counted: counted, every cycle would take longer than
+    # them; one cycle of a machine busy with other work can (169 ms once, beside the test suite's
+    # other worker), so the median is held, not the maximum
+    assert res["median_ms"] < 100.0, res
