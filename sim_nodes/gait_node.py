@@ -331,6 +331,11 @@ class GaitSim(LifecycleNode):
         self._limit = None if n is None else int(n)
 
     @property
+    def spent(self) -> bool:
+        """`limit_cycles` reached: no further cycle will be walked."""
+        return self._limit is not None and self.cycles >= self._limit
+
+    @property
     def cycle(self) -> int:
         """Last published cycle (-1 before the first)."""
         return self._cycle

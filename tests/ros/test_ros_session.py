@@ -300,6 +300,29 @@ def test_a_stream_session_sends_the_commands_of_a_features_session(tmp_path):
     assert counts["/gait_features"] >= n
 
 
+def test_a_stream_session_ends_when_the_plant_has_walked_its_budget(tmp_path):
+    """A stream session whose plant walks cycles without a command (here the first one or two,
+    while the gait-cycle node's phase rules get in step; on a machine too busy for the stream, any)
+    ends once the plant has walked its budget, after the grace for the last statuses, instead of
+    waiting for handled cycles that cannot come."""
+    import time
+
+    from rlks_ros.app.knowledge import load_or_build
+    from rlks_ros.app.session.run import SPENT_GRACE_S
+
+    knowledge = load_or_build("", 0.10, 50, 0, coupled=True)
+    out = io.StringIO()
+    t0 = time.monotonic()
+    result = run_session(SessionConfig(mode="model", variability=0.0, cycles=2, stream=True,
+                                       bag=str(tmp_path / "s.mcap"), picture=False),
+                         domain_id=domain_id(), knowledge=knowledge, out=out.write, max_wall_s=120.0)
+    assert result.walked_on and result.walked_on[0] == 1, result.walked_on
+    assert result.cycles < 2 and not result.success
+    assert "the plant walked its budget of 2 cycles" in out.getvalue(), out.getvalue()[-1500:]
+    assert time.monotonic() - t0 < 60.0 + SPENT_GRACE_S
+    assert bag.info(tmp_path / "s.mcap")["complete"]
+
+
 def test_a_session_on_a_knowledge_library_records_the_source_and_retunes(tmp_path):
     """`rlks session --knowledge LIB.npz` (a library of `rlks knowledge build`): the server serves it,
     the tuner plans with its first source, every status names the source planned with, and a retune

@@ -38,6 +38,9 @@ from .bagmeta import SESSION_TOPICS, STREAM_TOPICS, write_session_metadata
 from .config import SessionConfig, SessionResult, bag_path
 from .monitor import Approver, _Monitor, _write, terminal_approver
 
+SPENT_GRACE_S = 5.0
+"""How long a session waits for the last statuses once the plant has walked its budget (s)."""
+
 
 def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain_id: int | None = None,
                 knowledge: Any = None, approver: Approver | None = None,
@@ -160,13 +163,21 @@ def run_session(cfg: SessionConfig | None = None, *, context: Any = None, domain
                 start_lifecycle(gait)
             elif gait.trigger_activate() != TransitionCallbackReturn.SUCCESS:
                 raise RuntimeError("gait_sim: activate failed (see its log)")
-        t_start = time.monotonic()
+        t_start, t_spent = time.monotonic(), None
         while not monitor.done:
             executor.spin_once(timeout_sec=0.1)
             if stop_requested() or not context.ok():
                 raise KeyboardInterrupt
             if max_wall_s is not None and time.monotonic() - t_start > max_wall_s:
                 monitor.stop_reason = f"wall-time limit {max_wall_s} s"
+            if gait.spent:
+                # the plant has walked the budget, cycles walked on without a command included (a
+                # stream the gait-cycle node could not keep up with): what is still coming comes
+                # within the grace, and nothing more after it
+                t_spent = t_spent if t_spent is not None else time.monotonic()
+                if time.monotonic() - t_spent > SPENT_GRACE_S:
+                    monitor.stop_reason = (f"the plant walked its budget of {gait.cycles} cycles, "
+                                           f"{len(gait.walked_on)} of them without a command")
     except KeyboardInterrupt:
         interrupted = True
         if monitor is not None:
