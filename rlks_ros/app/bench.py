@@ -89,10 +89,11 @@ def _ratios_to_naive(values: dict[str, float]) -> dict[str, float]:
 
 
 def tuner_step_times(cycles: int = 40, seed: int = 0, modes: tuple[str, ...] | None = None,
-                     fit_epochs: int | None = None) -> dict[str, float]:
-    """Median wall time (ms) of one tuning-loop decision (features in, command out) per prosthesis
-    mode (default: the node's modes and ks-init+guard), on features recorded from the simulated
-    subject (0.08) at random impedances; ``fit_epochs`` as in `agent_step_time`."""
+                     fit_epochs: int | None = None) -> tuple[dict[str, float], dict[str, float]]:
+    """Median wall times (ms) per prosthesis mode (default: the node's modes and ks-init+guard), on
+    features recorded from the simulated subject (0.08) at random impedances: one tuning-loop step
+    (features in, command out, and the learner's update), and of it the decision alone (the command
+    out; a learner that acts first updates after it); ``fit_epochs`` as in `agent_step_time`."""
     base = TunerConfig() if fit_epochs is None else TunerConfig(init_epochs=fit_epochs)
 
     P = prescribed_impedance()
@@ -106,7 +107,7 @@ def tuner_step_times(cycles: int = 40, seed: int = 0, modes: tuple[str, ...] | N
         c = plant.run(P * (1 + rng.uniform(-0.1, 0.1, P.shape)))
         if not assess(c.errors, c.fell, c.reason, plant.spec).failed:
             samples.append(FeatureSample(len(samples), np.asarray(c.errors), False, ""))
-    out = {}
+    out, decisions = {}, {}
     for mode in modes or (*names("node"), "ks-init+guard"):
         m = resolve(mode, "prosthesis")
         cfg = LoopConfig(learner=mode_config(base, m.spec), seed=seed, guard=m.guard,
@@ -115,13 +116,17 @@ def tuner_step_times(cycles: int = 40, seed: int = 0, modes: tuple[str, ...] | N
                           model=coupled if m.spec.coupled else None)
         loop.warm_up()
         loop.set_initial(P)
-        times = []
+        times, decided = [], []
         for smp in samples:
             t0 = time.perf_counter()
             loop.handle(smp, per_phase if m.spec.query is not None else None)
+            t1 = time.perf_counter()
+            loop.learn()
             times.append(time.perf_counter() - t0)
+            decided.append(t1 - t0)
         out[mode] = 1e3 * float(np.median(times[1:]))
-    return out
+        decisions[mode] = 1e3 * float(np.median(decided[1:]))
+    return out, decisions
 
 
 def product_decision_times(cycles: int = 100, seed: int = 0,
@@ -198,15 +203,17 @@ def bench_steps(out: Path, seed: int = 0, quick: bool = False) -> dict[str, Any]
     step_n = 2000 if quick else 20000
     fit_epochs = QUICK_FIT_EPOCHS if quick else None
     agent = agent_step_times(step_n, seed, fit_epochs)
-    tuner = tuner_step_times(12 if quick else 40, seed, fit_epochs=fit_epochs)
+    tuner, decided = tuner_step_times(12 if quick else 40, seed, fit_epochs=fit_epochs)
     for name, key, values in (("bench_cartpole.json", "agent_step_us", agent),
                               ("bench_gait.json", "tuner_step_ms", tuner)):
         path = out / name
         data = json.loads(path.read_text()) if path.exists() else {}
         data[key] = values
         data[key + "_ratio_to_naive"] = _ratios_to_naive(values)
+        if key == "tuner_step_ms":
+            data["tuner_decision_ms"] = decided
         path.write_text(json.dumps(data, indent=2) + "\n")
-    result = {"agent_step_us": agent, "tuner_step_ms": tuner}
+    result = {"agent_step_us": agent, "tuner_step_ms": tuner, "tuner_decision_ms": decided}
     console.print_json(json.dumps(result))
     console.print(f"benchmark written: {out}")
     return result
@@ -241,15 +248,15 @@ def bench_gait(out: Path, cycles: int = 60, sensitivity: bool = False, quick: bo
     solver iterations against the plant's), into the same file."""
     out.mkdir(parents=True, exist_ok=True)
     speed = benchmark_speed(n_cycles=cycles, repeats=1 if quick else 3)
-    tuner = (tuner_step_times(cycles=3, seed=0, modes=("naive", "model")) if quick
-             else tuner_step_times(seed=0))
+    tuner, decided = (tuner_step_times(cycles=3, seed=0, modes=("naive", "model")) if quick
+                      else tuner_step_times(seed=0))
     product = (product_decision_times(cycles=10, source_cycles=20) if quick
                else product_decision_times(cycles=200))
     console.print(f"the product's loop decision (model, the person's loop): median "
                   f"{product['median_ms']:.3f} ms, p99 {product['p99_ms']:.3f} ms over {product['cycles']} "
                   "cycles")
     doc = {**speed, "tuner_step_ms": tuner, "tuner_step_ms_ratio_to_naive": _ratios_to_naive(tuner),
-           "product_decision_ms": product}
+           "tuner_decision_ms": decided, "product_decision_ms": product}
     if solver:
         doc["solver_check"] = (solver_check(iterations=(10,), body_weights=(0.10,), random_starts=1,
                                             n_cycles=1) if quick else solver_check())

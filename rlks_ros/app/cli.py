@@ -47,6 +47,10 @@ def _positive_float(s: str) -> float:
     return v
 
 
+_LEARN_FIRST = ("the fixed learner updates before it acts (the order of the studies made before it "
+                "acted first; the paper's learner always does)")
+
+
 def _common(p: argparse.ArgumentParser, default_out: str) -> None:
     from rlks_ros.experiments.engine import default_workers
 
@@ -159,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "estimate.* for its estimate), e.g. estimate.guard_band=0.2; repeatable")
     pr.add_argument("--learner", choices=["fixed", "paper"], default="fixed",
                     help="the learner's settings: fixed (default) or paper (the paper-literal dHDP)")
+    pr.add_argument("--learn-first", action="store_true", help=_LEARN_FIRST)
     pr.add_argument("--source-weight", type=float, default=None,
                     help="body weight of the source subject whose knowledge is used (default 0.10)")
     pr.add_argument("--source-library", type=_floats, default=None, metavar="W,W,...",
@@ -183,6 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--jobs", type=_positive, default=default_workers(),
                     help="worker processes (default: cores)")
     ab.add_argument("--quick", action="store_true", help="a small, fast version (smoke test)")
+    ab.add_argument("--learn-first", action="store_true", help=_LEARN_FIRST)
     ab.add_argument("--modes", action="store_true",
                     help="the knowledge modes (naive, rlks, ks-*, model) instead of the learner's fixes")
     _engine_options(ab)

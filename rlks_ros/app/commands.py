@@ -156,7 +156,8 @@ def experiment_prosthesis(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.variability <= 5.0:
         raise ValueError(f"--variability = {args.variability!r} is not allowed: use 0 .. 5")
-    cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner), variability=args.variability,
+    order = {"act_first": False} if args.learn_first else {}
+    cfg = pr.ProsthesisConfig(tuner=TunerConfig.preset(args.learner, **order), variability=args.variability,
                               person=PersonConfig() if args.person else None,
                               truth_cycles=3 if args.truth else 0,
                               person_truth_cycles=pr.PERSON_TRUTH_CYCLES if args.person_truth else 0)
@@ -233,7 +234,7 @@ def experiment_ablation(args: argparse.Namespace) -> int:
     if args.modes and args.out == Path("out/prosthesis_learner_ablation"):
         args.out = Path("out/prosthesis_mode_validation")
     run_ablation(1 if args.quick and args.runs == 10 else args.runs, args.out, _engine(args),
-                 quick=args.quick, modes=args.modes)
+                 quick=args.quick, modes=args.modes, learn_first=args.learn_first)
     return _finished(args)
 
 

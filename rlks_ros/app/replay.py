@@ -268,6 +268,7 @@ def retune(path: str | Path, knowledge: Any = None) -> RetuneReport:
                 k_cycles += 1
             if events & Event.REJECTED:
                 decision = cycles.reject(decision)
+            cycles.loop.learn()  # as the node: after the command
         retuned[sample.cycle] = decision.command
 
     scale = np.abs(cfg.prescribed())

@@ -82,10 +82,17 @@ def critic_cycles(Wc1: np.ndarray, Wc2: np.ndarray, x: np.ndarray, u: np.ndarray
     discounted bootstrap) is held fixed, so the gradient of E_c is -e_c dQ_hat/dW.
     """
     hc = Wc1.shape[0]
+    return _critic_cycles(Wc1, Wc2, x, u, target, lr, max_cycles, tol, limit, np.empty(hc), np.empty(hc))
+
+
+@njit(cache=True)
+def _critic_cycles(Wc1: np.ndarray, Wc2: np.ndarray, x: np.ndarray, u: np.ndarray, target: float,
+                   lr: float, max_cycles: int, tol: float, limit: float, h: np.ndarray,
+                   dv: np.ndarray) -> tuple[float, int]:
+    """`critic_cycles` with its scratch arrays h, dv (hc,) given (the replay sweep's, once per sweep)."""
+    hc = Wc1.shape[0]
     n = x.shape[0]
     m = u.shape[0]
-    h = np.empty(hc)
-    dv = np.empty(hc)
     e = 0.0
     used = 0
     for _ in range(max_cycles):
@@ -132,15 +139,24 @@ def actor_cycles_guided(Wa1: np.ndarray, Wa2: np.ndarray, Wc1: np.ndarray, Wc2: 
     the actor minimises the cost-to-go, which potential shaping can make negative, where
     eq. 77 would drive it up toward 0. Its cycles stop once |dQ_hat/du|^2 / 2 < tol.
     """
+    ha = Wa1.shape[0]
+    m = Wa2.shape[0]
+    hc = Wc1.shape[0]
+    return _actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, x, lr, max_cycles, tol, limit, gH, gh, gw, objective,
+                                uc, np.empty(ha), np.empty(m), np.empty(hc), np.empty(m), np.empty(m),
+                                np.empty(ha))
+
+
+@njit(cache=True)
+def _actor_cycles_guided(Wa1: np.ndarray, Wa2: np.ndarray, Wc1: np.ndarray, Wc2: np.ndarray,
+                         x: np.ndarray, lr: float, max_cycles: int, tol: float, limit: float,
+                         gH: np.ndarray, gh: np.ndarray, gw: float, objective: int, uc: float,
+                         g: np.ndarray, u: np.ndarray, h: np.ndarray, dq_du: np.ndarray, d_out: np.ndarray,
+                         d_hid: np.ndarray) -> int:
+    """`actor_cycles_guided` with its scratch arrays given: g, d_hid (ha,), u, dq_du, d_out (m,), h (hc,)."""
     ha, n = Wa1.shape
     m = Wa2.shape[0]
     hc = Wc1.shape[0]
-    g = np.empty(ha)
-    u = np.empty(m)
-    h = np.empty(hc)
-    dq_du = np.empty(m)
-    d_out = np.empty(m)
-    d_hid = np.empty(ha)
     used = 0
     for _ in range(max_cycles):
         actor_forward(Wa1, Wa2, x, g, u)
@@ -245,18 +261,17 @@ def replay_sweep(Wc1: np.ndarray, Wc2: np.ndarray, Wa1: np.ndarray, Wa2: np.ndar
     g = np.empty(ha)
     u1 = np.empty(m)
     h = np.empty(hc)
+    dv = np.empty(hc)  # the scratch of the steps below, allocated once for the sweep
+    ga, ua, dq_du, d_out, d_hid = np.empty(ha), np.empty(m), np.empty(m), np.empty(m), np.empty(ha)
     for r in order:
         target = C[r]
         if T[r] == 0.0:
             actor_forward(Wa1, Wa2, X1[r], g, u1)
             target += gamma * critic_forward(Wc1, Wc2, X1[r], u1, h)
-        critic_step(Wc1, Wc2, X[r], U[r], target, lr_c, limit)
-        if T[r] == 0.0:
-            actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, X1[r], lr_a, 1, actor_tol, limit, gH, G[r], gw,
-                                objective, UC[r])
-        else:
-            actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, X[r], lr_a, 1, actor_tol, limit, gH, G[r], gw,
-                                objective, UC[r])
+        _critic_cycles(Wc1, Wc2, X[r], U[r], target, lr_c, 1, -1.0, limit, h, dv)  # `critic_step`
+        xa = X1[r] if T[r] == 0.0 else X[r]
+        _actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, xa, lr_a, 1, actor_tol, limit, gH, G[r], gw, objective,
+                             UC[r], ga, ua, h, dq_du, d_out, d_hid)
 
 
 @njit(cache=True)

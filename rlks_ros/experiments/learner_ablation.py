@@ -100,6 +100,8 @@ def build_jobs(runs: int, cfg: pr.ProsthesisConfig, seed: int = SEED,
                targets: tuple[float, ...] = TARGETS) -> list[dict[str, Any]]:
     jobs = []
     for name, _, tuner in variant_configs():
+        if not cfg.tuner.act_first:  # the whole ablation in the order of a learner that learns first
+            tuner = replace(tuner, act_first=False)
         conf = replace(cfg, tuner=tuner).to_dict()
         for target in targets:
             for run in range(runs):

@@ -222,6 +222,7 @@ def _pretrain(config: str, agent_seed: int, src_seed: int) -> tuple[ImpedanceTun
     pre = tune_subject(loop, cfg.source_weight, np.random.default_rng(src_seed), cfg.init_noise,
                        cfg.source_samples, variability=cfg.variability, stride_seed=src_seed,
                        truth_cycles=cfg.truth_cycles)
+    tuner.learn()  # the last cycle's update, when it acts first
     tuner.agent.trials[:] = 0
     tuner.agent.steps[:] = 0
     return tuner, bool(pre["success"])

@@ -139,11 +139,14 @@ def run_prosthesis(runs: int, seed: int, targets: list[float], out: Path, worker
 
 
 def run_ablation(runs: int, out: Path, workers: int | Engine, quick: bool = False,
-                 modes: bool = False) -> list[dict[str, Any]]:
+                 modes: bool = False, learn_first: bool = False) -> list[dict[str, Any]]:
     """`rlks experiment ablation`: the prosthesis learner from the paper's to the fixed one; with
-    ``modes`` the knowledge modes instead, on the same validation data."""
+    ``modes`` the knowledge modes instead, on the same validation data; ``learn_first``: the fixed
+    learner updates before it acts (`TunerConfig.act_first` False)."""
     timer = Timer()
     cfg = pr.ProsthesisConfig()
+    if learn_first:
+        cfg = replace(cfg, tuner=replace(cfg.tuner, act_first=False))
     targets = la.TARGETS
     if quick:
         cfg, targets = pr.quick_config(cfg, max_cycles=10), la.TARGETS[:1]

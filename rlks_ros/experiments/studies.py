@@ -131,6 +131,12 @@ STUDIES: dict[str, tuple[str, ...]] = {
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 
+LEARNED_FIRST: frozenset[str] = frozenset(
+    name for name in STUDIES if name.startswith("prosthesis") and name != "prosthesis_paper")
+"""The studies made before the fixed learner acted first (`TunerConfig.act_first`): their commands
+carry ``--learn-first``, the order their records were made in, until each is made again (the paper's
+learner always learns first)."""
+
 TIMING_FILE = Path("bench") / "experiment_all.json"
 """Where `run_all` writes its wall times, under its output folder."""
 
@@ -140,7 +146,8 @@ def study_argv(name: str, out: Path, runs: int | None = None, engine: Sequence[s
     """The full `rlks` command line of one study, writing to ``out/<name>``."""
     if name not in STUDIES:
         raise ValueError(f"study = {name!r} is not allowed: choose from {list(STUDIES)}")
-    argv = ["experiment", *STUDIES[name], "--out", str(Path(out) / name), *engine]
+    order = ("--learn-first",) if name in LEARNED_FIRST else ()
+    argv = ["experiment", *STUDIES[name], *order, "--out", str(Path(out) / name), *engine]
     if runs is not None:
         argv += ["--runs", str(runs)]
     if quick:

@@ -25,7 +25,9 @@ ROS-free; the experiment, the session and ``rlks replay --retune`` drive the sam
   (`knowledge_client.KnowledgeClient`) -> ``loop.finish`` with the answer, or without knowledge
   (alpha treated as 0) when the server is absent, failed or slower than ``knowledge_timeout``;
 - failures, restarts, success and the safety envelope are the loop's (see its module);
-- the command is published (or, in step mode, waits for ``approve``/``reject``).
+- the command is published (or, in step mode, waits for ``approve``/``reject``);
+- then ``loop.learn``: a learner that acts first (`TunerConfig.act_first`, the fixed learner)
+  runs its update on the cycle after the command has left, off the device's critical path.
 
 Where a cycle is in its handling is one explicit state (`CycleState`); a cycle that arrives while
 the tuner is busy is queued (the newest one). ``TunerStatus.events`` carries EVENT_* bits, which
@@ -377,6 +379,7 @@ class Tuner(LifecycleNode):
         if note:
             parts.append(note)
         self._finish(decision, "; ".join(p for p in parts if p))
+        self.loop.learn()  # acts first: the update runs once the command has left
         self._next_queued()
 
     def _finish(self, decision: Decision, message: str) -> None:

@@ -5,7 +5,9 @@ knowledge modes (`learner.ImpedanceTuner`) and the model-based tuner without lea
 (`model.ModelTuner`) both implement it. Per trial: `start` on the trial's first cycle, then per
 cycle `query` (which knowledge values the update needs, if any) and `complete` (the update with
 them); each returns the next adjustment u (4, 3) in [-1, 1], which `adjust` turns into a proposed
-impedance for the safety envelope. After `complete`, `result` tells what the update did.
+impedance for the safety envelope. After `complete`, `result` tells what the update did. A learner
+that acts first, then learns, leaves the update's work for `learn`, which the loop's driver calls once
+the command has left (and `start`, `query` and `complete` call first, should nobody have).
 """
 
 from __future__ import annotations
@@ -78,3 +80,7 @@ class Learner(Protocol):
     def complete(self, x_next: np.ndarray, failed: bool, knowledge_values: np.ndarray | None,
                  failed_phases: np.ndarray | None = None, in_tolerance: np.ndarray | None = None,
                  impedance: np.ndarray | None = None) -> np.ndarray: ...
+
+    def learn(self) -> None:
+        """Run what `complete` left for after the command (nothing, for a learner that learns first)."""
+        ...

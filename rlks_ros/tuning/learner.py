@@ -136,6 +136,12 @@ class TunerConfig:
     """They are drawn from U(-init_spread, init_spread) in every normalised error."""
     init_epochs: int = 400
     """Adam steps of each fit."""
+    act_first: bool = True
+    """Act, then learn: `complete` returns u_{k+1} from the actor as it was before the update on
+    cycle k's transition, and the update runs in `learn` (after the command has left; the next
+    call runs it if nobody did). A one-update lag, off the device's critical path. False: the
+    update first, then the updated actor acts (the paper's order; `preset('paper')`). A config
+    written without the field was made in that order (`from_dict`)."""
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.model_adapt) and self.model_adapt >= 0):
@@ -178,7 +184,7 @@ class TunerConfig:
         base = cls() if name == "fixed" else cls(
             dhdp=_paper_dhdp(), exploration=0.3, exploration_decay=0.02, exploration_in_tolerance=1.0,
             step_in_tolerance=1.0, value_scale=1.0, failure_cost=None, failed_phases_only=False,
-            restart="trial_start", impedance_state=False)
+            restart="trial_start", impedance_state=False, act_first=False)
         return replace(base, **overrides)
 
     def to_dict(self) -> dict[str, Any]:
@@ -187,6 +193,7 @@ class TunerConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TunerConfig:
         d = dict(d)
+        d.setdefault("act_first", False)  # written before the field: made learning first
         return cls(dhdp=DHDPConfig.from_dict(d.pop("dhdp")), **d)
 
 
@@ -258,6 +265,7 @@ class ImpedanceTuner:
         self._f: np.ndarray | None = None  # step factor of u_k per phase (1 = the full step)
         self._s_next: np.ndarray | None = None
         self._u_pre: np.ndarray | None = None
+        self._pending: tuple[tuple, dict[str, Any], bool] | None = None  # act_first: the update to run
         self.result: UpdateResult | None = None
 
     # ------------------------------------------------------------------ pieces
@@ -273,7 +281,24 @@ class ImpedanceTuner:
 
     @property
     def iteration(self) -> int:
-        return int(self.agent.iteration().min())
+        """Updates so far (the i of alpha_i), the one `learn` has still to run included."""
+        return int(self.agent.iteration().min()) + self._pending_count(self.config.dhdp.alpha_index)
+
+    def _pending_count(self, counter: str) -> int:
+        """1 when the update left for `learn` will advance ``counter`` ('step' or 'trial')."""
+        if self._pending is None:
+            return 0
+        return 1 if counter == "step" or self._pending[2] else 0
+
+    def learn(self) -> None:
+        """Run the update `complete` left for after the command (`TunerConfig.act_first`); else nothing."""
+        if self._pending is None:
+            return
+        args, kwargs, failed = self._pending
+        self._pending = None
+        self.agent.update(*args, **kwargs)
+        if failed:
+            self.agent.end_trial()
 
     @property
     def in_trial(self) -> bool:
@@ -323,7 +348,8 @@ class ImpedanceTuner:
         c = self.config
         if c.exploration <= 0.0:
             return u
-        base = c.exploration / (1.0 + c.exploration_decay * int(self.agent.steps.min()))
+        steps = int(self.agent.steps.min()) + self._pending_count("step")
+        base = c.exploration / (1.0 + c.exploration_decay * steps)
         std = np.full((N_PHASES, 1), base)
         if in_tolerance is not None:
             std[np.asarray(in_tolerance, dtype=bool)] *= c.exploration_in_tolerance
@@ -334,6 +360,7 @@ class ImpedanceTuner:
     def start(self, x0: np.ndarray, impedance: np.ndarray | None = None,
               in_tolerance: np.ndarray | None = None) -> np.ndarray:
         """Begin a trial at the state x0 (4, 2) of its first cycle (at ``impedance``); returns u_0."""
+        self.learn()
         s0 = self._learner_state(x0, impedance)
         self._x, self._s = self._check_state(x0), s0
         self._u = self._explore(self.agent.start(s0), in_tolerance)
@@ -349,6 +376,7 @@ class ImpedanceTuner:
 
         The actions are the steps as applied, in units of a full step (u x step factor), the
         units F_s was fitted in."""
+        self.learn()
         if self._x is None:
             raise RuntimeError("ImpedanceTuner.start() was not called")
         self._s_next = self._learner_state(x_next, impedance)
@@ -366,8 +394,10 @@ class ImpedanceTuner:
 
         `knowledge_values` (8,) answers `query` (unweighted Q', first the four (x_k, u_k), then
         the four (x_{k+1}, u_{k+1})); None runs the update without knowledge (alpha treated as 0).
-        A failed cycle ends the trial; call `start` for the next one.
+        A failed cycle ends the trial; call `start` for the next one. With
+        `TunerConfig.act_first` the update itself is left for `learn`.
         """
+        self.learn()  # a query's own call ran it already
         if self._x is None or self._u is None:
             raise RuntimeError("ImpedanceTuner.start() was not called")
         c = self.config
@@ -401,15 +431,21 @@ class ImpedanceTuner:
         if guide is not None:
             alpha = self.alpha()
             guide.weight = alpha / c.value_scale
-        u_next = self.agent.update(self._s, self._u, learn_cost / c.value_scale, self._s_next, terminal,
-                                   self._u_pre, shaping=(np.asarray(shaped) - cost) / c.value_scale,
-                                   alpha=alpha, guide=guide, actor_target=actor_target)
+        args = (self._s, self._u, learn_cost / c.value_scale, self._s_next, terminal, self._u_pre)
+        kwargs = {"shaping": (np.asarray(shaped) - cost) / c.value_scale, "alpha": alpha, "guide": guide,
+                  "actor_target": actor_target}
+        if c.act_first:  # u_{k+1} = pi(x_{k+1}) of the actor before this update
+            u_next = self._u_pre.copy()
+            self._pending = (args, kwargs, bool(failed))
+        else:
+            u_next = self.agent.update(*args, **kwargs)
         self.result = UpdateResult(cost, np.asarray(shaped, dtype=float), alpha,
                                    (knowledge_values is not None or guide is not None) and alpha > 0.0)
         s_next = self._s_next
         self._u_pre = self._s_next = None
         if failed:
-            self.agent.end_trial()
+            if not c.act_first:
+                self.agent.end_trial()
             self._x = self._s = self._u = None
             return np.zeros((N_PHASES, 3))
         self._x, self._s = x_next, s_next

@@ -5,7 +5,8 @@ simulated plant), ``rlks session`` and the tuner node (features from ROS message
 the knowledge server) and ``rlks replay --retune`` (features from a bag) all drive it, so the
 published tables measure the deployed tuner.
 
-Per gait cycle (``observe`` then ``finish``, or ``handle`` with local knowledge):
+Per gait cycle (``observe`` then ``finish``, or ``handle`` with local knowledge; then ``learn``
+once the command has left):
 
 - the cycle is judged by the task's rules (`task.assess`, `task.SuccessWindow`);
 - trial start (first cycle, or the first cycle after a failed trial returned): ``start``;
@@ -667,6 +668,11 @@ class TuningLoop:
         self._cost_at = (self.estimate.version, cost)
         return cost
 
+    def learn(self) -> None:
+        """The learner's update on the cycle just decided, when it acts first (`TunerConfig.act_first`):
+        called once the command has left; the next cycle runs it first if nobody did."""
+        self.tuner.learn()
+
     def handle(self, sample: FeatureSample, knowledge: KnowledgeSource | None = None) -> Decision:
         """``observe`` + the knowledge values from a local source (None: without) + ``finish``."""
         step = self.observe(sample)
@@ -895,6 +901,7 @@ def run_tuning(loop: TuningLoop, plant: Plant, first: FeatureSample, max_cycles:
     in_tol: list[int] = []
     clipped = 0
     decision = loop.handle(sample, knowledge)
+    loop.learn()
     in_tol.append(int(np.sum(decision.in_tolerance)))
     cycles = 1
     success = decision.success
@@ -904,6 +911,7 @@ def run_tuning(loop: TuningLoop, plant: Plant, first: FeatureSample, max_cycles:
         sample = plant(decision.command)
         cycles += 1
         decision = loop.handle(sample, knowledge)
+        loop.learn()  # the command has left (a device walks it meanwhile)
         clipped += int(np.any(decision.clipped))
         in_tol.append(int(np.sum(decision.in_tolerance)))
         if record:

@@ -234,6 +234,9 @@ class ModelTuner:
               in_tolerance: np.ndarray | None = None) -> None:
         return None
 
+    def learn(self) -> None:
+        """Nothing is left for after the command (the model's own learning is in the loop's library)."""
+
     def complete(self, x_next: np.ndarray, failed: bool, knowledge_values: np.ndarray | None,
                  failed_phases: np.ndarray | None = None, in_tolerance: np.ndarray | None = None,
                  impedance: np.ndarray | None = None) -> np.ndarray:

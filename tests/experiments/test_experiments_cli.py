@@ -211,6 +211,8 @@ def test_bench_gait_writes_speed(tmp_path: Path) -> None:
     assert res["n_cycles"] == 5 and res["cycles_per_second"] > 0
     assert res["seconds_per_cycle"] / res["bare_seconds_per_cycle"] == pytest.approx(res["ratio_to_bare"])
     assert set(res["tuner_step_ms"]) == {"naive", "model"} and min(res["tuner_step_ms"].values()) > 0
+    # the naive learner acts first: its decision is a part of its step
+    assert 0 < res["tuner_decision_ms"]["naive"] <= res["tuner_step_ms"]["naive"]
     assert res["product_decision_ms"]["cycles"] == 9 and res["product_decision_ms"]["p99_ms"] > 0
     row = res["solver_check"]["iterations"]["10"]  # one case at 10 iterations against the plant's 50
     assert res["solver_check"]["cases"] == 2 and 0 <= row["max_peak_deg"] < 1 and row["time_ratio"] > 0

@@ -4,7 +4,7 @@ quick run of a few studies writes their folders, the tables and the wall times."
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import pytest
@@ -48,7 +48,10 @@ def test_study_command_gives_the_committed_settings(name: str, monkeypatch: pyte
         assert meta["experiment"] == ("prosthesis_mode_validation" if k["modes"] else
                                       "prosthesis_learner_ablation")
         assert runs == meta["args"]["runs"] and not k["quick"]
-        assert _normalised("prosthesis", meta["config"]) == pr.ProsthesisConfig().to_dict()
+        made = pr.ProsthesisConfig()
+        if k["learn_first"]:
+            made = replace(made, tuner=replace(made.tuner, act_first=False))
+        assert _normalised("prosthesis", meta["config"]) == made.to_dict()
         return
     assert kind == meta["experiment"]
     runs, seed, third, _out, _engine, methods, alphas, cfg = a
@@ -132,3 +135,18 @@ def test_a_run_without_a_source_is_one_job_in_every_study_and_the_records_agree(
             else:
                 shared[key] = (str(meta_path.parent), record)
     assert checked >= 100  # 140 when this was written: naive runs five studies share
+
+
+def test_the_fixed_learner_acts_first_unless_a_study_was_made_learning_first(monkeypatch: pytest.MonkeyPatch,
+                                                                               tmp_path: Path) -> None:
+    from rlks_ros.experiments.studies import LEARNED_FIRST
+
+    *_, cfg = _captured(monkeypatch, ["experiment", "prosthesis", "--out", str(tmp_path)])[1]
+    assert cfg.tuner.act_first
+    *_, cfg = _captured(monkeypatch, ["experiment", "prosthesis", "--learn-first", "--out", str(tmp_path)])[1]
+    assert not cfg.tuner.act_first
+    paper = ["experiment", "prosthesis", "--learner", "paper", "--out", str(tmp_path)]
+    *_, cfg = _captured(monkeypatch, paper)[1]
+    assert not cfg.tuner.act_first  # the paper's learner learns first
+    assert "prosthesis_person" in LEARNED_FIRST and "prosthesis_paper" not in LEARNED_FIRST
+    assert "--learn-first" in study_argv("prosthesis_person", tmp_path)

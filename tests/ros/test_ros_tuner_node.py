@@ -281,3 +281,28 @@ def test_the_tuner_is_a_lifecycle_node_that_commands_only_while_active(ros_conte
     names = {tuner.resolve_service_name(s.srv_name) for s in tuner.services}
     assert {"/tuner/pause", "/tuner/resume", "/tuner/reset", "/tuner/approve", "/tuner/reject"} <= names
     assert "/pause" not in names
+
+
+def test_the_command_is_published_before_the_learner_updates(ros_context, executor, spin):
+    """The fixed learner acts first: per cycle the node publishes the command, then the update on
+    that cycle's transition runs (`TuningLoop.learn`), with the update still to do at that moment."""
+    tuner, plant = setup(ros_context, executor, mode="naive")
+    order: list[tuple[str, int]] = []
+    publish, learn = tuner._cmd_pub.publish, tuner.loop.learn
+
+    def publishing(msg):
+        order.append(("command", int(msg.cycle)))
+        publish(msg)
+
+    def learning():
+        order.append(("update", int(tuner.loop.tuner._pending is not None)))
+        learn()
+        assert tuner.loop.tuner._pending is None
+
+    tuner._cmd_pub.publish, tuner.loop.learn = publishing, learning
+    for k in range(4):
+        assert plant.exchange(spin, k) is not None
+    assert [kind for kind, _ in order] == ["command", "update"] * 4
+    assert [c for kind, c in order if kind == "command"] == [0, 1, 2, 3]
+    # cycle 0 starts the trial (no transition yet); every later one left its update for after the command
+    assert [left for kind, left in order if kind == "update"] == [0, 1, 1, 1]

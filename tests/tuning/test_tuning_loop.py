@@ -148,13 +148,70 @@ def test_without_an_answer_the_update_is_the_naive_one() -> None:
     assert shaped.result.alpha == 0.0 and not shaped.result.knowledge_used
 
 
+def _weights(t: ImpedanceTuner) -> dict[str, np.ndarray]:
+    return {k: v.copy() for k, v in t.agent.state_dict().items()}
+
+
+def test_a_learner_that_acts_first_commands_from_the_actor_before_the_update() -> None:
+    """act_first: `complete` returns pi(x_{k+1}) of the actor as it was, the weights do not change
+    until `learn`, and `learn` makes bitwise the weights of the learner that learns first on the
+    same transition; alpha_i's counter and the exploration schedule count the update left."""
+    x0, x1, x2 = np.full((4, 2), -0.3), np.full((4, 2), -0.2), np.full((4, 2), -0.1)
+    quiet = TunerConfig(alpha0=None, exploration=0.0)
+    first = ImpedanceTuner(P, quiet, seed=4)
+    learns = ImpedanceTuner(P, replace(quiet, act_first=False), seed=4)
+    assert np.array_equal(first.start(x0, P), learns.start(x0, P))
+    before = _weights(first)
+    u_old = first.agent.act(x1)
+    u_first = first.complete(x1, False, None, impedance=P)
+    u_learns = learns.complete(x1, False, None, impedance=P)
+    assert np.array_equal(u_first, u_old) and not np.array_equal(u_first, u_learns)
+    assert all(np.array_equal(before[k], v) for k, v in first.agent.state_dict().items())
+    assert first.iteration == learns.iteration == 1
+    first.learn()
+    after = learns.agent.state_dict()
+    assert all(np.array_equal(after[k], v) for k, v in first.agent.state_dict().items())
+    assert first.iteration == 1
+    first.learn()  # nothing left: no second update
+    assert all(np.array_equal(after[k], v) for k, v in first.agent.state_dict().items())
+    # the next cycle runs a left update first: calling learn or not gives the same learner
+    lazy, eager = (ImpedanceTuner(P, TunerConfig(alpha0=None), seed=5) for _ in range(2))
+    for t in (lazy, eager):
+        t.start(x0, P)
+        t.complete(x1, False, None, impedance=P)
+    eager.learn()
+    u_lazy = lazy.complete(x2, False, None, impedance=P)
+    assert np.array_equal(u_lazy, eager.complete(x2, False, None, impedance=P))
+    # with exploration the noise std counts the update left, as it counts the one done
+    noisy = [ImpedanceTuner(P, replace(TunerConfig(alpha0=None), act_first=a), seed=6) for a in (True, False)]
+    for t in noisy:
+        t.start(x0, P)
+    got = [t.complete(x1, False, None, impedance=P) for t in noisy]
+    noise = [got[0] - noisy[0].agent.act(x1), None]
+    noisy[0].learn()
+    noise[1] = got[1] - noisy[1].agent.act(x1)
+    inside = (np.abs(got[0]) < 1) & (np.abs(got[1]) < 1)  # not clipped
+    assert inside.any() and np.allclose(noise[0][inside], noise[1][inside], rtol=0, atol=1e-12)
+
+
+def test_the_paper_learner_learns_first_and_old_configs_load_in_their_order() -> None:
+    assert TunerConfig().act_first and not TunerConfig.preset("paper").act_first
+    old = TunerConfig().to_dict()
+    del old["act_first"]  # a config written before the field: its runs learned first
+    assert not TunerConfig.from_dict(old).act_first
+    assert TunerConfig.from_dict(TunerConfig().to_dict()).act_first
+
+
 def test_failure_ends_the_trial_and_bad_states_are_rejected() -> None:
     t = ImpedanceTuner(P, TunerConfig(alpha0=None), seed=0)
     with pytest.raises(RuntimeError, match="start"):
         t.query(np.zeros((4, 2)))
     t.start(np.zeros((4, 2)), P)
     u = t.complete(np.ones((4, 2)), True, None, failed_phases=np.array([False, False, True, False]))
-    assert np.array_equal(u, np.zeros((4, 3))) and t.agent.trials[0] == 1 and not t.in_trial
+    assert np.array_equal(u, np.zeros((4, 3))) and not t.in_trial
+    assert t.agent.trials[0] == 0  # acts first: the failed trial is counted with its update ...
+    t.learn()
+    assert t.agent.trials[0] == 1  # ... here
     t.start(np.zeros((4, 2)), P)
     with pytest.raises(ValueError, match="non-finite"):
         t.query(np.full((4, 2), np.nan))

@@ -240,6 +240,7 @@ def test_pbrs_has_a_constant_weight_and_aims_the_actor_at_minus_the_potential() 
     for _ in range(3):
         assert tuner.query(x) is not None and tuner.alpha() == 1.0
         tuner.complete(x, False, v)
+        tuner.learn()  # the update, after the command
         cost = tuner.result.cost
         expect = cost + cfg.dhdp.gamma * v[4:] - v[:4]
         assert np.allclose(tuner.result.shaped_cost, expect)
