@@ -240,11 +240,11 @@ def experiment_ablation(args: argparse.Namespace) -> int:
 
 def experiment_all(args: argparse.Namespace) -> int:
     """`rlks experiment all`: every study behind results/."""
-    from rlks_ros.experiments.studies import STUDIES, run_all
+    from rlks_ros.experiments.studies import STUDIES, run_all, study_argv
 
     if args.list:
-        for name, argv in STUDIES.items():
-            print(f"{name}: rlks experiment {' '.join(argv)}")
+        for name in STUDIES:
+            print(f"{name}: rlks {' '.join(study_argv(name, args.out))}")
         return 0
     engine = ["--backend", args.backend, *(["--address", args.address] if args.address else []),
               *(["--jobs", str(args.jobs)] if args.jobs else []), *(["--resume"] if args.resume else [])]

@@ -131,8 +131,12 @@ STUDIES: dict[str, tuple[str, ...]] = {
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 
+_MADE_ACTING_FIRST = ("prosthesis_person",)
+"""The studies of the fixed learner made again since it acts first."""
+
 LEARNED_FIRST: frozenset[str] = frozenset(
-    name for name in STUDIES if name.startswith("prosthesis") and name != "prosthesis_paper")
+    name for name in STUDIES if name.startswith("prosthesis") and name != "prosthesis_paper"
+    and name not in _MADE_ACTING_FIRST)
 """The studies made before the fixed learner acted first (`TunerConfig.act_first`): their commands
 carry ``--learn-first``, the order their records were made in, until each is made again (the paper's
 learner always learns first)."""

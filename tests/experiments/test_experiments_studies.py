@@ -148,5 +148,14 @@ def test_the_fixed_learner_acts_first_unless_a_study_was_made_learning_first(mon
     paper = ["experiment", "prosthesis", "--learner", "paper", "--out", str(tmp_path)]
     *_, cfg = _captured(monkeypatch, paper)[1]
     assert not cfg.tuner.act_first  # the paper's learner learns first
-    assert "prosthesis_person" in LEARNED_FIRST and "prosthesis_paper" not in LEARNED_FIRST
-    assert "--learn-first" in study_argv("prosthesis_person", tmp_path)
+    assert "prosthesis_person_twice" in LEARNED_FIRST and "prosthesis_paper" not in LEARNED_FIRST
+    assert "--learn-first" in study_argv("prosthesis_person_twice", tmp_path)
+    assert "--learn-first" not in study_argv("prosthesis_person", tmp_path)  # made again acting first
+
+
+def test_the_study_list_prints_each_command_as_it_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["experiment", "all", "--list"]) == 0
+    lines = dict(line.split(": ", 1) for line in capsys.readouterr().out.splitlines())
+    assert set(lines) == set(STUDIES)
+    for name, command in lines.items():
+        assert command == "rlks " + " ".join(study_argv(name, Path("results")))
