@@ -131,7 +131,7 @@ STUDIES: dict[str, tuple[str, ...]] = {
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 
-_MADE_ACTING_FIRST = ("prosthesis_person", "prosthesis_person_validation_source200")
+_MADE_ACTING_FIRST = ("prosthesis_person", "prosthesis_person_validation_source200", "prosthesis_person_outside")
 """The studies of the fixed learner made again since it acts first."""
 
 LEARNED_FIRST: frozenset[str] = frozenset(
