@@ -132,7 +132,8 @@ STUDIES: dict[str, tuple[str, ...]] = {
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 
 _MADE_ACTING_FIRST = ("prosthesis_person", "prosthesis_person_validation_source200",
-                      "prosthesis_person_outside", "prosthesis_person_paper_modes")
+                      "prosthesis_person_outside", "prosthesis_person_paper_modes",
+                      "prosthesis_person_noise_free")
 """The studies of the fixed learner made again since it acts first."""
 
 LEARNED_FIRST: frozenset[str] = frozenset(
