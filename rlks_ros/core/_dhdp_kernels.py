@@ -238,9 +238,10 @@ def q_batch(Wc1: np.ndarray, Wc2: np.ndarray, X: np.ndarray, U: np.ndarray,
 
 @njit(cache=True)
 def critic_step(Wc1: np.ndarray, Wc2: np.ndarray, x: np.ndarray, u: np.ndarray, target: float,
-                lr: float, limit: float) -> float:
-    """One gradient step of `critic_cycles` (eqs. 75-76) toward a fixed target; returns e_c."""
-    e, _ = critic_cycles(Wc1, Wc2, x, u, target, lr, 1, -1.0, limit)
+                lr: float, limit: float, h: np.ndarray, dv: np.ndarray) -> float:
+    """One gradient step of `critic_cycles` (eqs. 75-76) toward a fixed target, with its scratch
+    arrays h, dv (hc,) given; returns e_c."""
+    e, _ = _critic_cycles(Wc1, Wc2, x, u, target, lr, 1, -1.0, limit, h, dv)
     return e
 
 
@@ -268,7 +269,7 @@ def replay_sweep(Wc1: np.ndarray, Wc2: np.ndarray, Wa1: np.ndarray, Wa2: np.ndar
         if T[r] == 0.0:
             actor_forward(Wa1, Wa2, X1[r], g, u1)
             target += gamma * critic_forward(Wc1, Wc2, X1[r], u1, h)
-        _critic_cycles(Wc1, Wc2, X[r], U[r], target, lr_c, 1, -1.0, limit, h, dv)  # `critic_step`
+        critic_step(Wc1, Wc2, X[r], U[r], target, lr_c, limit, h, dv)
         xa = X1[r] if T[r] == 0.0 else X[r]
         _actor_cycles_guided(Wa1, Wa2, Wc1, Wc2, xa, lr_a, 1, actor_tol, limit, gH, G[r], gw, objective,
                              UC[r], ga, ua, h, dq_du, d_out, d_hid)

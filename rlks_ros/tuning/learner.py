@@ -397,7 +397,7 @@ class ImpedanceTuner:
         A failed cycle ends the trial; call `start` for the next one. With
         `TunerConfig.act_first` the update itself is left for `learn`.
         """
-        self.learn()  # a query's own call ran it already
+        self.learn()  # (after `query`, which ran it, nothing is left)
         if self._x is None or self._u is None:
             raise RuntimeError("ImpedanceTuner.start() was not called")
         c = self.config
