@@ -118,6 +118,14 @@ class PersonConfig:
     mean gait worse) starts again from the knowledge's own optimum."""
     anchor_undone: int = 0
     """Undone steps a run needs before `anchor_after` takes it back."""
+    odd_strides: int = 0
+    """0: every stride past a failure bound ends the trial (the default; the paper's rule). n > 0: a
+    stride past a failure bound in which the person did not fall, at an impedance that has already
+    been walked without failure since the loop stepped there (so the step did not cause it), is an
+    odd stride of the person's: the impedance is held, the stride is left out of the mean gait,
+    nothing is learnt from it and the trial goes on; up to n of them at one impedance, the next ends
+    the trial. Where a subject's strides vary widely a stride can cross a bound now and then even
+    at the target, and ending a trial at each keeps such a subject from ever being confirmed."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.max_hold <= self.max_confirm:
@@ -125,7 +133,7 @@ class PersonConfig:
                              f"{self.max_confirm!r}: need 1 <= max_hold <= max_confirm")
         if not 0 < self.aim <= 1:
             raise ValueError(f"PersonConfig.aim = {self.aim!r} is not allowed: (0, 1]")
-        for name in ("anchor_after", "anchor_undone"):
+        for name in ("anchor_after", "anchor_undone", "odd_strides"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 0):
                 raise ValueError(f"PersonConfig.{name} = {value!r} is not allowed: a whole number >= 0")
@@ -390,6 +398,7 @@ class TuningLoop:
         self._walked = 0  # cycles handled (`PersonConfig.anchor_after`)
         self._anchored = False
         self._undone = 0  # steps the safeguard undid
+        self._odd = 0  # odd strides at the current impedance (`PersonConfig.odd_strides`)
         self._declared = False  # success was declared in this run
         self.guard: NegativeTransferGuard | None = None
         self._guard_weights: np.ndarray | None = None
@@ -413,7 +422,7 @@ class TuningLoop:
         self.mode = Mode.IDLE
         self.window.clear()
         if self.estimate is not None:
-            self.estimate.new_segment()
+            self._new_segment()
             self.radius, self._before = 1.0, None
         self._arm_guard()
 
@@ -525,8 +534,8 @@ class TuningLoop:
         watching = self.guard is not None and not self.guard.tripped
         if not (watching or self._from_steps()):
             return None
-        if step.kind is StepKind.ESTIMATE and not a.failed:
-            return None  # the step's outcome is still being estimated
+        if step.kind is StepKind.ESTIMATE:
+            return None  # the step's outcome is still being estimated (an odd stride says nothing of it)
         prev, self._guard_prev = self._guard_prev, None
         if prev is None:
             return None
@@ -617,8 +626,13 @@ class TuningLoop:
     def _observe_person(self, sample: FeatureSample, a: Assessment) -> Step:
         """`PersonConfig`: the cycle into the estimate; the step's state is the estimated mean."""
         est, kind = self.estimate, _STEP_IN[self.mode]
+        if a.failed and kind is not StepKind.RETURN and self._odd_stride(sample, a):
+            self._odd += 1
+            return Step(sample, StepKind.ESTIMATE, a, False,
+                        notes=[f"odd stride ({a.reason}, {self._odd} of at most "
+                               f"{self.config.person.odd_strides} here): left out, impedance held"])
         if a.failed or kind is StepKind.RETURN:
-            est.new_segment()  # a failed stride says nothing of the mean gait; returning moves on
+            self._new_segment()  # a failed stride says nothing of the mean gait; returning moves on
             return Step(sample, kind, a, False)
         est.add(sample.errors)
         success = self.rule.success(est)
@@ -646,6 +660,17 @@ class TuningLoop:
             off = need > person.max_confirm
         ready = not success and (off or est.n >= (person.max_confirm if inside else person.max_hold))
         return Step(sample, kind if ready else StepKind.ESTIMATE, seen, success)
+
+    def _odd_stride(self, sample: FeatureSample, a: Assessment) -> bool:
+        """`PersonConfig.odd_strides`: this failed stride is one of the person's odd strides."""
+        n = self.config.person.odd_strides
+        return bool(n and self._odd < n and not sample.fell and a.reason.startswith("bound:")
+                    and self.estimate.n >= 1)
+
+    def _new_segment(self) -> None:
+        """The estimate starts a new segment (the impedance changed, or a failure or return)."""
+        self.estimate.new_segment()
+        self._odd = 0
 
     def leave(self) -> np.ndarray:
         """Where a session that ends without success leaves the device: with `PersonConfig`, the
@@ -816,7 +841,7 @@ class TuningLoop:
         if not result.ok or result.reason:
             notes.append(f"safety: {result.reason}")
         if self.estimate is not None and moved:
-            self.estimate.new_segment()
+            self._new_segment()
         self.current = result.command.copy()
         return Decision(step.sample.cycle, result.command.copy(), result.clipped.copy(), kind,
                         self.trial, self.tuner.iteration, alpha, used, np.asarray(cost, dtype=float),
@@ -829,7 +854,7 @@ class TuningLoop:
         if self.estimate is None:
             success = self.window.add(a)
         elif a.failed:
-            self.estimate.new_segment()
+            self._new_segment()
             success = False
         else:
             self.estimate.add(sample.errors)

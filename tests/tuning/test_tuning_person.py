@@ -10,7 +10,7 @@ from test_tuning_model import BOUNDS, J, P, reversed_model, true_model
 
 from rlks_ros.contract import FeatureSpec
 from rlks_ros.tuning.learner import TunerConfig, mode_config
-from rlks_ros.tuning.loop import DecisionKind, FeatureSample, LoopConfig, PersonConfig, TuningLoop
+from rlks_ros.tuning.loop import DecisionKind, FeatureSample, LoopConfig, Mode, PersonConfig, TuningLoop
 from rlks_ros.tuning.task import stage_cost
 
 SD = np.tile([np.deg2rad(1.0), 0.010], (4, 1))
@@ -233,3 +233,52 @@ def test_the_anchor_waits_for_undone_steps_and_is_off_by_default():
     for bad in ({"anchor_after": -1}, {"anchor_undone": 1.5}):
         with pytest.raises(ValueError, match=f"PersonConfig.{next(iter(bad))}"):
             PersonConfig(**bad)
+
+
+
+def _odd_stride_run(odd_strides: int, strides: list[str], seed: int = 3, after: str = "hold") -> list:
+    """The toy subject (almost no noise) tuned until the loop first holds an impedance it stepped
+    to (``after="step"``: until its first step in the trial); then the given strides there: 'ok'
+    (the plant's), 'bound' (one past a failure bound in which the person stood: the STF duration,
+    as a switched stride), 'fall'. The decisions on those."""
+    target = P * (1 + np.random.default_rng(seed).uniform(-0.12, 0.12, P.shape))
+    plant = noisy_plant(target, np.full((4, 2), 1e-6), seed)
+    loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"),
+                                    person=PersonConfig(odd_strides=odd_strides)), model=true_model())
+    loop.set_initial(P)
+    d = loop.handle(plant(P))
+    kind = DecisionKind.ESTIMATE if after == "hold" else DecisionKind.UPDATE
+    while not (d.kind is kind and d.prev_mode is Mode.RUNNING):
+        d = loop.handle(plant(d.command))
+        assert not d.success
+    out = [d]
+    for s in strides:
+        sample = plant(d.command)
+        if s == "bound":
+            errors = sample.errors.copy()
+            errors[0, 1] = 1.5 * FeatureSpec().failure_bounds[0, 1]
+            sample = FeatureSample(sample.cycle, errors, False, "")
+        elif s == "fall":
+            sample = FeatureSample(sample.cycle, sample.errors, True, "fall")
+        d = loop.handle(sample)
+        out.append(d)
+    return out
+
+
+def test_an_odd_stride_at_a_walked_impedance_is_held_and_left_out():
+    """`PersonConfig.odd_strides`: a stride past a bound in which the person stood, at an impedance
+    already walked without failure, is held (the command, the trial and the estimate unchanged);
+    one more than allowed there, a fall, or such a stride right after a step ends the trial; off (the
+    default), the first one does."""
+    d = _odd_stride_run(1, ["bound", "bound"])
+    assert d[1].kind is DecisionKind.ESTIMATE and d[1].failed and "odd stride" in d[1].message
+    assert d[1].trial == d[0].trial and np.array_equal(d[1].command, d[0].command)
+    assert d[1].estimate.cycles == d[0].estimate.cycles  # left out of the mean gait
+    assert d[2].kind is DecisionKind.FAIL and d[2].trial == d[0].trial + 1
+    d = _odd_stride_run(1, ["bound", "ok"])
+    assert d[2].estimate.cycles == d[0].estimate.cycles + 1 and not d[2].failed
+    assert _odd_stride_run(0, ["bound"])[1].kind is DecisionKind.FAIL
+    assert _odd_stride_run(2, ["fall"])[1].kind is DecisionKind.FAIL
+    assert _odd_stride_run(2, ["bound"], after="step")[1].kind is DecisionKind.FAIL  # the step's outcome
+    with pytest.raises(ValueError, match="odd_strides"):
+        PersonConfig(odd_strides=-1)
