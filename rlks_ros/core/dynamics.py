@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from .guard import HeldOut
 from .io import load_npz, save_npz
 
 __all__ = ["DynamicsModel", "LinearDynamics", "MLPDynamics", "MLPConfig", "load_dynamics"]
@@ -169,15 +170,24 @@ class LinearDynamics(DynamicsModel):
 
     def to_arrays(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         arrays = {"weights": self.weights}
+        meta: dict[str, Any] = {"state_dim": self.state_dim, "action_dim": self.action_dim}
         for k in ("prediction_variance", "change_moment"):
             if getattr(self, k) is not None:
                 arrays[k] = getattr(self, k)
-        return {"state_dim": self.state_dim, "action_dim": self.action_dim}, arrays
+        if self.heldout is not None:  # the guard's calibration travels with the model
+            arrays["heldout_moment"] = np.asarray(self.heldout.moment, dtype=np.float64)
+            meta |= {"heldout_allowance": float(self.heldout.allowance),
+                     "heldout_samples": int(self.heldout.samples)}
+        return meta, arrays
 
     @classmethod
     def from_arrays(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> LinearDynamics:
-        return cls(arrays["weights"], int(meta["state_dim"]), int(meta["action_dim"]),
-                   arrays.get("prediction_variance"), arrays.get("change_moment"))
+        model = cls(arrays["weights"], int(meta["state_dim"]), int(meta["action_dim"]),
+                    arrays.get("prediction_variance"), arrays.get("change_moment"))
+        if "heldout_moment" in arrays:
+            model.heldout = HeldOut(np.asarray(arrays["heldout_moment"], dtype=np.float64),
+                                    float(meta["heldout_allowance"]), int(meta["heldout_samples"]))
+        return model
 
 
 @dataclass(frozen=True)

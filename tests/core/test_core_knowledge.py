@@ -368,3 +368,17 @@ def test_the_compiled_rollout_gives_the_numpy_rollouts_values_exactly():
         assert np.array_equal(fast, slow) and 0 < fast.mean() < 1
     two = DHDP(DHDPConfig(state_scale=STATE_SCALE), n_agents=2, seed=0)
     assert kn._compiled(two.policy) is None
+
+
+def test_a_coupled_model_keeps_its_heldout_residuals_through_a_file(tmp_path: Path) -> None:
+    """The guard's calibration (`LinearDynamics.heldout`, the source's held-out residuals) is saved
+    with the model and loaded back exactly; a model fitted without it loads without it."""
+    from rlks_ros.core.guard import heldout_residuals
+
+    x, u, xn = linear_system()[2:]
+    model = LinearDynamics.fit(x, u, xn)
+    model.heldout = heldout_residuals(LinearDynamics.fit, x, u, xn, np.ones(x.shape[1]))
+    back = load_dynamics(model.save(tmp_path / "m.npz"))
+    assert np.array_equal(back.heldout.moment, model.heldout.moment)
+    assert (back.heldout.allowance, back.heldout.samples) == (model.heldout.allowance, model.heldout.samples)
+    assert load_dynamics(LinearDynamics.fit(x, u, xn).save(tmp_path / "n.npz")).heldout is None
