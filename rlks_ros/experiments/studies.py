@@ -133,7 +133,8 @@ STUDIES: dict[str, tuple[str, ...]] = {
 
 _MADE_ACTING_FIRST = ("prosthesis_person", "prosthesis_person_validation_source200",
                       "prosthesis_person_outside", "prosthesis_person_paper_modes",
-                      "prosthesis_person_noise_free", "prosthesis_person_wrong_knowledge")
+                      "prosthesis_person_noise_free", "prosthesis_person_wrong_knowledge",
+                      "prosthesis_person_twice")
 """The studies of the fixed learner made again since it acts first."""
 
 LEARNED_FIRST: frozenset[str] = frozenset(
