@@ -311,11 +311,16 @@ class PersonTruth:
     se: NDArray[np.float64]
     """(4, 2) their standard errors."""
     failed_share: float
-    """The share of strides that failed."""
+    """The share of strides that failed (1 - walked / strides, as the records carry it)."""
+    failed: int
+    """Strides that failed."""
+    strides: int
+    """Strides walked."""
 
     def in_tolerance(self, spec: FeatureSpec) -> bool:
-        """Every feature's mean inside its tolerance, and at most 1 stride in 20 failed."""
-        return self.failed_share <= 0.05 and bool(np.all(np.abs(self.errors) < spec.tolerances))
+        """Every feature's mean inside its tolerance, and at most 1 stride in 20 failed (counted in
+        whole strides: 3 of 60 is 1 in 20, where the share in floating point is a hair above 0.05)."""
+        return 20 * self.failed <= self.strides and bool(np.all(np.abs(self.errors) < spec.tolerances))
 
 
 def person_mean_errors(body_weight: float, impedance: ArrayLike, cycles: int, variability: float,
@@ -335,9 +340,9 @@ def _person_mean(body_weight: float, impedance: bytes, cycles: int, variability:
     with GaitPlant(body_weight, imp, spec=spec, variability=variability, seed=seed) as plant:
         runs = [plant.run(imp) for _ in range(cycles)]
     ok = [r.errors for r in runs if not assess(r.errors, r.fell, r.reason, spec).failed]
-    share = 1.0 - len(ok) / len(runs)
+    share, failed = 1.0 - len(ok) / len(runs), len(runs) - len(ok)
     if len(ok) < 2:
         nan = np.full((4, 2), np.nan)
-        return PersonTruth(nan, nan, share)
+        return PersonTruth(nan, nan, share, failed, len(runs))
     e = np.asarray(ok, dtype=np.float64)
-    return PersonTruth(e.mean(axis=0), e.std(axis=0, ddof=1) / np.sqrt(len(e)), share)
+    return PersonTruth(e.mean(axis=0), e.std(axis=0, ddof=1) / np.sqrt(len(e)), share, failed, len(runs))
