@@ -118,6 +118,11 @@ class PersonConfig:
     mean gait worse) starts again from the knowledge's own optimum."""
     anchor_undone: int = 0
     """Undone steps a run needs before `anchor_after` takes it back."""
+    hold_scale: bool = False
+    """False: the hold counts as given. True: ``max_hold`` and ``max_confirm`` scaled by the stride
+    variance pooled over the run relative to a typical person's (`estimate.EstimateConfig.prior_sd`;
+    the median of the features' ratios, never below 1): a mean is confirmed in cycles that grow with
+    the variance, so at twice a typical spread the loop holds four times as long."""
     odd_strides: int = 0
     """0: every stride past a failure bound ends the trial (the default; the paper's rule). n > 0: a
     stride past a failure bound in which the person did not fall, at an impedance that has already
@@ -652,14 +657,24 @@ class TuningLoop:
         # the tolerance: the success test needs a margin), else hold to see the mean gait better
         off = bool((size - z * se > person.aim * tol).any())
         limit = self.rule.limit
+        max_hold, max_confirm = self._hold_counts()
         inside = bool((size < limit).all())  # every mean inside: walk on to confirm it
         if inside and person.hold_confirmable and off:
             # cycles the success test needs if mean and spread stay as estimated
             t = est.quantile(self.rule.config.confidence)
             need = float(((t * est.sd() / (limit - size)) ** 2).max())
-            off = need > person.max_confirm
-        ready = not success and (off or est.n >= (person.max_confirm if inside else person.max_hold))
+            off = need > max_confirm
+        ready = not success and (off or est.n >= (max_confirm if inside else max_hold))
         return Step(sample, kind if ready else StepKind.ESTIMATE, seen, success)
+
+    def _hold_counts(self) -> tuple[int, int]:
+        """`PersonConfig.max_hold` and ``max_confirm``, scaled as `PersonConfig.hold_scale` says."""
+        person = self.config.person
+        if not person.hold_scale:
+            return person.max_hold, person.max_confirm
+        prior = np.asarray(person.estimate.prior_sd, dtype=np.float64)
+        scale = max(1.0, float(np.median((self.estimate.pooled_sd() / prior) ** 2)))
+        return math.ceil(person.max_hold * scale), math.ceil(person.max_confirm * scale)
 
     def _odd_stride(self, sample: FeatureSample, a: Assessment) -> bool:
         """`PersonConfig.odd_strides`: this failed stride is one of the person's odd strides."""

@@ -159,7 +159,8 @@ def test_the_persons_long_run_mean_is_seeded_and_judged_by_every_feature():
 
     p = prescribed_impedance()
     a = person_mean_errors(0.1, p, 4, 1.0, seed=5)
-    assert a.errors.shape == a.se.shape == (4, 2) and a.failed_share == 0.0 and (a.failed, a.strides) == (0, 4)
+    assert a.errors.shape == a.se.shape == (4, 2) and a.failed_share == 0.0
+    assert (a.failed, a.strides) == (0, 4)
     np.testing.assert_array_equal(person_mean_errors(0.1, p.copy(), 4, 1.0, seed=5).errors, a.errors)
     assert not np.array_equal(person_mean_errors(0.1, p, 4, 1.0, seed=6).errors, a.errors)
     tol = FeatureSpec().tolerances

@@ -282,3 +282,22 @@ def test_an_odd_stride_at_a_walked_impedance_is_held_and_left_out():
     assert _odd_stride_run(2, ["bound"], after="step")[1].kind is DecisionKind.FAIL  # the step's outcome
     with pytest.raises(ValueError, match="odd_strides"):
         PersonConfig(odd_strides=-1)
+
+
+def test_the_hold_counts_grow_with_the_persons_stride_variance():
+    """`PersonConfig.hold_scale`: the hold counts times the pooled stride variance over a typical
+    person's (the features' median, at least 1); off (the default), the counts as given."""
+    rng = np.random.default_rng(0)
+    prior = np.asarray(PersonConfig().estimate.prior_sd)
+    counts = {}
+    for scale in (False, True):
+        for spread in (0.5, 2.0):
+            loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"),
+                                            person=PersonConfig(hold_scale=scale)), model=true_model())
+            for _ in range(400):
+                loop.estimate.add(spread * prior * rng.standard_normal((4, 2)))
+            counts[scale, spread] = loop._hold_counts()
+    base = (PersonConfig().max_hold, PersonConfig().max_confirm)
+    assert counts[False, 0.5] == counts[False, 2.0] == counts[True, 0.5] == base
+    hold, confirm = counts[True, 2.0]
+    assert 3.5 * base[0] < hold < 4.5 * base[0] and 3.5 * base[1] < confirm < 4.5 * base[1]
