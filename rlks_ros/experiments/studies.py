@@ -96,6 +96,9 @@ STUDIES: dict[str, tuple[str, ...]] = {
                                      "--no-trajectories"),
     "prosthesis_person_twice": ("prosthesis", *_PERSON_TWICE, "--methods", _PERSON_MODES,
                                 "--no-trajectories"),
+    "prosthesis_person_twice_settings/odd1_hold_scale": (
+        "prosthesis", *_PERSON_TWICE, "--methods", "model", "--person-set", "odd_strides=1",
+        "--person-set", "hold_scale=true", "--no-trajectories"),
     "prosthesis_person_paper_modes": ("prosthesis", *_PERSON, "--methods",
                                       "pretrained,rlks,pbrs,qinit,ks-guided", "--alphas", "0.8",
                                       "--no-trajectories"),
@@ -134,7 +137,7 @@ STUDIES: dict[str, tuple[str, ...]] = {
 _MADE_ACTING_FIRST = ("prosthesis_person", "prosthesis_person_validation_source200",
                       "prosthesis_person_outside", "prosthesis_person_paper_modes",
                       "prosthesis_person_noise_free", "prosthesis_person_wrong_knowledge",
-                      "prosthesis_person_twice")
+                      "prosthesis_person_twice", "prosthesis_person_twice_settings/odd1_hold_scale")
 """The studies of the fixed learner made again since it acts first."""
 
 LEARNED_FIRST: frozenset[str] = frozenset(
