@@ -149,8 +149,9 @@ def test_the_fixed_learner_acts_first_unless_a_study_was_made_learning_first(mon
     paper = ["experiment", "prosthesis", "--learner", "paper", "--out", str(tmp_path)]
     *_, cfg = _captured(monkeypatch, paper)[1]
     assert not cfg.tuner.act_first  # the paper's learner learns first
-    assert "prosthesis_unweighted_knowledge" in LEARNED_FIRST and "prosthesis_paper" not in LEARNED_FIRST
-    assert "--learn-first" in study_argv("prosthesis_unweighted_knowledge", tmp_path)
+    assert "prosthesis_paper" not in LEARNED_FIRST
+    for name in LEARNED_FIRST:  # the studies not yet made again in the new order
+        assert "--learn-first" in study_argv(name, tmp_path), name
     assert "--learn-first" not in study_argv("prosthesis_person", tmp_path)  # made again acting first
 
 
