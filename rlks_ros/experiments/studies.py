@@ -137,7 +137,7 @@ STUDIES: dict[str, tuple[str, ...]] = {
 _MADE_ACTING_FIRST = ("prosthesis", "prosthesis_learner_ablation", "prosthesis_mode_validation",
                       "prosthesis_guard_validation", "prosthesis_slow_alpha",
                       "prosthesis_opposite_source/from_0.08", "prosthesis_opposite_source/from_0.12",
-                      "prosthesis_outside", "prosthesis_unweighted_knowledge",
+                      "prosthesis_outside", "prosthesis_unweighted_knowledge", "prosthesis_wrong_knowledge",
                       "prosthesis_person", "prosthesis_person_validation_source200",
                       "prosthesis_person_outside", "prosthesis_person_paper_modes",
                       "prosthesis_person_noise_free", "prosthesis_person_wrong_knowledge",
