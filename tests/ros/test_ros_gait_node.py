@@ -100,7 +100,11 @@ def test_first_cycle_waits_for_the_tuner_and_the_recorder(ros_context, executor,
 
 
 def test_real_time_factor_paces_the_cycles(ros_context, executor, spin):
-    gait = start_lifecycle(GaitSim(GaitSimConfig(real_time_factor=5.0), context=ros_context))
+    """A cycle starts no earlier than the previous one's simulated duration / r after the previous
+    start; each is published after its plant run (tens of ms), so two publications can be closer
+    than that by the earlier run's time (allowed: 0.1 s, a quarter of the pace here; unpaced they
+    come one plant run apart)."""
+    gait = start_lifecycle(GaitSim(GaitSimConfig(real_time_factor=2.5), context=ros_context))
     lis = Listener(ros_context)
     executor.add_node(gait)
     executor.add_node(lis.node)
@@ -109,7 +113,8 @@ def test_real_time_factor_paces_the_cycles(ros_context, executor, spin):
         lis.send(gait.initial, k)
         assert spin(lambda k=k: len(lis.features) == k + 2, timeout=5.0)
     gap = lis.times[2] - lis.times[1]
-    assert gap >= 0.9 * max(sum(lis.features[1].duration), 1.0 if lis.features[1].fell else 0.0) / 5.0
+    pace = max(sum(lis.features[1].duration), 1.0 if lis.features[1].fell else 0.0) / 2.5
+    assert gap >= pace - 0.1, (gap, pace)
 
 
 def test_parameter_ranges(ros_context):
