@@ -310,12 +310,15 @@ class PersonTruth:
     """(4, 2) mean errors over the strides that did not fail."""
     se: NDArray[np.float64]
     """(4, 2) their standard errors."""
-    failed_share: float
-    """The share of strides that failed (1 - walked / strides, as the records carry it)."""
     failed: int
     """Strides that failed."""
     strides: int
     """Strides walked."""
+
+    @property
+    def failed_share(self) -> float:
+        """The share of strides that failed, as the records carry it (1 - the share walked)."""
+        return 1.0 - (self.strides - self.failed) / self.strides
 
     def in_tolerance(self, spec: FeatureSpec) -> bool:
         """Every feature's mean inside its tolerance, and at most 1 stride in 20 failed (counted in
@@ -340,9 +343,9 @@ def _person_mean(body_weight: float, impedance: bytes, cycles: int, variability:
     with GaitPlant(body_weight, imp, spec=spec, variability=variability, seed=seed) as plant:
         runs = [plant.run(imp) for _ in range(cycles)]
     ok = [r.errors for r in runs if not assess(r.errors, r.fell, r.reason, spec).failed]
-    share, failed = 1.0 - len(ok) / len(runs), len(runs) - len(ok)
+    failed = len(runs) - len(ok)
     if len(ok) < 2:
         nan = np.full((4, 2), np.nan)
-        return PersonTruth(nan, nan, share, failed, len(runs))
+        return PersonTruth(nan, nan, failed, len(runs))
     e = np.asarray(ok, dtype=np.float64)
-    return PersonTruth(e.mean(axis=0), e.std(axis=0, ddof=1) / np.sqrt(len(e)), share, failed, len(runs))
+    return PersonTruth(e.mean(axis=0), e.std(axis=0, ddof=1) / np.sqrt(len(e)), failed, len(runs))

@@ -679,8 +679,8 @@ class TuningLoop:
     def _odd_stride(self, sample: FeatureSample, a: Assessment) -> bool:
         """`PersonConfig.odd_strides`: this failed stride is one of the person's odd strides."""
         n = self.config.person.odd_strides
-        return bool(n and self._odd < n and not sample.fell and a.reason.startswith("bound:")
-                    and self.estimate.n >= 1)
+        # a failed stride in which the person did not fall crossed a failure bound (`task.assess`)
+        return bool(n and self._odd < n and not sample.fell and self.estimate.n >= 1)
 
     def _new_segment(self) -> None:
         """The estimate starts a new segment (the impedance changed, or a failure or return)."""

@@ -134,8 +134,7 @@ def test_a_run_without_a_source_is_one_job_in_every_study_and_the_records_agree(
                 checked += 1
             else:
                 shared[key] = (str(meta_path.parent), record)
-    assert checked >= 80  # 140 when this was written, 90 while the studies are split between the two
-    # orders of the fixed learner (`studies.LEARNED_FIRST`): naive runs several studies share
+    assert checked >= 100  # 140 when this was written: naive runs five studies share
 
 
 def test_the_fixed_learner_acts_first_unless_a_study_was_made_learning_first(monkeypatch: pytest.MonkeyPatch,

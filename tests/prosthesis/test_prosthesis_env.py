@@ -164,8 +164,8 @@ def test_the_persons_long_run_mean_is_seeded_and_judged_by_every_feature():
     np.testing.assert_array_equal(person_mean_errors(0.1, p.copy(), 4, 1.0, seed=5).errors, a.errors)
     assert not np.array_equal(person_mean_errors(0.1, p, 4, 1.0, seed=6).errors, a.errors)
     tol = FeatureSpec().tolerances
-    inside = PersonTruth(0.5 * tol, tol, 1.0 - 57 / 60, 3, 60)  # 3 in 60: the share is a hair above 0.05
-    assert inside.failed_share > 0.05 and inside.in_tolerance(FeatureSpec())
-    assert not PersonTruth(0.5 * tol, tol, 1.0 - 56 / 60, 4, 60).in_tolerance(FeatureSpec())
-    assert not PersonTruth(tol * np.where(np.arange(8).reshape(4, 2) == 3, 1.0, 0.0), tol, 0.0, 0,
+    inside = PersonTruth(0.5 * tol, tol, 3, 60)  # 3 in 60: the share is a hair above 0.05
+    assert inside.failed_share == 1.0 - 57 / 60 > 0.05 and inside.in_tolerance(FeatureSpec())
+    assert not PersonTruth(0.5 * tol, tol, 4, 60).in_tolerance(FeatureSpec())
+    assert not PersonTruth(tol * np.where(np.arange(8).reshape(4, 2) == 3, 1.0, 0.0), tol, 0,
                            60).in_tolerance(FeatureSpec())

@@ -235,7 +235,6 @@ def test_the_anchor_waits_for_undone_steps_and_is_off_by_default():
             PersonConfig(**bad)
 
 
-
 def _odd_stride_run(odd_strides: int, strides: list[str], seed: int = 3, after: str = "hold") -> list:
     """The toy subject (almost no noise) tuned until the loop first holds an impedance it stepped
     to (``after="step"``: until its first step in the trial); then the given strides there: 'ok'
