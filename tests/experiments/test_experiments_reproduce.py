@@ -138,3 +138,24 @@ def test_gridworld_run_reproduces() -> None:
         assert (again["episodes"], again["episodes_near"]) == (rec["episodes"], rec["episodes_near"])
         assert again["guard_tripped_at"] == rec["guard_tripped_at"]
         assert again.get("check") == rec.get("check")
+
+
+@pytest.mark.parametrize("folder, method", [
+    ("prosthesis_person", "model"),
+    pytest.param("prosthesis_person_twice", "model", marks=pytest.mark.full),
+    pytest.param("prosthesis_person", "ks-init+guided", marks=pytest.mark.full)])
+def test_a_persons_run_reproduces(folder: str, method: str) -> None:
+    """A run of a person (strides that vary, the mean-gait rule, the safeguard, the truth from the
+    noise-free plant) gives its committed record: cycles, outcome and truth exactly, the final
+    impedance to 1e-11 (relative; records made days apart differ by up to 2e-12). The product's mode
+    in the suite (about 12 s: the source's cycles and the truth's 120); ``pytest -m full`` adds twice
+    the variability and a learner."""
+    from rlks_ros.experiments.prosthesis import run_one
+
+    records, meta = _load(folder)
+    rec = _shortest(records, "prosthesis", method)
+    again = run_one(rec["method"], rec["alpha0"], rec["target"], rec["run"], rec["seed"], meta["config"])
+    for key in ("samples", "success", "truly_in_tolerance", "person_in_tolerance", "worse_than_start",
+                "person_failed_share"):
+        assert again[key] == rec[key], key
+    assert np.allclose(again["final_impedance"], rec["final_impedance"], rtol=1e-11, atol=0)
