@@ -44,7 +44,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.lifecycle import TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -79,7 +79,7 @@ __all__ = [
     "KNEE_STATE", "KNEE_LOAD", "KNEE_PHASE", "KNEE_STREAM_QOS", "stamp_ns",
     "DISCOVERY", "set_discovery",
     "param", "frange", "irange", "declare_config",
-    "impedance_from_msg", "estimate_of", "fill_impedance", "decode", "spin_node",
+    "impedance_from_msg", "estimate_of", "fill_impedance", "decode", "spin_node", "ReleasingNode",
 ]
 
 def qos(spec: QosSpec) -> QoSProfile:
@@ -267,7 +267,24 @@ def decode(data: bytes, cls: type, sized: bool = True) -> Any:
 
 
 # --------------------------------------------------------------------------------------------
-# main()
+# lifecycle nodes and main()
+
+
+class ReleasingNode(LifecycleNode):
+    """A lifecycle node that gives back what ``on_configure`` made (entities, a plant, a port) in
+    one place, `_release`, on both ways out of being configured: cleanup and shutdown."""
+
+    def _release(self) -> None:
+        """Destroy what ``on_configure`` created; a no-op when not configured."""
+        raise NotImplementedError
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_cleanup(state)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._release()
+        return super().on_shutdown(state)
 
 
 def start_lifecycle(node: Any) -> Any:

@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, KneePhase
 from sensor_msgs.msg import JointState
 
@@ -58,6 +58,7 @@ from rlks_ros.rosutil import (
     LATCHED_QOS,
     STATUS,
     STREAM_QOS,
+    ReleasingNode,
     declare_config,
     decode,
     fill_impedance,
@@ -155,7 +156,7 @@ def initial_impedance(cfg: GaitSimConfig, prescribed: np.ndarray | None = None) 
                               "initial impedance")
 
 
-class GaitSim(LifecycleNode):
+class GaitSim(ReleasingNode):
     """The plant node (module docstring): a lifecycle node that walks only while active."""
 
     def __init__(self, config: GaitSimConfig | None = None, *, node_name: str = "gait_sim",
@@ -215,13 +216,6 @@ class GaitSim(LifecycleNode):
                f"prescribed x (1 +- {self.cfg.init_noise:g}), seed {self.cfg.seed}"))
         return super().on_configure(state)
 
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_shutdown(state)
 
     def _release(self) -> None:
         if self.plant is None:

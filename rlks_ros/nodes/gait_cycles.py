@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from geometry_msgs.msg import WrenchStamped
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rlks_msgs.msg import GaitFeatures, KneePhase
 from sensor_msgs.msg import JointState
 
@@ -47,6 +47,7 @@ from rlks_ros.rosutil import (
     KNEE_STATE,
     KNEE_STREAM_QOS,
     LATCHED_QOS,
+    ReleasingNode,
     declare_config,
     decode,
     frange,
@@ -99,7 +100,7 @@ class GaitCycleConfig:
                             cycle_s=(self.cycle_min_s, self.cycle_max_s))
 
 
-class GaitCycles(LifecycleNode):
+class GaitCycles(ReleasingNode):
     """The gait-cycle node (module docstring)."""
 
     def __init__(self, config: GaitCycleConfig | None = None, *, node_name: str = "gait_cycles",
@@ -146,13 +147,6 @@ class GaitCycles(LifecycleNode):
                                + (": the device's phase" if self.cfg.phase else ": the phase rules"))
         return super().on_configure(state)
 
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_shutdown(state)
 
     def _release(self) -> None:
         for sub in self._subs:

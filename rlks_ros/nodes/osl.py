@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rclpy.logging import get_logging_directory
 from rlks_msgs.msg import ImpedanceCommand, KneePhase
 from sensor_msgs.msg import JointState
@@ -73,6 +73,7 @@ from rlks_ros.rosutil import (
     KNEE_STREAM_QOS,
     LATCHED_QOS,
     STREAM_QOS,
+    ReleasingNode,
     declare_config,
     decode,
     fill_impedance,
@@ -186,7 +187,7 @@ class OslConfig:
         self.prescribed()
 
 
-class OslKnee(LifecycleNode):
+class OslKnee(ReleasingNode):
     """The Open Source Leg adapter (module docstring)."""
 
     def __init__(self, config: OslConfig | None = None, *, node_name: str = "osl",
@@ -267,13 +268,6 @@ class OslKnee(LifecycleNode):
         self.stop()
         return super().on_deactivate(state)
 
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._release()
-        return super().on_shutdown(state)
 
     def stop(self) -> None:
         """The controller off and the motor stopped (the library's stop: idle, port closed); the loop's

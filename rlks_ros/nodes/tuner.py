@@ -42,7 +42,7 @@ import enum
 from typing import Any
 
 import numpy as np
-from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
+from rclpy.lifecycle import LifecycleState, TransitionCallbackReturn
 from rlks_msgs.msg import GaitFeatures, ImpedanceCommand, TunerStatus
 from std_srvs.srv import Trigger
 
@@ -55,6 +55,7 @@ from rlks_ros.rosutil import (
     FEATURES,
     STATUS,
     TUNER_STREAM_QOS,
+    ReleasingNode,
     declare_config,
     decode,
     fill_impedance,
@@ -84,7 +85,7 @@ class CycleState(enum.Enum):
     AWAITING_APPROVAL = "awaiting approval"
 
 
-class Tuner(LifecycleNode):
+class Tuner(ReleasingNode):
     """The tuner node (module docstring). ``config`` gives the parameter defaults."""
 
     def __init__(self, config: TunerNodeConfig | None = None, *, node_name: str = "tuner",
@@ -183,16 +184,8 @@ class Tuner(LifecycleNode):
         self.active = False
         return super().on_deactivate(state)
 
-    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self._destroy_entities()
-        return super().on_cleanup(state)
-
-    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
-        self.active = False
-        self._destroy_entities()
-        return super().on_shutdown(state)
-
-    def _destroy_entities(self) -> None:
+    def _release(self) -> None:
+        self.active = False  # (a shutdown can come straight from active)
         if not self._configured:
             return
         self._configured = False

@@ -62,11 +62,15 @@ def test_the_knowledge_server_and_the_tuner_import_no_simulator_and_no_torch():
         assert out.stdout.strip().splitlines()[-1] == "[]", (stmt, out.stdout)
 
 
+NODE_BASES = ("Node", "LifecycleNode", "ReleasingNode")
+"""rclpy's node classes and the lifecycle node of `rlks_ros.rosutil`."""
+
+
 def test_node_files_hold_one_node_and_main():
     for path in NODE_FILES:
         tree = ast.parse(path.read_text())
         classes = [n.name for n in tree.body if isinstance(n, ast.ClassDef)
-                   and any(getattr(b, "id", "") in ("Node", "LifecycleNode") for b in n.bases)]
+                   and any(getattr(b, "id", "") in NODE_BASES for b in n.bases)]
         funcs = [n.name for n in tree.body if isinstance(n, ast.FunctionDef)]
         if path.name in ("knowledge_client.py", "tuner_params.py", "__init__.py"):
             assert not classes, path  # a node's parts, not a node
