@@ -47,8 +47,8 @@ def _positive_float(s: str) -> float:
     return v
 
 
-_LEARN_FIRST = ("the fixed learner updates before it acts (the order of the studies made before it "
-                "acted first; the paper's learner always does)")
+_LEARN_FIRST = ("the fixed learner updates before it acts, the order before it acted first (every study "
+                "is made acting first; the paper's learner always updates first)")
 
 
 def _common(p: argparse.ArgumentParser, default_out: str) -> None:

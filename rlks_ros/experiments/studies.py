@@ -134,23 +134,6 @@ STUDIES: dict[str, tuple[str, ...]] = {
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""
 
-_MADE_ACTING_FIRST = ("prosthesis", "prosthesis_learner_ablation", "prosthesis_mode_validation",
-                      "prosthesis_guard_validation", "prosthesis_slow_alpha",
-                      "prosthesis_opposite_source/from_0.08", "prosthesis_opposite_source/from_0.12",
-                      "prosthesis_outside", "prosthesis_unweighted_knowledge", "prosthesis_wrong_knowledge",
-                      "prosthesis_person", "prosthesis_person_validation_source200",
-                      "prosthesis_person_outside", "prosthesis_person_paper_modes",
-                      "prosthesis_person_noise_free", "prosthesis_person_wrong_knowledge",
-                      "prosthesis_person_twice", "prosthesis_person_twice_settings/odd1_hold_scale")
-"""The studies of the fixed learner made again since it acts first."""
-
-LEARNED_FIRST: frozenset[str] = frozenset(
-    name for name in STUDIES if name.startswith("prosthesis") and name != "prosthesis_paper"
-    and name not in _MADE_ACTING_FIRST)
-"""The studies made before the fixed learner acted first (`TunerConfig.act_first`): their commands
-carry ``--learn-first``, the order their records were made in, until each is made again (the paper's
-learner always learns first)."""
-
 TIMING_FILE = Path("bench") / "experiment_all.json"
 """Where `run_all` writes its wall times, under its output folder."""
 
@@ -160,8 +143,7 @@ def study_argv(name: str, out: Path, runs: int | None = None, engine: Sequence[s
     """The full `rlks` command line of one study, writing to ``out/<name>``."""
     if name not in STUDIES:
         raise ValueError(f"study = {name!r} is not allowed: choose from {list(STUDIES)}")
-    order = ("--learn-first",) if name in LEARNED_FIRST else ()
-    argv = ["experiment", *STUDIES[name], *order, "--out", str(Path(out) / name), *engine]
+    argv = ["experiment", *STUDIES[name], "--out", str(Path(out) / name), *engine]
     if runs is not None:
         argv += ["--runs", str(runs)]
     if quick:

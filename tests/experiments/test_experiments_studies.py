@@ -137,10 +137,10 @@ def test_a_run_without_a_source_is_one_job_in_every_study_and_the_records_agree(
     assert checked >= 100  # 140 when this was written: naive runs five studies share
 
 
-def test_the_fixed_learner_acts_first_unless_a_study_was_made_learning_first(monkeypatch: pytest.MonkeyPatch,
-                                                                               tmp_path: Path) -> None:
-    from rlks_ros.experiments.studies import LEARNED_FIRST
-
+def test_the_fixed_learner_acts_first_in_every_study(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """The fixed learner acts first by default and in every study's command (each committed config
+    says so: `test_study_command_gives_the_committed_settings`); ``--learn-first`` puts the update
+    first; the paper's learner always updates first."""
     *_, cfg = _captured(monkeypatch, ["experiment", "prosthesis", "--out", str(tmp_path)])[1]
     assert cfg.tuner.act_first
     *_, cfg = _captured(monkeypatch, ["experiment", "prosthesis", "--learn-first", "--out", str(tmp_path)])[1]
@@ -148,10 +148,7 @@ def test_the_fixed_learner_acts_first_unless_a_study_was_made_learning_first(mon
     paper = ["experiment", "prosthesis", "--learner", "paper", "--out", str(tmp_path)]
     *_, cfg = _captured(monkeypatch, paper)[1]
     assert not cfg.tuner.act_first  # the paper's learner learns first
-    assert "prosthesis_paper" not in LEARNED_FIRST
-    for name in LEARNED_FIRST:  # the studies not yet made again in the new order
-        assert "--learn-first" in study_argv(name, tmp_path), name
-    assert "--learn-first" not in study_argv("prosthesis_person", tmp_path)  # made again acting first
+    assert not [name for name in STUDIES if "--learn-first" in study_argv(name, tmp_path)]
 
 
 def test_the_study_list_prints_each_command_as_it_runs(capsys: pytest.CaptureFixture[str]) -> None:
