@@ -16,6 +16,11 @@ MSGS_SRC := $(wildcard msgs_schemas/msg/*.msg msgs_schemas/srv/*.srv) msgs_schem
 # imports they make (the extra's list).
 OSL_STAMP := $(VENV)/.osl.installed
 OSL_NO_DEPS := opensourceleg==3.5.0 flexsea==12.2.3
+# For `make test`: the numba kernels compiled once into their cache (beside their source) before the
+# test workers and their subprocesses would each compile them (rlks_ros/app/kernels.py); again when
+# one changes.
+KERNELS_STAMP := $(VENV)/.kernels.compiled
+KERNELS_SRC := rlks_ros/core/_dhdp_kernels.py rlks_ros/core/_rollout_kernel.py rlks_ros/core/boxqp.py
 # `make test` runs the tests on every core, at most 4 workers (pytest-xdist; each its own ROS domain),
 # then the few timed against a real-time stream (marker serial) alone.
 TEST_WORKERS ?= 4
@@ -37,10 +42,14 @@ $(OSL_STAMP): $(STAMP)
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps $(OSL_NO_DEPS)
 	@touch $(OSL_STAMP)
 
+$(KERNELS_STAMP): $(STAMP) $(MSGS_STAMP) $(KERNELS_SRC)
+	$(PY) -m rlks_ros.app.kernels
+	@touch $(KERNELS_STAMP)
+
 run: $(STAMP) $(MSGS_STAMP)
 	$(VENV)/bin/rlks run
 
-test: $(STAMP) $(MSGS_STAMP) $(OSL_STAMP)
+test: $(STAMP) $(MSGS_STAMP) $(OSL_STAMP) $(KERNELS_STAMP)
 	$(PY) -m pytest -q -n auto --maxprocesses $(TEST_WORKERS) -m "not full and not serial"
 	$(PY) -m pytest -q -m "serial and not full"
 
