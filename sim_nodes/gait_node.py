@@ -216,7 +216,6 @@ class GaitSim(ReleasingNode):
                f"prescribed x (1 +- {self.cfg.init_noise:g}), seed {self.cfg.seed}"))
         return super().on_configure(state)
 
-
     def _release(self) -> None:
         if self.plant is None:
             return  # not configured

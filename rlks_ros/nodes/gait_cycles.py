@@ -147,7 +147,6 @@ class GaitCycles(ReleasingNode):
                                + (": the device's phase" if self.cfg.phase else ": the phase rules"))
         return super().on_configure(state)
 
-
     def _release(self) -> None:
         for sub in self._subs:
             self.destroy_subscription(sub)

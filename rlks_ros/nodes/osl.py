@@ -268,7 +268,6 @@ class OslKnee(ReleasingNode):
         self.stop()
         return super().on_deactivate(state)
 
-
     def stop(self) -> None:
         """The controller off and the motor stopped (the library's stop: idle, port closed); the loop's
         steps do nothing until the next activation."""
