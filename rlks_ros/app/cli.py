@@ -177,6 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--source-cycles", type=_positive, default=None, metavar="N",
                     help="gait cycles the source subject walks under random adjustments for the "
                          "knowledge (and the pretrained baseline's source tuning); default 50")
+    pr.add_argument("--model-fit", choices=["steps", "levels"], default=None,
+                    help="how the coupled F_s is fitted to the source's walk: on its transitions "
+                         "(steps, default) or on its cycles and the impedances walked (levels)")
     pr.add_argument("--shift-source-phases", type=int, default=0, metavar="N",
                     help="deliberately wrong knowledge: the source's steps logged with their phases "
                          "shifted by N")

@@ -24,9 +24,9 @@ from rlks_ros.core.knowledge import (
     SquaredNextStateKnowledge,
     load_knowledge,
 )
-from rlks_ros.knowledge.prosthesis import coupled_knowledge, fit_phase_knowledge
+from rlks_ros.knowledge.prosthesis import COUPLED_FIT, COUPLED_FITS, coupled_knowledge, fit_phase_knowledge
 from rlks_ros.knowledge.sources import describe_knowledge, knowledge_from_bag, load_source
-from rlks_ros.tasks.prosthesis import collect_source_samples
+from rlks_ros.tasks.prosthesis import collect_source_levels, collect_source_samples
 from rlks_ros.tuning.library import library_models
 
 __all__ = ["build_source_knowledge", "load_or_build", "default_coupled", "library_source", "add_to_library",
@@ -39,14 +39,25 @@ _PACKAGES = ("rlks_ros", "sim_nodes")
 
 
 def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: int = 0,
-                           env_kwargs: dict[str, Any] | None = None,
-                           coupled: bool = False) -> PerAgentKnowledge | SquaredNextStateKnowledge:
+                           env_kwargs: dict[str, Any] | None = None, coupled: bool = False,
+                           fit: str = COUPLED_FIT) -> PerAgentKnowledge | SquaredNextStateKnowledge:
     """Collect `samples` source cycles in simulation and fit the per-phase knowledge (the paper's),
-    or with ``coupled`` the coupled F_s of the model modes, on the same cycles; named by the body
-    weight (``meta['name']``, what a tuner's status calls the source)."""
+    or with ``coupled`` the coupled F_s of the model modes, on the same cycles (``fit``, one of
+    `knowledge.prosthesis.COUPLED_FITS`); named by the body weight (``meta['name']``, what a tuner's
+    status calls the source)."""
     X, U, Xn = collect_source_samples(body_weight, samples, seed, env_kwargs)
     meta = {"source": "simulation", "body_weight": body_weight, "seed": seed, "name": f"{body_weight:g}"}
-    return coupled_knowledge(X, U, Xn, meta) if coupled else fit_phase_knowledge(X, U, Xn, meta=meta)
+    if not coupled:
+        return fit_phase_knowledge(X, U, Xn, meta=meta)
+    return coupled_knowledge(X, U, Xn, meta, levels=_levels(fit, lambda: collect_source_levels(
+        body_weight, samples, seed, env_kwargs)))
+
+
+def _levels(fit: str, levels: Any) -> Any:
+    """None for the steps fit, else ``levels()``; ValueError naming a fit that is none of them."""
+    if fit not in COUPLED_FITS:
+        raise ValueError(f"fit = {fit!r} is not allowed: one of {COUPLED_FITS}")
+    return levels() if fit == "levels" else None
 
 
 def cache_dir() -> Path | None:

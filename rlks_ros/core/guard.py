@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["NegativeTransferGuard", "UnexplainedShare", "unexplained_share", "MODEL_ALLOWANCE",
-           "MODEL_THRESHOLD", "MODEL_CAP", "HeldOut", "heldout_residuals", "standardized_miss"]
+           "MODEL_THRESHOLD", "MODEL_CAP", "HeldOut", "heldout_residuals", "heldout_of", "standardized_miss"]
 
 MODEL_ALLOWANCE = 0.5
 """m for a dynamics model's `unexplained_share`: a step counts as evidence against F_s once F_s
@@ -168,7 +168,13 @@ def heldout_residuals(fit: Callable[[np.ndarray, np.ndarray, np.ndarray], Any], 
         keep[idx] = False
         model = fit(x[keep], u[keep], x_next[keep])
         res[idx] = x_next[idx] - model.predict(x[idx], u[idx])
+    return heldout_of(res, weights)
+
+
+def heldout_of(residuals: np.ndarray, weights: np.ndarray) -> HeldOut:
+    """`HeldOut` of one-step residuals (n, d) of held-out samples, however the folds were made."""
+    res = np.asarray(residuals, dtype=np.float64)
     moment = np.mean(res**2, axis=0)
     w = np.asarray(weights, dtype=np.float64).reshape(-1)
     z = (res**2 @ w) / float(w @ moment)
-    return HeldOut(moment, float(z.mean() + z.std(ddof=1)), n)
+    return HeldOut(moment, float(z.mean() + z.std(ddof=1)), res.shape[0])

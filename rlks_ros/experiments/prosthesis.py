@@ -32,9 +32,20 @@ from typing import Any
 import numpy as np
 
 from rlks_ros.contract import N_PHASES, prescribed_impedance
-from rlks_ros.knowledge.prosthesis import fit_coupled_model, fit_phase_knowledge
+from rlks_ros.core.dynamics import LinearDynamics
+from rlks_ros.knowledge.prosthesis import (
+    COUPLED_FITS,
+    fit_coupled_levels,
+    fit_coupled_model,
+    fit_phase_knowledge,
+)
 from rlks_ros.modes import MODES, Use, names, resolve
-from rlks_ros.tasks.prosthesis import collect_source_samples, person_mean_errors, true_mean_errors
+from rlks_ros.tasks.prosthesis import (
+    collect_source_levels,
+    collect_source_samples,
+    person_mean_errors,
+    true_mean_errors,
+)
 from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig, mode_config
 from rlks_ros.tuning.library import SelectionConfig, SourceSelector
 from rlks_ros.tuning.loop import FeatureSample, LoopConfig, PersonConfig, TuningLoop, run_tuning
@@ -92,6 +103,10 @@ class ProsthesisConfig:
     (`tasks.prosthesis.person_mean_errors`; 0: none)."""
     model_ridge: float = 1e-3
     """Ridge penalty of the coupled F_s's least-squares fit (on the 12 step coefficients)."""
+    model_fit: str = "steps"
+    """How the coupled F_s is fitted to the source's walk (`knowledge.prosthesis.COUPLED_FITS`):
+    ``steps``, on its transitions (the studies of the deterministic plant), or ``levels``, on its
+    cycles and the impedances they were walked at (the studies of a person, and the session)."""
     source_phase_shift: int = 0
     """Deliberately wrong knowledge, for the guard: the source's steps are logged with their phases
     shifted by this many (phase p's adjustments recorded as phase p + shift's), as knowledge from a
@@ -228,6 +243,19 @@ def _pretrain(config: str, agent_seed: int, src_seed: int) -> tuple[ImpedanceTun
     return tuner, bool(pre["success"])
 
 
+def source_model(cfg: ProsthesisConfig, body_weight: float, seed: int, env: dict[str, Any]) -> LinearDynamics:
+    """The coupled F_s of the source ``body_weight``'s walk (``seed``, environment ``env``), fitted as
+    ``cfg.model_fit`` says, with the deliberate phase shift of ``cfg.source_phase_shift``."""
+    shift = cfg.source_phase_shift
+    if cfg.model_fit == "steps":
+        X, U, Xn = collect_source_samples(body_weight, cfg.source_samples, seed, env)
+        return fit_coupled_model(X, np.roll(U, shift, axis=1) if shift else U, Xn, ridge=cfg.model_ridge)
+    if cfg.model_fit == "levels":
+        E, A = collect_source_levels(body_weight, cfg.source_samples, seed, env)
+        return fit_coupled_levels(E, np.roll(A, shift, axis=1) if shift else A, ridge=cfg.model_ridge)
+    raise ValueError(f"model_fit = {cfg.model_fit!r} is not allowed: one of {COUPLED_FITS}")
+
+
 def run_one(method: str, alpha0: float | None, target: float, run: int, seed: int,
             config: dict[str, Any], experiment: str = "prosthesis") -> dict[str, Any]:
     """One tuning run of one method on one target body weight; returns its results record."""
@@ -243,14 +271,13 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
     if spec.uses_knowledge:
         env = {"init_noise": cfg.init_noise} | ({"variability": cfg.variability} if cfg.variability else {})
         if spec.coupled and cfg.source_library:
-            library = SourceSelector({f"{w:g}": fit_coupled_model(
-                *collect_source_samples(w, cfg.source_samples, src_seed, env), ridge=cfg.model_ridge)
-                for w in cfg.source_library}, SelectionConfig(noise=cfg.library_noise))
+            library = SourceSelector({f"{w:g}": source_model(cfg, w, src_seed, env)
+                                      for w in cfg.source_library}, SelectionConfig(noise=cfg.library_noise))
         X, U, Xn = collect_source_samples(cfg.source_weight, cfg.source_samples, src_seed, env)
         if cfg.source_phase_shift:
             U = np.roll(U, cfg.source_phase_shift, axis=1)
         if spec.coupled:
-            model = fit_coupled_model(X, U, Xn, ridge=cfg.model_ridge) if library is None else None
+            model = source_model(cfg, cfg.source_weight, src_seed, env) if library is None else None
         else:
             knowledge = fit_phase_knowledge(X, U, Xn, meta={"body_weight": cfg.source_weight},
                                             weight=cfg.knowledge_weight if cfg.knowledge_weight is not None
@@ -303,7 +330,7 @@ def run_one(method: str, alpha0: float | None, target: float, run: int, seed: in
 
 
 SOURCE_FIELDS = ("source_weight", "source_library", "library_noise", "source_samples", "model_ridge",
-                 "source_phase_shift", "ks_alpha0", "qinit_epochs", "knowledge_weight")
+                 "model_fit", "source_phase_shift", "ks_alpha0", "qinit_epochs", "knowledge_weight")
 """The settings of the source and its knowledge: a mode that uses neither (naive, naive8) reads none
 of them (`run_one`)."""
 

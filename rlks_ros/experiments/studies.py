@@ -30,14 +30,21 @@ SHARED_RECORDS = "shared_records.jsonl"
 
 _CARTPOLE_MODES = "naive,model,ks-init,ks-guided,ks-init+guided,model+guard,ks-init+guided+guard"
 _PROSTHESIS_GUARDED = "naive,ks-init,ks-init+guard,model,model+guard"
-_PERSON = ("--variability", "1", "--person", "--truth", "--person-truth", "--source-cycles", "200")
-"""A person whose strides vary typically, the loop for a person, the truth in every record, the
-source subject walking 200 cycles (chosen on the validation subjects, docs/prosthesis.md)."""
-_PERSON_NOISE_FREE = ("--variability", "0", *_PERSON[2:4], *_PERSON[5:])
-"""The same loop for a person on the deterministic plant (no person's mean to know: the noise-free
+_PERSON = ("--variability", "1", "--person", "--truth", "--person-truth", "--source-cycles", "200",
+           "--model-fit", "levels")
+"""A person whose strides vary typically, the loop for a person with its defaults, the truth in every
+record, the source subject walking 200 cycles and its F_s fitted on the levels (the product's: each
+chosen on the validation subjects, docs/prosthesis.md)."""
+_PERSON_EARLIER = (*_PERSON[:7], "--person-set", "estimate.guard_band=0")
+"""The same as the studies made before the levels fit and the guard band were chosen had it: F_s on
+the steps, no guard band."""
+_PERSON_NOISE_FREE = ("--variability", "0", *_PERSON_EARLIER[2:4], *_PERSON_EARLIER[5:])
+"""The earlier loop for a person on the deterministic plant (no person's mean to know: the noise-free
 gait is the truth)."""
 _PERSON_TWICE = ("--variability", "2", *_PERSON[2:])
 """The same at twice a typical variability (the source subject too)."""
+_PERSON_TWICE_EARLIER = ("--variability", "2", *_PERSON_EARLIER[2:])
+"""The earlier loop at twice a typical variability."""
 _PERSON_MODES = "naive,naive8,ks-init,ks-init+guided,model"
 """The baselines, the control for the knowledge modes' input, and the modes that use the coupled F_s
 best on the deterministic plant (the paper's modes and ks-guided at a typical variability: their own
@@ -49,11 +56,24 @@ _LIBRARY = "0.1,0.07,0.13"
 """A library of three source subjects, the product's usual one first (`tuning.library`)."""
 
 _PERSON_SETTINGS = {
-    "default": (),
-    "guard_band_0.2": ("--person-set", "estimate.guard_band=0.2"),
+    "steps": _PERSON_EARLIER,
+    "steps_guard_band_0.2": _PERSON[:7],
+    "levels": (*_PERSON, "--person-set", "estimate.guard_band=0"),
+    "default": _PERSON,
 }
-"""Settings of the loop for a person compared on more validation runs (seeds 101 and 102, 20 runs per
-validation weight each; docs/prosthesis.md has the others measured the same way)."""
+"""Settings of the person's loop and knowledge compared on validation runs: F_s on the steps or on the
+levels, with no guard band or the default's 20 % (docs/prosthesis.md has the others measured the same
+way)."""
+_SETTINGS_RUNS = {"seed101": ("--seed", "101", "--runs", "20", "--targets", "0.1,0.105"),
+                  "seed102": ("--seed", "102", "--runs", "20", "--targets", "0.1,0.105"),
+                  "seed100": ("--seed", "100", "--targets", "0.1,0.105"),
+                  "away": ("--seed", "100", "--targets", "0.08,0.12")}
+"""The validation runs of each setting: the source's weight and its neighbour with seeds of their own
+(101 and 102, 20 runs per weight; 100, 10 runs), and two weights away from the source (seed 100)."""
+_SETTINGS_MADE = {"steps": ("seed101", "seed102"), "steps_guard_band_0.2": ("seed101", "seed102"),
+                  "levels": tuple(_SETTINGS_RUNS), "default": tuple(_SETTINGS_RUNS)}
+"""Which validation runs each setting has (the step fit's at seed 100 and away are the earlier records
+of `prosthesis_person_validation_source200` and `prosthesis_person_library_validation/single`)."""
 
 STUDIES: dict[str, tuple[str, ...]] = {
     "gridworld": ("gridworld", "--oracle", "--wrong"),
@@ -97,39 +117,40 @@ STUDIES: dict[str, tuple[str, ...]] = {
     "prosthesis_person_twice": ("prosthesis", *_PERSON_TWICE, "--methods", _PERSON_MODES,
                                 "--no-trajectories"),
     "prosthesis_person_twice_settings/odd1_hold_scale": (
-        "prosthesis", *_PERSON_TWICE, "--methods", "model", "--person-set", "odd_strides=1",
+        "prosthesis", *_PERSON_TWICE_EARLIER, "--methods", "model", "--person-set", "odd_strides=1",
         "--person-set", "hold_scale=true", "--no-trajectories"),
-    "prosthesis_person_paper_modes": ("prosthesis", *_PERSON, "--methods",
+    "prosthesis_person_paper_modes": ("prosthesis", *_PERSON_EARLIER, "--methods",
                                       "pretrained,rlks,pbrs,qinit,ks-guided", "--alphas", "0.8",
                                       "--no-trajectories"),
     "prosthesis_person_outside": ("prosthesis", *_PERSON, "--targets", "0.06,0.14", "--methods",
                                   "naive,ks-init,model,model+guard", "--no-trajectories"),
-    "prosthesis_person_outside_library": ("prosthesis", *_PERSON, "--targets", "0.06,0.14",
+    "prosthesis_person_outside_library": ("prosthesis", *_PERSON_EARLIER, "--targets", "0.06,0.14",
                                           "--source-library", _LIBRARY, "--methods", "model",
                                           "--no-trajectories"),
     **{f"prosthesis_person_outside_nearest/from_{source}": (
-        "prosthesis", *_PERSON, "--source-weight", source, "--targets", target, "--methods", "model",
+        "prosthesis", *_PERSON_EARLIER, "--source-weight", source, "--targets", target, "--methods", "model",
         "--no-trajectories") for source, target in (("0.07", "0.06"), ("0.13", "0.14"))},
     **{f"prosthesis_person_envelope/{name}_band0.75": (
-        "prosthesis", *seed, "--targets", targets, *_PERSON, "--safety-band", "0.75", "--methods", "model",
+        "prosthesis", *seed, "--targets", targets, *_PERSON_EARLIER, "--safety-band", "0.75", "--methods",
+        "model",
         "--no-trajectories") for name, seed, targets in (("outside", (), "0.06,0.14"),
                                                         ("validation", ("--seed", "100"), "0.08,0.12"))},
     **{f"prosthesis_person_library_validation/{name}": (
-        "prosthesis", "--seed", "100", "--targets", "0.08,0.12", *_PERSON, *library, "--methods", "model",
+        "prosthesis", "--seed", "100", "--targets", "0.08,0.12", *_PERSON_EARLIER, *library, "--methods",
+        "model",
         "--no-trajectories") for name, library in (
             ("single", ()), ("own", ("--source-library", _LIBRARY, "--library-noise", "own")),
             ("common", ("--source-library", _LIBRARY, "--library-noise", "common")))},
     "prosthesis_person_wrong_knowledge": ("prosthesis", *_PERSON, "--shift-source-phases", "1", "--runs", "4",
                                           "--methods", "naive,model,model+guard", "--no-trajectories"),
-    **{f"prosthesis_person_settings/{name}_seed{seed}": (
-        "prosthesis", "--seed", str(seed), "--runs", "20", "--targets", "0.1,0.105", *_PERSON,
-        "--methods", "model", *settings, "--no-trajectories")
-       for name, settings in _PERSON_SETTINGS.items() for seed in (101, 102)},
+    **{f"prosthesis_person_settings/{name}_{runs}": (
+        "prosthesis", *_SETTINGS_RUNS[runs], *settings, "--methods", "model", "--no-trajectories")
+       for name, settings in _PERSON_SETTINGS.items() for runs in _SETTINGS_MADE[name]},
     "prosthesis_person_model_adapt/validation_seed100": (
-        "prosthesis", "--seed", "100", "--targets", "0.1,0.105", *_PERSON, "--methods", "model-adapt",
+        "prosthesis", "--seed", "100", "--targets", "0.1,0.105", *_PERSON_EARLIER, "--methods", "model-adapt",
         "--no-trajectories"),
     **{f"prosthesis_person_model_adapt/validation_seed{seed}": (
-        "prosthesis", "--seed", str(seed), "--runs", "20", "--targets", "0.1,0.105", *_PERSON,
+        "prosthesis", "--seed", str(seed), "--runs", "20", "--targets", "0.1,0.105", *_PERSON_EARLIER,
         "--methods", "model-adapt", "--no-trajectories") for seed in (101, 102)},
 }
 """Study (its folder under results/) -> the arguments of `rlks experiment` that make it."""

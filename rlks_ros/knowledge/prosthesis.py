@@ -6,6 +6,20 @@ adjustments (the exploratory policy of Section IV-B), walked in simulation
 (`rlks_ros.knowledge.sources`); one linear least-squares F_s per phase (eqs. 21-22), or the
 coupled F_s of all phases (`rlks_ros.tuning.model`); Q'(x, u) = w ||F_s(x, u)||^2 in the units of
 the stage cost. The experiment, the knowledge server and the session use the same fits.
+
+The coupled F_s, x' = x + J u, has two fits (`COUPLED_FITS`):
+
+- ``steps`` (`fit_coupled_model`): J from the transitions, x' - x on u by least squares (eqs. 21-22
+  with the state coefficient held at the identity);
+- ``levels`` (`fit_coupled_levels`): J from the cycles themselves, x on the impedance walked,
+  x = c + J a + e (a the impedance's offset from the prescribed one in steps). The plant is
+  static, so both estimate the same J. Where a subject's strides vary, the levels fit sees each
+  stride's variation once (a difference of two strides has twice it), and its regressors spread
+  over the whole walk (a random walk's offsets grow with its length; a step is at most one unit), so
+  it needs fewer cycles for the same J. It also sees what a step's fit averages away: on the
+  varying source subject the stance stiffness's effect on the stance-flexion duration, through the
+  strides whose stance flexion ends late, where the impedance stands rather than where it moves
+  (docs/prosthesis.md).
 """
 
 from __future__ import annotations
@@ -15,12 +29,20 @@ from typing import Any
 import numpy as np
 
 from rlks_ros.core.dynamics import LinearDynamics
-from rlks_ros.core.guard import heldout_residuals
+from rlks_ros.core.guard import heldout_of, heldout_residuals
 from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
 from rlks_ros.tuning.learner import knowledge_weights
 from rlks_ros.tuning.task import TaskConfig
 
-__all__ = ["fit_phase_knowledge", "fit_coupled_model", "coupled_knowledge", "COST_WEIGHT"]
+__all__ = ["fit_phase_knowledge", "fit_coupled_model", "fit_coupled_levels", "coupled_knowledge",
+           "COUPLED_FITS", "COUPLED_FIT", "COST_WEIGHT"]
+
+COUPLED_FITS = ("steps", "levels")
+"""How the coupled F_s is fitted (module docstring)."""
+COUPLED_FIT = "levels"
+"""The fit of the coupled F_s that the session, `rlks launch` and `rlks knowledge build` use, chosen
+on the validation subjects at a typical variability (docs/prosthesis.md). The studies of the
+deterministic plant were made with ``steps`` (`experiments.prosthesis.ProsthesisConfig.model_fit`)."""
 
 COST_WEIGHT = TaskConfig().cost_weight
 """w of the task's stage cost w (x1^2 + x2^2 + r |u|^2): Q' in the cost's units."""
@@ -72,11 +94,59 @@ def fit_coupled_model(X: np.ndarray, U: np.ndarray, Xn: np.ndarray, ridge: float
     return model
 
 
+def fit_coupled_levels(E: np.ndarray, A: np.ndarray, ridge: float = 1e-3) -> LinearDynamics:
+    """The coupled F_s, x' = x + J u, with J fitted on the levels (module docstring): E (m, 4, 2) the
+    normalised errors of the cycles walked, A (m, 4, 3) the impedance each was walked at as its
+    offset from the prescribed one in steps (`tasks.prosthesis.collect_source_levels`). J by
+    (slightly ridged) least squares of E on [A, 1], the intercept unshrunk and then dropped (the
+    source's own errors at the prescribed impedance are not a step's effect). The model's one-step
+    statistics, for the guard and the library (`LinearDynamics.change_moment`,
+    ``prediction_variance``, ``heldout``), are those of the walk's consecutive cycles, x_k to
+    x_{k+1} under u = a_{k+1} - a_k; the held-out ones from 5 contiguous folds of those transitions,
+    each predicted by the J fitted on the cycles outside the fold's."""
+    E, A = np.asarray(E, dtype=np.float64), np.asarray(A, dtype=np.float64)
+    if E.ndim != 3 or E.shape[1:] != (4, 2) or A.shape != (E.shape[0], 4, 3):
+        raise ValueError(f"levels have shapes E {E.shape}, A {A.shape}: expected (m, 4, 2), (m, 4, 3)")
+    m = E.shape[0]
+    if m < 14:
+        raise ValueError(f"{m} cycles are too few for the levels fit of the coupled F_s (13 parameters "
+                         "per output): give at least 14")
+    e, a = E.reshape(m, 8), A.reshape(m, 12)
+    phi = np.hstack([a, np.ones((m, 1))])
+
+    def jacobian(rows: np.ndarray) -> np.ndarray:
+        p = phi[rows]
+        reg = ridge * np.eye(13)
+        reg[-1, -1] = 0.0  # never shrink the intercept
+        return np.linalg.solve(p.T @ p + reg, p.T @ e[rows])[:12].T  # (8, 12)
+
+    x, u, xn = e[:-1], a[1:] - a[:-1], e[1:]
+    J = jacobian(np.arange(m))
+    model = LinearDynamics(np.hstack([np.eye(8), J, np.zeros((8, 1))]), 8, 12,
+                           change_moment=np.mean((xn - x) ** 2, axis=0))
+    n, p = x.shape[0], 13
+    rss = np.sum((xn - model.predict_unchecked(x, u)) ** 2, axis=0)
+    model.prediction_variance = rss / (n - p) * (1.0 + p / n)
+    res = np.empty_like(xn)
+    for idx in np.array_split(np.arange(n), 5):
+        keep = np.ones(m, dtype=bool)
+        keep[idx[0]:idx[-1] + 2] = False  # the cycles of the fold's transitions
+        res[idx] = xn[idx] - x[idx] - u[idx] @ jacobian(np.flatnonzero(keep)).T
+    model.heldout = heldout_of(res, knowledge_weights(TaskConfig()) ** 2)
+    return model
+
+
 def coupled_knowledge(X: np.ndarray, U: np.ndarray, Xn: np.ndarray, meta: dict[str, Any] | None = None,
-                      ridge: float = 1e-3) -> SquaredNextStateKnowledge:
-    """The coupled F_s (`fit_coupled_model`) as a knowledge source (Q' = w ||F_s(x, u)||^2 over all
-    phases) that saves, loads, fingerprints and travels in a bag like the per-phase one; the modes
-    that use the model (ks-*, model) take its ``model``."""
-    model = fit_coupled_model(X, U, Xn, ridge=ridge)
+                      ridge: float = 1e-3,
+                      levels: tuple[np.ndarray, np.ndarray] | None = None) -> SquaredNextStateKnowledge:
+    """The coupled F_s as a knowledge source (Q' = w ||F_s(x, u)||^2 over all phases) that saves,
+    loads, fingerprints and travels in a bag like the per-phase one; the modes that use the model
+    (ks-*, model) take its ``model``. Fitted on the transitions (`fit_coupled_model`), or with
+    ``levels`` (E, A) of the same walk on those (`fit_coupled_levels`); ``meta['fit']`` says which."""
+    if levels is None:
+        model, fit = fit_coupled_model(X, U, Xn, ridge=ridge), "steps"
+    else:
+        model, fit = fit_coupled_levels(*levels, ridge=ridge), "levels"
     return SquaredNextStateKnowledge(model, -1.0, 1.0, weight=COST_WEIGHT,
-                                     meta={"coupled": True, "samples": int(np.shape(X)[0]), **(meta or {})})
+                                     meta={"coupled": True, "fit": fit, "samples": int(np.shape(X)[0]),
+                                           **(meta or {})})

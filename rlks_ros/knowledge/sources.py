@@ -5,7 +5,9 @@
    x_k (errors / failure bounds, clipped to [-1, 1]) and applied_impedance (else the
    impedance_command answering cycle k - 1) gives p_k; each pair of consecutive cycles k, k + 1
    whose cycle k did not fail gives a transition (x_k, u_k = (p_{k+1} - p_k) / (0.05 |prescribed|),
-   x_{k+1}) for every phase; then ``fit_phase_knowledge`` (needs at least 7 transitions).
+   x_{k+1}) for every phase; then ``fit_phase_knowledge`` (needs at least 7 transitions). The
+   coupled F_s is fitted as `knowledge.prosthesis.COUPLED_FIT` says: on the levels, every cycle
+   that did not fail with its p_k (`levels_from_bag`), or on the transitions.
 
 Knowledge built by walking a simulated source subject is the application's
 (`rlks_ros.app.knowledge`): this package runs no simulator.
@@ -22,12 +24,13 @@ from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 from rlks_ros.bag import read_messages
 from rlks_ros.contract import FeatureSpec, prescribed_impedance
 from rlks_ros.core.knowledge import KnowledgeLibrary, KnowledgeSource, load_knowledge
-from rlks_ros.knowledge.prosthesis import coupled_knowledge, fit_phase_knowledge
+from rlks_ros.knowledge.prosthesis import COUPLED_FIT, COUPLED_FITS, coupled_knowledge, fit_phase_knowledge
 from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, decode, impedance_from_msg
 from rlks_ros.tuning.loop import features_from_msg
 from rlks_ros.tuning.task import TaskConfig, assess
 
-__all__ = ["transitions_from_bag", "knowledge_from_bag", "load_source", "describe_knowledge"]
+__all__ = ["transitions_from_bag", "levels_from_bag", "knowledge_from_bag", "load_source",
+           "describe_knowledge"]
 
 
 def _namespace(topic: str, name: str) -> str | None:
@@ -36,15 +39,16 @@ def _namespace(topic: str, name: str) -> str | None:
     return None
 
 
-def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
-                         action_scale: float = TaskConfig().action_scale,
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-phase transitions (X (n, 4, 2), U (n, 4, 3), Xn (n, 4, 2)) of a recorded session
-    (module docstring); undecodable or invalid feature messages are skipped."""
+def _bag_cycles(path: str | Path, prescribed: np.ndarray | None, action_scale: float,
+                ) -> tuple[list[list[tuple[int, Any, np.ndarray | None]]], np.ndarray, np.ndarray]:
+    """Per namespace of a recorded session, its cycles in order: (cycle, assessment, the impedance
+    walked, or None where the bag has none); and the prescribed impedance and the width of a step
+    (action_scale |prescribed|). Undecodable or invalid feature messages are skipped."""
     if prescribed is None:
         prescribed = prescribed_impedance()
     spec = FeatureSpec()
-    scale = action_scale * np.abs(np.asarray(prescribed, dtype=np.float64).reshape(4, 3))
+    prescribed = np.asarray(prescribed, dtype=np.float64).reshape(4, 3)
+    scale = action_scale * np.abs(prescribed)
     feats: dict[str, dict[int, Any]] = {}
     applied: dict[str, dict[int, np.ndarray]] = {}
     commands: dict[str, dict[int, np.ndarray]] = {}
@@ -62,37 +66,67 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
                     store.setdefault(ns, {})[int(msg.cycle)] = impedance_from_msg(msg)
             except ValueError:
                 pass
-    X, U, Xn = [], [], []
+    out = []
     for ns, by_cycle in feats.items():
         app, cmd = applied.get(ns, {}), commands.get(ns, {})
-
-        def impedance_at(k: int, app=app, cmd=cmd) -> np.ndarray | None:
-            return app[k] if k in app else cmd.get(k - 1)
-
+        rows = []
         for k in sorted(by_cycle):
-            if k + 1 not in by_cycle or by_cycle[k].failed:
+            p = app[k] if k in app else cmd.get(k - 1)
+            rows.append((k, by_cycle[k], p))
+        out.append(rows)
+    return out, prescribed, scale
+
+
+def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
+                         action_scale: float = TaskConfig().action_scale,
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per-phase transitions (X (n, 4, 2), U (n, 4, 3), Xn (n, 4, 2)) of a recorded session
+    (module docstring); undecodable or invalid feature messages are skipped."""
+    X, U, Xn = [], [], []
+    namespaces, _, scale = _bag_cycles(path, prescribed, action_scale)
+    for rows in namespaces:
+        for (k, a, p0), (k1, a1, p1) in zip(rows, rows[1:], strict=False):
+            if k1 != k + 1 or a.failed or p0 is None or p1 is None:
                 continue
-            p0, p1 = impedance_at(k), impedance_at(k + 1)
-            if p0 is None or p1 is None:
-                continue
-            X.append(by_cycle[k].x)
+            X.append(a.x)
             U.append((p1 - p0) / scale)
-            Xn.append(by_cycle[k + 1].x)
+            Xn.append(a1.x)
     if not X:
         return np.zeros((0, 4, 2)), np.zeros((0, 4, 3)), np.zeros((0, 4, 2))
     return np.array(X), np.array(U), np.array(Xn)
 
 
+def levels_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
+                    action_scale: float = TaskConfig().action_scale) -> tuple[np.ndarray, np.ndarray]:
+    """The levels of a recorded session (E (m, 4, 2), A (m, 4, 3), as
+    `tasks.prosthesis.collect_source_levels` gives them): every cycle that did not fail, with the
+    impedance it was walked at."""
+    E, A = [], []
+    namespaces, prescribed, scale = _bag_cycles(path, prescribed, action_scale)
+    for rows in namespaces:
+        for _, a, p in rows:
+            if not a.failed and p is not None:
+                E.append(a.x)
+                A.append((p - prescribed) / scale)
+    return np.array(E).reshape(-1, 4, 2), np.array(A).reshape(-1, 4, 3)
+
+
 def knowledge_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
-                       coupled: bool = False) -> KnowledgeSource:
-    """Fit the per-phase knowledge (or the coupled F_s) to a recorded source session (module docstring)."""
+                       coupled: bool = False, fit: str = COUPLED_FIT) -> KnowledgeSource:
+    """Fit the per-phase knowledge (or the coupled F_s, as ``fit`` says) to a recorded source session
+    (module docstring)."""
     X, U, Xn = transitions_from_bag(path, prescribed)
     need = 13 if coupled else 7
     if X.shape[0] < need:
         raise ValueError(f"{path}: {X.shape[0]} usable transitions (consecutive cycles, the first "
                          f"not failed, with their impedances); at least {need} are needed")
     meta = {"source": "bag", "bag": str(path), "transitions": int(X.shape[0])}
-    return coupled_knowledge(X, U, Xn, meta) if coupled else fit_phase_knowledge(X, U, Xn, meta=meta)
+    if not coupled:
+        return fit_phase_knowledge(X, U, Xn, meta=meta)
+    if fit not in COUPLED_FITS:
+        raise ValueError(f"fit = {fit!r} is not allowed: one of {COUPLED_FITS}")
+    levels = levels_from_bag(path, prescribed) if fit == "levels" else None
+    return coupled_knowledge(X, U, Xn, meta, levels=levels)
 
 
 def load_source(path: str, coupled: bool = False) -> KnowledgeSource:

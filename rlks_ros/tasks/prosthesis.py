@@ -51,7 +51,8 @@ from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
 from sim_nodes.prosthesis.walker import WalkerConfig
 
 __all__ = ["TuningEnvConfig", "ProsthesisTuningEnv", "errors_to_observation", "observation_to_errors",
-           "collect_source_samples", "true_mean_errors", "PersonTruth", "person_mean_errors"]
+           "collect_source_samples", "collect_source_levels", "true_mean_errors", "PersonTruth",
+           "person_mean_errors"]
 
 
 @dataclass(frozen=True)
@@ -258,30 +259,59 @@ def collect_source_samples(body_weight: float, n: int, seed: int,
     seed across methods and targets (`experiments.common.run_seed`), so a worker walks each set
     once instead of once per run.
     """
-    kw = json.dumps(env_kwargs or {}, sort_keys=True)
-    return tuple(a.copy() for a in _collect(float(body_weight), int(n), int(seed), kw))
+    return tuple(a.copy() for a in _walk(*_walk_key(body_weight, n, seed, env_kwargs))[:3])
+
+
+def collect_source_levels(body_weight: float, n: int, seed: int,
+                          env_kwargs: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The same walk as `collect_source_samples` (the same arguments, the same cycles) as levels:
+    E (m, 4, 2), the normalised errors of every cycle walked that did not fail, and A (m, 4, 3), the
+    impedance it was walked at, as its offset from the prescribed one in steps (action units,
+    (impedance - prescribed) / (action_scale |prescribed|); what the envelope applied, not what was
+    asked). The fit of F_s on them is `knowledge.prosthesis.fit_coupled_levels`."""
+    return tuple(a.copy() for a in _walk(*_walk_key(body_weight, n, seed, env_kwargs))[3:])
+
+
+def _walk_key(body_weight: float, n: int, seed: int, env_kwargs: dict[str, Any] | None) -> tuple:
+    return float(body_weight), int(n), int(seed), json.dumps(env_kwargs or {}, sort_keys=True)
 
 
 @functools.lru_cache(maxsize=16)
-def _collect(body_weight: float, n: int, seed: int, env_kwargs: str) -> tuple[np.ndarray, ...]:
+def _walk(body_weight: float, n: int, seed: int, env_kwargs: str) -> tuple[np.ndarray, ...]:
+    """The source's random walk: X, U, Xn (`collect_source_samples`) and E, A (`collect_source_levels`)."""
     rng = np.random.default_rng(seed)
     env = ProsthesisTuningEnv(body_weight=body_weight, stride_seed=seed, **json.loads(env_kwargs))
+    width = env.task.action_scale * np.abs(env.prescribed)
+    E: list[np.ndarray] = []
+    A: list[np.ndarray] = []
+
+    def level(x: Any, info: dict[str, Any]) -> None:
+        if not info["failure"]:
+            E.append(np.asarray(x, dtype=np.float64))
+            A.append(np.divide(info["impedance"] - env.prescribed, width, out=np.zeros_like(width),
+                               where=width > 0))
+
     try:
-        x, _ = env.reset(seed=int(rng.integers(2**31)))
+        x, info = env.reset(seed=int(rng.integers(2**31)))
+        level(x, info)
         X, U, Xn = [], [], []
         while len(X) < n:
             u = rng.uniform(-1.0, 1.0, size=(4, 3))
             x_next, _, terminated, truncated, info = env.step(u)
+            level(x_next, info)
             X.append(np.asarray(x, dtype=np.float64))
             U.append(u)
             Xn.append(np.asarray(x_next, dtype=np.float64))
             x = x_next
             if info["failure"]:
                 # the next cycle starts from the trial's initial impedance: measure it, no sample
-                x, _, terminated, truncated, _ = env.step(np.zeros((4, 3)))
+                x, _, terminated, truncated, info = env.step(np.zeros((4, 3)))
+                level(x, info)
             if terminated or truncated:
-                x, _ = env.reset()
-        out = tuple(np.array(a) for a in (X, U, Xn))
+                x, info = env.reset()
+                level(x, info)
+        out = tuple(np.array(a) for a in (X, U, Xn)) + (np.array(E).reshape(-1, 4, 2),
+                                                       np.array(A).reshape(-1, 4, 3))
     finally:
         env.close()
     for a in out:

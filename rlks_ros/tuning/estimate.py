@@ -57,11 +57,13 @@ class EstimateConfig:
     the band it aims for, a step that made the cost worse."""
     min_cycles: int = 3
     """Cycles at the current impedance before the rule may declare success."""
-    guard_band: float = 0.0
+    guard_band: float = 0.2
     """A fraction of each tolerance kept clear of the mean's confidence bound: success needs
     |mean| + t SE < (1 - guard_band) x tolerance (acceptance limits inside the specification, the
     guard band of a conformity test: it covers what the stated SE leaves out, such as strides that
-    switch gait patterns too rarely to show in a few cycles)."""
+    switch gait patterns too rarely to show in a few cycles). 0.2 was chosen on the validation
+    subjects with the coupled F_s fitted on the levels (docs/prosthesis.md); the studies made before
+    had none."""
 
     def __post_init__(self) -> None:
         if len(self.prior_sd) != 2 or not all(math.isfinite(v) and v > 0 for v in self.prior_sd):

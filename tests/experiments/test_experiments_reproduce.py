@@ -113,6 +113,27 @@ def test_source_samples_are_handed_out_as_copies() -> None:
     assert np.all(np.isfinite(X2)) and np.array_equal(U, U2)
 
 
+def test_the_source_walks_levels_are_its_cycles_at_the_impedances_walked() -> None:
+    from rlks_ros.tasks.prosthesis import collect_source_levels, collect_source_samples
+
+    X, U, Xn = collect_source_samples(0.10, 4, 5, {"variability": 1.0})
+    E, A = collect_source_levels(0.10, 4, 5, {"variability": 1.0})
+    # no cycle of this short walk failed: the levels are its first cycle and each step's next one,
+    # and the impedances walked differ by the steps taken (none reached the envelope's limits)
+    assert E.shape == (5, 4, 2) and A.shape == (5, 4, 3)
+    assert np.array_equal(E[0], X[0]) and np.array_equal(E[1:], Xn) and np.array_equal(E[1:-1], X[1:])
+    assert np.allclose(np.diff(A, axis=0), U, atol=1e-12) and np.abs(A[0]).max() < 10  # init noise: 20 %
+    E[:] = np.nan
+    assert np.isfinite(collect_source_levels(0.10, 4, 5, {"variability": 1.0})[0]).all()  # copies
+
+
+def test_a_model_fit_that_is_none_of_the_fits_is_refused_by_name() -> None:
+    from rlks_ros.experiments.prosthesis import ProsthesisConfig, source_model
+
+    with pytest.raises(ValueError, match=r"model_fit = 'both' is not allowed: one of \('steps', 'levels'\)"):
+        source_model(ProsthesisConfig(model_fit="both"), 0.10, 0, {})
+
+
 def test_gridworld_run_reproduces() -> None:
     from rlks_ros.experiments import gridworld as gw
 

@@ -13,7 +13,7 @@ from test_ros_helpers import PRESCRIBED, synthetic_knowledge
 from rlks_ros.bag import McapBagWriter
 from rlks_ros.contract import FeatureSpec
 from rlks_ros.core.knowledge import values_by_agent
-from rlks_ros.knowledge.sources import knowledge_from_bag
+from rlks_ros.knowledge.sources import knowledge_from_bag, levels_from_bag, transitions_from_bag
 from rlks_ros.nodes.knowledge_server import KnowledgeServer, KnowledgeServerConfig
 from rlks_ros.rosutil import fill_impedance
 
@@ -116,6 +116,13 @@ def test_knowledge_fitted_from_a_recorded_session(tmp_path, ros_context):
         assert not hasattr(empty, "_build")  # it never simulates (no PyBullet in the server)
     finally:
         empty.destroy_node()
+    coupled = knowledge_from_bag(path, coupled=True)  # on the levels: every cycle at its impedance
+    E, A_off = levels_from_bag(path)
+    assert coupled.meta["fit"] == "levels" and E.shape == (20, 4, 2) and not A_off[0].any()
+    assert np.allclose(np.diff(A_off, axis=0), transitions_from_bag(path)[1], atol=1e-9)
+    assert knowledge_from_bag(path, coupled=True, fit="steps").meta["fit"] == "steps"
+    with pytest.raises(ValueError, match="fit = 'both' is not allowed"):
+        knowledge_from_bag(path, coupled=True, fit="both")
     short = tmp_path / "short.mcap"
     write_source_bag(short, n=5)
     with pytest.raises(ValueError, match="at least 7"):

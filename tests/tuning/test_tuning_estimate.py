@@ -81,7 +81,7 @@ def test_the_mean_gait_rule_wants_confidence_not_one_lucky_stride():
     spread, pooled with the 1-deg prior, already gives the confidence. Three strides of a person
     (SD 1 deg, mean 0.5 deg): not yet; 40 more: yes. A feature 1.1 deg off: never."""
     spec = FeatureSpec()
-    rule = MeanGaitRule(spec)
+    rule = MeanGaitRule(spec, EstimateConfig(guard_band=0.0))  # the tolerance itself as the limit
     est = GaitEstimate()
     est.add(np.zeros((4, 2)))
     assert not rule.success(est)
@@ -103,6 +103,13 @@ def test_the_mean_gait_rule_wants_confidence_not_one_lucky_stride():
     for e in _strides(rng, off, 60):
         person.add(e)
     assert not rule.success(person) and rule.margin(person)[2, 0] < 0
+    # the default keeps a guard band of 20 % of each tolerance clear: a mean at 0.9 of a tolerance,
+    # however well known, is inside the tolerance and outside the acceptance limit
+    near = GaitEstimate()
+    for _ in range(40):
+        near.add(0.9 * spec.tolerances)
+    assert rule.success(near) and not MeanGaitRule(spec).success(near)
+    assert np.allclose(MeanGaitRule(spec).limit, 0.8 * spec.tolerances)
 
 
 def test_bad_settings_are_refused_with_the_field_named():

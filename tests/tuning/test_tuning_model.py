@@ -10,7 +10,7 @@ import pytest
 
 from rlks_ros.contract import FeatureSpec
 from rlks_ros.core.dynamics import LinearDynamics
-from rlks_ros.knowledge.prosthesis import fit_coupled_model
+from rlks_ros.knowledge.prosthesis import fit_coupled_levels, fit_coupled_model
 from rlks_ros.tuning.learner import ImpedanceTuner, TunerConfig, _ModelGuide, mode_config
 from rlks_ros.tuning.loop import FeatureSample, LoopConfig, TuningLoop, run_tuning
 from rlks_ros.tuning.model import ModelTuner, ModelTunerConfig, check_coupled, gauss_newton, tolerance_weights
@@ -55,6 +55,36 @@ def test_incremental_fit_recovers_the_coupled_model() -> None:
         fit_coupled_model(X[:5], U[:5], Xn[:5])
     with pytest.raises(ValueError, match="linear F_s with state 8"):
         check_coupled(LinearDynamics(np.zeros((2, 6)), 2, 3))
+
+
+def static_walk(n: int, noise: float, seed: int) -> tuple[np.ndarray, ...]:
+    """A source's random walk on a static plant, errors = c + J a + stride noise (a the impedance
+    offset in steps): its transitions (X, U, Xn) and its levels (E, A)."""
+    rng = np.random.default_rng(seed)
+    c = rng.uniform(-0.1, 0.1, 8)
+    a = np.cumsum(np.vstack([np.zeros((1, 12)), rng.uniform(-1, 1, (n, 12))]), axis=0)
+    E = c + a @ J.T + noise * rng.normal(size=(n + 1, 8))
+    U = (a[1:] - a[:-1]).reshape(n, 4, 3)
+    return E[:-1].reshape(n, 4, 2), U, E[1:].reshape(n, 4, 2), E.reshape(n + 1, 4, 2), a.reshape(n + 1, 4, 3)
+
+
+def test_the_levels_fit_recovers_a_static_plants_J_and_needs_fewer_cycles_where_strides_vary() -> None:
+    # exactly (to rounding) without noise, whatever the source's own errors at the prescribed impedance
+    X, U, Xn, E, A = static_walk(40, 0.0, 3)
+    m = fit_coupled_levels(E, A, ridge=0.0)
+    assert np.allclose(m.B, J, atol=1e-10) and np.array_equal(m.A, np.eye(8)) and not m.c.any()
+    assert check_coupled(m) is m and m.heldout is not None and m.heldout.samples == 40
+    assert np.allclose(m.change_moment, np.mean((Xn - X).reshape(40, 8) ** 2, axis=0))
+    # with stride noise the levels see each stride once and spread over the walk: over 8 walks of
+    # 60 cycles its J is closer to the plant's every time, by about a third in all (0.66 measured)
+    walks = [static_walk(60, 0.05, seed) for seed in range(8)]
+    fits = [(fit_coupled_levels(E, A), fit_coupled_model(X, U, Xn)) for X, U, Xn, E, A in walks]
+    miss = np.array([[np.linalg.norm(fit.B - J) for fit in pair] for pair in fits])
+    assert (miss[:, 0] < miss[:, 1]).all() and miss[:, 0].sum() < 0.8 * miss[:, 1].sum()
+    with pytest.raises(ValueError, match="too few"):
+        fit_coupled_levels(E[:13], A[:13])
+    with pytest.raises(ValueError, match="expected"):
+        fit_coupled_levels(E, A[:, :2])
 
 
 def test_gauss_newton_solves_the_model_inside_its_box() -> None:

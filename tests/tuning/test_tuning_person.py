@@ -9,6 +9,7 @@ import pytest
 from test_tuning_model import BOUNDS, J, P, reversed_model, true_model
 
 from rlks_ros.contract import FeatureSpec
+from rlks_ros.tuning.estimate import EstimateConfig
 from rlks_ros.tuning.learner import TunerConfig, mode_config
 from rlks_ros.tuning.loop import DecisionKind, FeatureSample, LoopConfig, Mode, PersonConfig, TuningLoop
 from rlks_ros.tuning.task import stage_cost
@@ -54,10 +55,12 @@ def _true_cost(plant, imp) -> float:
 
 
 def test_through_the_stride_noise_to_a_mean_gait_truly_in_tolerance():
-    """Five subjects (1 deg / 10 ms stride SD): each declares success, its true mean gait at the end
-    is inside the tolerance, and the loop held the impedance for the estimate on the way."""
+    """Five subjects (1 deg / 10 ms stride SD): each declares success (within 200 cycles: the default
+    guard band keeps 20 % of each tolerance clear, and the slowest of these takes 172), its true mean
+    gait at the end is inside the tolerance, and the loop held the impedance for the estimate on the
+    way."""
     for seed in range(5):
-        loop, plant, target, kinds, d = tune(true_model(), seed)
+        loop, plant, target, kinds, d = tune(true_model(), seed, cycles=200)
         assert d.success, (seed, len(kinds))
         assert np.all(np.abs(plant.truth(loop.current)) < TOL), (seed, plant.truth(loop.current) / TOL)
         assert DecisionKind.ESTIMATE in kinds and DecisionKind.UPDATE in kinds
@@ -168,9 +171,10 @@ def test_a_nearly_confirmed_impedance_is_held_to_confirm_it():
     """`PersonConfig.hold_confirmable`: where every mean is inside and the success test would pass
     within max_confirm cycles, the loop holds to confirm (success without a step); without it, the
     feature outside the aim band makes the loop step away before the test can pass."""
-    kinds, success = _walk_in_place(PersonConfig(hold_confirmable=True))
+    exact = EstimateConfig(guard_band=0.0)  # the tolerance as the limit: 0.8 of it is inside
+    kinds, success = _walk_in_place(PersonConfig(hold_confirmable=True, estimate=exact))
     assert success and set(kinds) == {DecisionKind.ESTIMATE}, kinds
-    kinds, success = _walk_in_place(PersonConfig(hold_confirmable=False))
+    kinds, success = _walk_in_place(PersonConfig(hold_confirmable=False, estimate=exact))
     assert not success and kinds[-1] is DecisionKind.START and len(kinds) >= 3, kinds
 
 
