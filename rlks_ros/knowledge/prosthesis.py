@@ -16,9 +16,8 @@ The coupled F_s, x' = x + J u, has two fits (`COUPLED_FITS`):
   static, so both estimate the same J. Where a subject's strides vary, the levels fit sees each
   stride's variation once (a difference of two strides has twice it), and its regressors spread
   over the whole walk (a random walk's offsets grow with its length; a step is at most one unit), so
-  it needs fewer cycles for the same J. It also sees what a step's fit averages away: on the
-  varying source subject the stance stiffness's effect on the stance-flexion duration, through the
-  strides whose stance flexion ends late, where the impedance stands rather than where it moves
+  it needs fewer cycles for the same J (`tests/tuning/test_tuning_model.py`). On the varying
+  source subject its J predicts the walk's held-out transitions better than the steps fit's own
   (docs/prosthesis.md).
 """
 

@@ -144,10 +144,11 @@ def describe_knowledge(knowledge: KnowledgeSource) -> str:
         return f"library of {len(knowledge)} sources: " + "; ".join(parts)
     meta = knowledge.meta
     src = meta.get("source", "?")
+    fit = f", F_s on the {meta['fit']}" if "fit" in meta else ""
     if src == "simulation":
         return (f"prosthesis, body weight {meta.get('body_weight')} (simulation, "
-                f"{meta.get('samples')} samples, seed {meta.get('seed')})")
+                f"{meta.get('samples')} samples, seed {meta.get('seed')}{fit})")
     if src == "bag":
-        return f"prosthesis, recorded session {meta.get('bag')} ({meta.get('transitions')} transitions)"
-    return f"prosthesis ({src})"
+        return f"prosthesis, recorded session {meta.get('bag')} ({meta.get('transitions')} transitions{fit})"
+    return f"prosthesis ({src}{fit})"
 
