@@ -38,11 +38,11 @@ chosen on the validation subjects, docs/prosthesis.md)."""
 _PERSON_EARLIER = (*_PERSON[:7], "--person-set", "estimate.guard_band=0")
 """The same as the studies made before the levels fit and the guard band were chosen had it: F_s on
 the steps, no guard band."""
-_PERSON_NOISE_FREE = ("--variability", "0", *_PERSON_EARLIER[2:4], *_PERSON_EARLIER[5:])
-"""The earlier loop for a person on the deterministic plant (no person's mean to know: the noise-free
+_PERSON_NOISE_FREE = ("--variability", "0", *_PERSON[2:4], *_PERSON[5:])
+"""The same loop for a person on the deterministic plant (no person's mean to know: the noise-free
 gait is the truth)."""
-_PERSON_TWICE_EARLIER = ("--variability", "2", *_PERSON_EARLIER[2:])
-"""The earlier loop at twice a typical variability (the source subject too)."""
+_PERSON_TWICE = ("--variability", "2", *_PERSON[2:])
+"""The same at twice a typical variability (the source subject too)."""
 _PERSON_MODES = "naive,naive8,ks-init,ks-init+guided,model"
 """The baselines, the control for the knowledge modes' input, and the modes that use the coupled F_s
 best on the deterministic plant (the paper's modes and ks-guided at a typical variability: their own
@@ -112,10 +112,10 @@ STUDIES: dict[str, tuple[str, ...]] = {
     "prosthesis_person": ("prosthesis", *_PERSON, "--methods", _PERSON_MODES, "--no-trajectories"),
     "prosthesis_person_noise_free": ("prosthesis", *_PERSON_NOISE_FREE, "--methods", _PERSON_MODES_ADAPT,
                                      "--no-trajectories"),
-    "prosthesis_person_twice": ("prosthesis", *_PERSON_TWICE_EARLIER, "--methods", _PERSON_MODES,
+    "prosthesis_person_twice": ("prosthesis", *_PERSON_TWICE, "--methods", _PERSON_MODES,
                                 "--no-trajectories"),
     "prosthesis_person_twice_settings/odd1_hold_scale": (
-        "prosthesis", *_PERSON_TWICE_EARLIER, "--methods", "model", "--person-set", "odd_strides=1",
+        "prosthesis", *_PERSON_TWICE, "--methods", "model", "--person-set", "odd_strides=1",
         "--person-set", "hold_scale=true", "--no-trajectories"),
     "prosthesis_person_paper_modes": ("prosthesis", *_PERSON_EARLIER, "--methods",
                                       "pretrained,rlks,pbrs,qinit,ks-guided", "--alphas", "0.8",

@@ -69,8 +69,8 @@ class TunerNodeConfig:
     person: bool = field(default=True, metadata=param(
         "the loop for a person whose strides vary (tuning.loop.PersonConfig): estimate the mean gait "
         "at each impedance, hold it to see the mean, undo a step that made it worse, success when the "
-        "mean gait is within tolerance with 95 % confidence; false: the paper's loop (a step every "
-        "cycle, success by success_count of the last success_window cycles)"))
+        "mean gait is within tolerance less a guard band with 95 % confidence; false: the paper's "
+        "loop (a step every cycle, success by success_count of the last success_window cycles)"))
     wait_for_recorder: bool = field(default=False, metadata=param(
         "the first command waits until a recorder is matched to the command and status publishers "
         "as well as the device (2 and 1 matched subscriptions; at most 30 s, then it goes on and "
