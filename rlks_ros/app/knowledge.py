@@ -24,7 +24,7 @@ from rlks_ros.core.knowledge import (
     SquaredNextStateKnowledge,
     load_knowledge,
 )
-from rlks_ros.knowledge.prosthesis import COUPLED_FIT, COUPLED_FITS, coupled_knowledge, fit_phase_knowledge
+from rlks_ros.knowledge.prosthesis import COUPLED_FIT, coupled_knowledge, fit_phase_knowledge
 from rlks_ros.knowledge.sources import describe_knowledge, knowledge_from_bag, load_source
 from rlks_ros.tasks.prosthesis import collect_source_levels, collect_source_samples
 from rlks_ros.tuning.library import library_models
@@ -49,15 +49,9 @@ def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: i
     meta = {"source": "simulation", "body_weight": body_weight, "seed": seed, "name": f"{body_weight:g}"}
     if not coupled:
         return fit_phase_knowledge(X, U, Xn, meta=meta)
-    return coupled_knowledge(X, U, Xn, meta, levels=_levels(fit, lambda: collect_source_levels(
-        body_weight, samples, seed, env_kwargs)))
-
-
-def _levels(fit: str, levels: Any) -> Any:
-    """None for the steps fit, else ``levels()``; ValueError naming a fit that is none of them."""
-    if fit not in COUPLED_FITS:
-        raise ValueError(f"fit = {fit!r} is not allowed: one of {COUPLED_FITS}")
-    return levels() if fit == "levels" else None
+    # the same walk's levels: the walk is kept, so this walks nothing again
+    levels = collect_source_levels(body_weight, samples, seed, env_kwargs)
+    return coupled_knowledge(X, U, Xn, meta, fit=fit, levels=levels)
 
 
 def cache_dir() -> Path | None:

@@ -33,12 +33,7 @@ import numpy as np
 
 from rlks_ros.contract import N_PHASES, prescribed_impedance
 from rlks_ros.core.dynamics import LinearDynamics
-from rlks_ros.knowledge.prosthesis import (
-    COUPLED_FITS,
-    fit_coupled_levels,
-    fit_coupled_model,
-    fit_phase_knowledge,
-)
+from rlks_ros.knowledge.prosthesis import check_fit, fit_coupled, fit_phase_knowledge
 from rlks_ros.modes import MODES, Use, names, resolve
 from rlks_ros.tasks.prosthesis import (
     collect_source_levels,
@@ -246,14 +241,12 @@ def _pretrain(config: str, agent_seed: int, src_seed: int) -> tuple[ImpedanceTun
 def source_model(cfg: ProsthesisConfig, body_weight: float, seed: int, env: dict[str, Any]) -> LinearDynamics:
     """The coupled F_s of the source ``body_weight``'s walk (``seed``, environment ``env``), fitted as
     ``cfg.model_fit`` says, with the deliberate phase shift of ``cfg.source_phase_shift``."""
-    shift = cfg.source_phase_shift
-    if cfg.model_fit == "steps":
-        X, U, Xn = collect_source_samples(body_weight, cfg.source_samples, seed, env)
-        return fit_coupled_model(X, np.roll(U, shift, axis=1) if shift else U, Xn, ridge=cfg.model_ridge)
-    if cfg.model_fit == "levels":
-        E, A = collect_source_levels(body_weight, cfg.source_samples, seed, env)
-        return fit_coupled_levels(E, np.roll(A, shift, axis=1) if shift else A, ridge=cfg.model_ridge)
-    raise ValueError(f"model_fit = {cfg.model_fit!r} is not allowed: one of {COUPLED_FITS}")
+    fit, shift = check_fit(cfg.model_fit, "model_fit"), cfg.source_phase_shift
+    X, U, Xn = collect_source_samples(body_weight, cfg.source_samples, seed, env)
+    E, A = collect_source_levels(body_weight, cfg.source_samples, seed, env)  # the same walk, kept
+    if shift:
+        U, A = np.roll(U, shift, axis=1), np.roll(A, shift, axis=1)
+    return fit_coupled(fit, (X, U, Xn), (E, A), ridge=cfg.model_ridge)
 
 
 def run_one(method: str, alpha0: float | None, target: float, run: int, seed: int,

@@ -33,8 +33,8 @@ from rlks_ros.core.knowledge import PerAgentKnowledge, SquaredNextStateKnowledge
 from rlks_ros.tuning.learner import knowledge_weights
 from rlks_ros.tuning.task import TaskConfig
 
-__all__ = ["fit_phase_knowledge", "fit_coupled_model", "fit_coupled_levels", "coupled_knowledge",
-           "COUPLED_FITS", "COUPLED_FIT", "COST_WEIGHT"]
+__all__ = ["fit_phase_knowledge", "fit_coupled_model", "fit_coupled_levels", "fit_coupled", "check_fit",
+           "coupled_knowledge", "COUPLED_FITS", "COUPLED_FIT", "COST_WEIGHT"]
 
 COUPLED_FITS = ("steps", "levels")
 """How the coupled F_s is fitted (module docstring)."""
@@ -112,12 +112,12 @@ def fit_coupled_levels(E: np.ndarray, A: np.ndarray, ridge: float = 1e-3) -> Lin
                          "per output): give at least 14")
     e, a = E.reshape(m, 8), A.reshape(m, 12)
     phi = np.hstack([a, np.ones((m, 1))])
+    reg = ridge * np.eye(13)
+    reg[-1, -1] = 0.0  # never shrink the intercept
 
     def jacobian(rows: np.ndarray) -> np.ndarray:
-        p = phi[rows]
-        reg = ridge * np.eye(13)
-        reg[-1, -1] = 0.0  # never shrink the intercept
-        return np.linalg.solve(p.T @ p + reg, p.T @ e[rows])[:12].T  # (8, 12)
+        rows_phi = phi[rows]
+        return np.linalg.solve(rows_phi.T @ rows_phi + reg, rows_phi.T @ e[rows])[:12].T  # (8, 12)
 
     x, u, xn = e[:-1], a[1:] - a[:-1], e[1:]
     J = jacobian(np.arange(m))
@@ -135,17 +135,32 @@ def fit_coupled_levels(E: np.ndarray, A: np.ndarray, ridge: float = 1e-3) -> Lin
     return model
 
 
+def check_fit(fit: str, name: str = "fit") -> str:
+    """``fit`` if it is one of `COUPLED_FITS`, else ValueError naming the setting ``name``."""
+    if fit not in COUPLED_FITS:
+        raise ValueError(f"{name} = {fit!r} is not allowed: one of {COUPLED_FITS}")
+    return fit
+
+
+def fit_coupled(fit: str, samples: tuple[np.ndarray, np.ndarray, np.ndarray],
+                levels: tuple[np.ndarray, np.ndarray] | None, ridge: float = 1e-3) -> LinearDynamics:
+    """The coupled F_s fitted as ``fit`` says (`COUPLED_FITS`): on the walk's transitions ``samples``
+    (X, U, Xn; `fit_coupled_model`) or on its ``levels`` (E, A; `fit_coupled_levels`)."""
+    if check_fit(fit) == "steps":
+        return fit_coupled_model(*samples, ridge=ridge)
+    if levels is None:
+        raise ValueError("the levels fit of the coupled F_s needs the walk's levels (E, A): none given")
+    return fit_coupled_levels(*levels, ridge=ridge)
+
+
 def coupled_knowledge(X: np.ndarray, U: np.ndarray, Xn: np.ndarray, meta: dict[str, Any] | None = None,
-                      ridge: float = 1e-3,
+                      ridge: float = 1e-3, fit: str = "steps",
                       levels: tuple[np.ndarray, np.ndarray] | None = None) -> SquaredNextStateKnowledge:
     """The coupled F_s as a knowledge source (Q' = w ||F_s(x, u)||^2 over all phases) that saves,
     loads, fingerprints and travels in a bag like the per-phase one; the modes that use the model
-    (ks-*, model) take its ``model``. Fitted on the transitions (`fit_coupled_model`), or with
-    ``levels`` (E, A) of the same walk on those (`fit_coupled_levels`); ``meta['fit']`` says which."""
-    if levels is None:
-        model, fit = fit_coupled_model(X, U, Xn, ridge=ridge), "steps"
-    else:
-        model, fit = fit_coupled_levels(*levels, ridge=ridge), "levels"
+    (ks-*, model) take its ``model``. Fitted as ``fit`` says (`fit_coupled`: on the transitions, or
+    on ``levels`` (E, A) of the same walk); ``meta['fit']`` says which."""
+    model = fit_coupled(fit, (X, U, Xn), levels, ridge=ridge)
     return SquaredNextStateKnowledge(model, -1.0, 1.0, weight=COST_WEIGHT,
                                      meta={"coupled": True, "fit": fit, "samples": int(np.shape(X)[0]),
                                            **(meta or {})})

@@ -24,7 +24,7 @@ from rlks_msgs.msg import GaitFeatures, ImpedanceCommand
 from rlks_ros.bag import read_messages
 from rlks_ros.contract import FeatureSpec, prescribed_impedance
 from rlks_ros.core.knowledge import KnowledgeLibrary, KnowledgeSource, load_knowledge
-from rlks_ros.knowledge.prosthesis import COUPLED_FIT, COUPLED_FITS, coupled_knowledge, fit_phase_knowledge
+from rlks_ros.knowledge.prosthesis import COUPLED_FIT, coupled_knowledge, fit_phase_knowledge
 from rlks_ros.rosutil import APPLIED, COMMAND, FEATURES, decode, impedance_from_msg
 from rlks_ros.tuning.loop import features_from_msg
 from rlks_ros.tuning.task import TaskConfig, assess
@@ -82,8 +82,20 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-phase transitions (X (n, 4, 2), U (n, 4, 3), Xn (n, 4, 2)) of a recorded session
     (module docstring); undecodable or invalid feature messages are skipped."""
-    X, U, Xn = [], [], []
     namespaces, _, scale = _bag_cycles(path, prescribed, action_scale)
+    return _transitions(namespaces, scale)
+
+
+def levels_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
+                    action_scale: float = TaskConfig().action_scale) -> tuple[np.ndarray, np.ndarray]:
+    """The levels of a recorded session (E (m, 4, 2), A (m, 4, 3), as
+    `tasks.prosthesis.collect_source_levels` gives them): every cycle that did not fail, with the
+    impedance it was walked at."""
+    return _levels(*_bag_cycles(path, prescribed, action_scale))
+
+
+def _transitions(namespaces: list, scale: np.ndarray) -> tuple[np.ndarray, ...]:
+    X, U, Xn = [], [], []
     for rows in namespaces:
         for (k, a, p0), (k1, a1, p1) in zip(rows, rows[1:], strict=False):
             if k1 != k + 1 or a.failed or p0 is None or p1 is None:
@@ -96,13 +108,8 @@ def transitions_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
     return np.array(X), np.array(U), np.array(Xn)
 
 
-def levels_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
-                    action_scale: float = TaskConfig().action_scale) -> tuple[np.ndarray, np.ndarray]:
-    """The levels of a recorded session (E (m, 4, 2), A (m, 4, 3), as
-    `tasks.prosthesis.collect_source_levels` gives them): every cycle that did not fail, with the
-    impedance it was walked at."""
+def _levels(namespaces: list, prescribed: np.ndarray, scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     E, A = [], []
-    namespaces, prescribed, scale = _bag_cycles(path, prescribed, action_scale)
     for rows in namespaces:
         for _, a, p in rows:
             if not a.failed and p is not None:
@@ -114,8 +121,9 @@ def levels_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
 def knowledge_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
                        coupled: bool = False, fit: str = COUPLED_FIT) -> KnowledgeSource:
     """Fit the per-phase knowledge (or the coupled F_s, as ``fit`` says) to a recorded source session
-    (module docstring)."""
-    X, U, Xn = transitions_from_bag(path, prescribed)
+    (module docstring); the bag is read once."""
+    namespaces, prescribed, scale = _bag_cycles(path, prescribed, TaskConfig().action_scale)
+    X, U, Xn = _transitions(namespaces, scale)
     need = 13 if coupled else 7
     if X.shape[0] < need:
         raise ValueError(f"{path}: {X.shape[0]} usable transitions (consecutive cycles, the first "
@@ -123,10 +131,7 @@ def knowledge_from_bag(path: str | Path, prescribed: np.ndarray | None = None,
     meta = {"source": "bag", "bag": str(path), "transitions": int(X.shape[0])}
     if not coupled:
         return fit_phase_knowledge(X, U, Xn, meta=meta)
-    if fit not in COUPLED_FITS:
-        raise ValueError(f"fit = {fit!r} is not allowed: one of {COUPLED_FITS}")
-    levels = levels_from_bag(path, prescribed) if fit == "levels" else None
-    return coupled_knowledge(X, U, Xn, meta, levels=levels)
+    return coupled_knowledge(X, U, Xn, meta, fit=fit, levels=_levels(namespaces, prescribed, scale))
 
 
 def load_source(path: str, coupled: bool = False) -> KnowledgeSource:
