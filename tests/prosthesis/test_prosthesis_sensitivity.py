@@ -14,10 +14,12 @@ from sim_nodes.prosthesis.sensitivity import (
 
 def test_benchmark_reports_rate_and_its_bare_reference():
     # the replay of the recorded Bullet calls must end in the plant's own state (it raises if not),
-    # so the reference is the same cycles without their controller
+    # so the reference is the same cycles without their controller. Which of the two is faster is a
+    # timing, measured by `rlks bench gait`, not asserted here (2 cycles on a shared core can go
+    # either way)
     r = benchmark_speed(n_cycles=2, repeats=1)
     assert r["cycles_per_second"] > 0 and r["failed_cycles"] == 0
-    assert 0 < r["bare_seconds_per_cycle"] < r["seconds_per_cycle"]
+    assert r["bare_seconds_per_cycle"] > 0 and r["seconds_per_cycle"] > 0
     assert r["steps_per_cycle"] > 400
 
 
