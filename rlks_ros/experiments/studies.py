@@ -58,6 +58,9 @@ _PERSON_SETTINGS = {
     "steps_guard_band_0.2": _PERSON[:7],
     "levels": (*_PERSON, "--person-set", "estimate.guard_band=0"),
     "default": _PERSON,
+    "spread": (*_PERSON, "--person-set", "estimate.guard_spread=0.5"),
+    "noise_free_default": _PERSON_NOISE_FREE,
+    "noise_free_spread": (*_PERSON_NOISE_FREE, "--person-set", "estimate.guard_spread=0.5"),
 }
 """Settings of the person's loop and knowledge compared on validation runs: F_s on the steps or on the
 levels, with no guard band or the default's 20 % (docs/prosthesis.md has the others measured the same
@@ -69,7 +72,9 @@ _SETTINGS_RUNS = {"seed101": ("--seed", "101", "--runs", "20", "--targets", "0.1
 """The validation runs of each setting: the source's weight and its neighbour with seeds of their own
 (101 and 102, 20 runs per weight; 100, 10 runs), and two weights away from the source (seed 100)."""
 _SETTINGS_MADE = {"steps": ("seed101", "seed102"), "steps_guard_band_0.2": ("seed101", "seed102"),
-                  "levels": tuple(_SETTINGS_RUNS), "default": tuple(_SETTINGS_RUNS)}
+                  "levels": tuple(_SETTINGS_RUNS), "default": tuple(_SETTINGS_RUNS),
+                  "spread": tuple(_SETTINGS_RUNS), "noise_free_default": ("seed101", "seed102"),
+                  "noise_free_spread": ("seed101", "seed102")}
 """Which validation runs each setting has (the step fit's at seed 100 and away are the earlier records
 of `prosthesis_person_validation_source200` and `prosthesis_person_library_validation/single`)."""
 

@@ -64,6 +64,12 @@ class EstimateConfig:
     switch gait patterns too rarely to show in a few cycles). 0.2 was chosen on the validation
     subjects with the coupled F_s fitted on the levels (docs/prosthesis.md); the studies made before
     had none."""
+    guard_spread: float | None = None
+    """None: the whole guard band always. A number: the band scales with the stride spread seen so
+    far (`GaitEstimate.observed_sd`, the prior left out): whole where a feature's observed SD is at
+    least this fraction of ``prior_sd``, in proportion below it, none where the strides do not vary
+    at all (the deterministic plant: nothing unseen for the band to cover) and whole before a second
+    cycle at one impedance has shown any spread."""
 
     def __post_init__(self) -> None:
         if len(self.prior_sd) != 2 or not all(math.isfinite(v) and v > 0 for v in self.prior_sd):
@@ -78,6 +84,9 @@ class EstimateConfig:
                 raise ValueError(f"EstimateConfig.{name} = {getattr(self, name)!r} is not allowed: [0.5, 1)")
         if not (math.isfinite(self.guard_band) and 0 <= self.guard_band < 1):
             raise ValueError(f"EstimateConfig.guard_band = {self.guard_band!r} is not allowed: [0, 1)")
+        if self.guard_spread is not None and not (math.isfinite(self.guard_spread) and self.guard_spread > 0):
+            raise ValueError(f"EstimateConfig.guard_spread = {self.guard_spread!r} is not allowed: > 0, or "
+                             "None (the whole band always)")
         if self.min_cycles < 1:
             raise ValueError(f"EstimateConfig.min_cycles = {self.min_cycles!r} is not allowed: >= 1")
 
@@ -171,6 +180,15 @@ class GaitEstimate:
         ss, dof = self._with_segment()
         return np.sqrt(ss / dof)
 
+    def observed_sd(self) -> np.ndarray | None:
+        """(4, 2) stride SD pooled over every segment, the current one included, without the prior:
+        the spread the strides have shown (None before any segment of two cycles)."""
+        ss, dof = self._with_segment()
+        k = self.config.prior_dof
+        if dof <= k:
+            return None
+        return np.sqrt(np.maximum(ss - k * self._typical_var, 0.0) / (dof - k))
+
     def _prior_var(self) -> np.ndarray:
         return np.minimum(self._ss / self._dof, self._typical_var)
 
@@ -243,18 +261,34 @@ class MeanGaitRule:
         self.spec = spec
         self.config = config or EstimateConfig()
         self.limit = spec.tolerances * (1.0 - self.config.guard_band)
-        """(4, 2) acceptance limits: the tolerances less the guard band."""
+        """(4, 2) acceptance limits with the whole guard band: the tolerances less the band."""
+        self._spread = (None if self.config.guard_spread is None or not self.config.guard_band else
+                        self.config.guard_spread * np.asarray(self.config.prior_sd, dtype=np.float64))
+
+    def limit_for(self, estimate: GaitEstimate) -> np.ndarray:
+        """(4, 2) acceptance limits for this estimate: `limit`, or with ``guard_spread`` the band
+        scaled by the strides' observed spread (`EstimateConfig.guard_spread`)."""
+        if self._spread is None:
+            return self.limit
+        seen = estimate.observed_sd()
+        if seen is None:
+            return self.limit
+        scale = np.minimum(1.0, seen / self._spread)
+        return self.spec.tolerances * (1.0 - self.config.guard_band * scale)
 
     def margin(self, estimate: GaitEstimate) -> np.ndarray:
         """(4, 2) limit - (|mean| + t SE): positive where the feature is confidently in."""
         t = estimate.quantile(self.config.confidence)
-        return self.limit - (np.abs(estimate.mean()) + t * estimate.se())
+        return self.limit_for(estimate) - (np.abs(estimate.mean()) + t * estimate.se())
 
     def success(self, estimate: GaitEstimate) -> bool:
         return estimate.n >= self.config.min_cycles and bool((self.margin(estimate) > 0).all())
 
     def describe(self) -> str:
         c = self.config
-        band = f" (less a guard band of {c.guard_band:.0%})" if c.guard_band else ""
+        band = f" (less a guard band of {c.guard_band:.0%}" if c.guard_band else ""
+        if band:
+            band += (f", in proportion to the stride SD seen below {c.guard_spread:g} of a typical "
+                     "person's)" if c.guard_spread is not None else ")")
         return (f"the mean gait over at least {c.min_cycles} cycles at the impedance within tolerance"
                 f"{band} with {c.confidence:.0%} confidence per feature")

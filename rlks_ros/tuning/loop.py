@@ -656,7 +656,7 @@ class TuningLoop:
         # step when some feature is, with confidence, outside the band the tuner aims for (a part of
         # the tolerance: the success test needs a margin), else hold to see the mean gait better
         off = bool((size - z * se > person.aim * tol).any())
-        limit = self.rule.limit
+        limit = self.rule.limit_for(est)
         max_hold, max_confirm = self._hold_counts()
         inside = bool((size < limit).all())  # every mean inside: walk on to confirm it
         if inside and person.hold_confirmable and off:

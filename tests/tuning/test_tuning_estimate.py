@@ -112,6 +112,33 @@ def test_the_mean_gait_rule_wants_confidence_not_one_lucky_stride():
     assert np.allclose(MeanGaitRule(spec).limit, 0.8 * spec.tolerances)
 
 
+def test_the_guard_band_can_scale_with_the_spread_the_strides_show():
+    """guard_spread: the whole band before any spread is seen and where the observed SD reaches
+    guard_spread x prior_sd; none where repeated strides are identical (exact: the observed SD is 0);
+    in proportion between (to rounding)."""
+    spec = FeatureSpec()
+    config = EstimateConfig(guard_spread=0.5)
+    rule = MeanGaitRule(spec, config)
+    same = GaitEstimate(config)
+    near = 0.8 * spec.tolerances  # on the whole band's limit; its SE, with the prior's, is small
+    same.add(near)
+    assert np.array_equal(rule.limit_for(same), rule.limit)  # one cycle: no spread seen yet
+    for _ in range(9):
+        same.add(near)
+    assert np.array_equal(same.observed_sd(), np.zeros((4, 2)))
+    assert np.array_equal(rule.limit_for(same), spec.tolerances)
+    assert rule.success(same) and not MeanGaitRule(spec).success(same)
+    prior = np.tile(config.prior_sd, (4, 1))
+    for factor, band in ((0.25, 0.1), (0.5, 0.2), (2.0, 0.2)):
+        est = GaitEstimate(config)
+        for sign in (1.0, -1.0):  # two cycles +-d about 0: observed SD d sqrt(2)
+            est.add(sign * factor * prior / np.sqrt(2.0))
+        assert np.allclose(est.observed_sd(), factor * prior)
+        assert np.allclose(rule.limit_for(est), (1 - band) * spec.tolerances)
+    with pytest.raises(ValueError, match="guard_spread"):
+        EstimateConfig(guard_spread=0.0)
+
+
 def test_bad_settings_are_refused_with_the_field_named():
     with pytest.raises(ValueError, match="confidence"):
         EstimateConfig(confidence=1.0)
