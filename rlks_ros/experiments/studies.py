@@ -35,7 +35,10 @@ _PERSON = ("--variability", "1", "--person", "--truth", "--person-truth", "--sou
 """A person whose strides vary typically, the loop for a person with its defaults, the truth in every
 record, the source subject walking 200 cycles and its F_s fitted on the levels (the product's: each
 chosen on the validation subjects, docs/prosthesis.md)."""
-_PERSON_EARLIER = (*_PERSON[:7], "--person-set", "estimate.guard_band=0")
+_WHOLE_BAND = ("--person-set", "estimate.guard_spread=null")
+"""The guard band whole whatever the strides' spread, as the studies made before its scaling was
+chosen had it."""
+_PERSON_EARLIER = (*_PERSON[:7], "--person-set", "estimate.guard_band=0", *_WHOLE_BAND)
 """The same as the studies made before the levels fit and the guard band were chosen had it: F_s on
 the steps, no guard band."""
 _PERSON_NOISE_FREE = ("--variability", "0", *_PERSON[2:4], *_PERSON[5:])
@@ -55,16 +58,17 @@ _LIBRARY = "0.1,0.07,0.13"
 
 _PERSON_SETTINGS = {
     "steps": _PERSON_EARLIER,
-    "steps_guard_band_0.2": _PERSON[:7],
-    "levels": (*_PERSON, "--person-set", "estimate.guard_band=0"),
+    "steps_guard_band_0.2": (*_PERSON[:7], *_WHOLE_BAND),
+    "levels": (*_PERSON, "--person-set", "estimate.guard_band=0", *_WHOLE_BAND),
+    "levels_whole_band": (*_PERSON, *_WHOLE_BAND),
     "default": _PERSON,
-    "spread": (*_PERSON, "--person-set", "estimate.guard_spread=0.5"),
+    "noise_free_whole_band": (*_PERSON_NOISE_FREE, *_WHOLE_BAND),
     "noise_free_default": _PERSON_NOISE_FREE,
-    "noise_free_spread": (*_PERSON_NOISE_FREE, "--person-set", "estimate.guard_spread=0.5"),
 }
 """Settings of the person's loop and knowledge compared on validation runs: F_s on the steps or on the
-levels, with no guard band or the default's 20 % (docs/prosthesis.md has the others measured the same
-way)."""
+levels, with no guard band, the 20 % band whole, or the default's 20 % scaled by the strides' spread
+(`EstimateConfig.guard_spread`), at a typical variability and at none (docs/prosthesis.md has the
+others measured the same way)."""
 _SETTINGS_RUNS = {"seed101": ("--seed", "101", "--runs", "20", "--targets", "0.1,0.105"),
                   "seed102": ("--seed", "102", "--runs", "20", "--targets", "0.1,0.105"),
                   "seed100": ("--seed", "100", "--targets", "0.1,0.105"),
@@ -72,9 +76,9 @@ _SETTINGS_RUNS = {"seed101": ("--seed", "101", "--runs", "20", "--targets", "0.1
 """The validation runs of each setting: the source's weight and its neighbour with seeds of their own
 (101 and 102, 20 runs per weight; 100, 10 runs), and two weights away from the source (seed 100)."""
 _SETTINGS_MADE = {"steps": ("seed101", "seed102"), "steps_guard_band_0.2": ("seed101", "seed102"),
-                  "levels": tuple(_SETTINGS_RUNS), "default": tuple(_SETTINGS_RUNS),
-                  "spread": tuple(_SETTINGS_RUNS), "noise_free_default": ("seed101", "seed102"),
-                  "noise_free_spread": ("seed101", "seed102")}
+                  "levels": tuple(_SETTINGS_RUNS), "levels_whole_band": tuple(_SETTINGS_RUNS),
+                  "default": tuple(_SETTINGS_RUNS), "noise_free_whole_band": ("seed101", "seed102"),
+                  "noise_free_default": ("seed101", "seed102")}
 """Which validation runs each setting has (the step fit's at seed 100 and away are the earlier records
 of `prosthesis_person_validation_source200` and `prosthesis_person_library_validation/single`)."""
 

@@ -64,12 +64,13 @@ class EstimateConfig:
     switch gait patterns too rarely to show in a few cycles). 0.2 was chosen on the validation
     subjects with the coupled F_s fitted on the levels (docs/prosthesis.md); the studies made before
     had none."""
-    guard_spread: float | None = None
+    guard_spread: float | None = 0.5
     """None: the whole guard band always. A number: the band scales with the stride spread seen so
     far (`GaitEstimate.observed_sd`, the prior left out): whole where a feature's observed SD is at
     least this fraction of ``prior_sd``, in proportion below it, none where the strides do not vary
     at all (the deterministic plant: nothing unseen for the band to cover) and whole before a second
-    cycle at one impedance has shown any spread."""
+    cycle at one impedance has shown any spread. 0.5 was chosen on the validation subjects, at a
+    typical variability and at none (docs/prosthesis.md); the studies made before had None."""
 
     def __post_init__(self) -> None:
         if len(self.prior_sd) != 2 or not all(math.isfinite(v) and v > 0 for v in self.prior_sd):
