@@ -289,7 +289,7 @@ class MeanGaitRule:
         c = self.config
         band = f" (less a guard band of {c.guard_band:.0%}" if c.guard_band else ""
         if band:
-            band += (f", in proportion to the stride SD seen below {c.guard_spread:g} of a typical "
+            band += (f", less where the strides vary less than {c.guard_spread:g} x a typical "
                      "person's)" if c.guard_spread is not None else ")")
         return (f"the mean gait over at least {c.min_cycles} cycles at the impedance within tolerance"
                 f"{band} with {c.confidence:.0%} confidence per feature")
