@@ -57,7 +57,7 @@ from .estimate import EstimateConfig, GaitEstimate, MeanGait, MeanGaitRule
 from .interface import Learner, Query
 from .learner import ImpedanceTuner, TunerConfig, knowledge_weights
 from .library import SourceSelector
-from .model import ModelTuner, ModelTunerConfig
+from .model import MODEL_ADAPT, ModelTuner, ModelTunerConfig
 from .task import Assessment, SuccessWindow, TaskConfig, assess, normalised_state, restart_impedance
 
 __all__ = ["LoopConfig", "FeatureSample", "features_from_msg", "Step", "Decision", "Mode", "StepKind",
@@ -132,13 +132,22 @@ class PersonConfig:
     the trial. Where a subject's strides vary widely a stride can cross a bound now and then even
     at the target, and ending a trial at each keeps such a subject from ever being confirmed."""
 
+    adapt_after: int = 0
+    """0: off (the default). n > 0: once a run has walked n cycles without a declared success, the
+    model-based tuner (mode ``model``) learns the subject's J from its steps from there on, as mode
+    model-adapt does from its first step (`tuning.model.ModelTuner.start_adapting`, the prior SD
+    `tuning.model.MODEL_ADAPT`): the source's J is trusted until the strides show that it does not
+    get the subject there, and then only the steps walked where it stalled correct it (the walker's
+    J changes from one region of impedances to another, and steps far from where a run stalled
+    teach another region's). Nothing changes in a run declared within n cycles."""
+
     def __post_init__(self) -> None:
         if not 1 <= self.max_hold <= self.max_confirm:
             raise ValueError(f"PersonConfig.max_hold = {self.max_hold!r}, max_confirm = "
                              f"{self.max_confirm!r}: need 1 <= max_hold <= max_confirm")
         if not 0 < self.aim <= 1:
             raise ValueError(f"PersonConfig.aim = {self.aim!r} is not allowed: (0, 1]")
-        for name in ("anchor_after", "anchor_undone", "odd_strides"):
+        for name in ("anchor_after", "anchor_undone", "odd_strides", "adapt_after"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 0):
                 raise ValueError(f"PersonConfig.{name} = {value!r} is not allowed: a whole number >= 0")
@@ -523,7 +532,7 @@ class TuningLoop:
 
     def _adapting(self) -> bool:
         """The tuner learns from the outcomes of its steps (`tuning.model.ModelTuner.learn_step`)."""
-        return isinstance(self.tuner, ModelTuner) and self.tuner.config.adapt > 0
+        return isinstance(self.tuner, ModelTuner) and self.tuner.adapt > 0
 
     def _from_steps(self) -> bool:
         """Something learns from the outcomes of the steps: the tuner, or a library's selector."""
@@ -719,6 +728,12 @@ class TuningLoop:
         values = answer_query(knowledge, step) if knowledge is not None else None
         return self.finish(step, values)
 
+    def _adapt_due(self) -> bool:
+        """`PersonConfig.adapt_after`: from this cycle on the model-based tuner learns J."""
+        person = self.config.person
+        return bool(person is not None and person.adapt_after and self._walked > person.adapt_after
+                    and not self._declared and isinstance(self.tuner, ModelTuner) and self.tuner.adapt == 0)
+
     def _anchor_due(self, step: Step) -> bool:
         """`PersonConfig.anchor_after`: this cycle goes back to the prescribed impedance."""
         person = self.config.person
@@ -770,6 +785,10 @@ class TuningLoop:
             notes.append(chosen)
         self._walked += 1
         self._declared = self._declared or bool(step.success)
+        if self._adapt_due():
+            self.tuner.start_adapting(MODEL_ADAPT)
+            notes.append(f"no success in {self._walked - 1} cycles: the tuner learns the subject's J "
+                         "from its steps from here")
         alpha, used = 0.0, False
         zero_u = np.zeros((N_PHASES, 3))
         cost = self.tuner.stage_cost(a.x, zero_u)

@@ -33,6 +33,7 @@ starts the search and the subject's steps correct it where the two differ.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -150,6 +151,9 @@ class ModelTuner:
         self._steps = 0
         self._in_trial = False
         self.damping = self.config.damping
+        self.adapt = self.config.adapt
+        """The prior SD of J's entries as a multiple of each row's RMS entry (0: J as given); from
+        `ModelTunerConfig.adapt`, or set by `start_adapting`."""
         self.bounds = None if bounds is None else (np.asarray(bounds[0], dtype=np.float64),
                                                    np.asarray(bounds[1], dtype=np.float64))
         self.result: UpdateResult | None = None
@@ -163,13 +167,25 @@ class ModelTuner:
         """Steps `learn_step` has learnt from (since the last model given)."""
         self._jw = self.model.B * self._w[:, None]  # J in tolerance units, per unit action
         rms = np.sqrt(np.mean(self._jw**2, axis=1))
-        self._p = np.stack([np.eye(ACTION_DIM) * (self.config.adapt * r) ** 2 for r in rms])
+        self._p = np.stack([np.eye(ACTION_DIM) * (self.adapt * r) ** 2 for r in rms])
+
+    def start_adapting(self, adapt: float) -> bool:
+        """Learn J from the subject's steps from now on (`learn_step`), the J planned with now as the
+        prior, its entries' SD ``adapt`` times their row's RMS entry (`tuning.loop.PersonConfig.adapt_after`);
+        False, and nothing changed, when the tuner already learns."""
+        if not (math.isfinite(adapt) and adapt > 0):
+            raise ValueError(f"ModelTuner.start_adapting: adapt = {adapt!r} is not allowed: > 0")
+        if self.adapt > 0:
+            return False
+        self.adapt = float(adapt)
+        self.use_model(self.model)
+        return True
 
     def learn_step(self, x: np.ndarray, u: np.ndarray, x_next: np.ndarray, variance: np.ndarray) -> None:
         """Learn J from one step (module docstring): the normalised mean gait ``x`` before it, the
         action ``u`` (12,) it took, the mean gait ``x_next`` after it and the (8,) variance of
         ``x_next - x`` (normalised). Nothing without ``ModelTunerConfig.adapt``."""
-        if self.config.adapt <= 0:
+        if self.adapt <= 0:
             return
         u = np.asarray(u, dtype=np.float64).reshape(ACTION_DIM)
         dx = (np.asarray(x_next, dtype=np.float64).reshape(STATE_DIM)

@@ -194,14 +194,11 @@ def test_model_adapt_learns_a_wrong_source_J_from_the_subjects_steps():
     assert len(wins) >= 3 and all(true and adapted > 0 for _, true, adapted in wins), outcome
 
 
-def _anchored_run(person: PersonConfig, cycles: int = 80):
-    """A wrong-signed model from a start 15 % above prescribed, the target 10 % below."""
-    wrong = true_model()
-    wrong.weights[:, 8:20] *= -1.0
-    plant = noisy_plant(P * 0.9, SD, 3)
-    loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"), person=person), model=wrong)
-    loop.set_initial(P * 1.15)
-    decisions, sample = [], plant(P * 1.15)
+def _walk(person: PersonConfig, model, plant, start: np.ndarray, cycles: int):
+    """Mode model on ``model`` from ``start``: the loop and its decisions, until success or ``cycles``."""
+    loop = TuningLoop(P, LoopConfig(learner=mode_config(TunerConfig(), "model"), person=person), model=model)
+    loop.set_initial(start)
+    decisions, sample = [], plant(start)
     for _ in range(cycles):
         d = loop.handle(sample)
         decisions.append(d)
@@ -209,6 +206,45 @@ def _anchored_run(person: PersonConfig, cycles: int = 80):
             break
         sample = plant(d.command)
     return loop, decisions
+
+
+def _anchored_run(person: PersonConfig, cycles: int = 80):
+    """A wrong-signed model from a start 15 % above prescribed, the target 10 % below."""
+    wrong = true_model()
+    wrong.weights[:, 8:20] *= -1.0
+    return _walk(person, wrong, noisy_plant(P * 0.9, SD, 3), P * 1.15, cycles)
+
+
+def test_a_stalled_model_tuner_starts_to_learn_J_where_it_stalled():
+    """`PersonConfig.adapt_after`: the wrong source J above, 40 cycles. Until cycle n the decisions
+    are plain `model`'s to the last bit and nothing is learnt; from n on the tuner learns J from its
+    steps (the note says so) and declares success in at least 3 of the 5 subjects within 400
+    cycles, every one truly in tolerance (`model` declares none in 150: the test above; learning
+    from the first step, model-adapt there needs fewer cycles than this late start)."""
+    def run(person: PersonConfig, seed: int, cycles: int):
+        target = P * (1 + np.random.default_rng(seed).uniform(-0.12, 0.12, P.shape))
+        plant = noisy_plant(target, SD, seed)
+        return (*_walk(person, reversed_model(0.6), plant, P, cycles), plant)
+
+    wins = 0
+    for seed in range(5):
+        _, plain, _ = run(PersonConfig(), seed, 150)
+        loop, later, plant = run(PersonConfig(adapt_after=40), seed, 400)
+        assert not plain[-1].success and loop.tuner.adapted > 0
+        assert all(np.array_equal(a.command, b.command) for a, b in zip(plain[:40], later[:40], strict=True))
+        assert "learns the subject's J" in later[40].message and not any(
+            "learns the subject's J" in d.message for d in later[:40] + later[41:])
+        if later[-1].success:
+            assert np.all(np.abs(plant.truth(loop.current)) < TOL)
+            wins += 1
+    assert wins >= 3
+    assert not loop.tuner.start_adapting(2.0) and loop.tuner.adapt == 1.0  # already learning
+    with pytest.raises(ValueError, match="adapt_after"):
+        PersonConfig(adapt_after=-1)
+    with pytest.raises(ValueError, match="adapt = 0.0"):
+        loop.tuner.start_adapting(0.0)
+
+
 
 
 def test_a_stuck_run_starts_again_once_from_the_prescribed_impedance():
