@@ -180,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--model-fit", choices=["steps", "levels"], default=None,
                     help="how the coupled F_s is fitted to the source's walk: on its transitions "
                          "(steps, default) or on its cycles and the impedances walked (levels)")
+    pr.add_argument("--source-design", choices=["walk", "box"], default=None,
+                    help="where the source subject walks for the coupled F_s: a random walk of random "
+                         "adjustments (walk, default) or one cycle at each of N impedances drawn in "
+                         "the box the subjects start in (box; with --model-fit levels)")
     pr.add_argument("--shift-source-phases", type=int, default=0, metavar="N",
                     help="deliberately wrong knowledge: the source's steps logged with their phases "
                          "shifted by N")

@@ -182,6 +182,8 @@ def experiment_prosthesis(args: argparse.Namespace) -> int:
         cfg = replace(cfg, source_samples=args.source_cycles)
     if args.model_fit:
         cfg = replace(cfg, model_fit=args.model_fit)
+    if args.source_design:
+        cfg = replace(cfg, source_design=args.source_design)
     if args.knowledge_weight is not None:
         if not (math.isfinite(args.knowledge_weight) and args.knowledge_weight > 0):
             raise ValueError(f"--knowledge-weight = {args.knowledge_weight!r} is not allowed: > 0")

@@ -51,7 +51,8 @@ from sim_nodes.prosthesis.plant import GaitPlant, PlantCycle
 from sim_nodes.prosthesis.walker import WalkerConfig
 
 __all__ = ["TuningEnvConfig", "ProsthesisTuningEnv", "errors_to_observation", "observation_to_errors",
-           "collect_source_samples", "collect_source_levels", "true_mean_errors", "PersonTruth",
+           "collect_source_samples", "collect_source_levels", "collect_source_box", "true_mean_errors",
+           "PersonTruth",
            "person_mean_errors"]
 
 
@@ -314,6 +315,48 @@ def _walk(body_weight: float, n: int, seed: int, env_kwargs: str) -> tuple[np.nd
                                                        np.array(A).reshape(-1, 4, 3))
     finally:
         env.close()
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def collect_source_box(body_weight: float, n: int, seed: int,
+                       env_kwargs: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The source subject walked one cycle at each of ``n`` impedances drawn uniformly in the box
+    the subjects start in (prescribed x (1 + U(-init_noise, init_noise)) per parameter, the
+    ``init_noise`` of ``env_kwargs``): E (m, 4, 2) and A (m, 4, 3) as `collect_source_levels` gives
+    them, the cycles that did not fail. A design for the levels fit of F_s
+    (`knowledge.prosthesis.fit_coupled_levels`) in place of the random walk: the walk's offsets drift
+    as it goes (a random walk's spread grows with its length) and its cycles follow one another, so
+    its fit of a sensitivity that changes from place to place averages over wherever the walk went;
+    the box covers the impedances a subject's tuning starts from, evenly. The plant is static, so a
+    cycle at a new impedance is that impedance's own. The same arguments give bitwise the same
+    cycles."""
+    return tuple(a.copy() for a in _box(*_walk_key(body_weight, n, seed, env_kwargs)))
+
+
+@functools.lru_cache(maxsize=16)
+def _box(body_weight: float, n: int, seed: int, env_kwargs: str) -> tuple[np.ndarray, np.ndarray]:
+    kwargs = json.loads(env_kwargs)
+    noise = float(kwargs.get("init_noise", 0.10))
+    variability = float(kwargs.get("variability", 0.0))
+    if not 0.0 < noise < 1.0:
+        raise ValueError(f"init_noise = {noise!r} is not allowed for the box of the source's design: (0, 1)")
+    spec = TuningEnvConfig().task.spec
+    prescribed = prescribed_impedance()
+    width = TuningEnvConfig().task.action_scale * np.abs(prescribed)
+    rng = np.random.default_rng(seed)
+    E: list[np.ndarray] = []
+    A: list[np.ndarray] = []
+    with GaitPlant(validate_body_weight(body_weight), prescribed, spec=spec,
+                   variability=variability if variability else None, seed=seed) as plant:
+        for _ in range(int(n)):
+            imp = prescribed * (1.0 + rng.uniform(-noise, noise, size=prescribed.shape))
+            r = plant.run(imp)
+            if not assess(r.errors, r.fell, r.reason, spec).failed:
+                E.append(normalised_state(r.errors, spec))
+                A.append(np.divide(imp - prescribed, width, out=np.zeros_like(width), where=width > 0))
+    out = (np.array(E).reshape(-1, 4, 2), np.array(A).reshape(-1, 4, 3))
     for a in out:
         a.setflags(write=False)
     return out

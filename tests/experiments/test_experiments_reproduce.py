@@ -127,6 +127,38 @@ def test_the_source_walks_levels_are_its_cycles_at_the_impedances_walked() -> No
     assert np.isfinite(collect_source_levels(0.10, 4, 5, {"variability": 1.0})[0]).all()  # copies
 
 
+def test_the_source_box_walks_one_cycle_at_each_impedance_drawn_in_the_box_of_starts() -> None:
+    """`collect_source_box`: the offsets of the impedances walked lie in the box of starts (+-20 %
+    of prescribed is 4 steps of 5 %), each cycle is the person's stride at its impedance (the same
+    stride the plant walks there, seed for seed), the same arguments give the same cycles, as copies;
+    the levels fit takes them, and the box is refused with the steps fit, by name."""
+    from dataclasses import replace
+
+    from rlks_ros.contract import prescribed_impedance
+    from rlks_ros.experiments.prosthesis import ProsthesisConfig, source_model
+    from rlks_ros.tasks.prosthesis import collect_source_box
+    from rlks_ros.tuning.task import normalised_state
+    from sim_nodes.prosthesis.plant import GaitPlant
+
+    env = {"init_noise": 0.2, "variability": 1.0}
+    E, A = collect_source_box(0.10, 6, 5, env)
+    assert E.shape[1:] == (4, 2) and A.shape == (E.shape[0], 4, 3) and 4 <= E.shape[0] <= 6
+    assert np.abs(A).max() <= 4.0 + 1e-9 and np.abs(A).max() > 2.0
+    p = prescribed_impedance()
+    with GaitPlant(0.10, p, variability=1.0, seed=5) as plant:
+        first = plant.run(p * 1.0 + A[0] * 0.05 * np.abs(p))
+    assert np.allclose(normalised_state(first.errors, ProsthesisConfig().task.spec), E[0], atol=1e-12)
+    E[:] = np.nan
+    E2, A2 = collect_source_box(0.10, 6, 5, env)
+    assert np.isfinite(E2).all() and np.array_equal(A, A2)
+    box = replace(ProsthesisConfig(), source_design="box", model_fit="levels", source_samples=20)
+    assert source_model(box, 0.10, 5, env).B.shape == (8, 12)
+    with pytest.raises(ValueError, match="source_design = 'box' needs model_fit = 'levels'"):
+        source_model(replace(box, model_fit="steps"), 0.10, 5, env)
+    with pytest.raises(ValueError, match=r"source_design = 'grid' is not allowed: one of \('walk', 'box'\)"):
+        source_model(replace(box, source_design="grid"), 0.10, 5, env)
+
+
 def test_a_model_fit_that_is_none_of_the_fits_is_refused_by_name() -> None:
     from rlks_ros.experiments.prosthesis import ProsthesisConfig, source_model
 
