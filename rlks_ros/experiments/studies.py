@@ -66,13 +66,14 @@ _PERSON_SETTINGS = {
     "noise_free_default": _PERSON_NOISE_FREE,
     **{f"adapt_after_{n}": (*_PERSON, "--person-set", f"adapt_after={n}") for n in (60, 100)},
     "source_box": (*_PERSON, "--source-design", "box"),
+    "source_box_band_0.3": (*_PERSON, "--source-design", "box", "--person-set", "estimate.guard_band=0.3"),
 }
 """Settings of the person's loop and knowledge compared on validation runs: F_s on the steps or on the
 levels, with no guard band, the 20 % band whole, or the default's 20 % scaled by the strides' spread
 (`EstimateConfig.guard_spread`), at a typical variability and at none; the model-based tuner learning
 J once a run has walked 60 or 100 cycles without success (`PersonConfig.adapt_after`); the source's
-cycles for F_s drawn in the box of starts instead of its random walk (`--source-design box`)
-(docs/prosthesis.md has the others measured the same way)."""
+cycles for F_s drawn in the box of starts instead of its random walk (`--source-design box`), also
+with a guard band of 30 % (docs/prosthesis.md has the others measured the same way)."""
 _SETTINGS_RUNS = {"seed101": ("--seed", "101", "--runs", "20", "--targets", "0.1,0.105"),
                   "seed102": ("--seed", "102", "--runs", "20", "--targets", "0.1,0.105"),
                   "seed100": ("--seed", "100", "--targets", "0.1,0.105"),
@@ -84,7 +85,7 @@ _SETTINGS_MADE = {"steps": ("seed101", "seed102"), "steps_guard_band_0.2": ("see
                   "default": tuple(_SETTINGS_RUNS), "noise_free_whole_band": ("seed101", "seed102"),
                   "noise_free_default": ("seed101", "seed102"),
                   "adapt_after_60": ("seed101",), "adapt_after_100": ("seed101",),
-                  "source_box": tuple(_SETTINGS_RUNS)}
+                  "source_box": tuple(_SETTINGS_RUNS), "source_box_band_0.3": tuple(_SETTINGS_RUNS)}
 """Which validation runs each setting has (the step fit's at seed 100 and away are the earlier records
 of `prosthesis_person_validation_source200` and `prosthesis_person_library_validation/single`)."""
 
@@ -154,6 +155,12 @@ STUDIES: dict[str, tuple[str, ...]] = {
         "--no-trajectories") for name, library in (
             ("single", ()), ("own", ("--source-library", _LIBRARY, "--library-noise", "own")),
             ("common", ("--source-library", _LIBRARY, "--library-noise", "common")))},
+    **{f"prosthesis_person_box_band/{name}": ("prosthesis", *person, "--source-design", "box", "--person-set",
+                                              "estimate.guard_band=0.3", *targets, "--methods", "model",
+                                              "--no-trajectories")
+       for name, person, targets in (("typical", _PERSON, ()),
+                                     ("outside", _PERSON, ("--targets", "0.06,0.14")),
+                                     ("noise_free", _PERSON_NOISE_FREE, ()))},
     "prosthesis_person_wrong_knowledge": ("prosthesis", *_PERSON, "--shift-source-phases", "1", "--runs", "4",
                                           "--methods", "naive,model,model+guard", "--no-trajectories"),
     **{f"prosthesis_person_settings/{name}_{runs}": (
