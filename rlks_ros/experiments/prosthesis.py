@@ -66,8 +66,6 @@ PROSTHESIS_METHODS = tuple(m for m in names("prosthesis") if not (MODES[m].all_e
 model-adapt (made for the loop for a person) run when they are named (``--methods``)."""
 ALLOWED_METHODS = tuple(names("prosthesis", guarded=True))
 """Also the coupled-model modes with the negative-transfer guard on (`tuning.loop`)."""
-SOURCE_DESIGNS = ("walk", "box")
-"""Where the source subject walks for the coupled F_s (`ProsthesisConfig.source_design`)."""
 
 
 @dataclass(frozen=True)

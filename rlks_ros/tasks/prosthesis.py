@@ -52,8 +52,7 @@ from sim_nodes.prosthesis.walker import WalkerConfig
 
 __all__ = ["TuningEnvConfig", "ProsthesisTuningEnv", "errors_to_observation", "observation_to_errors",
            "collect_source_samples", "collect_source_levels", "collect_source_box", "true_mean_errors",
-           "PersonTruth",
-           "person_mean_errors"]
+           "PersonTruth", "person_mean_errors"]
 
 
 @dataclass(frozen=True)
@@ -342,9 +341,10 @@ def _box(body_weight: float, n: int, seed: int, env_kwargs: str) -> tuple[np.nda
     variability = float(kwargs.get("variability", 0.0))
     if not 0.0 < noise < 1.0:
         raise ValueError(f"init_noise = {noise!r} is not allowed for the box of the source's design: (0, 1)")
-    spec = TuningEnvConfig().task.spec
+    task = TuningEnvConfig().task
+    spec = task.spec
     prescribed = prescribed_impedance()
-    width = TuningEnvConfig().task.action_scale * np.abs(prescribed)
+    width = task.action_scale * np.abs(prescribed)
     rng = np.random.default_rng(seed)
     E: list[np.ndarray] = []
     A: list[np.ndarray] = []

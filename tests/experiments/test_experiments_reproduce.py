@@ -146,7 +146,7 @@ def test_the_source_box_walks_one_cycle_at_each_impedance_drawn_in_the_box_of_st
     assert np.abs(A).max() <= 4.0 + 1e-9 and np.abs(A).max() > 2.0
     p = prescribed_impedance()
     with GaitPlant(0.10, p, variability=1.0, seed=5) as plant:
-        first = plant.run(p * 1.0 + A[0] * 0.05 * np.abs(p))
+        first = plant.run(p + A[0] * 0.05 * np.abs(p))
     assert np.allclose(normalised_state(first.errors, ProsthesisConfig().task.spec), E[0], atol=1e-12)
     E[:] = np.nan
     E2, A2 = collect_source_box(0.10, 6, 5, env)

@@ -245,8 +245,6 @@ def test_a_stalled_model_tuner_starts_to_learn_J_where_it_stalled():
         loop.tuner.start_adapting(0.0)
 
 
-
-
 def test_a_stuck_run_starts_again_once_from_the_prescribed_impedance():
     """`PersonConfig.anchor_after`: after n cycles without success and with steps undone, the loop
     walks back to the prescribed impedance (rate-limited) and starts a new trial there, once; the
