@@ -1,6 +1,7 @@
 """Knowledge for a session or a launch: from a file or a recorded session, else built by walking
 the simulated source subject (`rlks_ros.tasks.prosthesis.collect_source_samples`, about 5 s for
-50 cycles) and fitting it (`rlks_ros.knowledge.prosthesis`); and the knowledge library of
+50 cycles; the coupled F_s on cycles in the box of starts, `collect_source_box`) and fitting it
+(`rlks_ros.knowledge.prosthesis`); and the knowledge library of
 `rlks knowledge build` / `list` (`core.knowledge.KnowledgeLibrary`: coupled F_s of several sources,
 from which the tuner picks as a subject walks, `rlks_ros.tuning.library`)."""
 
@@ -24,9 +25,15 @@ from rlks_ros.core.knowledge import (
     SquaredNextStateKnowledge,
     load_knowledge,
 )
-from rlks_ros.knowledge.prosthesis import COUPLED_FIT, coupled_knowledge, fit_phase_knowledge
+from rlks_ros.knowledge.prosthesis import (
+    COUPLED_BOX,
+    COUPLED_FIT,
+    box_knowledge,
+    coupled_knowledge,
+    fit_phase_knowledge,
+)
 from rlks_ros.knowledge.sources import describe_knowledge, knowledge_from_bag, load_source
-from rlks_ros.tasks.prosthesis import collect_source_levels, collect_source_samples
+from rlks_ros.tasks.prosthesis import collect_source_box, collect_source_levels, collect_source_samples
 from rlks_ros.tuning.library import library_models
 
 __all__ = ["build_source_knowledge", "load_or_build", "default_coupled", "library_source", "add_to_library",
@@ -40,13 +47,20 @@ _PACKAGES = ("rlks_ros", "sim_nodes")
 
 def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: int = 0,
                            env_kwargs: dict[str, Any] | None = None, coupled: bool = False,
-                           fit: str = COUPLED_FIT) -> PerAgentKnowledge | SquaredNextStateKnowledge:
-    """Collect `samples` source cycles in simulation and fit the per-phase knowledge (the paper's),
-    or with ``coupled`` the coupled F_s of the model modes, on the same cycles (``fit``, one of
-    `knowledge.prosthesis.COUPLED_FITS`); named by the body weight (``meta['name']``, what a tuner's
-    status calls the source)."""
-    X, U, Xn = collect_source_samples(body_weight, samples, seed, env_kwargs)
+                           fit: str = COUPLED_FIT,
+                           design: str = "box") -> PerAgentKnowledge | SquaredNextStateKnowledge:
+    """Collect `samples` source cycles in simulation and fit the per-phase knowledge (the paper's, on
+    the source's random walk), or with ``coupled`` the coupled F_s of the model modes (``fit``, one of
+    `knowledge.prosthesis.COUPLED_FITS`): with ``design`` ``box`` and the levels fit on cycles in the
+    box of starts (`knowledge.prosthesis.COUPLED_BOX`, the product's), else on the same walk; named by
+    the body weight (``meta['name']``, what a tuner's status calls the source)."""
     meta = {"source": "simulation", "body_weight": body_weight, "seed": seed, "name": f"{body_weight:g}"}
+    if design not in ("walk", "box"):
+        raise ValueError(f"design = {design!r} is not allowed: 'box' or 'walk'")
+    if coupled and design == "box" and fit == "levels":
+        box = (env_kwargs or {}) | {"init_noise": COUPLED_BOX}
+        return box_knowledge(*collect_source_box(body_weight, samples, seed, box), meta)
+    X, U, Xn = collect_source_samples(body_weight, samples, seed, env_kwargs)
     if not coupled:
         return fit_phase_knowledge(X, U, Xn, meta=meta)
     # the same walk's levels: the walk is kept, so this walks nothing again

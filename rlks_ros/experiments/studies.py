@@ -31,19 +31,24 @@ SHARED_RECORDS = "shared_records.jsonl"
 _CARTPOLE_MODES = "naive,model,ks-init,ks-guided,ks-init+guided,model+guard,ks-init+guided+guard"
 _PROSTHESIS_GUARDED = "naive,ks-init,ks-init+guard,model,model+guard"
 _PERSON = ("--variability", "1", "--person", "--truth", "--person-truth", "--source-cycles", "200",
-           "--model-fit", "levels")
+           "--model-fit", "levels", "--source-design", "box")
 """A person whose strides vary typically, the loop for a person with its defaults, the truth in every
-record, the source subject walking 200 cycles and its F_s fitted on the levels (the product's: each
-chosen on the validation subjects, docs/prosthesis.md)."""
+record, the source subject walking 200 cycles in the box of starts and its F_s fitted on their levels
+(the product's: each chosen on the validation subjects, docs/prosthesis.md)."""
 _WHOLE_BAND = ("--person-set", "estimate.guard_spread=null")
 """The guard band whole whatever the strides' spread, as the studies made before its scaling was
 chosen had it."""
+_PERSON_WALK = (*_PERSON[:9], "--person-set", "estimate.guard_band=0.2")
+"""The same as the studies made before the box design and the 30 % guard band were chosen had it:
+the source's random walk, a guard band of 20 %."""
 _PERSON_EARLIER = (*_PERSON[:7], "--person-set", "estimate.guard_band=0", *_WHOLE_BAND)
 """The same as the studies made before the levels fit and the guard band were chosen had it: F_s on
-the steps, no guard band."""
+the steps of the walk, no guard band."""
 _PERSON_NOISE_FREE = ("--variability", "0", *_PERSON[2:4], *_PERSON[5:])
 """The same loop for a person on the deterministic plant (no person's mean to know: the noise-free
 gait is the truth)."""
+_PERSON_NOISE_FREE_WALK = ("--variability", "0", *_PERSON_WALK[2:4], *_PERSON_WALK[5:])
+"""The same with the walk and the 20 % band."""
 _PERSON_TWICE = ("--variability", "2", *_PERSON[2:])
 """The same at twice a typical variability (the source subject too)."""
 _PERSON_MODES = "naive,naive8,ks-init,ks-init+guided,model"
@@ -58,22 +63,23 @@ _LIBRARY = "0.1,0.07,0.13"
 
 _PERSON_SETTINGS = {
     "steps": _PERSON_EARLIER,
-    "steps_guard_band_0.2": (*_PERSON[:7], *_WHOLE_BAND),
-    "levels": (*_PERSON, "--person-set", "estimate.guard_band=0", *_WHOLE_BAND),
-    "levels_whole_band": (*_PERSON, *_WHOLE_BAND),
-    "default": _PERSON,
-    "noise_free_whole_band": (*_PERSON_NOISE_FREE, *_WHOLE_BAND),
-    "noise_free_default": _PERSON_NOISE_FREE,
-    **{f"adapt_after_{n}": (*_PERSON, "--person-set", f"adapt_after={n}") for n in (60, 100)},
-    "source_box": (*_PERSON, "--source-design", "box"),
-    "source_box_band_0.3": (*_PERSON, "--source-design", "box", "--person-set", "estimate.guard_band=0.3"),
+    "steps_guard_band_0.2": (*_PERSON[:7], "--person-set", "estimate.guard_band=0.2", *_WHOLE_BAND),
+    "levels": (*_PERSON[:9], "--person-set", "estimate.guard_band=0", *_WHOLE_BAND),
+    "levels_whole_band": (*_PERSON_WALK, *_WHOLE_BAND),
+    "default": _PERSON_WALK,
+    "noise_free_whole_band": (*_PERSON_NOISE_FREE_WALK, *_WHOLE_BAND),
+    "noise_free_default": _PERSON_NOISE_FREE_WALK,
+    **{f"adapt_after_{n}": (*_PERSON_WALK, "--person-set", f"adapt_after={n}") for n in (60, 100)},
+    "source_box": (*_PERSON, "--person-set", "estimate.guard_band=0.2"),
+    "source_box_band_0.3": _PERSON,
 }
 """Settings of the person's loop and knowledge compared on validation runs: F_s on the steps or on the
-levels, with no guard band, the 20 % band whole, or the default's 20 % scaled by the strides' spread
-(`EstimateConfig.guard_spread`), at a typical variability and at none; the model-based tuner learning
-J once a run has walked 60 or 100 cycles without success (`PersonConfig.adapt_after`); the source's
-cycles for F_s drawn in the box of starts instead of its random walk (`--source-design box`), also
-with a guard band of 30 % (docs/prosthesis.md has the others measured the same way)."""
+levels of the source's random walk, with no guard band, the 20 % band whole, or 20 % scaled by the
+strides' spread (`EstimateConfig.guard_spread`; ``default``, the default before the box design), at a
+typical variability and at none; the model-based tuner learning J once a run has walked 60 or 100
+cycles without success (`PersonConfig.adapt_after`); the source's cycles for F_s drawn in the box of
+starts instead of its random walk (`--source-design box`), with a guard band of 20 % and of 30 % (the
+default since; docs/prosthesis.md has the others measured the same way)."""
 _SETTINGS_RUNS = {"seed101": ("--seed", "101", "--runs", "20", "--targets", "0.1,0.105"),
                   "seed102": ("--seed", "102", "--runs", "20", "--targets", "0.1,0.105"),
                   "seed100": ("--seed", "100", "--targets", "0.1,0.105"),

@@ -34,7 +34,7 @@ from rlks_ros.tuning.learner import knowledge_weights
 from rlks_ros.tuning.task import TaskConfig
 
 __all__ = ["fit_phase_knowledge", "fit_coupled_model", "fit_coupled_levels", "fit_coupled", "check_fit",
-           "coupled_knowledge", "COUPLED_FITS", "COUPLED_FIT", "COST_WEIGHT"]
+           "coupled_knowledge", "box_knowledge", "COUPLED_FITS", "COUPLED_FIT", "COUPLED_BOX", "COST_WEIGHT"]
 
 COUPLED_FITS = ("steps", "levels")
 """How the coupled F_s is fitted (module docstring)."""
@@ -42,6 +42,12 @@ COUPLED_FIT = "levels"
 """The fit of the coupled F_s that the session, `rlks launch` and `rlks knowledge build` use, chosen
 on the validation subjects at a typical variability (docs/prosthesis.md). The studies of the
 deterministic plant were made with ``steps`` (`experiments.prosthesis.ProsthesisConfig.model_fit`)."""
+COUPLED_BOX = 0.2
+"""Where the source subject walks for that F_s: one cycle at each impedance drawn uniformly in
+prescribed x (1 ± 0.2), the box the validation subjects' tuning started in
+(`tasks.prosthesis.collect_source_box`, `box_knowledge`), chosen on them with the 30 % guard band
+(docs/prosthesis.md); the studies of ``--source-design walk`` and the per-phase knowledge take the
+source's random walk."""
 
 COST_WEIGHT = TaskConfig().cost_weight
 """w of the task's stage cost w (x1^2 + x2^2 + r |u|^2): Q' in the cost's units."""
@@ -160,7 +166,18 @@ def coupled_knowledge(X: np.ndarray, U: np.ndarray, Xn: np.ndarray, meta: dict[s
     loads, fingerprints and travels in a bag like the per-phase one; the modes that use the model
     (ks-*, model) take its ``model``. Fitted as ``fit`` says (`fit_coupled`: on the transitions, or
     on ``levels`` (E, A) of the same walk); ``meta['fit']`` says which."""
-    model = fit_coupled(fit, (X, U, Xn), levels, ridge=ridge)
+    return _as_knowledge(fit_coupled(fit, (X, U, Xn), levels, ridge=ridge), fit, int(np.shape(X)[0]), meta)
+
+
+def box_knowledge(E: np.ndarray, A: np.ndarray, meta: dict[str, Any] | None = None,
+                  ridge: float = 1e-3) -> SquaredNextStateKnowledge:
+    """`coupled_knowledge` of the source's cycles in the box of starts (`COUPLED_BOX`): F_s fitted on
+    their levels E (m, 4, 2) and A (m, 4, 3) (`fit_coupled_levels`); ``meta['design']`` is ``box``."""
+    return _as_knowledge(fit_coupled_levels(E, A, ridge=ridge), "levels", int(np.shape(E)[0]),
+                         {"design": "box", **(meta or {})})
+
+
+def _as_knowledge(model: LinearDynamics, fit: str, samples: int,
+                  meta: dict[str, Any] | None) -> SquaredNextStateKnowledge:
     return SquaredNextStateKnowledge(model, -1.0, 1.0, weight=COST_WEIGHT,
-                                     meta={"coupled": True, "fit": fit, "samples": int(np.shape(X)[0]),
-                                           **(meta or {})})
+                                     meta={"coupled": True, "fit": fit, "samples": samples, **(meta or {})})

@@ -57,13 +57,13 @@ class EstimateConfig:
     the band it aims for, a step that made the cost worse."""
     min_cycles: int = 3
     """Cycles at the current impedance before the rule may declare success."""
-    guard_band: float = 0.2
+    guard_band: float = 0.3
     """A fraction of each tolerance kept clear of the mean's confidence bound: success needs
     |mean| + t SE < (1 - guard_band) x tolerance (acceptance limits inside the specification, the
     guard band of a conformity test: it covers what the stated SE leaves out, such as strides that
-    switch gait patterns too rarely to show in a few cycles). 0.2 was chosen on the validation
-    subjects with the coupled F_s fitted on the levels (docs/prosthesis.md); the studies made before
-    had none."""
+    switch gait patterns too rarely to show in a few cycles). 0.3 was chosen on the validation
+    subjects with the coupled F_s fitted on the levels of the source's box design (docs/prosthesis.md);
+    the studies made before it had 0.2 (with the source's random walk), and those before that none."""
     guard_spread: float | None = 0.5
     """None: the whole guard band always. A number: the band scales with the stride spread seen so
     far (`GaitEstimate.observed_sd`, the prior left out): whole where a feature's observed SD is at
