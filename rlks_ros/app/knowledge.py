@@ -59,7 +59,12 @@ def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: i
         raise ValueError(f"design = {design!r} is not allowed: 'box' or 'walk'")
     if coupled and design == "box" and fit == "levels":
         box = (env_kwargs or {}) | {"init_noise": COUPLED_BOX}
-        return box_knowledge(*collect_source_box(body_weight, samples, seed, box), meta)
+        E, A = collect_source_box(body_weight, samples, seed, box)
+        try:
+            return box_knowledge(E, A, meta)
+        except ValueError as e:  # too few cycles that did not fail
+            raise ValueError(f"samples = {samples}: {len(E)} of the source's cycles in the box of starts "
+                             f"did not fail; {e} that did not") from e
     X, U, Xn = collect_source_samples(body_weight, samples, seed, env_kwargs)
     if not coupled:
         return fit_phase_knowledge(X, U, Xn, meta=meta)

@@ -159,6 +159,28 @@ def test_the_source_box_walks_one_cycle_at_each_impedance_drawn_in_the_box_of_st
         source_model(replace(box, source_design="grid"), 0.10, 5, env)
 
 
+def test_the_session_builds_its_coupled_knowledge_as_the_studies_of_a_person_do() -> None:
+    """One path: the coupled F_s a session or `rlks knowledge build` simulates (`build_source_knowledge`)
+    is the studies' box design (`--source-design box`, their starts' box of 20 %) fitted on the levels,
+    bit for bit; ``design`` ``walk`` gives the random walk's, and another design is refused by name."""
+    from dataclasses import replace
+
+    from rlks_ros.app.knowledge import build_source_knowledge
+    from rlks_ros.experiments.prosthesis import ProsthesisConfig, source_model
+    from rlks_ros.knowledge.prosthesis import COUPLED_BOX
+
+    cfg = replace(ProsthesisConfig(), source_design="box", model_fit="levels", source_samples=20)
+    assert cfg.init_noise == COUPLED_BOX
+    built = build_source_knowledge(0.10, 20, 5, {"variability": 1.0}, coupled=True)
+    study = source_model(cfg, 0.10, 5, {"init_noise": cfg.init_noise, "variability": 1.0})
+    assert built.meta["design"] == "box" and built.meta["fit"] == "levels"
+    assert np.array_equal(built.model.weights, study.weights)
+    walk = build_source_knowledge(0.10, 20, 5, {"variability": 1.0}, coupled=True, design="walk")
+    assert "design" not in walk.meta and not np.array_equal(walk.model.weights, built.model.weights)
+    with pytest.raises(ValueError, match="design = 'grid' is not allowed"):
+        build_source_knowledge(0.10, 8, 5, coupled=True, design="grid")
+
+
 def test_a_model_fit_that_is_none_of_the_fits_is_refused_by_name() -> None:
     from rlks_ros.experiments.prosthesis import ProsthesisConfig, source_model
 

@@ -331,7 +331,7 @@ def test_a_session_on_a_knowledge_library_records_the_source_and_retunes(tmp_pat
 
     lib = tmp_path / "lib.npz"
     for w in (0.1, 0.12):
-        add_to_library(lib, library_source("", w, samples=14, variability=0.0))
+        add_to_library(lib, library_source("", w, samples=20, variability=0.0))
     path = tmp_path / "lib.mcap"
     out = io.StringIO()
     result = run_session(SessionConfig(cycles=8, knowledge=str(lib), bag=str(path), stop_on_success=False),

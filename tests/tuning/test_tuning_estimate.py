@@ -103,7 +103,7 @@ def test_the_mean_gait_rule_wants_confidence_not_one_lucky_stride():
     for e in _strides(rng, off, 60):
         person.add(e)
     assert not rule.success(person) and rule.margin(person)[2, 0] < 0
-    # the whole guard band keeps 20 % of each tolerance clear: a mean at 0.9 of a tolerance, however
+    # the whole guard band keeps 30 % of each tolerance clear: a mean at 0.9 of a tolerance, however
     # well known, is inside the tolerance and outside the acceptance limit (by default the band
     # scales with the strides' spread, and these strides do not vary: the next test)
     whole = MeanGaitRule(spec, EstimateConfig(guard_spread=None))
@@ -111,7 +111,7 @@ def test_the_mean_gait_rule_wants_confidence_not_one_lucky_stride():
     for _ in range(40):
         near.add(0.9 * spec.tolerances)
     assert rule.success(near) and not whole.success(near)
-    assert np.allclose(MeanGaitRule(spec).limit, 0.8 * spec.tolerances)
+    assert np.allclose(MeanGaitRule(spec).limit, 0.7 * spec.tolerances)
     assert np.array_equal(whole.limit_for(near), whole.limit)
 
 
@@ -133,7 +133,8 @@ def test_the_guard_band_can_scale_with_the_spread_the_strides_show():
     assert rule.success(same) and not MeanGaitRule(spec, EstimateConfig(guard_spread=None)).success(same)
     assert EstimateConfig().guard_spread == 0.5  # the default
     prior = np.tile(config.prior_sd, (4, 1))
-    for factor, band in ((0.25, 0.1), (0.5, 0.2), (2.0, 0.2)):
+    whole = config.guard_band  # the default's, 0.3
+    for factor, band in ((0.25, whole / 2), (0.5, whole), (2.0, whole)):
         est = GaitEstimate(config)
         for sign in (1.0, -1.0):  # two cycles +-d about 0: observed SD d sqrt(2)
             est.add(sign * factor * prior / np.sqrt(2.0))

@@ -153,7 +153,10 @@ def test_knowledge_build_and_list_make_and_show_a_library(tmp_path, capsys) -> N
     lib = tmp_path / "lib.npz"
     sim = ["--samples", "14", "--variability", "0"]
     assert main(["knowledge", "build", str(lib), "--weight", "0.1", *sim]) == 0
-    assert main(["knowledge", "build", str(lib), "--weight", "0.12", "--samples", "14"]) == 0
+    assert main(["knowledge", "build", str(lib), "--weight", "0.12", "--samples", "14"]) == 2
+    err = capsys.readouterr().err  # 3 of its 14 cycles in the box failed
+    assert "samples = 14: 11 of the source's cycles in the box of starts did not fail" in err
+    assert main(["knowledge", "build", str(lib), "--weight", "0.12", "--samples", "20"]) == 0
     assert main(["knowledge", "build", str(lib), "--weight", "0.1", "--samples", "15", *sim[2:]]) == 0
     kn = load_knowledge(lib)
     assert isinstance(kn, KnowledgeLibrary) and kn.names == ["0.1", "0.12"]

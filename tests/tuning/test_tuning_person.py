@@ -55,12 +55,12 @@ def _true_cost(plant, imp) -> float:
 
 
 def test_through_the_stride_noise_to_a_mean_gait_truly_in_tolerance():
-    """Five subjects (1 deg / 10 ms stride SD): each declares success (within 200 cycles: the default
-    guard band keeps 20 % of each tolerance clear, and the slowest of these takes 172), its true mean
-    gait at the end is inside the tolerance, and the loop held the impedance for the estimate on the
-    way."""
+    """Five subjects (1 deg / 10 ms stride SD): each declares success (within 400 cycles: the default
+    guard band keeps 30 % of each tolerance clear, and the slowest of these takes 360; with 20 % it
+    took 172), its true mean gait at the end is inside the tolerance, and the loop held the impedance
+    for the estimate on the way."""
     for seed in range(5):
-        loop, plant, target, kinds, d = tune(true_model(), seed, cycles=200)
+        loop, plant, target, kinds, d = tune(true_model(), seed, cycles=400)
         assert d.success, (seed, len(kinds))
         assert np.all(np.abs(plant.truth(loop.current)) < TOL), (seed, plant.truth(loop.current) / TOL)
         assert DecisionKind.ESTIMATE in kinds and DecisionKind.UPDATE in kinds
@@ -180,13 +180,14 @@ def test_a_nearly_confirmed_impedance_is_held_to_confirm_it():
 
 def test_model_adapt_learns_a_wrong_source_J_from_the_subjects_steps():
     """A source J that is the subject's with its columns reversed and shrunk: Gauss-Newton on it
-    never confirms an impedance in 150 cycles (0 of 5 subjects); mode model-adapt, learning J from
-    its own steps (`ModelTuner.learn_step`), declares success in at least 3 of the same 5, every one
-    truly in tolerance."""
+    never confirms an impedance in 250 cycles (0 of 5 subjects); mode model-adapt, learning J from
+    its own steps (`ModelTuner.learn_step`), declares success in at least 3 of the same 5 (4 with
+    the default 30 % guard band; in 150 cycles 2, where the 20 % band gave 3), every one truly in
+    tolerance."""
     outcome = {}
     for mode in ("model", "model-adapt"):
         for seed in range(5):
-            loop, plant, _target, _kinds, d = tune(reversed_model(0.6), seed, mode=mode)
+            loop, plant, _target, _kinds, d = tune(reversed_model(0.6), seed, mode=mode, cycles=250)
             true = bool(np.all(np.abs(plant.truth(loop.current)) < TOL))
             outcome[mode, seed] = (d.success, true, loop.tuner.adapted)
     assert not any(outcome["model", s][0] for s in range(5)) and outcome["model", 0][2] == 0
