@@ -161,12 +161,6 @@ STUDIES: dict[str, tuple[str, ...]] = {
         "--no-trajectories") for name, library in (
             ("single", ()), ("own", ("--source-library", _LIBRARY, "--library-noise", "own")),
             ("common", ("--source-library", _LIBRARY, "--library-noise", "common")))},
-    **{f"prosthesis_person_box_band/{name}": ("prosthesis", *person, "--source-design", "box", "--person-set",
-                                              "estimate.guard_band=0.3", *targets, "--methods", "model",
-                                              "--no-trajectories")
-       for name, person, targets in (("typical", _PERSON, ()),
-                                     ("outside", _PERSON, ("--targets", "0.06,0.14")),
-                                     ("noise_free", _PERSON_NOISE_FREE, ()))},
     "prosthesis_person_wrong_knowledge": ("prosthesis", *_PERSON, "--shift-source-phases", "1", "--runs", "4",
                                           "--methods", "naive,model,model+guard", "--no-trajectories"),
     **{f"prosthesis_person_settings/{name}_{runs}": (
