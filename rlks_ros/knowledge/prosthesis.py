@@ -113,9 +113,9 @@ def fit_coupled_levels(E: np.ndarray, A: np.ndarray, ridge: float = 1e-3) -> Lin
     if E.ndim != 3 or E.shape[1:] != (4, 2) or A.shape != (E.shape[0], 4, 3):
         raise ValueError(f"levels have shapes E {E.shape}, A {A.shape}: expected (m, 4, 2), (m, 4, 3)")
     m = E.shape[0]
-    if m < 14:
+    if m < 15:  # 13 parameters per output, and the one-step residuals' variance needs m - 1 > 13
         raise ValueError(f"{m} cycles are too few for the levels fit of the coupled F_s (13 parameters "
-                         "per output): give at least 14")
+                         "per output and a residual variance): give at least 15")
     e, a = E.reshape(m, 8), A.reshape(m, 12)
     phi = np.hstack([a, np.ones((m, 1))])
     reg = ridge * np.eye(13)

@@ -456,7 +456,7 @@ class TuningLoop:
             held = getattr(self.model, "heldout", None)
             if held is None:
                 raise ValueError("the guard for a person needs the source model's held-out residuals "
-                                 "(model.heldout: a coupled F_s fitted from at least 14 samples)")
+                                 "(model.heldout: a coupled F_s fitted by knowledge.prosthesis)")
             m, h = held.allowance, self.config.guard_threshold
             self.guard = NegativeTransferGuard(m, h, m + 0.6 * h)  # no single step trips it
             return

@@ -245,20 +245,20 @@ def test_built_knowledge_is_kept_and_read_back_whole(tmp_path, monkeypatch):
 
     monkeypatch.setattr(ak, "build_source_knowledge", counting)
     monkeypatch.setenv(ak.CACHE_ENV, str(tmp_path / "cache"))
-    first = ak.load_or_build("", 0.10, 16, 0, coupled=True, variability=1.0)
-    again = ak.load_or_build("", 0.10, 16, 0, coupled=True, variability=1.0)
+    first = ak.load_or_build("", 0.10, 20, 0, coupled=True, variability=1.0)
+    again = ak.load_or_build("", 0.10, 20, 0, coupled=True, variability=1.0)
     assert len(builds) == 1 and again is not first and again.fingerprint() == first.fingerprint()
     assert again.model.heldout.allowance == first.model.heldout.allowance  # exactly
     assert np.array_equal(again.model.heldout.moment, first.model.heldout.moment)
-    other = ak.load_or_build("", 0.10, 16, 1, coupled=True, variability=1.0)
+    other = ak.load_or_build("", 0.10, 20, 1, coupled=True, variability=1.0)
     assert len(builds) == 2 and other.fingerprint() != first.fingerprint()
     entries = sorted((tmp_path / "cache").iterdir())
     assert len(entries) == 2 and all(p.suffix == ".pickle" for p in entries)
     for p in entries:
         p.write_bytes(p.read_bytes()[:20])  # cut short
-    rebuilt = ak.load_or_build("", 0.10, 16, 0, coupled=True, variability=1.0)
+    rebuilt = ak.load_or_build("", 0.10, 20, 0, coupled=True, variability=1.0)
     assert len(builds) == 3 and rebuilt.fingerprint() == first.fingerprint()
     monkeypatch.setenv(ak.CACHE_ENV, "")
     assert ak.cache_dir() is None
-    ak.load_or_build("", 0.10, 16, 0, coupled=True, variability=1.0)
+    ak.load_or_build("", 0.10, 20, 0, coupled=True, variability=1.0)
     assert len(builds) == 4 and len(list((tmp_path / "cache").iterdir())) == 2

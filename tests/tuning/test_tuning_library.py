@@ -151,7 +151,7 @@ def test_knowledge_build_and_list_make_and_show_a_library(tmp_path, capsys) -> N
     from rlks_ros.app.cli import main
 
     lib = tmp_path / "lib.npz"
-    sim = ["--samples", "14", "--variability", "0"]
+    sim = ["--samples", "16", "--variability", "0"]
     assert main(["knowledge", "build", str(lib), "--weight", "0.1", *sim]) == 0
     assert main(["knowledge", "build", str(lib), "--weight", "0.12", "--samples", "14"]) == 2
     err = capsys.readouterr().err  # 3 of its 14 cycles in the box failed

@@ -81,8 +81,9 @@ def test_the_levels_fit_recovers_a_static_plants_J_and_needs_fewer_cycles_where_
     fits = [(fit_coupled_levels(E, A), fit_coupled_model(X, U, Xn)) for X, U, Xn, E, A in walks]
     miss = np.array([[np.linalg.norm(fit.B - J) for fit in pair] for pair in fits])
     assert (miss[:, 0] < miss[:, 1]).all() and miss[:, 0].sum() < 0.8 * miss[:, 1].sum()
-    with pytest.raises(ValueError, match="too few"):
-        fit_coupled_levels(E[:13], A[:13])
+    with pytest.raises(ValueError, match="14 cycles are too few .* give at least 15"):
+        fit_coupled_levels(E[:14], A[:14])  # 13 transitions for 13 parameters: no residual variance
+    assert np.isfinite(fit_coupled_levels(E[:15], A[:15]).prediction_variance).all()
     with pytest.raises(ValueError, match="expected"):
         fit_coupled_levels(E, A[:, :2])
 
