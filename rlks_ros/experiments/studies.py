@@ -72,6 +72,8 @@ _PERSON_SETTINGS = {
     **{f"adapt_after_{n}": (*_PERSON_WALK, "--person-set", f"adapt_after={n}") for n in (60, 100)},
     "source_box": (*_PERSON, "--person-set", "estimate.guard_band=0.2"),
     "source_box_band_0.3": _PERSON,
+    "source_box_split_band": (*_PERSON, "--person-set", "estimate.guard_band=0.2", "--person-set",
+                              "estimate.duration_band=0.3"),
 }
 """Settings of the person's loop and knowledge compared on validation runs: F_s on the steps or on the
 levels of the source's random walk, with no guard band, the 20 % band whole, or 20 % scaled by the
@@ -79,7 +81,8 @@ strides' spread (`EstimateConfig.guard_spread`; ``default``, the default before 
 typical variability and at none; the model-based tuner learning J once a run has walked 60 or 100
 cycles without success (`PersonConfig.adapt_after`); the source's cycles for F_s drawn in the box of
 starts instead of its random walk (`--source-design box`), with a guard band of 20 % and of 30 % (the
-default since; docs/prosthesis.md has the others measured the same way)."""
+default since), and with 20 % on the peaks and 30 % on the durations (`EstimateConfig.duration_band`;
+docs/prosthesis.md has the others measured the same way)."""
 _SETTINGS_RUNS = {"seed101": ("--seed", "101", "--runs", "20", "--targets", "0.1,0.105"),
                   "seed102": ("--seed", "102", "--runs", "20", "--targets", "0.1,0.105"),
                   "seed100": ("--seed", "100", "--targets", "0.1,0.105"),
@@ -91,7 +94,8 @@ _SETTINGS_MADE = {"steps": ("seed101", "seed102"), "steps_guard_band_0.2": ("see
                   "default": tuple(_SETTINGS_RUNS), "noise_free_whole_band": ("seed101", "seed102"),
                   "noise_free_default": ("seed101", "seed102"),
                   "adapt_after_60": ("seed101",), "adapt_after_100": ("seed101",),
-                  "source_box": tuple(_SETTINGS_RUNS), "source_box_band_0.3": tuple(_SETTINGS_RUNS)}
+                  "source_box": tuple(_SETTINGS_RUNS), "source_box_band_0.3": tuple(_SETTINGS_RUNS),
+                  "source_box_split_band": tuple(_SETTINGS_RUNS)}
 """Which validation runs each setting has (the step fit's at seed 100 and away are the earlier records
 of `prosthesis_person_validation_source200` and `prosthesis_person_library_validation/single`)."""
 

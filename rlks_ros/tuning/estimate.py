@@ -64,6 +64,9 @@ class EstimateConfig:
     switch gait patterns too rarely to show in a few cycles). 0.3 was chosen on the validation
     subjects with the coupled F_s fitted on the levels of the source's box design (docs/prosthesis.md);
     the studies made before it had 0.2 (with the source's random walk), and those before that none."""
+    duration_band: float | None = None
+    """None: ``guard_band`` on every feature. A number: the guard band on the phase durations
+    instead (``guard_band`` then on the peak angles alone), scaled by the spread as that is."""
     guard_spread: float | None = 0.5
     """None: the whole guard band always. A number: the band scales with the stride spread seen so
     far (`GaitEstimate.observed_sd`, the prior left out): whole where a feature's observed SD is at
@@ -85,6 +88,10 @@ class EstimateConfig:
                 raise ValueError(f"EstimateConfig.{name} = {getattr(self, name)!r} is not allowed: [0.5, 1)")
         if not (math.isfinite(self.guard_band) and 0 <= self.guard_band < 1):
             raise ValueError(f"EstimateConfig.guard_band = {self.guard_band!r} is not allowed: [0, 1)")
+        if self.duration_band is not None and not (math.isfinite(self.duration_band)
+                                                   and 0 <= self.duration_band < 1):
+            raise ValueError(f"EstimateConfig.duration_band = {self.duration_band!r} is not allowed: [0, 1), "
+                             "or None (guard_band on the durations too)")
         if self.guard_spread is not None and not (math.isfinite(self.guard_spread) and self.guard_spread > 0):
             raise ValueError(f"EstimateConfig.guard_spread = {self.guard_spread!r} is not allowed: > 0, or "
                              "None (the whole band always)")
@@ -261,10 +268,14 @@ class MeanGaitRule:
     def __init__(self, spec: FeatureSpec, config: EstimateConfig | None = None) -> None:
         self.spec = spec
         self.config = config or EstimateConfig()
-        self.limit = spec.tolerances * (1.0 - self.config.guard_band)
+        c = self.config
+        self.band = np.tile([c.guard_band, c.guard_band if c.duration_band is None else c.duration_band],
+                            (spec.tolerances.shape[0], 1))
+        """(4, 2) the whole guard band of each feature (`EstimateConfig.guard_band`, ``duration_band``)."""
+        self.limit = spec.tolerances * (1.0 - self.band)
         """(4, 2) acceptance limits with the whole guard band: the tolerances less the band."""
-        self._spread = (None if self.config.guard_spread is None or not self.config.guard_band else
-                        self.config.guard_spread * np.asarray(self.config.prior_sd, dtype=np.float64))
+        self._spread = (None if c.guard_spread is None or not self.band.any() else
+                        c.guard_spread * np.asarray(c.prior_sd, dtype=np.float64))
 
     def limit_for(self, estimate: GaitEstimate) -> np.ndarray:
         """(4, 2) acceptance limits for this estimate: `limit`, or with ``guard_spread`` the band
@@ -275,7 +286,7 @@ class MeanGaitRule:
         if seen is None:
             return self.limit
         scale = np.minimum(1.0, seen / self._spread)
-        return self.spec.tolerances * (1.0 - self.config.guard_band * scale)
+        return self.spec.tolerances * (1.0 - self.band * scale)
 
     def margin(self, estimate: GaitEstimate) -> np.ndarray:
         """(4, 2) limit - (|mean| + t SE): positive where the feature is confidently in."""
@@ -287,7 +298,9 @@ class MeanGaitRule:
 
     def describe(self) -> str:
         c = self.config
-        band = f" (less a guard band of {c.guard_band:.0%}" if c.guard_band else ""
+        band = (f" (less a guard band of {c.guard_band:.0%}" if c.duration_band is None else
+                f" (less a guard band of {c.guard_band:.0%} on peaks, {c.duration_band:.0%} on durations"
+                ) if self.band.any() else ""
         if band:
             band += (f", less where the strides vary less than {c.guard_spread:g} x a typical "
                      "person's)" if c.guard_spread is not None else ")")

@@ -144,6 +144,24 @@ def test_the_guard_band_can_scale_with_the_spread_the_strides_show():
         EstimateConfig(guard_spread=0.0)
 
 
+def test_the_guard_band_can_differ_between_peaks_and_durations():
+    """duration_band: the band on the durations, guard_band then on the peaks alone; None (the
+    default) is guard_band on both, the same limits to the bit as before the field."""
+    spec = FeatureSpec()
+    split = MeanGaitRule(spec, EstimateConfig(guard_band=0.2, duration_band=0.3, guard_spread=None))
+    assert np.allclose(split.limit[:, 0], 0.8 * spec.tolerances[:, 0])
+    assert np.allclose(split.limit[:, 1], 0.7 * spec.tolerances[:, 1])
+    one = MeanGaitRule(spec, EstimateConfig(guard_band=0.3))
+    assert np.array_equal(one.limit, spec.tolerances * (1.0 - 0.3))
+    assert "20% on peaks, 30% on durations" in split.describe() and "on peaks" not in one.describe()
+    est = GaitEstimate()
+    for _ in range(40):  # peaks at 0.6 of their tolerance, durations at 0.75: only the peaks inside
+        est.add(spec.tolerances * np.array([0.6, 0.75]))
+    assert (split.margin(est)[:, 0] > 0).all() and (split.margin(est)[:, 1] < 0).all()
+    with pytest.raises(ValueError, match="duration_band = 1.0 is not allowed"):
+        EstimateConfig(duration_band=1.0)
+
+
 def test_bad_settings_are_refused_with_the_field_named():
     with pytest.raises(ValueError, match="confidence"):
         EstimateConfig(confidence=1.0)
