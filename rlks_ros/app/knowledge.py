@@ -29,6 +29,7 @@ from rlks_ros.knowledge.prosthesis import (
     COUPLED_BOX,
     COUPLED_FIT,
     box_knowledge,
+    check_design,
     coupled_knowledge,
     fit_phase_knowledge,
 )
@@ -55,9 +56,8 @@ def build_source_knowledge(body_weight: float = 0.10, samples: int = 50, seed: i
     box of starts (`knowledge.prosthesis.COUPLED_BOX`, the product's), else on the same walk; named by
     the body weight (``meta['name']``, what a tuner's status calls the source)."""
     meta = {"source": "simulation", "body_weight": body_weight, "seed": seed, "name": f"{body_weight:g}"}
-    if design not in ("walk", "box"):
-        raise ValueError(f"design = {design!r} is not allowed: 'box' or 'walk'")
-    if coupled and design == "box" and fit == "levels":
+    design = check_design(design, fit if coupled else None)  # the per-phase knowledge takes the walk
+    if coupled and design == "box":
         box = (env_kwargs or {}) | {"init_noise": COUPLED_BOX}
         E, A = collect_source_box(body_weight, samples, seed, box)
         try:

@@ -33,7 +33,13 @@ import numpy as np
 
 from rlks_ros.contract import N_PHASES, prescribed_impedance
 from rlks_ros.core.dynamics import LinearDynamics
-from rlks_ros.knowledge.prosthesis import check_fit, fit_coupled, fit_coupled_levels, fit_phase_knowledge
+from rlks_ros.knowledge.prosthesis import (
+    check_design,
+    check_fit,
+    fit_coupled,
+    fit_coupled_levels,
+    fit_phase_knowledge,
+)
 from rlks_ros.modes import MODES, Use, names, resolve
 from rlks_ros.tasks.prosthesis import (
     collect_source_box,
@@ -56,8 +62,6 @@ __all__ = ["ProsthesisConfig", "run_one", "build_jobs", "TARGETS", "draw_start",
            "PROSTHESIS_METHODS", "ALLOWED_METHODS", "PERSON_TRUTH_CYCLES", "quick_config"]
 
 TARGETS = (0.08, 0.09, 0.10, 0.11, 0.12)
-SOURCE_DESIGNS = ("walk", "box")
-"""Where the source subject walks for the coupled F_s (`ProsthesisConfig.source_design`)."""
 PERSON_TRUTH_CYCLES = 60
 """Strides that give a record the person's long-run mean gait (``--person-truth``): at a
 typical variability its standard error is about 0.1 deg in a peak and 3 ms in a duration."""
@@ -106,11 +110,13 @@ class ProsthesisConfig:
     ``steps``, on its transitions (the studies of the deterministic plant), or ``levels``, on its
     cycles and the impedances they were walked at (the studies of a person, and the session)."""
     source_design: str = "walk"
-    """Where the source subject walks for the coupled F_s (`SOURCE_DESIGNS`): ``walk``, the random
-    walk of uniformly random adjustments (the paper's exploratory policy; every study made so far),
-    or ``box``, one cycle at each of ``source_samples`` impedances drawn uniformly in the box the
-    subjects start in (`tasks.prosthesis.collect_source_box`; with ``model_fit`` ``levels`` only).
-    The per-phase knowledge and the pretrained baseline always take the walk."""
+    """Where the source subject walks for the coupled F_s (`knowledge.prosthesis.SOURCE_DESIGNS`):
+    ``walk``, the random walk of uniformly random adjustments (the paper's exploratory policy; the
+    studies of the deterministic plant and those made before the box), or ``box``, one cycle at each
+    of ``source_samples`` impedances drawn uniformly in the box the subjects start in
+    (`tasks.prosthesis.collect_source_box`; with ``model_fit`` ``levels`` only; the studies of a
+    person and the session). The per-phase knowledge and the pretrained baseline always take the
+    walk."""
     source_phase_shift: int = 0
     """Deliberately wrong knowledge, for the guard: the source's steps are logged with their phases
     shifted by this many (phase p's adjustments recorded as phase p + shift's), as knowledge from a
@@ -251,12 +257,7 @@ def source_model(cfg: ProsthesisConfig, body_weight: float, seed: int, env: dict
     """The coupled F_s of the source ``body_weight``'s walk (``seed``, environment ``env``), fitted as
     ``cfg.model_fit`` says, with the deliberate phase shift of ``cfg.source_phase_shift``."""
     fit, shift = check_fit(cfg.model_fit, "model_fit"), cfg.source_phase_shift
-    if cfg.source_design not in SOURCE_DESIGNS:
-        raise ValueError(f"source_design = {cfg.source_design!r} is not allowed: one of {SOURCE_DESIGNS}")
-    if cfg.source_design == "box":
-        if fit != "levels":
-            raise ValueError(f"source_design = 'box' needs model_fit = 'levels', got {fit!r}: the box's "
-                             "cycles are no steps")
+    if check_design(cfg.source_design, fit, "source_design", "model_fit") == "box":
         E, A = collect_source_box(body_weight, cfg.source_samples, seed, env)
         return fit_coupled_levels(E, np.roll(A, shift, axis=1) if shift else A, ridge=cfg.model_ridge)
     X, U, Xn = collect_source_samples(body_weight, cfg.source_samples, seed, env)

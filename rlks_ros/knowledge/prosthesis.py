@@ -34,7 +34,8 @@ from rlks_ros.tuning.learner import knowledge_weights
 from rlks_ros.tuning.task import TaskConfig
 
 __all__ = ["fit_phase_knowledge", "fit_coupled_model", "fit_coupled_levels", "fit_coupled", "check_fit",
-           "coupled_knowledge", "box_knowledge", "COUPLED_FITS", "COUPLED_FIT", "COUPLED_BOX", "COST_WEIGHT"]
+           "coupled_knowledge", "box_knowledge", "check_design", "COUPLED_FITS", "COUPLED_FIT", "COUPLED_BOX",
+           "SOURCE_DESIGNS", "COST_WEIGHT"]
 
 COUPLED_FITS = ("steps", "levels")
 """How the coupled F_s is fitted (module docstring)."""
@@ -42,6 +43,9 @@ COUPLED_FIT = "levels"
 """The fit of the coupled F_s that the session, `rlks launch` and `rlks knowledge build` use, chosen
 on the validation subjects at a typical variability (docs/prosthesis.md). The studies of the
 deterministic plant were made with ``steps`` (`experiments.prosthesis.ProsthesisConfig.model_fit`)."""
+SOURCE_DESIGNS = ("walk", "box")
+"""Where the source subject walks for the coupled F_s (`check_design`): its random walk of random
+adjustments, or one cycle at each impedance drawn in the box of starts (`COUPLED_BOX`)."""
 COUPLED_BOX = 0.2
 """Where the source subject walks for that F_s: one cycle at each impedance drawn uniformly in
 prescribed x (1 ± 0.2), the box the validation subjects' tuning started in
@@ -146,6 +150,18 @@ def check_fit(fit: str, name: str = "fit") -> str:
     if fit not in COUPLED_FITS:
         raise ValueError(f"{name} = {fit!r} is not allowed: one of {COUPLED_FITS}")
     return fit
+
+
+def check_design(design: str, fit: str | None = None, name: str = "design", fit_name: str = "fit") -> str:
+    """``design`` if it is one of `SOURCE_DESIGNS` and, where the coupled F_s is fitted as ``fit``,
+    one that fit can take (the box's cycles are no steps: ``levels`` only); else ValueError naming
+    the settings ``name`` and ``fit_name``."""
+    if design not in SOURCE_DESIGNS:
+        raise ValueError(f"{name} = {design!r} is not allowed: one of {SOURCE_DESIGNS}")
+    if design == "box" and fit is not None and check_fit(fit, fit_name) != "levels":
+        raise ValueError(f"{name} = 'box' needs {fit_name} = 'levels', got {fit!r}: the box's cycles are "
+                         "no steps")
+    return design
 
 
 def fit_coupled(fit: str, samples: tuple[np.ndarray, np.ndarray, np.ndarray],

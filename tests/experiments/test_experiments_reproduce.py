@@ -162,7 +162,8 @@ def test_the_source_box_walks_one_cycle_at_each_impedance_drawn_in_the_box_of_st
 def test_the_session_builds_its_coupled_knowledge_as_the_studies_of_a_person_do() -> None:
     """One path: the coupled F_s a session or `rlks knowledge build` simulates (`build_source_knowledge`)
     is the studies' box design (`--source-design box`, their starts' box of 20 %) fitted on the levels,
-    bit for bit; ``design`` ``walk`` gives the random walk's, and another design is refused by name."""
+    bit for bit; ``design`` ``walk`` gives the random walk's, and another design, or the box with the
+    steps fit, is refused by name (`knowledge.prosthesis.check_design`, the studies' check too)."""
     from dataclasses import replace
 
     from rlks_ros.app.knowledge import build_source_knowledge
@@ -179,6 +180,8 @@ def test_the_session_builds_its_coupled_knowledge_as_the_studies_of_a_person_do(
     assert "design" not in walk.meta and not np.array_equal(walk.model.weights, built.model.weights)
     with pytest.raises(ValueError, match="design = 'grid' is not allowed"):
         build_source_knowledge(0.10, 8, 5, coupled=True, design="grid")
+    with pytest.raises(ValueError, match="design = 'box' needs fit = 'levels', got 'steps'"):
+        build_source_knowledge(0.10, 20, 5, coupled=True, fit="steps")  # as the studies refuse it
 
 
 def test_a_model_fit_that_is_none_of_the_fits_is_refused_by_name() -> None:
