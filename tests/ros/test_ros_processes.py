@@ -80,8 +80,11 @@ def test_gait_sim_and_tuner_as_separate_processes_in_a_namespace(processes, ros_
     listener.create_subscription(ImpedanceCommand, f"{ns}/impedance_command", commands.append, STREAM_QOS)
     listener.create_subscription(TunerStatus, "/tuner_status", root.append, STREAM_QOS)
     executor.add_node(listener)
-    ok = spin(lambda: len(statuses) >= 5 or tuner.poll() is not None or gait.poll() is not None,
-              timeout=40.0)
+    def answered() -> bool:  # five statuses, and the commands of the last handled cycles seen: the
+        # command topic can match a little after the status topic on a loaded machine
+        return len(statuses) >= 5 and {s.cycle for s in statuses[-3:-1]} <= {c.cycle for c in commands}
+
+    ok = spin(lambda: answered() or tuner.poll() is not None or gait.poll() is not None, timeout=40.0)
     logs = {p.name: p.read_text()[-3000:] for p in tmp_path.glob("*.log")}
     assert ok and len(statuses) >= 5, logs
     assert not root  # nothing outside the namespace
